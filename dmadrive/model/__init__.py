@@ -1,0 +1,39 @@
+"""The physics of the study (MODEL.md), pure: no I/O, no imports from the rest of the project."""
+
+from .params import (
+    STANDARD_GRAVITY_M_S2,
+    ActuatorParams,
+    LinkParams,
+    Mode,
+    MotorParams,
+    PaddingParams,
+    TargetParams,
+)
+from .inertia import (
+    effective_mass_kg,
+    gamma_of,
+    gamma_opt,
+    mass_matrix,
+    motor_speeds_rad_s,
+    output_inertia_kgm2,
+    reflected_inertia_kgm2,
+    sda_reflected_inertia_kgm2,
+)
+
+__all__ = [
+    "STANDARD_GRAVITY_M_S2",
+    "ActuatorParams",
+    "LinkParams",
+    "Mode",
+    "MotorParams",
+    "PaddingParams",
+    "TargetParams",
+    "effective_mass_kg",
+    "gamma_of",
+    "gamma_opt",
+    "mass_matrix",
+    "motor_speeds_rad_s",
+    "output_inertia_kgm2",
+    "reflected_inertia_kgm2",
+    "sda_reflected_inertia_kgm2",
+]
