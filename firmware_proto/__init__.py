@@ -7,3 +7,8 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 DBC_PATH = HERE / "dmadrive.dbc"
+C_DIR = HERE / "c"
+"""The C codec generated from the DBC (dmadrive_can.c/.h) and its golden-vector test program."""
+VECTORS_PATH = HERE / "vectors.json"
+"""Golden vectors: message, signal values, raw values and bytes, agreed on by Python and C."""
+PROTOCOL_MD_PATH = HERE / "PROTOCOL.md"

@@ -1,0 +1,820 @@
+"""The dmadrive CAN protocol, sans-IO: typed messages in, ``can.Message`` out, and back.
+
+Every scaling, range, unit, bit position and identifier comes from
+``firmware_proto/dmadrive.dbc``, read with cantools once at import. At import the fields
+are also compiled into shift/mask/scale tuples so that :func:`encode` and :func:`decode`
+of the per-cycle frames (SYNC, COMMAND, FEEDBACK) cost a few microseconds instead of the
+tens cantools needs; the tests check this codec against cantools bit for bit.
+
+Identifiers: ``(function code << 4) | node_id``; SYNC (0x010) and COMMAND (0x020) are
+broadcast, every other frame carries the controller's node id (1..15) in its low 4 bits
+(node id 0 in a STATE_REQUEST addresses every controller). See firmware_proto/PROTOCOL.md
+for the state machine, the cycle and the watchdog.
+
+Units: torques in N·m at the motor shaft, positions in rad, velocities in rad/s, currents
+in A; positive is the motor's positive direction. The cycle counter wraps at
+:data:`CYCLE_MODULUS`; the FEEDBACK position wraps at :data:`POSITION_PERIOD_RAD`
+(undo it with :class:`PositionUnwrapper`).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+from enum import IntEnum, IntFlag
+from typing import Callable, Final, Union
+
+import can
+import cantools
+
+import firmware_proto
+
+from .errors import UserError
+
+__all__ = [
+    "BROADCAST_NODE_ID",
+    "CYCLE_MODULUS",
+    "Command",
+    "ControllerState",
+    "DecodeError",
+    "Decoder",
+    "EncodeError",
+    "Fault",
+    "Feedback",
+    "FeedbackStatus",
+    "FunctionCode",
+    "Heartbeat",
+    "MAX_NODE_ID",
+    "Message",
+    "OutOfRange",
+    "POSITION_PERIOD_RAD",
+    "PROTOCOL_VERSION",
+    "Param",
+    "ParamGet",
+    "ParamReply",
+    "ParamSet",
+    "PositionUnwrapper",
+    "StateRequest",
+    "StateRequestKind",
+    "Sync",
+    "UnknownId",
+    "check_range",
+    "cycle_delta",
+    "database",
+    "decode",
+    "encode",
+    "frame_bits",
+    "frame_id",
+    "param_range",
+    "wrap_position_rad",
+]
+
+
+# --------------------------------------------------------------------------- errors
+
+
+class EncodeError(UserError):
+    """A message that cannot be put on the bus (bad node id, not a whole number, ...)."""
+
+
+class OutOfRange(EncodeError):
+    """A signal value outside the range the DBC gives it; the message names both."""
+
+    def __init__(self, signal: str, value: object, minimum: float, maximum: float, unit: str) -> None:
+        self.signal = signal
+        self.value = value
+        self.minimum = minimum
+        self.maximum = maximum
+        self.unit = unit
+        unit_text = f" {unit}" if unit else ""
+        super().__init__(f"{signal}: must be in [{minimum:g}, {maximum:g}]{unit_text}, got {value!r}")
+
+
+class DecodeError(ValueError):
+    """A frame that is not a valid dmadrive message (wrong length, invalid enum, ...)."""
+
+
+class UnknownId(DecodeError):
+    """A frame whose arbitration id is not in the dmadrive id map."""
+
+
+# --------------------------------------------------------------------------- the DBC
+
+_DB: Final = cantools.database.load_file(str(firmware_proto.DBC_PATH), strict=True)
+
+
+def database() -> cantools.database.can.Database:
+    """The cantools database of the protocol (shared; do not modify)."""
+    return _DB
+
+
+PROTOCOL_VERSION: Final[int] = int(_DB.dbc.attributes["DmaProtocolVersion"].value)
+_NODE_ID_BITS: Final[int] = int(_DB.dbc.attributes["DmaNodeIdBits"].value)
+NODE_ID_MASK: Final[int] = (1 << _NODE_ID_BITS) - 1
+MAX_NODE_ID: Final[int] = NODE_ID_MASK
+BROADCAST_NODE_ID: Final[int] = 0
+
+
+class FunctionCode(IntEnum):
+    """High 7 bits of the arbitration id (``id >> 4``); lower value = higher priority."""
+
+    SYNC = _DB.get_message_by_name("SYNC").frame_id >> _NODE_ID_BITS
+    COMMAND = _DB.get_message_by_name("COMMAND").frame_id >> _NODE_ID_BITS
+    FEEDBACK = _DB.get_message_by_name("FEEDBACK").frame_id >> _NODE_ID_BITS
+    STATE_REQUEST = _DB.get_message_by_name("STATE_REQUEST").frame_id >> _NODE_ID_BITS
+    HEARTBEAT = _DB.get_message_by_name("HEARTBEAT").frame_id >> _NODE_ID_BITS
+    PARAM_SET = _DB.get_message_by_name("PARAM_SET").frame_id >> _NODE_ID_BITS
+    PARAM_GET = _DB.get_message_by_name("PARAM_GET").frame_id >> _NODE_ID_BITS
+    PARAM_REPLY = _DB.get_message_by_name("PARAM_REPLY").frame_id >> _NODE_ID_BITS
+
+
+class _Field:
+    """One DBC signal compiled to integer operations on the little-endian data word."""
+
+    __slots__ = (
+        "name", "start", "length", "mask", "sign_bit", "scale", "offset", "unit",
+        "minimum", "maximum", "raw_min", "raw_max", "wraps", "integral",
+    )
+
+    def __init__(self, message: str, signal: cantools.database.can.Signal) -> None:
+        if signal.byte_order != "little_endian" or signal.is_float:
+            raise RuntimeError(f"{message}.{signal.name}: dmadrive codec expects little-endian integers")
+        self.name = f"{message}.{signal.name}"
+        self.start = signal.start
+        self.length = signal.length
+        self.mask = (1 << signal.length) - 1
+        self.sign_bit = (1 << (signal.length - 1)) if signal.is_signed else 0
+        self.scale = float(signal.scale)
+        self.offset = float(signal.offset)
+        self.unit = signal.unit or ""
+        lo_raw = -(1 << (signal.length - 1)) if signal.is_signed else 0
+        hi_raw = (1 << (signal.length - 1)) - 1 if signal.is_signed else self.mask
+        self.wraps = bool(signal.dbc and "DmaWraps" in signal.dbc.attributes and signal.dbc.attributes["DmaWraps"].value)
+        minimum = signal.minimum if signal.minimum is not None else lo_raw * self.scale + self.offset
+        maximum = signal.maximum if signal.maximum is not None else hi_raw * self.scale + self.offset
+        self.minimum = float(minimum)
+        self.maximum = float(maximum)
+        # The range is checked on the rounded raw value so that a decoded value (raw·scale,
+        # which may be a few ulp off the DBC's decimal bound) always encodes again.
+        self.raw_min = max(lo_raw, round((self.minimum - self.offset) / self.scale))
+        self.raw_max = min(hi_raw, round((self.maximum - self.offset) / self.scale))
+        self.integral = self.scale == 1.0 and self.offset == 0.0
+
+    def pack(self, value: float) -> int:
+        """The value's raw bits, shifted into place. Raises OutOfRange / EncodeError."""
+        try:
+            raw = round((value - self.offset) / self.scale)
+        except (ValueError, OverflowError, TypeError):
+            raise OutOfRange(self.name, value, self.minimum, self.maximum, self.unit) from None
+        if self.wraps:
+            return (raw & self.mask) << self.start
+        if not self.raw_min <= raw <= self.raw_max:
+            raise OutOfRange(self.name, value, self.minimum, self.maximum, self.unit)
+        if self.integral and raw != value:
+            raise EncodeError(f"{self.name}: must be a whole number, got {value!r}")
+        return (raw & self.mask) << self.start
+
+    def raw(self, word: int) -> int:
+        raw = (word >> self.start) & self.mask
+        if raw & self.sign_bit:
+            raw -= self.mask + 1
+        return raw
+
+    def value(self, word: int) -> float:
+        return self.raw(word) * self.scale + self.offset
+
+    def in_range(self, value: float) -> bool:
+        try:
+            raw = round((value - self.offset) / self.scale)
+        except (ValueError, OverflowError, TypeError):
+            return False
+        return self.wraps or self.raw_min <= raw <= self.raw_max
+
+    @property
+    def period(self) -> float:
+        """Span of the raw range in physical units (the wrap period of a wrapping signal)."""
+        return (self.mask + 1) * self.scale
+
+
+class _Layout:
+    """One DBC message: its base id, length and compiled fields."""
+
+    def __init__(self, name: str) -> None:
+        msg = _DB.get_message_by_name(name)
+        self.name = name
+        self.dbc = msg
+        self.base_id = msg.frame_id
+        self.length = msg.length
+        self.node_addressed = bool(msg.dbc and "DmaNodeAddressed" in msg.dbc.attributes and msg.dbc.attributes["DmaNodeAddressed"].value)
+        self.fields = {s.name: _Field(name, s) for s in msg.signals}
+        # Signals of a multiplexed message, by multiplexer value.
+        self.by_mux: dict[int, _Field] = {}
+        for s in msg.signals:
+            for mux_id in s.multiplexer_ids or ():
+                self.by_mux[mux_id] = self.fields[s.name]
+
+    def __getitem__(self, signal: str) -> _Field:
+        return self.fields[signal]
+
+
+_SYNC = _Layout("SYNC")
+_COMMAND = _Layout("COMMAND")
+_FEEDBACK = _Layout("FEEDBACK")
+_STATE_REQUEST = _Layout("STATE_REQUEST")
+_HEARTBEAT = _Layout("HEARTBEAT")
+_PARAM_SET = _Layout("PARAM_SET")
+_PARAM_GET = _Layout("PARAM_GET")
+_PARAM_REPLY = _Layout("PARAM_REPLY")
+_LAYOUTS: Final = (_SYNC, _COMMAND, _FEEDBACK, _STATE_REQUEST, _HEARTBEAT, _PARAM_SET, _PARAM_GET, _PARAM_REPLY)
+if {m.name for m in _DB.messages} != {lay.name for lay in _LAYOUTS}:
+    raise RuntimeError("dmadrive.dbc and dmadrive.protocol disagree on the set of messages")
+
+CYCLE_MODULUS: Final[int] = _SYNC["Cycle"].mask + 1
+"""The cycle counter counts 0, 1, ..., CYCLE_MODULUS - 1, 0, ... (one step per SYNC)."""
+
+POSITION_PERIOD_RAD: Final[float] = _FEEDBACK["Position"].period
+"""The FEEDBACK position wraps with this period (two's complement at the signal's width)."""
+
+
+# --------------------------------------------------------------------------- enums
+
+
+def _choices(layout: _Layout, signal: str) -> dict[int, str]:
+    return {int(k): str(v) for k, v in (layout.dbc.get_signal_by_name(signal).choices or {}).items()}
+
+
+class ControllerState(IntEnum):
+    """The controller's state machine (PROTOCOL.md, "States")."""
+
+    BOOT = 0
+    IDLE = 1
+    ENABLED = 2
+    FAULT = 3
+
+
+class StateRequestKind(IntEnum):
+    ENABLE = 1
+    DISABLE = 2
+    CLEAR_FAULTS = 3
+
+
+class Param(IntEnum):
+    """Controller parameters; the unit is the name's suffix, the range is in the DBC."""
+
+    WATCHDOG_CYCLES = 1
+    CURRENT_LIMIT_A = 2
+    TORQUE_CONSTANT_NM_PER_A = 3
+    VELOCITY_LIMIT_RAD_S = 4
+    HEARTBEAT_PERIOD_MS = 5
+
+
+class Fault(IntFlag):
+    """Latched fault bits of the HEARTBEAT (bit i = HEARTBEAT signal at start bit 8 + i).
+
+    What sets each bit and how it clears: firmware_proto/PROTOCOL.md, "Faults".
+    """
+
+    WATCHDOG = 1 << 0
+    OVER_CURRENT = 1 << 1
+    OVER_TEMPERATURE = 1 << 2
+    UNDER_VOLTAGE = 1 << 3
+    ENCODER = 1 << 4
+    VELOCITY_LIMIT = 1 << 5
+    COMMAND_INVALID = 1 << 6
+    SYNC_LOST = 1 << 7
+
+
+class FeedbackStatus(IntFlag):
+    """Status bits of a FEEDBACK (bit i = FEEDBACK signal at start bit 8 + i)."""
+
+    ENABLED = 1 << 0
+    FAULT = 1 << 1
+    CURRENT_LIMITED = 1 << 2
+    COMMAND_MISSED = 1 << 3
+
+
+def _camel(name: str) -> str:
+    return "".join(part.capitalize() for part in name.split("_"))
+
+
+def _bit_group(layout: _Layout, prefix: str, flags: type[IntFlag]) -> tuple[int, int]:
+    """Check that the flag's bits are consecutive 1-bit DBC signals; return (shift, mask)."""
+    members = list(flags)
+    first = layout[prefix + _camel(members[0].name)]
+    for member in members:
+        field = layout[prefix + _camel(member.name)]
+        if field.length != 1 or field.start != first.start + member.value.bit_length() - 1:
+            raise RuntimeError(f"{field.name}: bit position disagrees with {flags.__name__}.{member.name}")
+    return first.start, (1 << len(members)) - 1
+
+
+def _check_enum(layout: _Layout, signal: str, enum: type[IntEnum]) -> None:
+    if _choices(layout, signal) != {m.value: m.name for m in enum}:
+        raise RuntimeError(f"{layout.name}.{signal}: DBC value table disagrees with {enum.__name__}")
+
+
+_check_enum(_HEARTBEAT, "State", ControllerState)
+_check_enum(_STATE_REQUEST, "Request", StateRequestKind)
+for _lay in (_PARAM_SET, _PARAM_GET, _PARAM_REPLY):
+    _check_enum(_lay, "Param", Param)
+_FAULT_SHIFT, _FAULT_MASK = _bit_group(_HEARTBEAT, "Fault", Fault)
+_STATUS_SHIFT, _STATUS_MASK = _bit_group(_FEEDBACK, "Status", FeedbackStatus)
+# IntFlag(int) is slow; the per-cycle decode looks status values up instead.
+_STATUS_VALUES: Final = tuple(FeedbackStatus(i) for i in range(_STATUS_MASK + 1))
+_STATES: Final = {m.value: m for m in ControllerState}
+_REQUESTS: Final = {m.value: m for m in StateRequestKind}
+_PARAMS: Final = {m.value: m for m in Param}
+# Which multiplexed DBC signal carries each parameter.
+_PARAM_SIGNAL: Final = {
+    Param.WATCHDOG_CYCLES: "WatchdogCycles",
+    Param.CURRENT_LIMIT_A: "CurrentLimit",
+    Param.TORQUE_CONSTANT_NM_PER_A: "TorqueConstant",
+    Param.VELOCITY_LIMIT_RAD_S: "VelocityLimit",
+    Param.HEARTBEAT_PERIOD_MS: "HeartbeatPeriod",
+}
+for _lay in (_PARAM_SET, _PARAM_REPLY):
+    for _p, _sig in _PARAM_SIGNAL.items():
+        if _lay.by_mux.get(_p.value) is not _lay.fields[_sig]:
+            raise RuntimeError(f"{_lay.name}.{_sig}: not multiplexed on Param = {_p.value}")
+
+
+def param_range(param: Param) -> tuple[float, float, str]:
+    """(minimum, maximum, unit) of a parameter as the DBC defines it."""
+    field = _PARAM_SET.by_mux[param.value]
+    return field.minimum, field.maximum, field.unit
+
+
+# --------------------------------------------------------------------------- messages
+
+
+@dataclass(frozen=True, slots=True)
+class Sync:
+    """Start of a cycle. ``cycle`` in [0, CYCLE_MODULUS)."""
+
+    cycle: int
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """Both motor torques for the cycle ``cycle`` (the latest SYNC's counter), N·m at the motor shaft."""
+
+    cycle: int
+    tau_sun_nm: float
+    tau_ring_nm: float
+
+
+@dataclass(frozen=True, slots=True)
+class Feedback:
+    """One controller's sample at SYNC ``cycle``; ``position_rad`` wraps at POSITION_PERIOD_RAD."""
+
+    node_id: int
+    cycle: int
+    position_rad: float
+    velocity_rad_s: float
+    current_a: float
+    status: FeedbackStatus
+
+
+@dataclass(frozen=True, slots=True)
+class Heartbeat:
+    node_id: int
+    state: ControllerState
+    faults: Fault
+    protocol_version: int
+
+
+@dataclass(frozen=True, slots=True)
+class StateRequest:
+    """``node_id`` 0 (BROADCAST_NODE_ID) addresses every controller."""
+
+    node_id: int
+    request: StateRequestKind
+
+
+@dataclass(frozen=True, slots=True)
+class ParamSet:
+    node_id: int
+    param: Param
+    value: float
+
+
+@dataclass(frozen=True, slots=True)
+class ParamGet:
+    node_id: int
+    param: Param
+
+
+@dataclass(frozen=True, slots=True)
+class ParamReply:
+    """The parameter's value after the request; ``ok`` False = refused, value unchanged."""
+
+    node_id: int
+    param: Param
+    value: float
+    ok: bool
+
+
+Message = Union[Sync, Command, Feedback, Heartbeat, StateRequest, ParamSet, ParamGet, ParamReply]
+
+
+# --------------------------------------------------------------------------- encode
+
+
+def _node(node_id: int, allow_broadcast: bool = False) -> int:
+    low = BROADCAST_NODE_ID if allow_broadcast else 1
+    if type(node_id) is not int or not low <= node_id <= MAX_NODE_ID:
+        raise EncodeError(f"node_id: must be an integer in [{low}, {MAX_NODE_ID}], got {node_id!r}")
+    return node_id
+
+
+def frame_id(kind: FunctionCode, node_id: int = 0) -> int:
+    """Arbitration id of a frame of function ``kind`` addressed to/from ``node_id``."""
+    return (int(kind) << _NODE_ID_BITS) | node_id
+
+
+def _frame(arbitration_id: int, word: int, length: int) -> can.Message:
+    return can.Message(
+        arbitration_id=arbitration_id,
+        data=word.to_bytes(length, "little"),
+        is_extended_id=False,
+        dlc=length,
+    )
+
+
+_S_CYCLE = _SYNC["Cycle"]
+_C_CYCLE, _C_SUN, _C_RING = _COMMAND["Cycle"], _COMMAND["TauSun"], _COMMAND["TauRing"]
+_F_CYCLE, _F_POS, _F_VEL, _F_CUR = _FEEDBACK["Cycle"], _FEEDBACK["Position"], _FEEDBACK["Velocity"], _FEEDBACK["Current"]
+
+
+def _enc_sync(m: Sync) -> can.Message:
+    return _frame(_SYNC.base_id, _S_CYCLE.pack(m.cycle), _SYNC.length)
+
+
+def _enc_command(m: Command) -> can.Message:
+    word = _C_CYCLE.pack(m.cycle) | _C_SUN.pack(m.tau_sun_nm) | _C_RING.pack(m.tau_ring_nm)
+    return _frame(_COMMAND.base_id, word, _COMMAND.length)
+
+
+def _enc_feedback(m: Feedback) -> can.Message:
+    word = (
+        _F_CYCLE.pack(m.cycle)
+        | ((int(m.status) & _STATUS_MASK) << _STATUS_SHIFT)
+        | _F_POS.pack(m.position_rad)
+        | _F_VEL.pack(m.velocity_rad_s)
+        | _F_CUR.pack(m.current_a)
+    )
+    return _frame(_FEEDBACK.base_id | _node(m.node_id), word, _FEEDBACK.length)
+
+
+def _enc_heartbeat(m: Heartbeat) -> can.Message:
+    word = (
+        _HEARTBEAT["State"].pack(ControllerState(m.state).value)
+        | ((int(m.faults) & _FAULT_MASK) << _FAULT_SHIFT)
+        | _HEARTBEAT["ProtocolVersion"].pack(m.protocol_version)
+    )
+    return _frame(_HEARTBEAT.base_id | _node(m.node_id), word, _HEARTBEAT.length)
+
+
+def _enc_state_request(m: StateRequest) -> can.Message:
+    word = _STATE_REQUEST["Request"].pack(StateRequestKind(m.request).value)
+    return _frame(_STATE_REQUEST.base_id | _node(m.node_id, allow_broadcast=True), word, _STATE_REQUEST.length)
+
+
+def _enc_param_set(m: ParamSet) -> can.Message:
+    param = Param(m.param)
+    word = _PARAM_SET["Param"].pack(param.value) | _PARAM_SET.by_mux[param.value].pack(m.value)
+    return _frame(_PARAM_SET.base_id | _node(m.node_id), word, _PARAM_SET.length)
+
+
+def _enc_param_get(m: ParamGet) -> can.Message:
+    word = _PARAM_GET["Param"].pack(Param(m.param).value)
+    return _frame(_PARAM_GET.base_id | _node(m.node_id), word, _PARAM_GET.length)
+
+
+def _enc_param_reply(m: ParamReply) -> can.Message:
+    param = Param(m.param)
+    word = (
+        _PARAM_REPLY["Param"].pack(param.value)
+        | _PARAM_REPLY["Ok"].pack(1 if m.ok else 0)
+        | _PARAM_REPLY.by_mux[param.value].pack(m.value)
+    )
+    return _frame(_PARAM_REPLY.base_id | _node(m.node_id), word, _PARAM_REPLY.length)
+
+
+_ENCODERS: Final[dict[type, Callable[..., can.Message]]] = {
+    Sync: _enc_sync,
+    Command: _enc_command,
+    Feedback: _enc_feedback,
+    Heartbeat: _enc_heartbeat,
+    StateRequest: _enc_state_request,
+    ParamSet: _enc_param_set,
+    ParamGet: _enc_param_get,
+    ParamReply: _enc_param_reply,
+}
+
+
+def encode(msg: Message) -> can.Message:
+    """The CAN frame of ``msg``.
+
+    Raises :class:`OutOfRange` (naming ``MESSAGE.Signal`` and its range) for a value
+    outside the DBC range, :class:`EncodeError` for a bad node id or a non-integral
+    count, ``ValueError`` for an invalid enum value. The FEEDBACK position is a wrapping
+    signal: any finite value is sent modulo POSITION_PERIOD_RAD.
+    """
+    try:
+        encoder = _ENCODERS[type(msg)]
+    except KeyError:
+        raise TypeError(f"not a dmadrive message: {msg!r}") from None
+    return encoder(msg)
+
+
+def check_range(msg: Message) -> None:
+    """Raise :class:`OutOfRange` / :class:`EncodeError` if ``msg`` could not be encoded.
+
+    The firmware uses it on decoded frames: a decoded message may carry raw values that
+    fit the bits but lie outside the DBC range (e.g. a torque of 0.6 N·m)."""
+    encode(msg)
+
+
+def wrap_position_rad(position_rad: float) -> float:
+    """``position_rad`` as the FEEDBACK carries it: wrapped into [-P/2, P/2) with P = POSITION_PERIOD_RAD."""
+    half = POSITION_PERIOD_RAD / 2
+    return (position_rad + half) % POSITION_PERIOD_RAD - half
+
+
+def cycle_delta(newer: int, older: int) -> int:
+    """Cycles from ``older`` to ``newer`` on the wrapping counter, in [-M/2, M/2)."""
+    half = CYCLE_MODULUS // 2
+    return (newer - older + half) % CYCLE_MODULUS - half
+
+
+class PositionUnwrapper:
+    """Undo the FEEDBACK position's wrap: feed every wrapped sample of one motor in order.
+
+    Unambiguous as long as the motor moves less than half of POSITION_PERIOD_RAD
+    (131 rad) between two samples; at the velocity limit (1300 rad/s) that is 100 ms.
+    """
+
+    def __init__(self, period_rad: float = POSITION_PERIOD_RAD) -> None:
+        self.period_rad = period_rad
+        self._last: float | None = None
+        self._offset_rad = 0.0
+
+    def reset(self) -> None:
+        self._last = None
+        self._offset_rad = 0.0
+
+    def update(self, wrapped_rad: float) -> float:
+        """The continuous position for this wrapped sample, rad."""
+        last = self._last
+        if last is not None:
+            step = wrapped_rad - last
+            half = self.period_rad / 2
+            if step > half:
+                self._offset_rad -= self.period_rad
+            elif step < -half:
+                self._offset_rad += self.period_rad
+        self._last = wrapped_rad
+        return wrapped_rad + self._offset_rad
+
+    __call__ = update
+
+
+# --------------------------------------------------------------------------- decode
+
+
+def _word(frame: can.Message, layout: _Layout) -> int:
+    data = frame.data
+    if len(data) != layout.length or frame.dlc != layout.length:
+        raise DecodeError(f"{layout.name}: length must be {layout.length}, got dlc {frame.dlc} with {len(data)} bytes")
+    return int.from_bytes(data, "little")
+
+
+def _dec_sync(frame: can.Message, node_id: int) -> Sync:
+    return Sync(_S_CYCLE.raw(_word(frame, _SYNC)))
+
+
+def _dec_command(frame: can.Message, node_id: int) -> Command:
+    w = _word(frame, _COMMAND)
+    return Command(_C_CYCLE.raw(w), _C_SUN.value(w), _C_RING.value(w))
+
+
+def _dec_feedback(frame: can.Message, node_id: int) -> Feedback:
+    w = _word(frame, _FEEDBACK)
+    return Feedback(
+        node_id,
+        _F_CYCLE.raw(w),
+        _F_POS.value(w),
+        _F_VEL.value(w),
+        _F_CUR.value(w),
+        _STATUS_VALUES[(w >> _STATUS_SHIFT) & _STATUS_MASK],
+    )
+
+
+def _enum(table: dict[int, IntEnum], layout: _Layout, signal: str, word: int):  # type: ignore[no-untyped-def]
+    raw = layout[signal].raw(word)
+    try:
+        return table[raw]
+    except KeyError:
+        raise DecodeError(f"{layout.name}.{signal}: invalid value {raw}") from None
+
+
+def _dec_heartbeat(frame: can.Message, node_id: int) -> Heartbeat:
+    w = _word(frame, _HEARTBEAT)
+    return Heartbeat(
+        node_id,
+        _enum(_STATES, _HEARTBEAT, "State", w),
+        Fault((w >> _FAULT_SHIFT) & _FAULT_MASK),
+        _HEARTBEAT["ProtocolVersion"].raw(w),
+    )
+
+
+def _dec_state_request(frame: can.Message, node_id: int) -> StateRequest:
+    w = _word(frame, _STATE_REQUEST)
+    return StateRequest(node_id, _enum(_REQUESTS, _STATE_REQUEST, "Request", w))
+
+
+def _dec_param_set(frame: can.Message, node_id: int) -> ParamSet:
+    w = _word(frame, _PARAM_SET)
+    param = _enum(_PARAMS, _PARAM_SET, "Param", w)
+    return ParamSet(node_id, param, _PARAM_SET.by_mux[param.value].value(w))
+
+
+def _dec_param_get(frame: can.Message, node_id: int) -> ParamGet:
+    w = _word(frame, _PARAM_GET)
+    return ParamGet(node_id, _enum(_PARAMS, _PARAM_GET, "Param", w))
+
+
+def _dec_param_reply(frame: can.Message, node_id: int) -> ParamReply:
+    w = _word(frame, _PARAM_REPLY)
+    param = _enum(_PARAMS, _PARAM_REPLY, "Param", w)
+    return ParamReply(node_id, param, _PARAM_REPLY.by_mux[param.value].value(w), bool(_PARAM_REPLY["Ok"].raw(w)))
+
+
+_DECODERS_BY_LAYOUT: Final = {
+    _SYNC.name: _dec_sync,
+    _COMMAND.name: _dec_command,
+    _FEEDBACK.name: _dec_feedback,
+    _HEARTBEAT.name: _dec_heartbeat,
+    _STATE_REQUEST.name: _dec_state_request,
+    _PARAM_SET.name: _dec_param_set,
+    _PARAM_GET.name: _dec_param_get,
+    _PARAM_REPLY.name: _dec_param_reply,
+}
+
+
+def _id_map() -> dict[int, tuple[Callable[[can.Message, int], Message], int]]:
+    table: dict[int, tuple[Callable[[can.Message, int], Message], int]] = {}
+    for layout in _LAYOUTS:
+        dec = _DECODERS_BY_LAYOUT[layout.name]
+        if not layout.node_addressed:
+            table[layout.base_id] = (dec, 0)
+            continue
+        first = BROADCAST_NODE_ID if layout is _STATE_REQUEST else 1
+        for node_id in range(first, MAX_NODE_ID + 1):
+            table[layout.base_id | node_id] = (dec, node_id)
+    return table
+
+
+_BY_ID: Final = _id_map()
+
+
+def decode(frame: can.Message) -> Message:
+    """The message in ``frame``; raises :class:`DecodeError` (:class:`UnknownId` for an id
+    outside the map) for anything that is not a valid dmadrive frame.
+
+    Values are not range-checked here (use :func:`check_range`); enums are.
+    """
+    if frame.is_extended_id or frame.is_error_frame or frame.is_remote_frame or frame.is_fd:
+        raise UnknownId(f"not a classical 11-bit data frame: id 0x{frame.arbitration_id:X}")
+    try:
+        dec, node_id = _BY_ID[frame.arbitration_id]
+    except KeyError:
+        raise UnknownId(f"unknown arbitration id 0x{frame.arbitration_id:03X}") from None
+    return dec(frame, node_id)
+
+
+class Decoder:
+    """:func:`decode` for the cycle: never raises, counts what it drops.
+
+    ``frames`` every frame seen, ``unknown_ids`` frames outside the id map (or not classical
+    11-bit data frames), ``decode_errors`` frames in the map that did not decode;
+    ``last_error`` the latest reason.
+    """
+
+    __slots__ = ("frames", "unknown_ids", "decode_errors", "last_error")
+
+    def __init__(self) -> None:
+        self.frames = 0
+        self.unknown_ids = 0
+        self.decode_errors = 0
+        self.last_error: str | None = None
+
+    def decode(self, frame: can.Message) -> Message | None:
+        self.frames += 1
+        try:
+            return decode(frame)
+        except UnknownId as exc:
+            self.unknown_ids += 1
+            self.last_error = str(exc)
+        except DecodeError as exc:
+            self.decode_errors += 1
+            self.last_error = str(exc)
+        return None
+
+
+# --------------------------------------------------------------------------- bus load
+
+_CRC15_POLY: Final = 0x4599  # CAN CRC-15: x^15 + x^14 + x^10 + x^8 + x^7 + x^4 + x^3 + 1
+
+
+def _crc15_bits(crc: int, value: int, width: int) -> int:
+    """Feed ``width`` bits of ``value``, most significant first, into the CAN CRC-15."""
+    for i in range(width - 1, -1, -1):
+        top = ((crc >> 14) ^ (value >> i)) & 1
+        crc = (crc << 1) & 0x7FFF
+        if top:
+            crc ^= _CRC15_POLY
+    return crc
+
+
+# Byte-at-a-time CRC table: frame_bits runs for every frame the host sees (bus load).
+_CRC15_TABLE: Final = tuple(_crc15_bits(0, i, 8) for i in range(256))
+
+
+def _crc15_bytes(crc: int, data: bytes) -> int:
+    table = _CRC15_TABLE
+    for byte in data:
+        crc = ((crc << 8) & 0x7FFF) ^ table[((crc >> 7) ^ byte) & 0xFF]
+    return crc
+
+
+# Bits after the CRC sequence, never stuffed: CRC delimiter 1, ACK slot 1, ACK delimiter 1,
+# end of frame 7. Then the intermission between frames, 3 bits, during which no frame starts.
+_TAIL_BITS: Final = 10
+INTERMISSION_BITS: Final = 3
+# An error frame: 6-bit error flag, up to 6 bits of superposed flags, 8-bit delimiter.
+ERROR_FRAME_BITS: Final = 20
+_HEADER_CRC: dict[tuple[int, int], int] = {}
+
+
+# Only runs of four or more equal bits can reach five (with a carried stuff bit).
+_LONG_RUNS: Final = re.compile("0{4,}|1{4,}")
+
+
+def _stuff_bits(bits: str) -> int:
+    """Number of stuff bits a transmitter inserts into ``bits`` (a string of '0'/'1').
+
+    A stuff bit (the complement) follows every fifth equal bit; it counts as the first bit
+    of the next run of the other value, so a run that ends exactly on a stuff bit hands one
+    bit to the run right after it.
+    """
+    stuffed = 0
+    carry_at = -1  # index where a run starts that inherits a stuff bit
+    for match in _LONG_RUNS.finditer(bits):
+        start, end = match.span()
+        length = end - start + (1 if start == carry_at else 0)
+        count = length // 5
+        stuffed += count
+        if count and length % 5 == 0:
+            carry_at = end
+    return stuffed
+
+
+def frame_bits(frame: can.Message, intermission: bool = True) -> int:
+    """Bits a classical CAN frame occupies on the wire, stuff bits included.
+
+    Builds the frame's bit stream (SOF, arbitration, control, data, CRC-15), counts the
+    stuff bit a transmitter inserts after every five equal bits from SOF to the end of the
+    CRC sequence, adds the fixed tail (CRC delimiter, ACK slot and delimiter, EOF) and,
+    with ``intermission``, the 3-bit intermission that separates it from the next frame.
+    An 8-byte standard frame takes 111 to 135 bits with intermission. An error frame
+    counts ERROR_FRAME_BITS (+ intermission). CAN FD frames raise ValueError.
+    """
+    if frame.is_error_frame:
+        return ERROR_FRAME_BITS + (INTERMISSION_BITS if intermission else 0)
+    if frame.is_fd:
+        raise ValueError("frame_bits counts classical CAN frames only, got a CAN FD frame")
+    dlc = frame.dlc
+    if not 0 <= dlc <= 15:
+        raise ValueError(f"dlc must be in [0, 15], got {dlc}")
+    rtr = 1 if frame.is_remote_frame else 0
+    arb = frame.arbitration_id
+    if frame.is_extended_id:
+        # SOF, base id (11), SRR = 1, IDE = 1, id extension (18), RTR, r1 = 0, r0 = 0, DLC
+        head = f"0{arb >> 18:011b}11{arb & 0x3FFFF:018b}{rtr}00{dlc:04b}"
+    else:
+        # SOF, id (11), RTR, IDE = 0, r0 = 0, DLC
+        head = f"0{arb:011b}{rtr}00{dlc:04b}"
+    key = (len(head), int(head, 2))
+    crc = _HEADER_CRC.get(key)
+    if crc is None:
+        crc = _HEADER_CRC[key] = _crc15_bits(0, key[1], key[0])
+    data = b"" if rtr else bytes(frame.data[: min(dlc, 8)])
+    crc = _crc15_bytes(crc, data)
+    bits = head
+    if data:
+        bits += format(int.from_bytes(data, "big"), f"0{8 * len(data)}b")
+    bits += f"{crc:015b}"
+    return len(bits) + _stuff_bits(bits) + _TAIL_BITS + (INTERMISSION_BITS if intermission else 0)
