@@ -1,0 +1,406 @@
+"""Approach control of the DMA link: trajectory, torque allocation by mode and γ, cut-off.
+
+Pure computation, no I/O; one :meth:`Controller.update` per control cycle, a few µs of plain
+float arithmetic (numpy only at construction).
+
+Conventions (shared with :mod:`dmadrive.observer` and the plant):
+
+- Motor angles, speeds and torques are at the motor shafts, positive driving the output
+  positively: θ̇_L = R_S θ̇_S + R_R θ̇_R (MODEL.md eq. 1), R = 1/N.
+- The approach runs in +θ_L, from ``bench.start_angle_rad`` (at rest) to
+  ``bench.contact_angle_rad`` where the tip touches the target; config guarantees start < contact.
+- θ_L is measured in the link's plane of rotation; θ_L = 0 lies along a level line of that
+  plane and positive θ_L lifts the tip. Gravity on the link is therefore
+  τ_g = −(m_link l_com + M_pl l) g sin(tilt) cos θ_L (N·m on the link, positive along +θ_L);
+  it reaches the motors as the generalised force R_SR τ_g = [R_S, R_R] τ_g (power balance).
+- The payload M_pl at the tip adds M_pl l² to the output inertia J_o = J_C + J_L.
+
+The controller is a computed-torque law in two output coordinates: the link angle θ_L and
+the internal coordinate φ = R_R θ_R − γ θ_L (the ring's share of the output beyond γ; φ̇ = 0
+exactly when the motors keep the ratio γ). q = T⁻¹[θ_L, φ] with T = [[R_S, R_R],
+[−γ R_S, (1−γ) R_R]], det T = R_S R_R ≠ 0 for every γ, so both coordinates can be
+regulated at any γ, including 0 and 1.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .config import Config
+from .errors import UserError
+from .model.inertia import gamma_opt, mass_matrix, output_inertia_kgm2
+from .model.params import STANDARD_GRAVITY_M_S2, Mode
+
+__all__ = [
+    "ApproachTrajectory",
+    "Controller",
+    "MotorMeasurement",
+    "PdGains",
+    "TorqueAllocator",
+    "TorqueCutoff",
+    "friction_torque_nm",
+    "gains_for_period",
+    "gravity_torque_nm",
+    "loaded_output_inertia_kgm2",
+    "mode_gamma",
+    "smooth_sign",
+    "torque_limit_nm",
+]
+
+# Coulomb friction is modelled with tanh(v / ε) instead of sign(v) so that neither the
+# feedforward nor the observer chatters around zero speed. ε at the motor shaft: motor
+# speeds during an approach are hundreds of rad/s, so 1 rad/s is sharp where it matters.
+SIGN_SMOOTHING_RAD_S = 1.0
+
+
+@dataclass(frozen=True, slots=True)
+class MotorMeasurement:
+    """One motor's feedback of one cycle, at the motor shaft.
+
+    ``position_rad`` unwrapped, ``velocity_rad_s``, ``current_a`` (torque = k_t · current).
+    Any object with these three attributes is accepted where a measurement is expected.
+    """
+
+    position_rad: float
+    velocity_rad_s: float
+    current_a: float
+
+
+def smooth_sign(v: float, eps: float = SIGN_SMOOTHING_RAD_S) -> float:
+    """tanh(v / eps): a sign function smoothed over ±eps (same unit as v)."""
+    return math.tanh(v / eps)
+
+
+def friction_torque_nm(coulomb_nm: float, viscous_nms: float, speed_rad_s: float,
+                       eps_rad_s: float = SIGN_SMOOTHING_RAD_S) -> float:
+    """Friction of one drive train at the motor shaft (N·m, opposing +speed when positive):
+    viscous v·θ̇ plus Coulomb T_c·tanh(θ̇/ε)."""
+    return viscous_nms * speed_rad_s + coulomb_nm * math.tanh(speed_rad_s / eps_rad_s)
+
+
+def gravity_torque_nm(cfg: Config, theta_l_rad: float) -> float:
+    """Gravity torque on the link about the joint, N·m, positive along +θ_L.
+
+    τ_g = −(m_link l_com + M_pl l) g sin(tilt) cos θ_L; zero on the horizontal bench
+    (``bench.tilt_deg`` = 0). See the module docstring for the angle convention.
+    """
+    b = cfg.bench
+    if b.tilt_deg == 0.0:
+        return 0.0
+    moment_kgm = b.link_mass_kg * b.link_com_m + b.payload_kg * b.link_length_m
+    return -moment_kgm * STANDARD_GRAVITY_M_S2 * math.sin(math.radians(b.tilt_deg)) * math.cos(theta_l_rad)
+
+
+def loaded_output_inertia_kgm2(cfg: Config) -> float:
+    """J_o with the payload: J_C + J_L + M_pl l², kg·m²."""
+    b = cfg.bench
+    return output_inertia_kgm2(cfg.actuator.params(), b.link()) + b.payload_kg * b.link_length_m**2
+
+
+def torque_limit_nm(cfg: Config) -> tuple[float, float]:
+    """Per-motor torque limits (sun, ring), N·m: the host limit, and no more than the
+    controller's current limit allows (k_t · i_max)."""
+    s, r = cfg.actuator.sun, cfg.actuator.ring
+    return (
+        min(s.torque_limit_nm, s.current_limit_a * s.torque_constant_nm_per_a),
+        min(r.torque_limit_nm, r.current_limit_a * r.torque_constant_nm_per_a),
+    )
+
+
+def mode_gamma(cfg: Config, mode: Mode | str, gamma: float | None) -> float:
+    """The internal speed ratio a mode runs at: 0 for SDA-sun, 1 for SDA-ring, the given γ
+    (or γ_opt when None) for DMA. Raises :class:`UserError` for a γ outside [0, 1] or one
+    that contradicts an SDA mode."""
+    try:
+        mode = Mode(mode)
+    except ValueError:
+        raise UserError(f"mode: must be one of {', '.join(m.value for m in Mode)}, got {mode!r}") from None
+    fixed = {Mode.SDA_SUN: 0.0, Mode.SDA_RING: 1.0}.get(mode)
+    if gamma is not None and not (0.0 <= gamma <= 1.0):
+        raise UserError(f"gamma: must be within [0, 1], got {gamma!r}")
+    if fixed is not None:
+        if gamma is not None and gamma != fixed:
+            raise UserError(f"gamma: mode {mode.value} runs at γ = {fixed:g}, got {gamma!r}")
+        return fixed
+    return gamma_opt(cfg.actuator.params()) if gamma is None else float(gamma)
+
+
+class ApproachTrajectory:
+    """The link's approach: at rest at the start angle, accelerate smoothly to the impact
+    speed, cruise at that speed over a final stretch, reach the contact angle at
+    ``t_contact_s``. Time 0 is the start of the motion.
+
+    The speed rises as a quintic smoothstep, θ̇(t) = V s(t/T_a), s(x) = 10x³ − 15x⁴ + 6x⁵:
+    acceleration and jerk are zero at both ends, the speed is monotonic and never exceeds V,
+    and the peak acceleration is 1.875 V / T_a. T_a is chosen as long as the travel allows
+    (the gentlest acceleration that leaves the cruise stretch); a speed that would need more
+    than ``max_accel_rad_s2`` raises :class:`UserError`. Past the contact the trajectory
+    continues at V (the torques are cut by then).
+
+    ``speed_m_s`` is the tip speed v at contact (θ̇ = v / l); ``cruise_distance_m`` and
+    ``cutoff_distance_m`` are tip arc lengths before the contact.
+    """
+
+    def __init__(self, start_angle_rad: float, contact_angle_rad: float, link_length_m: float,
+                 speed_m_s: float, *, cruise_distance_m: float = 0.05,
+                 cutoff_distance_m: float = 0.002, max_accel_rad_s2: float = 20.0) -> None:
+        if not (math.isfinite(start_angle_rad) and math.isfinite(contact_angle_rad)) or contact_angle_rad <= start_angle_rad:
+            raise UserError(
+                f"bench.contact_angle_rad ({contact_angle_rad!r}) must be greater than "
+                f"bench.start_angle_rad ({start_angle_rad!r}): the approach runs in +θ_L"
+            )
+        for name, value in (("bench.link_length_m", link_length_m), ("experiment.speed_m_s", speed_m_s),
+                            ("max_accel_rad_s2", max_accel_rad_s2)):
+            if not (math.isfinite(value) and value > 0):
+                raise UserError(f"{name}: must be > 0, got {value!r}")
+        if not (0 <= cutoff_distance_m < cruise_distance_m):
+            raise UserError(
+                f"experiment.cutoff_distance_m: must be >= 0 and shorter than the cruise stretch "
+                f"({cruise_distance_m} m), got {cutoff_distance_m!r}"
+            )
+        self.start_angle_rad = float(start_angle_rad)
+        self.contact_angle_rad = float(contact_angle_rad)
+        self.link_length_m = float(link_length_m)
+        self.speed_m_s = float(speed_m_s)
+        self.link_speed_rad_s = speed_m_s / link_length_m
+        travel_rad = contact_angle_rad - start_angle_rad
+        cruise_rad = cruise_distance_m / link_length_m
+        if cruise_rad >= travel_rad:
+            raise UserError(
+                f"cruise stretch {cruise_distance_m} m is longer than the approach "
+                f"({travel_rad * link_length_m:.3f} m of tip travel)"
+            )
+        v = self.link_speed_rad_s
+        # The smoothstep covers V T_a / 2 while accelerating; give it all the travel before the cruise.
+        self.accel_time_s = 2.0 * (travel_rad - cruise_rad) / v
+        self.peak_accel_rad_s2 = 1.875 * v / self.accel_time_s
+        if self.peak_accel_rad_s2 > max_accel_rad_s2:
+            raise UserError(
+                f"experiment.speed_m_s: {speed_m_s} m/s needs a peak link acceleration of "
+                f"{self.peak_accel_rad_s2:.1f} rad/s² over this approach, above the limit {max_accel_rad_s2} rad/s²"
+            )
+        self._accel_end_rad = start_angle_rad + 0.5 * v * self.accel_time_s
+        self.t_contact_s = self.accel_time_s + cruise_rad / v
+        self.cutoff_angle_rad = contact_angle_rad - cutoff_distance_m / link_length_m
+        self.t_cutoff_s = self.t_contact_s - cutoff_distance_m / self.speed_m_s
+
+    def sample(self, t_s: float) -> tuple[float, float, float]:
+        """(θ_L rad, θ̇_L rad/s, θ̈_L rad/s²) desired at time ``t_s`` after the start."""
+        v = self.link_speed_rad_s
+        ta = self.accel_time_s
+        if t_s <= 0.0:
+            return self.start_angle_rad, 0.0, 0.0
+        if t_s >= ta:
+            return self._accel_end_rad + v * (t_s - ta), v, 0.0
+        x = t_s / ta
+        x2 = x * x
+        x3 = x2 * x
+        speed = v * x3 * (10.0 - 15.0 * x + 6.0 * x2)
+        accel = v / ta * 30.0 * x2 * (1.0 - 2.0 * x + x2)
+        # ∫ s = ta (2.5x⁴ − 3x⁵ + x⁶)
+        angle = self.start_angle_rad + v * ta * x2 * x2 * (2.5 - 3.0 * x + x2)
+        return angle, speed, accel
+
+
+class TorqueCutoff:
+    """Latch that zeroes the torques before contact and keeps them zero to the end of the
+    trial, so that the collision itself is passive.
+
+    By distance (default): cut when the link, measured θ_L plus θ̇_L · T (where it will be at
+    the next sample, since a torque is held for one period), reaches the cut-off angle
+    ``contact − d / l``; the planned contact time is a backstop. By time
+    (``before_contact_s``): cut when the next sample would be later than
+    ``t_contact − before_contact_s``; reaching the contact angle is the backstop.
+    Either way the torque is zero at and after the cut-off point.
+    """
+
+    def __init__(self, trajectory: ApproachTrajectory, period_s: float, *,
+                 before_contact_s: float | None = None) -> None:
+        if before_contact_s is not None and not (0.0 <= before_contact_s < trajectory.t_contact_s):
+            raise UserError(f"cutoff time before contact: must be within [0, {trajectory.t_contact_s:.3f}) s, got {before_contact_s!r}")
+        self.period_s = period_s
+        if before_contact_s is None:
+            self.cutoff_angle_rad = trajectory.cutoff_angle_rad
+            self.cutoff_time_s = trajectory.t_contact_s
+        else:
+            self.cutoff_angle_rad = trajectory.contact_angle_rad
+            self.cutoff_time_s = trajectory.t_contact_s - before_contact_s
+        self.active = False
+        self.cut_at_s: float | None = None
+
+    def update(self, t_s: float, theta_l_rad: float, theta_l_dot_rad_s: float) -> bool:
+        """True from the cycle whose torque would reach past the cut-off point on, for good."""
+        if not self.active:
+            t_next = t_s + self.period_s
+            if theta_l_rad + max(theta_l_dot_rad_s, 0.0) * self.period_s >= self.cutoff_angle_rad or t_next > self.cutoff_time_s:
+                self.active = True
+                self.cut_at_s = t_s
+        return self.active
+
+
+@dataclass(frozen=True, slots=True)
+class PdGains:
+    """PD gains on an output coordinate, as a bandwidth: ë_cmd = −kp e − kd ė (1/s², 1/s)."""
+
+    kp_per_s2: float
+    kd_per_s: float
+
+
+def gains_for_period(period_s: float, *, max_bandwidth_rad_s: float = 40.0,
+                     bandwidth_per_sample: float = 0.1) -> PdGains:
+    """Critically damped PD (kp = ω², kd = 2ω) with ω = min(ω_max, 0.1 / T).
+
+    With the computed-torque law each coordinate is a double integrator, so ω is the closed
+    loop's bandwidth. The torque computed at a sample is held for one period, a delay of
+    about 1.5 T; ω T ≤ 0.1 keeps that delay's phase loss at the crossover (≈ 2.2 ω) under
+    20°, so the loop stays well damped at T = 5 ms (ω = 20 rad/s) as at 1 ms (ω = 40).
+    """
+    if not (math.isfinite(period_s) and period_s > 0):
+        raise UserError(f"period_s: must be > 0, got {period_s!r}")
+    w = min(max_bandwidth_rad_s, bandwidth_per_sample / period_s)
+    return PdGains(w * w, 2.0 * w)
+
+
+class TorqueAllocator:
+    """Motor torques for desired accelerations of (θ_L, φ), by mode and γ.
+
+    τ = M q̈ + friction(q̇_desired) − R_SR τ_g(θ_L), with q̈ = T⁻¹[θ̈_L, φ̈]:
+    q̈_S = ((1−γ) θ̈_L − φ̈) / R_S,  q̈_R = (γ θ̈_L + φ̈) / R_R. M is eq. (2)'s mass matrix with
+    the payload in J_o. SDA-sun: the ring is locked, τ_R = 0 and τ_S = M_SS θ̈_L / R_S + ...;
+    SDA-ring likewise. Friction is compensated at the desired motor speeds (noise-free and
+    known ahead) with the smoothed sign. Each torque is clipped to :func:`torque_limit_nm`.
+    """
+
+    def __init__(self, cfg: Config, mode: Mode | str, gamma: float | None = None) -> None:
+        self.cfg = cfg
+        self.gamma = mode_gamma(cfg, mode, gamma)
+        self.mode = Mode(mode)
+        act = cfg.actuator.params()
+        m = mass_matrix(act, loaded_output_inertia_kgm2(cfg))
+        self.m_ss, self.m_sr, self.m_rr = float(m[0, 0]), float(m[0, 1]), float(m[1, 1])
+        self.r_s, self.r_r = act.sun.r, act.ring.r
+        self.sun, self.ring = act.sun, act.ring
+        self.limit_sun_nm, self.limit_ring_nm = torque_limit_nm(cfg)
+        self.drives_sun = self.mode is not Mode.SDA_RING
+        self.drives_ring = self.mode is not Mode.SDA_SUN
+
+    def motor_speeds_rad_s(self, link_speed_rad_s: float) -> tuple[float, float]:
+        """Motor speeds (sun, ring) that give θ̇_L at this allocator's γ (eq. 6)."""
+        g = self.gamma
+        return (1.0 - g) * link_speed_rad_s / self.r_s, g * link_speed_rad_s / self.r_r
+
+    def allocate(self, link_accel_rad_s2: float, internal_accel_rad_s2: float,
+                 link_speed_rad_s: float, theta_l_rad: float) -> tuple[float, float]:
+        """(τ_sun, τ_ring) N·m, clipped, for desired θ̈_L and φ̈, the desired θ̇_L (friction
+        feedforward) and the link angle (gravity compensation)."""
+        g = self.gamma
+        tau_g = gravity_torque_nm(self.cfg, theta_l_rad)
+        ws, wr = self.motor_speeds_rad_s(link_speed_rad_s)
+        tau_s = tau_r = 0.0
+        if self.mode is Mode.DMA:
+            qdd_s = ((1.0 - g) * link_accel_rad_s2 - internal_accel_rad_s2) / self.r_s
+            qdd_r = (g * link_accel_rad_s2 + internal_accel_rad_s2) / self.r_r
+            tau_s = self.m_ss * qdd_s + self.m_sr * qdd_r
+            tau_r = self.m_sr * qdd_s + self.m_rr * qdd_r
+        elif self.mode is Mode.SDA_SUN:
+            tau_s = self.m_ss * link_accel_rad_s2 / self.r_s
+        else:
+            tau_r = self.m_rr * link_accel_rad_s2 / self.r_r
+        if self.drives_sun:
+            tau_s += friction_torque_nm(self.sun.coulomb_nm, self.sun.viscous_nms, ws) - self.r_s * tau_g
+            tau_s = min(self.limit_sun_nm, max(-self.limit_sun_nm, tau_s))
+        if self.drives_ring:
+            tau_r += friction_torque_nm(self.ring.coulomb_nm, self.ring.viscous_nms, wr) - self.r_r * tau_g
+            tau_r = min(self.limit_ring_nm, max(-self.limit_ring_nm, tau_r))
+        return tau_s, tau_r
+
+
+class Controller:
+    """The approach controller an experiment calls once per cycle.
+
+    ``Controller(cfg, mode, gamma, period_s)`` plans the approach from the config
+    (``bench`` angles and link length, ``experiment.speed_m_s`` and ``cutoff_distance_m``,
+    or the keyword overrides) and checks the planned motor speeds against
+    ``actuator.*.velocity_limit_rad_s``.
+
+    :meth:`update` takes the cycle's time (any clock; the first call is the start of the
+    trajectory, and the link is taken to be at rest at ``bench.start_angle_rad`` then: the
+    motor positions at that call define the link angle offset) and both motors'
+    measurements, and returns (τ_sun, τ_ring) in N·m at the motor shafts. It tracks the
+    trajectory with feedforward, friction and gravity compensation and a PD on the link
+    angle/speed error and on the internal coordinate φ (DMA), and returns (0, 0) from the
+    cut-off on.
+    """
+
+    def __init__(self, cfg: Config, mode: Mode | str, gamma: float | None, period_s: float, *,
+                 speed_m_s: float | None = None, cutoff_distance_m: float | None = None,
+                 cutoff_before_contact_s: float | None = None, cruise_distance_m: float = 0.05,
+                 max_accel_rad_s2: float = 20.0, gains: PdGains | None = None) -> None:
+        self.cfg = cfg
+        self.allocator = TorqueAllocator(cfg, mode, gamma)
+        self.mode = self.allocator.mode
+        self.gamma = self.allocator.gamma
+        self.gains = gains if gains is not None else gains_for_period(period_s)
+        self.period_s = float(period_s)
+        b, e = cfg.bench, cfg.experiment
+        self.trajectory = ApproachTrajectory(
+            b.start_angle_rad, b.contact_angle_rad, b.link_length_m,
+            e.speed_m_s if speed_m_s is None else speed_m_s,
+            cruise_distance_m=cruise_distance_m,
+            cutoff_distance_m=e.cutoff_distance_m if cutoff_distance_m is None else cutoff_distance_m,
+            max_accel_rad_s2=max_accel_rad_s2,
+        )
+        self.cutoff = TorqueCutoff(self.trajectory, self.period_s, before_contact_s=cutoff_before_contact_s)
+        ws, wr = self.allocator.motor_speeds_rad_s(self.trajectory.link_speed_rad_s)
+        for name, speed, motor in (("sun", ws, cfg.actuator.sun), ("ring", wr, cfg.actuator.ring)):
+            if abs(speed) > motor.velocity_limit_rad_s:
+                raise UserError(
+                    f"experiment.speed_m_s: {self.trajectory.speed_m_s} m/s needs the {name} motor at "
+                    f"{abs(speed):.0f} rad/s in {self.mode.value} (γ = {self.gamma:g}), above "
+                    f"actuator.{name}.velocity_limit_rad_s = {motor.velocity_limit_rad_s:g}"
+                )
+        self._t0_s: float | None = None
+        self._sun0_rad = self._ring0_rad = 0.0
+        self.link_angle_rad = b.start_angle_rad
+        self.link_speed_rad_s = 0.0
+        self.internal_rad = 0.0
+        self.tau_sun_nm = self.tau_ring_nm = 0.0
+
+    @property
+    def t_contact_s(self) -> float | None:
+        """Planned contact time on the caller's clock (None before the first update)."""
+        return None if self._t0_s is None else self._t0_s + self.trajectory.t_contact_s
+
+    def update(self, t_s: float, sun_meas: MotorMeasurement, ring_meas: MotorMeasurement) -> tuple[float, float]:
+        """One cycle: measurements in, (τ_sun, τ_ring) N·m out."""
+        r_s, r_r = self.allocator.r_s, self.allocator.r_r
+        if self._t0_s is None:
+            self._t0_s = t_s
+            self._sun0_rad = sun_meas.position_rad
+            self._ring0_rad = ring_meas.position_rad
+        t = t_s - self._t0_s
+        ds = sun_meas.position_rad - self._sun0_rad
+        dr = ring_meas.position_rad - self._ring0_rad
+        theta_l = self.cfg.bench.start_angle_rad + r_s * ds + r_r * dr
+        theta_l_dot = r_s * sun_meas.velocity_rad_s + r_r * ring_meas.velocity_rad_s
+        self.link_angle_rad, self.link_speed_rad_s = theta_l, theta_l_dot
+        if self.cutoff.update(t, theta_l, theta_l_dot):
+            self.tau_sun_nm = self.tau_ring_nm = 0.0
+            return 0.0, 0.0
+        g = self.gamma
+        theta_d, speed_d, _ = self.trajectory.sample(t)
+        # The torque is held over [t, t + T]: feed forward what the trajectory asks for in the
+        # middle of that interval.
+        _, speed_ff, accel_ff = self.trajectory.sample(t + 0.5 * self.period_s)
+        kp, kd = self.gains.kp_per_s2, self.gains.kd_per_s
+        link_accel = accel_ff + kp * (theta_d - theta_l) + kd * (speed_d - theta_l_dot)
+        internal_accel = 0.0
+        if self.mode is Mode.DMA:
+            phi = r_r * dr - g * (theta_l - self.cfg.bench.start_angle_rad)
+            phi_dot = r_r * ring_meas.velocity_rad_s - g * theta_l_dot
+            self.internal_rad = phi
+            internal_accel = -kp * phi - kd * phi_dot
+        tau = self.allocator.allocate(link_accel, internal_accel, speed_ff, theta_l)
+        self.tau_sun_nm, self.tau_ring_nm = tau
+        return tau
