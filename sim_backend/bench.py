@@ -1,0 +1,219 @@
+"""The virtual bench: two simulated controllers and the simulated PRMS wired to one plant.
+
+:class:`SimBench` builds the pieces from a :class:`dmadrive.config.Config` and offers them
+on either clock:
+
+- **lockstep** — :meth:`SimBench.lockstep_bus` gives a :class:`LockstepBus` (virtual time,
+  deterministic for a seed, faster than real time); the PRMS bytes of each period go into
+  an :class:`asyncio.StreamReader` that the host's PRMS reader consumes;
+- **real time** — :meth:`SimBench.start_realtime` runs the bench in a thread on any
+  python-can bus (python-can ``virtual`` in-process, vcan0, a real adapter) and serves the
+  PRMS stream on a 127.0.0.1 TCP port (a pyserial ``socket://`` URL).
+
+Fault injection goes through :attr:`SimBench.faults` (a :class:`FaultPlan`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import can
+
+from dmadrive.config import Config
+from dmadrive.model.params import Mode
+
+from .axis import FreeAxis
+from .controller import ControllerParams, SimController
+from .core import BenchCore
+from .faults import WireFaults
+from .lockstep import LockstepBus
+from .prms_device import PrmsFaults, PrmsFrameSource, PrmsTcpDevice
+from .runner import RealtimeRunner
+
+Locked = Literal["sun", "ring"] | None
+
+
+def locked_for_mode(mode: Mode | str) -> Locked:
+    """SDA-sun locks the ring drive train, SDA-ring the sun; DMA locks nothing."""
+    mode = Mode(mode)
+    return {"sda-sun": "ring", "sda-ring": "sun"}.get(mode.value)
+
+
+def controller_params(cfg: Config, role: str) -> ControllerParams:
+    m = getattr(cfg.actuator, role)
+    return ControllerParams(
+        watchdog_cycles=cfg.controller.watchdog_cycles,
+        current_limit_a=m.current_limit_a,
+        torque_constant_nm_per_a=m.torque_constant_nm_per_a,
+        velocity_limit_rad_s=m.velocity_limit_rad_s,
+        heartbeat_period_s=cfg.controller.heartbeat_period_s,
+    )
+
+
+@dataclass
+class FaultPlan:
+    """Every fault the simulated bench can inject, in one place."""
+
+    wire: WireFaults
+    prms: PrmsFaults
+    controllers: dict[str, SimController]
+
+    def controller(self, role: str) -> SimController:
+        """The simulated controller of ``role`` ("sun"/"ring"): ``inject_fault``, ``set_silent``."""
+        return self.controllers[role]
+
+
+class PrmsForceSink:
+    """Feeds the plant's force samples into the simulated PRMS device (sans-IO).
+
+    Sample ``k`` of the device is at plant time ``k / rate_hz``; the plant reports the
+    spring force at exactly those instants. In lockstep the encoded frames go straight to
+    ``on_bytes`` (the host's stream); in real time the paced TCP device takes them on its
+    own clock, holding the last value if it runs ahead of the plant.
+    """
+
+    RING = 4096
+
+    def __init__(self, source: PrmsFrameSource, on_bytes: Callable[[bytes], None] | None = None) -> None:
+        self.source = source
+        self.on_bytes = on_bytes
+        # A ring buffer rather than a dict: the paced device reads from another thread.
+        self._k = [-1] * self.RING
+        self._f = [0.0] * self.RING
+        self._last = 0.0
+        source.force_fn = self._force_at
+
+    def sample_times_in(self, t0_s: float, t1_s: float) -> Sequence[float]:
+        rate = self.source.rate_hz
+        k0 = math.floor(t0_s * rate + 1e-9) + 1
+        k1 = math.floor(t1_s * rate + 1e-9)
+        return [k / rate for k in range(max(k0, 0), k1 + 1)]
+
+    def push(self, times_s: Sequence[float], forces_n: Sequence[float]) -> None:
+        rate = self.source.rate_hz
+        for t, f in zip(times_s, forces_n):
+            k = round(t * rate)
+            i = k % self.RING
+            self._f[i] = f
+            self._k[i] = k
+        if self.on_bytes is not None and len(times_s):
+            data = self.source.frames_until(times_s[-1])
+            if data:
+                self.on_bytes(data)
+
+    def _force_at(self, t_s: float) -> float:
+        k = round(t_s * self.source.rate_hz)
+        i = k % self.RING
+        if self._k[i] == k:
+            self._last = self._f[i]
+        return self._last
+
+
+@dataclass
+class SimBench:
+    """The simulated bench for one configuration (and, for the SDA modes, one locked train)."""
+
+    cfg: Config
+    mode: Mode = Mode.DMA
+    plant: Any = field(init=False)
+    sun: SimController = field(init=False)
+    ring: SimController = field(init=False)
+    core: BenchCore = field(init=False)
+    faults: FaultPlan = field(init=False)
+    prms_source: PrmsFrameSource = field(init=False)
+    prms_sink: PrmsForceSink = field(init=False)
+
+    def __post_init__(self) -> None:
+        cfg = self.cfg
+        self.mode = Mode(self.mode)
+        from .plant import DmaPlant
+
+        self.plant = DmaPlant(cfg, locked=locked_for_mode(self.mode))
+        self.sun = SimController(cfg.actuator.sun.node_id, "sun", self.plant.sun_axis, controller_params(cfg, "sun"))
+        self.ring = SimController(cfg.actuator.ring.node_id, "ring", self.plant.ring_axis, controller_params(cfg, "ring"))
+        prms_faults = PrmsFaults(seed=cfg.sim.seed) if "seed" in PrmsFaults.__dataclass_fields__ else PrmsFaults()
+        self.prms_source = PrmsFrameSource(
+            cfg.sim.prms_rate_hz, gain_n_per_count=cfg.prms.gain_n_per_count, offset_n=cfg.prms.offset_n, faults=prms_faults
+        )
+        self.prms_sink = PrmsForceSink(self.prms_source)
+        wire = WireFaults(seed=cfg.sim.seed)
+        self.core = BenchCore([self.sun, self.ring], cfg.experiment.period_s, self.plant, self.prms_sink, wire)
+        self.faults = FaultPlan(wire, prms_faults, {"sun": self.sun, "ring": self.ring})
+
+    # -- lockstep ------------------------------------------------------------------------
+    def lockstep_bus(self) -> LockstepBus:
+        return LockstepBus(self.core)
+
+    def lockstep_prms_stream(self) -> asyncio.StreamReader:
+        """A stream the plant's PRMS frames are fed into as virtual time passes.
+        Call from inside the running event loop."""
+        reader = asyncio.StreamReader(limit=1 << 24)
+        self.prms_sink.on_bytes = reader.feed_data
+        return reader
+
+    # -- real time -----------------------------------------------------------------------
+    def start_realtime(self, bus: can.BusABC, prms_port: int = 0) -> "RealtimeHandle":
+        """Run the bench on ``bus`` in a thread and serve the PRMS stream on 127.0.0.1."""
+        device = PrmsTcpDevice(self.prms_source, port=prms_port)
+        runner = RealtimeRunner(bus, core=self.core)
+        handle = RealtimeHandle(runner, device)
+        handle.start()
+        return handle
+
+
+@dataclass
+class RealtimeHandle:
+    runner: RealtimeRunner
+    prms_device: PrmsTcpDevice
+
+    @property
+    def prms_url(self) -> str:
+        return self.prms_device.url
+
+    def start(self) -> None:
+        self.prms_device.start()
+        self.runner.start()
+
+    def stop(self) -> None:
+        self.runner.stop()
+        self.prms_device.stop()
+
+
+class FreeAxesPlant:
+    """Two free motor shafts (no link, no target): the stand-in plant for bus-level tools
+    (``dmadrive bus scan``, ``dmadrive timing``) and the CAN tests."""
+
+    def __init__(self, cfg: Config) -> None:
+        a = cfg.actuator
+        self.sun_axis = FreeAxis.from_motor(a.sun.params(), a.sun.torque_constant_nm_per_a)
+        self.ring_axis = FreeAxis.from_motor(a.ring.params(), a.ring.torque_constant_nm_per_a)
+        self.t_s = 0.0
+
+    def step(self, dt_s: float, force_sample_times_s: Sequence[float] = ()) -> list[float]:
+        self.sun_axis.step(dt_s)
+        self.ring_axis.step(dt_s)
+        self.t_s += dt_s
+        return [0.0] * len(force_sample_times_s)
+
+
+def make_sim_controllers(cfg: Config | None = None) -> tuple[SimController, SimController, FreeAxesPlant]:
+    """The two simulated controllers (sun, ring) on free motor shafts, and that plant.
+
+    Hand all three to :class:`~sim_backend.runner.RealtimeRunner` (``controllers=[sun, ring],
+    plant=plant``) or to a :class:`~sim_backend.core.BenchCore` for a lockstep bus."""
+    cfg = cfg or Config()
+    plant = FreeAxesPlant(cfg)
+    sun = SimController(cfg.actuator.sun.node_id, "sun", plant.sun_axis, controller_params(cfg, "sun"))
+    ring = SimController(cfg.actuator.ring.node_id, "ring", plant.ring_axis, controller_params(cfg, "ring"))
+    return sun, ring, plant
+
+
+def free_lockstep_bus(cfg: Config | None = None, period_s: float | None = None) -> LockstepBus:
+    """A lockstep bus with both controllers on free shafts (no link, no PRMS)."""
+    cfg = cfg or Config()
+    sun, ring, plant = make_sim_controllers(cfg)
+    return LockstepBus(BenchCore([sun, ring], period_s or cfg.experiment.period_s, plant))

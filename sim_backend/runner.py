@@ -1,0 +1,130 @@
+"""The real-time runner: the simulated bench on any python-can bus, paced by the wall clock.
+
+One thread does everything, in order, every period: wait for the tick on a precise clock
+(sleep until shortly before it, then spin on ``time.perf_counter`` — ``sleep`` alone
+wakes up to a millisecond late), advance the plant, put SYNC and both FEEDBACKs on the
+bus, then serve the host's frames as they arrive until shortly before the next tick.
+The bus may be python-can's ``virtual`` interface (in-process), ``socketcan`` on vcan0 or
+a real adapter (hardware-in-the-loop), or the socketcand bridge of ``dmadrive sim serve``.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import can
+
+from .core import BenchCore, Plant
+from .faults import WireFaults
+
+#: The runner spins (instead of sleeping) for this long before each tick.
+SPIN_S = 0.0003
+
+
+def precise_wait_until(t_s: float, spin_s: float = SPIN_S) -> None:
+    """Return at ``time.perf_counter() >= t_s``: sleep most of the way, spin the rest."""
+    while True:
+        remaining = t_s - time.perf_counter()
+        if remaining <= 0:
+            return
+        if remaining > spin_s:
+            time.sleep(remaining - spin_s)
+
+
+class RealtimeRunner:
+    """Runs a :class:`BenchCore` against a python-can bus in a daemon thread.
+
+    ``controllers`` (sun first) are wrapped in a new core unless ``core`` is given. Times
+    the core sees are ``time.perf_counter()`` seconds, so the driver's timestamps taken on
+    the same machine compare directly.
+    """
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        controllers: Sequence[Any] | None = None,
+        period_s: float = 0.001,
+        plant: Plant | None = None,
+        *,
+        core: BenchCore | None = None,
+        faults: WireFaults | None = None,
+    ) -> None:
+        if core is None:
+            if controllers is None:
+                raise ValueError("RealtimeRunner needs controllers or a core")
+            core = BenchCore(controllers, period_s, plant, faults=faults or WireFaults())
+        self.core = core
+        self.bus = bus
+        self.period_s = core.period_s
+        self.overruns = 0
+        self.error: BaseException | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> "RealtimeRunner":
+        if self._thread is not None:
+            raise RuntimeError("runner already started")
+        self._thread = threading.Thread(target=self._run, name="dmadrive-sim-bench", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+            self._thread = None
+
+    def __enter__(self) -> "RealtimeRunner":
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def _send_all(self, frames: Sequence[can.Message]) -> None:
+        for f in frames:
+            try:
+                self.bus.send(f)
+            except can.CanError:
+                # A full TX queue on a real adapter: the frame is lost, like on hardware.
+                self.core.faults.dropped += 1
+
+    def _run(self) -> None:
+        core, period = self.core, self.period_s
+        t0 = time.perf_counter()
+        core._t_s = t0  # the plant starts now
+        self._send_all(core.poll(t0))
+        next_tick = t0 + period
+        try:
+            while not self._stop.is_set():
+                # Serve the host until just before the tick.
+                while True:
+                    now = time.perf_counter()
+                    remaining = next_tick - now - SPIN_S
+                    if remaining <= 0:
+                        break
+                    msg = self.bus.recv(timeout=min(remaining, 0.05))
+                    if msg is not None and not msg.is_error_frame:
+                        self._send_all(core.deliver(msg, time.perf_counter()))
+                    self._send_all(core.due_late_frames(time.perf_counter()))
+                    if self._stop.is_set():
+                        return
+                precise_wait_until(next_tick)
+                self._send_all(core.tick(next_tick))
+                next_tick += period
+                lag = time.perf_counter() - next_tick
+                if lag > 0:
+                    # We fell a whole period behind (a pause of the VM): skip the lost
+                    # ticks rather than firing a burst of them.
+                    skipped = int(lag // period) + 1
+                    self.overruns += skipped
+                    next_tick += skipped * period
+        except BaseException as exc:  # surfaced to the owner through .error
+            self.error = exc
+            raise
