@@ -67,6 +67,7 @@ __all__ = [
     "frame_bits",
     "frame_id",
     "param_range",
+    "signal_range",
     "wrap_position_rad",
 ]
 
@@ -342,6 +343,15 @@ for _lay in (_PARAM_SET, _PARAM_REPLY):
 def param_range(param: Param) -> tuple[float, float, str]:
     """(minimum, maximum, unit) of a parameter as the DBC defines it."""
     field = _PARAM_SET.by_mux[param.value]
+    return field.minimum, field.maximum, field.unit
+
+
+def signal_range(message: str, signal: str) -> tuple[float, float, str]:
+    """(minimum, maximum, unit) of a DBC signal, e.g. ``signal_range("COMMAND", "TauSun")``."""
+    layout = next((lay for lay in _LAYOUTS if lay.name == message), None)
+    if layout is None or signal not in layout.fields:
+        raise KeyError(f"no signal {message}.{signal} in dmadrive.dbc")
+    field = layout.fields[signal]
     return field.minimum, field.maximum, field.unit
 
 
