@@ -63,6 +63,7 @@ class SyntheticBench:
         self.rng = random.Random(seed)
         self.tau_held = np.zeros(2)
         self.first_contact_s: float | None = None
+        self.contact_speed_m_s = math.nan
         self.force_n = 0.0
         # Per substep: time, applied torques, tip distance before contact (m), force, tip speed
         self.log_t: list[float] = []
@@ -112,6 +113,7 @@ class SyntheticBench:
             if self.contact and gap_m < 0.0:
                 if self.first_contact_s is None:
                     self.first_contact_s = self.t_s
+                    self.contact_speed_m_s = speed * l
                 force = max(0.0, self.k_c * (-gap_m) + self.c_c * speed * l)
             self.force_n = force
             ext = gravity_torque_nm(self.cfg, theta) - force * l
@@ -162,7 +164,10 @@ class Trial:
     link_speed_rad_s: list[float] = field(default_factory=list)
     gamma: list[float] = field(default_factory=list)
     force_n: list[float] = field(default_factory=list)
-    contact_speed_m_s: float = math.nan
+
+    @property
+    def contact_speed_m_s(self) -> float:
+        return self.bench.contact_speed_m_s
 
     @property
     def delay_s(self) -> float:
@@ -196,8 +201,6 @@ def run_trial(cfg: Config, mode: Mode | str, gamma: float | None, period_s: floa
         trial.link_speed_rad_s.append(v)
         trial.gamma.append(r_r * bench.w[1] / v if abs(v) > 1e-9 else math.nan)
         trial.force_n.append(bench.force_n)
-        if bench.first_contact_s is not None and math.isnan(trial.contact_speed_m_s):
-            trial.contact_speed_m_s = v * cfg.bench.link_length_m
         k += 1
     if obs.detected_at_s is not None:
         obs.detected_at_s -= t_offset_s
