@@ -132,6 +132,9 @@ class PrmsConfig(_Section):
     gain_n_per_count: float = Field(0.01, description="calibration gain, N per raw count")
     offset_n: float = Field(0.0, description="calibration offset, N (added after gain)")
     stall_timeout_s: float = Field(0.05, gt=0, description="no byte for this long is a stall event, s")
+    tare_n: float = Field(0.0, description="calibration tare, N (subtracted after gain and offset)")
+    backoff_initial_s: float = Field(0.05, gt=0, description="first wait before reconnecting a lost port, s (doubles each failure)")
+    backoff_max_s: float = Field(2.0, gt=0, description="longest wait between reconnection attempts, s")
 
 
 class BackendConfig(_Section):
@@ -148,6 +151,11 @@ class SimConfig(_Section):
     current_noise_a: float = Field(0.01, ge=0, description="standard deviation of measured current noise, A")
     encoder_counts_per_rev: int = Field(16384, ge=0, description="motor encoder resolution; 0 = ideal")
     prms_rate_hz: float = Field(2000.0, gt=0, description="PRMS sample rate of the simulated device, Hz")
+    can_interface: str | None = Field(
+        None, description="real-time clock only: python-can interface the bench and host share "
+        "(None = in-process 'virtual'; 'socketcan' with can_channel 'vcan0' on Linux)"
+    )
+    can_channel: str | None = Field(None, description="channel for can_interface (None = a private in-process channel)")
 
 
 class ExperimentConfig(_Section):

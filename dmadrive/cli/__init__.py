@@ -49,24 +49,15 @@ for _name in ("predict", "bus", "prms", "sim", "run"):
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Entry point of the ``dmadrive`` console script."""
+    """Entry point of the ``dmadrive`` console script.
+
+    Usage errors are click's (exit 2, with the usage line); a :class:`UserError` from a
+    command is one line on stderr and exit 2; Ctrl-C is exit 130."""
     try:
-        app(args=argv, standalone_mode=False)
+        app(args=argv, standalone_mode=True)
     except UserError as exc:
         typer.echo(f"error: {exc}", err=True)
         sys.exit(2)
-    except typer.Exit as exc:
-        sys.exit(exc.exit_code)
-    except typer.Abort:
-        typer.echo("aborted", err=True)
-        sys.exit(130)
     except KeyboardInterrupt:
         typer.echo("interrupted", err=True)
         sys.exit(130)
-    except Exception as exc:  # click usage errors carry their own exit code
-        import click
-
-        if isinstance(exc, click.ClickException):
-            exc.show()
-            sys.exit(exc.exit_code)
-        raise

@@ -1,0 +1,206 @@
+"""Backends: what an experiment runs on. One interface; the hardware and the simulated bench.
+
+A :class:`Backend` is an async context manager. Open, it gives the experiment
+
+- :attr:`Backend.link` — the CAN link to both controllers (build the actuator with
+  :meth:`Backend.actuator`),
+- :attr:`Backend.force` — the PRMS force stream (:class:`~dmadrive.prms.PrmsReader`),
+- :attr:`Backend.clock` — the clock the cycle runs on (the bench's virtual clock in
+  lockstep, the host's monotonic clock otherwise),
+- :meth:`Backend.force_time_s` — a PRMS sample's device timestamp on that clock.
+
+:class:`HardwareBackend` opens a python-can bus from ``[can]`` (any python-can interface)
+and the PRMS serial URL from ``[prms]``. :class:`SimBackend` builds the same driver
+objects over the simulated bench: the driver code under test is the code that runs on
+hardware. :func:`open_backend` chooses from ``[backend] kind``; this module is the only
+place the driver imports ``sim_backend``.
+"""
+
+from __future__ import annotations
+
+import abc
+import itertools
+import os
+from typing import Any
+
+import can
+
+from .actuator import Actuator
+from .canbus import CanLink
+from .clock import Clock, MonotonicClock
+from .config import Config
+from .errors import UserError
+from .model.params import Mode
+from .prms import PrmsReader, PrmsSample, reader_from_config
+
+
+class Backend(abc.ABC):
+    """The bench an experiment runs on. Use ``async with``; closing it closes everything."""
+
+    kind: str = "abstract"
+
+    def __init__(self, cfg: Config) -> None:
+        self.cfg = cfg
+        self.link: CanLink | None = None
+        self.force: PrmsReader | None = None
+        self.clock: Clock = MonotonicClock()
+        self._opened = False
+
+    @abc.abstractmethod
+    async def open(self) -> None:
+        """Open the bus and the force stream."""
+
+    async def close(self) -> None:
+        """Close the force stream and the link. Safe to call twice."""
+        if self.force is not None:
+            await self.force.close()
+        if self.link is not None:
+            self.link.close()
+
+    async def __aenter__(self) -> "Backend":
+        try:
+            await self.open()
+        except BaseException:
+            await self.close()
+            raise
+        self._opened = True
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    def actuator(self, **kwargs: Any) -> Actuator:
+        """The DMA on this backend's link (``async with`` it to enable both motors)."""
+        if self.link is None:
+            raise RuntimeError("open the backend first")
+        return Actuator.from_config(self.link, self.cfg, **kwargs)
+
+    def force_time_s(self, sample: PrmsSample) -> float:
+        """The sample's instant on :attr:`clock`. Default: the device timestamp mapped by
+        the offset between the device clock and the host clock seen on the first sample."""
+        return sample.timestamp_us * 1e-6 + self._force_offset_s(sample)
+
+    def _force_offset_s(self, sample: PrmsSample) -> float:
+        off = getattr(self, "_force_offset", None)
+        if off is None:
+            off = self.clock.now() - sample.timestamp_us * 1e-6
+            self._force_offset = off
+        return off
+
+    def ground_truth(self) -> dict[str, Any] | None:
+        """The simulated plant's true state (None on hardware)."""
+        return None
+
+    def describe(self) -> dict[str, Any]:
+        return {"kind": self.kind}
+
+
+class HardwareBackend(Backend):
+    """The real bench: a python-can bus from ``[can]``, the PRMS on ``[prms] url``."""
+
+    kind = "hardware"
+
+    async def open(self) -> None:
+        c = self.cfg.can
+        try:
+            bus = can.Bus(interface=c.interface, channel=c.channel, bitrate=c.bitrate, **c.options)
+        except (can.CanError, OSError, ValueError, ImportError) as exc:
+            raise UserError(
+                f"can: cannot open interface {c.interface!r} channel {c.channel!r}: {exc}"
+            ) from None
+        self.link = CanLink(bus, bitrate_bit_s=c.bitrate, own_bus=True)
+        self.force = reader_from_config(self.cfg.prms)
+        await self.force.open()
+
+    def describe(self) -> dict[str, Any]:
+        return {"kind": self.kind, "can": self.cfg.can.model_dump(), "prms_url": self.cfg.prms.url}
+
+
+_channel_ids = itertools.count()
+
+
+class SimBackend(Backend):
+    """The simulated bench behind the same driver objects.
+
+    ``[sim] clock = "lockstep"``: the bench is a stepped python-can bus in virtual time and
+    the PRMS bytes reach the reader through an in-memory stream. ``"realtime"``: the bench
+    runs in its own thread on python-can's in-process ``virtual`` interface (or on
+    ``[sim] can_interface``/``can_channel``, e.g. socketcan on vcan0) and serves the PRMS
+    stream on a 127.0.0.1 TCP port that the reader opens as ``socket://``.
+    """
+
+    kind = "sim"
+
+    def __init__(self, cfg: Config, mode: Mode | str | None = None) -> None:
+        super().__init__(cfg)
+        self.mode = Mode(mode or cfg.experiment.mode)
+        self.bench: Any = None
+        self._handle: Any = None
+        self._host_bus: can.BusABC | None = None
+
+    async def open(self) -> None:
+        from sim_backend.bench import SimBench  # the one import of the simulated bench
+
+        cfg = self.cfg
+        self.bench = SimBench(cfg, self.mode)
+        if cfg.sim.clock == "lockstep":
+            bus = self.bench.lockstep_bus()
+            self.link = CanLink(bus, bitrate_bit_s=cfg.can.bitrate, own_bus=True)
+            self.clock = self.link.clock
+            self.force = PrmsReader.from_stream(
+                self.bench.lockstep_prms_stream(),
+                calibration=_calibration(cfg),
+                stall_timeout_s=None,
+            )
+        else:
+            interface = cfg.sim.can_interface or "virtual"
+            channel = cfg.sim.can_channel or f"dmadrive-sim-{os.getpid()}-{next(_channel_ids)}"
+            kwargs: dict[str, Any] = {}
+            if interface != "virtual":
+                kwargs["bitrate"] = cfg.can.bitrate
+            try:
+                bench_bus = can.Bus(interface=interface, channel=channel, **kwargs)
+                self._host_bus = can.Bus(interface=interface, channel=channel, **kwargs)
+            except (can.CanError, OSError, ValueError, ImportError) as exc:
+                raise UserError(f"sim.can_interface: cannot open {interface!r} channel {channel!r}: {exc}") from None
+            self._handle = self.bench.start_realtime(bench_bus)
+            self._bench_bus = bench_bus
+            self.link = CanLink(self._host_bus, bitrate_bit_s=cfg.can.bitrate, own_bus=True)
+            self.clock = self.link.clock
+            self.force = reader_from_config(cfg.prms, url=self._handle.prms_url)
+        await self.force.open()
+
+    async def close(self) -> None:
+        await super().close()
+        if self._handle is not None:
+            self._handle.stop()
+            self._handle = None
+            self._bench_bus.shutdown()
+
+    def force_time_s(self, sample: PrmsSample) -> float:
+        if self.cfg.sim.clock == "lockstep":
+            # The simulated device's clock is the plant's, which is the bus's virtual time.
+            return sample.timestamp_us * 1e-6
+        return super().force_time_s(sample)
+
+    def ground_truth(self) -> dict[str, Any] | None:
+        return None if self.bench is None else self.bench.plant.truth()
+
+    def describe(self) -> dict[str, Any]:
+        return {"kind": self.kind, "clock": self.cfg.sim.clock, "seed": self.cfg.sim.seed, "mode": self.mode.value}
+
+
+def _calibration(cfg: Config):  # type: ignore[no-untyped-def]
+    from .prms import Calibration
+
+    return Calibration.from_config(cfg.prms)
+
+
+def open_backend(cfg: Config, kind: str | None = None, *, mode: Mode | str | None = None) -> Backend:
+    """The backend ``kind`` ("sim" or "hardware"; default ``[backend] kind``)."""
+    kind = kind or cfg.backend.kind
+    if kind == "hardware":
+        return HardwareBackend(cfg)
+    if kind == "sim":
+        return SimBackend(cfg, mode)
+    raise UserError(f"backend.kind: must be 'sim' or 'hardware', got {kind!r}")

@@ -1,0 +1,135 @@
+"""The human side of results: a table a lab pastes into a report, and the plots (matplotlib)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from ..record import load_run
+from .trial import TrialResult
+
+
+def _f(x: float | None, scale: float = 1.0, fmt: str = "{:.1f}") -> str:
+    if x is None or not math.isfinite(x):
+        return "—"
+    return fmt.format(x * scale)
+
+
+def trials_table(trials: Sequence[TrialResult]) -> str:
+    """A fixed-width table: mode, γ, T, contact speed, peak, time to peak, model, detection."""
+    head = ("mode", "γ", "T ms", "v_c m/s", "peak N", "t_peak ms", "model N", "Δ %",
+            "det. ms", "F_det N", "F_det/peak", "status")
+    rows = []
+    for t in trials:
+        dev = (t.peak_force_n / t.model_peak_force_n - 1) * 100 if (
+            math.isfinite(t.model_peak_force_n) and t.model_peak_force_n > 0 and math.isfinite(t.peak_force_n)) else math.nan
+        rows.append((
+            t.mode, "—" if t.gamma is None else f"{t.gamma:g}", f"{t.period_s * 1e3:g}",
+            _f(t.contact_speed_m_s, fmt="{:.3f}"), _f(t.peak_force_n), _f(t.time_to_peak_s, 1e3),
+            _f(t.model_peak_force_n), _f(dev, fmt="{:+.1f}"), _f(t.detection_delay_s, 1e3),
+            _f(t.force_at_detection_n), _f(t.share_of_peak_at_detection, 100, "{:.0f} %"),
+            t.status if t.reason is None else f"{t.status}: {t.reason}",
+        ))
+    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(head)]
+    lines = ["  ".join(h.ljust(w) for h, w in zip(head, widths)),
+             "  ".join("-" * w for w in widths)]
+    lines += ["  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows]
+    return "\n".join(lines)
+
+
+def _plt():  # type: ignore[no-untyped-def]
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_experiment(trials: Sequence[TrialResult], folder: Path) -> list[Path]:
+    """Force against time per trial (detection marked), peak by mode, peak against γ,
+    detection delay by period. Returns the PNG paths written."""
+    plt = _plt()
+    ok = [t for t in trials if math.isfinite(t.peak_force_n)]
+    out: list[Path] = []
+    if not ok:
+        return out
+
+    # Force traces, aligned at first contact.
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for t in ok:
+        run = load_run(t.run_dir)
+        force = run.get("force") or {}
+        ev = {e["kind"]: e for e in run["events"]}
+        if "t_s" not in force or "contact" not in ev:
+            continue
+        t0 = ev["contact"]["t_s"]
+        rel = force["t_s"] - t0
+        sel = (rel > -0.01) & (rel < 0.15)
+        label = f"{t.mode}{'' if t.gamma is None else f' γ={t.gamma:g}'} T={t.period_s * 1e3:g} ms"
+        (line,) = ax.plot(rel[sel] * 1e3, force["force_n"][sel], lw=1.2, label=label)
+        if "detection" in ev:
+            td = ev["detection"]["t_s"] - t0
+            ax.plot([td * 1e3], [np.interp(td, rel, force["force_n"])], "o", color=line.get_color(), ms=5)
+    ax.set_xlabel("time after first contact (ms)")
+    ax.set_ylabel("PRMS force F_s (N)")
+    ax.set_title("Collision force (dots: observer detection)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    out.append(_save(fig, folder / "force_traces.png", plt))
+
+    t1 = [t for t in ok if abs(t.period_s - min(x.period_s for x in ok)) < 1e-9]
+    # Peak by mode at the shortest period.
+    fig, ax = plt.subplots(figsize=(7, 4))
+    labels = [t.mode if t.gamma is None else f"{t.mode}\nγ={t.gamma:g}" for t in t1]
+    ax.bar(range(len(t1)), [t.peak_force_n for t in t1], color="#4c72b0", label="measured")
+    ax.plot(range(len(t1)), [t.model_peak_force_n for t in t1], "k_", ms=30, mew=2, label="model")
+    ax.set_xticks(range(len(t1)), labels, fontsize=8)
+    ax.set_ylabel("peak force (N)")
+    ax.set_title("Peak force by mode")
+    ax.legend()
+    ax.grid(axis="y", alpha=0.3)
+    out.append(_save(fig, folder / "peak_by_mode.png", plt))
+
+    dma = sorted((t for t in t1 if t.gamma is not None), key=lambda t: t.gamma or 0.0)
+    if len(dma) >= 2:
+        fig, ax = plt.subplots(figsize=(6, 4))
+        ax.plot([t.gamma for t in dma], [t.peak_force_n for t in dma], "o-", label="DMA measured")
+        ax.plot([t.gamma for t in dma], [t.model_peak_force_n for t in dma], "k--", label="DMA model")
+        for t in t1:
+            if t.gamma is None:
+                ax.axhline(t.peak_force_n, ls=":", color="gray")
+                ax.text(0.5, t.peak_force_n, t.mode, fontsize=8, va="bottom")
+        ax.set_xlabel("internal speed ratio γ")
+        ax.set_ylabel("peak force (N)")
+        ax.set_title("Peak force against γ")
+        ax.grid(alpha=0.3)
+        ax.legend()
+        out.append(_save(fig, folder / "peak_vs_gamma.png", plt))
+
+    periods = sorted({t.period_s for t in ok})
+    if len(periods) >= 2:
+        fig, ax = plt.subplots(figsize=(6, 4))
+        modes = sorted({(t.mode, t.gamma) for t in ok if any(x.period_s != t.period_s and (x.mode, x.gamma) == (t.mode, t.gamma) for x in ok)},
+                       key=str)
+        for mode, gamma in modes:
+            pts = sorted((t.period_s, t.detection_delay_s) for t in ok if (t.mode, t.gamma) == (mode, gamma))
+            ax.plot([p * 1e3 for p, _ in pts], [d * 1e3 for _, d in pts], "o-",
+                    label=f"{mode}{'' if gamma is None else f' γ={gamma:g}'}")
+        ax.set_xlabel("sampling period T (ms)")
+        ax.set_ylabel("detection delay after contact (ms)")
+        ax.set_title("Detection delay by sampling period")
+        ax.grid(alpha=0.3)
+        ax.legend()
+        out.append(_save(fig, folder / "detection_delay_by_period.png", plt))
+    return out
+
+
+def _save(fig, path: Path, plt) -> Path:  # type: ignore[no-untyped-def]
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

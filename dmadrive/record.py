@@ -1,0 +1,201 @@
+"""Run folders: one per trial, readable even when the trial was aborted or killed.
+
+A run folder holds::
+
+    config.json      the resolved configuration of the trial
+    status.json      "running" from the start, then "completed" / "aborted" / "failed" + why
+    events.jsonl     one JSON object per event (typed cycle events, aborts, detection)
+    cycles.csv       one row per control cycle (streamed, flushed at least every 100 ms)
+    force.csv        one row per PRMS sample (streamed likewise)
+    can.log          the raw CAN frames in candump -L format (when the backend taps the wire)
+    summary.json     the trial's result (peak force, detection delay, ...) when it ended
+    *.png            plots
+
+Rows are appended through small buffers and flushed on a period, so a killed process
+loses at most about ``flush_period_s`` of data and the CSV reader drops a truncated last
+line instead of failing.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import csv
+import json
+import math
+import time
+from collections.abc import Sequence
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+FLUSH_PERIOD_S = 0.1
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, Path):
+        return str(obj)
+    if isinstance(obj, np.generic):
+        return _jsonable(obj.item())
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if hasattr(obj, "value") and not isinstance(obj, (int, float, str)):  # enums
+        return obj.value
+    return obj
+
+
+def write_json(path: Path, obj: Any) -> None:
+    """Write JSON atomically (temp file + rename) so a reader never sees half a file."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(_jsonable(obj), indent=2) + "\n", encoding="utf-8")
+    tmp.replace(path)
+
+
+class CsvStream:
+    """Append-only CSV with a header, flushed at least every ``flush_period_s``."""
+
+    def __init__(self, path: Path, columns: Sequence[str], flush_period_s: float = FLUSH_PERIOD_S) -> None:
+        self.path = path
+        self.columns = tuple(columns)
+        self._f = path.open("w", encoding="utf-8", newline="")
+        self._w = csv.writer(self._f)
+        self._w.writerow(self.columns)
+        self._flush_period_s = flush_period_s
+        self._last_flush = time.monotonic()
+        self.rows = 0
+
+    def write(self, row: Sequence[Any]) -> None:
+        self._w.writerow(row)
+        self.rows += 1
+        now = time.monotonic()
+        if now - self._last_flush >= self._flush_period_s:
+            self._f.flush()
+            self._last_flush = now
+
+    def write_many(self, rows: Sequence[Sequence[Any]]) -> None:
+        self._w.writerows(rows)
+        self.rows += len(rows)
+        self._f.flush()
+        self._last_flush = time.monotonic()
+
+    def close(self) -> None:
+        if not self._f.closed:
+            self._f.flush()
+            self._f.close()
+
+
+def read_csv(path: Path) -> dict[str, np.ndarray]:
+    """Columns of a run CSV as float arrays; a truncated last line (killed writer) is dropped."""
+    text = path.read_text(encoding="utf-8")
+    if not text.strip():
+        return {}
+    lines = text.splitlines()
+    header = next(csv.reader([lines[0]]))
+    rows: list[list[float]] = []
+    for line in lines[1:]:
+        parts = next(csv.reader([line]), [])
+        if len(parts) != len(header):
+            continue  # truncated or partial row
+        try:
+            rows.append([float(p) if p != "" else math.nan for p in parts])
+        except ValueError:
+            continue
+    arr = np.array(rows, dtype=float).reshape(-1, len(header))
+    return {name: arr[:, i] for i, name in enumerate(header)}
+
+
+class RunFolder:
+    """A trial's folder. Create with :meth:`create`; always :meth:`finish` it (use ``with``)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._streams: dict[str, CsvStream] = {}
+        self._events = (path / "events.jsonl").open("a", encoding="utf-8")
+        self.status = "running"
+        self.started_at = datetime.now(timezone.utc)
+
+    @classmethod
+    def create(cls, parent: Path, name: str) -> "RunFolder":
+        parent.mkdir(parents=True, exist_ok=True)
+        stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S")
+        base = parent / f"{stamp}-{name}"
+        path, n = base, 1
+        while path.exists():
+            n += 1
+            path = Path(f"{base}-{n}")
+        path.mkdir()
+        run = cls(path)
+        run._write_status("running")
+        return run
+
+    def write_config(self, config: dict[str, Any]) -> None:
+        write_json(self.path / "config.json", config)
+
+    def stream(self, name: str, columns: Sequence[str]) -> CsvStream:
+        if name not in self._streams:
+            self._streams[name] = CsvStream(self.path / f"{name}.csv", columns)
+        return self._streams[name]
+
+    def event(self, kind: str, **data: Any) -> None:
+        self._events.write(json.dumps(_jsonable({"kind": kind, **data})) + "\n")
+        self._events.flush()
+
+    def _write_status(self, status: str, reason: str | None = None) -> None:
+        write_json(
+            self.path / "status.json",
+            {"status": status, "reason": reason, "started_at": self.started_at.isoformat(),
+             "updated_at": datetime.now(timezone.utc).isoformat()},
+        )
+
+    def finish(self, status: str, reason: str | None = None, summary: dict[str, Any] | None = None) -> None:
+        """Close the streams and write status (and summary). Safe to call twice."""
+        for s in self._streams.values():
+            s.close()
+        if not self._events.closed:
+            self._events.close()
+        if summary is not None:
+            write_json(self.path / "summary.json", {**summary, "status": status, "reason": reason})
+        self.status = status
+        self._write_status(status, reason)
+
+    def __enter__(self) -> "RunFolder":
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: object) -> None:
+        if self.status == "running":
+            if exc_type is None:
+                self.finish("completed")
+            elif issubclass(exc_type, (KeyboardInterrupt, asyncio.CancelledError)):
+                self.finish("aborted", "interrupted")
+            else:
+                self.finish("failed", f"{exc_type.__name__}: {exc}")
+
+
+def load_run(path: str | Path) -> dict[str, Any]:
+    """A run folder as plain data: config, status, summary, events and numpy columns."""
+    p = Path(path)
+    if not p.is_dir():
+        raise FileNotFoundError(f"no run folder at {p}")
+    out: dict[str, Any] = {"path": p}
+    for name in ("config", "status", "summary"):
+        f = p / f"{name}.json"
+        out[name] = json.loads(f.read_text(encoding="utf-8")) if f.exists() else None
+    ev = p / "events.jsonl"
+    events = []
+    if ev.exists():
+        for line in ev.read_text(encoding="utf-8").splitlines():
+            try:
+                events.append(json.loads(line))
+            except json.JSONDecodeError:
+                pass  # a truncated last line
+    out["events"] = events
+    for f in sorted(p.glob("*.csv")):
+        out[f.stem] = read_csv(f)
+    return out
