@@ -9,10 +9,12 @@ Conventions (shared with :mod:`dmadrive.observer` and the plant):
   positively: θ̇_L = R_S θ̇_S + R_R θ̇_R (MODEL.md eq. 1), R = 1/N.
 - The approach runs in +θ_L, from ``bench.start_angle_rad`` (at rest) to
   ``bench.contact_angle_rad`` where the tip touches the target; config guarantees start < contact.
-- θ_L is measured in the link's plane of rotation; θ_L = 0 lies along a level line of that
-  plane and positive θ_L lifts the tip. Gravity on the link is therefore
-  τ_g = −(m_link l_com + M_pl l) g sin(tilt) cos θ_L (N·m on the link, positive along +θ_L);
-  it reaches the motors as the generalised force R_SR τ_g = [R_S, R_R] τ_g (power balance).
+- Gravity (``bench.tilt_deg`` > 0): the link turns in a plane tilted from horizontal, whose
+  downhill direction is the tip's direction of motion at the contact angle θ_c, so at 90° the
+  collision is in line with gravity (MODEL.md's falling-mass case, T_L = (F_env − M_pl g) l).
+  The gravity torque on the link is τ_g = (m_link l_com + M_pl l) g sin(tilt) cos(θ_L − θ_c)
+  (N·m, positive along +θ_L, toward the target); it reaches the motors as the generalised
+  force R_SR τ_g = [R_S, R_R] τ_g (power balance). The simulated plant uses the same form.
 - The payload M_pl at the tip adds M_pl l² to the output inertia J_o = J_C + J_L.
 
 The controller is a computed-torque law in two output coordinates: the link angle θ_L and
@@ -80,16 +82,19 @@ def friction_torque_nm(coulomb_nm: float, viscous_nms: float, speed_rad_s: float
 
 
 def gravity_torque_nm(cfg: Config, theta_l_rad: float) -> float:
-    """Gravity torque on the link about the joint, N·m, positive along +θ_L.
+    """Gravity torque on the link and payload about the joint, N·m, positive along +θ_L
+    (toward the target).
 
-    τ_g = −(m_link l_com + M_pl l) g sin(tilt) cos θ_L; zero on the horizontal bench
-    (``bench.tilt_deg`` = 0). See the module docstring for the angle convention.
+    τ_g = (m_link l_com + M_pl l) g sin(tilt) cos(θ_L − θ_c): largest, and driving the link
+    into the target, at the contact angle θ_c; zero on the horizontal bench
+    (``bench.tilt_deg`` = 0). See the module docstring for the convention.
     """
     b = cfg.bench
     if b.tilt_deg == 0.0:
         return 0.0
     moment_kgm = b.link_mass_kg * b.link_com_m + b.payload_kg * b.link_length_m
-    return -moment_kgm * STANDARD_GRAVITY_M_S2 * math.sin(math.radians(b.tilt_deg)) * math.cos(theta_l_rad)
+    return (moment_kgm * STANDARD_GRAVITY_M_S2 * math.sin(math.radians(b.tilt_deg))
+            * math.cos(theta_l_rad - b.contact_angle_rad))
 
 
 def loaded_output_inertia_kgm2(cfg: Config) -> float:

@@ -128,14 +128,16 @@ def test_pd_gains_give_a_stable_sampled_loop(period_s: float) -> None:
 
 
 def test_gravity_torque_sign_convention() -> None:
+    """Downhill is the direction of motion at the contact angle: at 90° tilt the collision
+    is in line with gravity, which then drives the link into the target."""
     assert gravity_torque_nm(Config(), 0.0) == 0.0  # horizontal bench
-    cfg = Config(bench=dict(tilt_deg=90.0, payload_kg=2.0))
+    cfg = Config(bench=dict(tilt_deg=90.0, payload_kg=2.0, contact_angle_rad=0.1))
     b = cfg.bench
     moment = b.link_mass_kg * b.link_com_m + b.payload_kg * b.link_length_m
-    assert gravity_torque_nm(cfg, 0.0) == pytest.approx(-moment * STANDARD_GRAVITY_M_S2)
-    assert gravity_torque_nm(cfg, math.pi / 2) == pytest.approx(0.0, abs=1e-12)
+    assert gravity_torque_nm(cfg, 0.1) == pytest.approx(moment * STANDARD_GRAVITY_M_S2)
+    assert gravity_torque_nm(cfg, 0.1 - math.pi / 2) == pytest.approx(0.0, abs=1e-12)
     half = Config(bench=dict(tilt_deg=30.0, payload_kg=2.0))
-    assert gravity_torque_nm(half, 0.3) == pytest.approx(-moment * STANDARD_GRAVITY_M_S2 * 0.5 * math.cos(0.3))
+    assert gravity_torque_nm(half, -0.3) == pytest.approx(moment * STANDARD_GRAVITY_M_S2 * 0.5 * math.cos(0.3))
 
 
 # ---------------------------------------------------------------- allocation
@@ -190,7 +192,7 @@ def test_gravity_compensation_adds_minus_r_times_gravity_torque() -> None:
         a0 = TorqueAllocator(flat, "dma", gamma).allocate(1.0, 0.0, 0.8, -0.3)
         a1 = TorqueAllocator(tilted, "dma", gamma).allocate(1.0, 0.0, 0.8, -0.3)
         tau_g = gravity_torque_nm(tilted, -0.3)
-        assert tau_g < 0.0
+        assert tau_g > 0.0
         act = tilted.actuator.params()
         assert a1[0] - a0[0] == pytest.approx(-act.sun.r * tau_g)
         assert a1[1] - a0[1] == pytest.approx(-act.ring.r * tau_g)
