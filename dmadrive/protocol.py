@@ -19,7 +19,6 @@ in A; positive is the motor's positive direction. The cycle counter wraps at
 
 from __future__ import annotations
 
-import math
 import re
 from dataclasses import dataclass
 from enum import IntEnum, IntFlag
@@ -766,7 +765,19 @@ _TAIL_BITS: Final = 10
 INTERMISSION_BITS: Final = 3
 # An error frame: 6-bit error flag, up to 6 bits of superposed flags, 8-bit delimiter.
 ERROR_FRAME_BITS: Final = 20
-_HEADER_CRC: dict[tuple[int, int], int] = {}
+# (id, extended, rtr, dlc) -> (bits from SOF to DLC, CRC after them): ids repeat, data does not.
+_HEADERS: dict[tuple[int, bool, int, int], tuple[str, int]] = {}
+_MAX_HEADERS: Final = 4096
+
+
+def _header(arb: int, extended: bool, rtr: int, dlc: int) -> tuple[str, int]:
+    if extended:
+        # SOF, base id (11), SRR = 1, IDE = 1, id extension (18), RTR, r1 = 0, r0 = 0, DLC
+        head = f"0{arb >> 18:011b}11{arb & 0x3FFFF:018b}{rtr}00{dlc:04b}"
+    else:
+        # SOF, id (11), RTR, IDE = 0, r0 = 0, DLC
+        head = f"0{arb:011b}{rtr}00{dlc:04b}"
+    return head, _crc15_bits(0, int(head, 2), len(head))
 
 
 # Only runs of four or more equal bits can reach five (with a carried stuff bit).
@@ -810,17 +821,13 @@ def frame_bits(frame: can.Message, intermission: bool = True) -> int:
     if not 0 <= dlc <= 15:
         raise ValueError(f"dlc must be in [0, 15], got {dlc}")
     rtr = 1 if frame.is_remote_frame else 0
-    arb = frame.arbitration_id
-    if frame.is_extended_id:
-        # SOF, base id (11), SRR = 1, IDE = 1, id extension (18), RTR, r1 = 0, r0 = 0, DLC
-        head = f"0{arb >> 18:011b}11{arb & 0x3FFFF:018b}{rtr}00{dlc:04b}"
-    else:
-        # SOF, id (11), RTR, IDE = 0, r0 = 0, DLC
-        head = f"0{arb:011b}{rtr}00{dlc:04b}"
-    key = (len(head), int(head, 2))
-    crc = _HEADER_CRC.get(key)
-    if crc is None:
-        crc = _HEADER_CRC[key] = _crc15_bits(0, key[1], key[0])
+    key = (frame.arbitration_id, frame.is_extended_id, rtr, dlc)
+    cached = _HEADERS.get(key)
+    if cached is None:
+        if len(_HEADERS) >= _MAX_HEADERS:  # a bus full of foreign ids must not grow memory
+            _HEADERS.clear()
+        cached = _HEADERS[key] = _header(*key)
+    head, crc = cached
     data = b"" if rtr else bytes(frame.data[: min(dlc, 8)])
     crc = _crc15_bytes(crc, data)
     bits = head
