@@ -46,6 +46,7 @@ __all__ = [
     "gravity_torque_nm",
     "loaded_output_inertia_kgm2",
     "mode_gamma",
+    "parse_mode",
     "smooth_sign",
     "torque_limit_nm",
 ]
@@ -113,14 +114,19 @@ def torque_limit_nm(cfg: Config) -> tuple[float, float]:
     )
 
 
+def parse_mode(mode: Mode | str) -> Mode:
+    """The :class:`Mode` named by ``mode``; :class:`UserError` listing the modes otherwise."""
+    try:
+        return Mode(mode)
+    except ValueError:
+        raise UserError(f"mode: must be one of {', '.join(m.value for m in Mode)}, got {mode!r}") from None
+
+
 def mode_gamma(cfg: Config, mode: Mode | str, gamma: float | None) -> float:
     """The internal speed ratio a mode runs at: 0 for SDA-sun, 1 for SDA-ring, the given γ
     (or γ_opt when None) for DMA. Raises :class:`UserError` for a γ outside [0, 1] or one
     that contradicts an SDA mode."""
-    try:
-        mode = Mode(mode)
-    except ValueError:
-        raise UserError(f"mode: must be one of {', '.join(m.value for m in Mode)}, got {mode!r}") from None
+    mode = parse_mode(mode)
     fixed = {Mode.SDA_SUN: 0.0, Mode.SDA_RING: 1.0}.get(mode)
     if gamma is not None and not (0.0 <= gamma <= 1.0):
         raise UserError(f"gamma: must be within [0, 1], got {gamma!r}")

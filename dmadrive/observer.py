@@ -47,6 +47,7 @@ from .control import (
     friction_torque_nm,
     gravity_torque_nm,
     loaded_output_inertia_kgm2,
+    parse_mode,
 )
 from .errors import UserError
 from .model.inertia import mass_matrix
@@ -80,10 +81,7 @@ class CollisionObserver:
     def __init__(self, cfg: Config, mode: Mode | str, period_s: float, band_n: float = 15.0, *,
                  time_constant_cycles: float = 10.0, torque_source: TorqueSource = "current",
                  stick_speed_rad_s: float = 1.0, mobility_speed_rad_s: float = 5.0) -> None:
-        try:
-            self.mode = Mode(mode)
-        except ValueError:
-            raise UserError(f"mode: must be one of {', '.join(m.value for m in Mode)}, got {mode!r}") from None
+        self.mode = parse_mode(mode)
         for name, value in (("period_s", period_s), ("band_n", band_n),
                             ("time_constant_cycles", time_constant_cycles),
                             ("stick_speed_rad_s", stick_speed_rad_s), ("mobility_speed_rad_s", mobility_speed_rad_s)):
