@@ -1,0 +1,666 @@
+"""An asyncio link over any python-can ``Bus``: the frame stream, send, bus events, counters.
+
+:class:`CanLink` knows CAN, not our protocol: it moves frames, timestamps them on its
+:class:`~dmadrive.clock.Clock`, turns error frames and bus-state changes into typed
+events, counts what passes and measures the bus load. Decoding is the business of
+whoever reads the frames (``motor.py``, ``actuator.py``); they report what did not decode
+into ``link.stats.decode_errors`` so that every counter of the wire lives in one place.
+
+Two kinds of bus:
+
+* a normal python-can bus (socketcan, pcan, kvaser, slcan, socketcand, virtual, ...):
+  frames arrive through a :class:`can.Notifier` bound to the running loop, which watches
+  the bus's file descriptor with ``loop.add_reader`` where the bus has one (socketcan) and
+  otherwise runs python-can's single reader thread. No other thread, no polling loop.
+* a *stepped* bus (``bus.stepped is True``, e.g. the simulated bench's lock-step bus): no
+  Notifier and no thread. ``recv`` calls ``bus.recv(timeout)`` directly; the bus advances
+  its virtual time by at most ``timeout`` while it has nothing to deliver, and the link's
+  clock is ``bus.clock``. Everything is deterministic and runs faster than real time.
+
+Every received data frame goes, in order, through (1) the link's clock: its ``timestamp``
+is overwritten with the link-clock time of arrival, so all timing in the driver is on one
+clock; (2) the counters; (3) the *listeners* (:meth:`CanLink.add_listener`), called
+synchronously on arrival, which is where controller proxies pick up heartbeats and
+parameter replies without anybody consuming the stream; (4) the receive queue read by
+:meth:`CanLink.recv` / ``async for``. Error frames do not enter the queue: they become
+:class:`ErrorFrameEvent` in :meth:`CanLink.take_events`.
+
+One consumer reads the queue at a time (the actuator's cycle, or a scan). The queue is
+bounded; when nobody reads, the oldest frames are dropped and counted.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import can
+
+from .clock import Clock, FunctionClock, MonotonicClock
+from .errors import DmadriveError
+from .protocol import frame_bits
+
+log = logging.getLogger(__name__)
+
+DEFAULT_BITRATE_BIT_S = 1_000_000
+
+FrameListener = Callable[[can.Message], None]
+
+
+class LinkError(DmadriveError):
+    """The link cannot deliver what was asked (closed, or its receiver failed)."""
+
+
+class LinkClosed(LinkError):
+    """The link was closed; no more frames will arrive."""
+
+
+# --------------------------------------------------------------------------- events
+
+
+@dataclass(frozen=True, slots=True)
+class ErrorFrameEvent:
+    """A CAN error frame reported by the interface.
+
+    ``bus_off`` / ``error_passive`` are decoded from the SocketCAN error-frame layout
+    (``linux/can/error.h``: class bits in the arbitration id, controller state in
+    ``data[1]``); interfaces with another layout report ``False`` for both and the raw
+    frame is kept for whoever knows better.
+    """
+
+    timestamp_s: float
+    frame: can.Message
+    bus_off: bool
+    error_passive: bool
+    description: str
+
+
+@dataclass(frozen=True, slots=True)
+class BusStateEvent:
+    """The interface's bus state changed (polled from ``bus.state``).
+
+    python-can has three states: ACTIVE, PASSIVE (error passive; some interfaces also use
+    it for listen-only mode) and ERROR (bus-off or a comparable controller error).
+    """
+
+    timestamp_s: float
+    previous: can.BusState | None
+    state: can.BusState
+
+    @property
+    def bus_off(self) -> bool:
+        return self.state is can.BusState.ERROR
+
+    @property
+    def error_passive(self) -> bool:
+        return self.state is can.BusState.PASSIVE
+
+
+@dataclass(frozen=True, slots=True)
+class SendFailed:
+    """python-can refused a frame (transmit buffer full, interface down, link closed)."""
+
+    timestamp_s: float
+    arbitration_id: int
+    error: str
+
+
+@dataclass(frozen=True, slots=True)
+class ReceiveFailed:
+    """The receive side stopped with an exception; no more frames will arrive."""
+
+    timestamp_s: float
+    error: str
+
+
+LinkEvent = ErrorFrameEvent | BusStateEvent | SendFailed | ReceiveFailed
+
+# SocketCAN error classes (linux/can/error.h), the layout python-can passes through.
+_CAN_ERR_TX_TIMEOUT = 0x001
+_CAN_ERR_LOSTARB = 0x002
+_CAN_ERR_CRTL = 0x004
+_CAN_ERR_PROT = 0x008
+_CAN_ERR_TRX = 0x010
+_CAN_ERR_ACK = 0x020
+_CAN_ERR_BUSOFF = 0x040
+_CAN_ERR_BUSERROR = 0x080
+_CAN_ERR_RESTARTED = 0x100
+_CAN_ERR_CRTL_PASSIVE = 0x10 | 0x20  # RX_PASSIVE | TX_PASSIVE in data[1]
+_ERROR_CLASS_NAMES = (
+    (_CAN_ERR_TX_TIMEOUT, "tx timeout"),
+    (_CAN_ERR_LOSTARB, "lost arbitration"),
+    (_CAN_ERR_CRTL, "controller problem"),
+    (_CAN_ERR_PROT, "protocol violation"),
+    (_CAN_ERR_TRX, "transceiver status"),
+    (_CAN_ERR_ACK, "no ack"),
+    (_CAN_ERR_BUSOFF, "bus-off"),
+    (_CAN_ERR_BUSERROR, "bus error"),
+    (_CAN_ERR_RESTARTED, "controller restarted"),
+)
+
+
+def classify_error_frame(frame: can.Message, timestamp_s: float) -> ErrorFrameEvent:
+    """Turn a python-can error frame into an :class:`ErrorFrameEvent`."""
+    cls = frame.arbitration_id
+    data = frame.data or b""
+    bus_off = bool(cls & _CAN_ERR_BUSOFF)
+    passive = bool(cls & _CAN_ERR_CRTL) and len(data) > 1 and bool(data[1] & _CAN_ERR_CRTL_PASSIVE)
+    names = [name for bit, name in _ERROR_CLASS_NAMES if cls & bit]
+    if passive:
+        names.append("error passive")
+    description = ", ".join(names) if names else f"error frame 0x{cls:X}"
+    return ErrorFrameEvent(timestamp_s, frame, bus_off, passive, description)
+
+
+# --------------------------------------------------------------------------- stats
+
+
+class LinkStats:
+    """Counters of one link, and the bus load measured from the frames it saw.
+
+    Bits are counted with :func:`dmadrive.protocol.frame_bits` (stuff bits included, so
+    a frame costs what it costs on the wire). The link sees the frames it receives and the
+    ones it sends; on a bus shared only with our controllers that is all the traffic.
+
+    Sizing a frame costs about 10 µs, too much to spend between the last FEEDBACK's
+    arrival and the COMMAND it triggers, so frames are sized lazily: on
+    :meth:`settle` (the actuator calls it while it waits for the next SYNC), on any
+    read of the bit counters or the bus load, and every 256 frames at the latest.
+    """
+
+    __slots__ = (
+        "bitrate_bit_s",
+        "frames_in",
+        "frames_out",
+        "error_frames",
+        "decode_errors",
+        "send_errors",
+        "dropped_frames",
+        "listener_errors",
+        "_bits_in",
+        "_bits_out",
+        "_clock",
+        "_t_start",
+        "_unsized",
+        "_history",
+        "_history_s",
+    )
+
+    _SETTLE_EVERY = 256
+
+    def __init__(self, bitrate_bit_s: int, clock: Clock, history_s: float = 2.0) -> None:
+        if bitrate_bit_s <= 0:
+            raise ValueError(f"bitrate_bit_s must be > 0, got {bitrate_bit_s}")
+        self.bitrate_bit_s = bitrate_bit_s
+        self.frames_in = 0
+        self.frames_out = 0
+        self.error_frames = 0
+        self.decode_errors = 0
+        self.send_errors = 0
+        self.dropped_frames = 0
+        self.listener_errors = 0
+        self._bits_in = 0
+        self._bits_out = 0
+        self._clock = clock
+        self._t_start = clock.now()
+        self._unsized: list[tuple[float, can.Message, bool]] = []
+        # (time, bits) of recent frames, oldest first, at most history_s old
+        self._history: deque[tuple[float, int]] = deque()
+        self._history_s = history_s
+
+    def _note(self, t: float, frame: can.Message, outgoing: bool) -> None:
+        unsized = self._unsized
+        unsized.append((t, frame, outgoing))
+        if len(unsized) >= self._SETTLE_EVERY:
+            self.settle()
+
+    def settle(self) -> None:
+        """Size the frames noted since the last call (see the class docstring)."""
+        unsized = self._unsized
+        if not unsized:
+            return
+        h = self._history
+        for t, frame, outgoing in unsized:
+            try:
+                bits = frame_bits(frame)
+            except ValueError:  # a frame python-can accepted but CAN cannot size (CAN FD)
+                bits = 0
+            if outgoing:
+                self._bits_out += bits
+            else:
+                self._bits_in += bits
+            h.append((t, bits))
+        unsized.clear()
+        horizon = h[-1][0] - self._history_s
+        while h and h[0][0] < horizon:
+            h.popleft()
+
+    @property
+    def bits_in(self) -> int:
+        """Wire bits of the received data frames (stuffing and intermission included)."""
+        self.settle()
+        return self._bits_in
+
+    @property
+    def bits_out(self) -> int:
+        """Wire bits of the sent frames."""
+        self.settle()
+        return self._bits_out
+
+    def bus_load(self, window_s: float | None = None) -> float:
+        """Fraction of the bit rate used, 0..1 (can exceed 1 on a simulated bus).
+
+        ``window_s=None``: since the link started. Otherwise over the last ``window_s``
+        seconds (at most the 2 s of history kept), or since start if that is shorter.
+        """
+        self.settle()
+        now = self._clock.now()
+        if window_s is None:
+            elapsed = now - self._t_start
+            return (self._bits_in + self._bits_out) / (self.bitrate_bit_s * elapsed) if elapsed > 0 else 0.0
+        if not window_s > 0:
+            raise ValueError(f"window_s must be > 0, got {window_s}")
+        if window_s > self._history_s:
+            raise ValueError(f"window_s must be <= {self._history_s} s of kept history, got {window_s}")
+        start = now - window_s
+        bits = 0
+        for t, b in reversed(self._history):
+            if t <= start:  # the window is (now - window_s, now]
+                break
+            bits += b
+        span = min(window_s, now - self._t_start)
+        return bits / (self.bitrate_bit_s * span) if span > 0 else 0.0
+
+    def as_dict(self) -> dict[str, float | int]:
+        return {
+            "frames_in": self.frames_in,
+            "frames_out": self.frames_out,
+            "bits_in": self.bits_in,
+            "bits_out": self.bits_out,
+            "error_frames": self.error_frames,
+            "decode_errors": self.decode_errors,
+            "send_errors": self.send_errors,
+            "dropped_frames": self.dropped_frames,
+            "listener_errors": self.listener_errors,
+            "bus_load": self.bus_load(),
+        }
+
+
+# --------------------------------------------------------------------------- link
+
+
+class _Intake(can.Listener):
+    """The Notifier's listener: hands frames and receiver failures to the link."""
+
+    def __init__(self, link: CanLink) -> None:
+        self._link = link
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self._link._intake(msg)
+
+    def on_error(self, exc: Exception) -> None:
+        self._link._receiver_failed(exc)
+
+    def stop(self) -> None:
+        pass
+
+
+class CanLink:
+    """Async frame stream over one python-can bus. See the module docstring.
+
+    :param bus: any python-can bus; a bus with ``stepped = True`` is driven directly.
+        The link does not own it unless ``own_bus`` is set (then :meth:`close` shuts it
+        down).
+    :param clock: the clock for timestamps; default the host's monotonic clock, or
+        ``bus.clock`` for a stepped bus (which brings its own time and refuses another).
+    :param bitrate_bit_s: nominal bit rate for the bus-load figure (python-can buses do
+        not report theirs).
+    :param queue_size: receive queue bound; beyond it the oldest frame is dropped.
+    :param state_poll_s: how often ``bus.state`` is read (on receive calls), s.
+    """
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        *,
+        clock: Clock | None = None,
+        bitrate_bit_s: int = DEFAULT_BITRATE_BIT_S,
+        queue_size: int = 4096,
+        state_poll_s: float = 0.05,
+        own_bus: bool = False,
+        notifier_timeout_s: float = 0.05,
+    ) -> None:
+        self.bus = bus
+        self.stepped: bool = bool(getattr(bus, "stepped", False))
+        if self.stepped:
+            if clock is not None:
+                raise ValueError("a stepped bus brings its own clock (bus.clock); do not pass clock=")
+            clock = FunctionClock(bus.clock)  # type: ignore[attr-defined]
+        self.clock: Clock = clock if clock is not None else MonotonicClock()
+        if queue_size < 1:
+            raise ValueError(f"queue_size must be >= 1, got {queue_size}")
+        self.stats = LinkStats(bitrate_bit_s, self.clock)
+        self._queue: deque[can.Message] = deque()
+        self._queue_size = queue_size
+        self._events: deque[LinkEvent] = deque(maxlen=1024)
+        self._listeners: list[FrameListener] = []
+        self._waiter: asyncio.Future[None] | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._notifier: can.Notifier | None = None
+        self._notifier_timeout_s = notifier_timeout_s
+        self._own_bus = own_bus
+        self._started = False
+        self._closed = False
+        self._failure: str | None = None
+        self._state_poll_s = state_poll_s
+        self._next_state_poll = -math.inf
+        self._last_state: can.BusState | None = None
+        self._state_readable = True
+        self._stalls = 0
+        self._receivers = 0  # tasks inside a stepped recv
+
+    # ---------------------------------------------------------------- lifecycle
+
+    def start(self) -> None:
+        """Start receiving. Needs a running event loop; :meth:`recv` calls it if needed."""
+        if self._started:
+            return
+        if self._closed:
+            raise LinkClosed("the link is closed")
+        self._loop = asyncio.get_running_loop()
+        if not self.stepped:
+            self._notifier = can.Notifier(
+                self.bus, [_Intake(self)], timeout=self._notifier_timeout_s, loop=self._loop
+            )
+        self._started = True
+
+    def close(self) -> None:
+        """Stop receiving (and shut the bus down if the link owns it). Idempotent.
+
+        A pending :meth:`recv` wakes and raises :class:`LinkClosed`.
+        """
+        if self._closed:
+            return
+        self._closed = True
+        if self._notifier is not None:
+            self._notifier.stop(timeout=self._notifier_timeout_s + 1.0)
+            self._notifier = None
+        self._wake()
+        if self._own_bus:
+            self.bus.shutdown()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    async def __aenter__(self) -> CanLink:
+        self.start()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        kind = "stepped" if self.stepped else "notifier"
+        return f"CanLink({self.bus.channel_info!r}, {kind}, closed={self._closed})"
+
+    # ---------------------------------------------------------------- receive side
+
+    def add_listener(self, listener: FrameListener) -> Callable[[], None]:
+        """Call ``listener(frame)`` for every received data frame, on arrival.
+
+        Listeners run in the event loop's thread (or inside ``recv`` on a stepped bus)
+        before the frame is queued. They must be cheap and must not block; an exception
+        is logged and counted in ``stats.listener_errors``, never propagated. Returns a
+        function that removes the listener.
+        """
+        self._listeners.append(listener)
+
+        def remove() -> None:
+            if listener in self._listeners:
+                self._listeners.remove(listener)
+
+        return remove
+
+    def _intake(self, frame: can.Message) -> None:
+        # Called once per received frame: on the loop by the Notifier, or by the stepped
+        # receive path. Keep it short; it runs for every frame on the bus.
+        if self._closed:
+            return
+        t = self.clock.now()
+        frame.timestamp = t
+        stats = self.stats
+        if frame.is_error_frame:
+            stats.error_frames += 1
+            self._events.append(classify_error_frame(frame, t))
+            return
+        stats.frames_in += 1
+        stats._note(t, frame, False)
+        for listener in self._listeners:
+            try:
+                listener(frame)
+            except Exception:
+                stats.listener_errors += 1
+                log.exception("CAN frame listener %r failed", listener)
+        queue = self._queue
+        if len(queue) >= self._queue_size:
+            queue.popleft()
+            stats.dropped_frames += 1
+        queue.append(frame)
+        self._wake()
+
+    def _wake(self) -> None:
+        w = self._waiter
+        if w is not None and not w.done():
+            w.set_result(None)
+
+    def _receiver_failed(self, exc: BaseException) -> None:
+        self._failure = f"{type(exc).__name__}: {exc}"
+        self._events.append(ReceiveFailed(self.clock.now(), self._failure))
+        log.error("CAN receive stopped: %s", self._failure)
+        self._wake()
+
+    async def recv(self, timeout_s: float | None = None) -> can.Message | None:
+        """The next received data frame, or ``None`` after ``timeout_s`` (link-clock s).
+
+        ``timeout_s=None`` waits indefinitely, and raises :class:`LinkError` if the
+        receiver has failed (nothing can arrive). Raises :class:`LinkClosed` once the
+        link is closed and the queue is empty. ``timeout_s=0`` never waits.
+        """
+        queue = self._queue
+        if queue:
+            self._poll_state()
+            return queue.popleft()
+        if not self._started:
+            self.start()
+        if self._closed:
+            raise LinkClosed("the link is closed")
+        self._poll_state()
+        if self.stepped:
+            return await self._recv_stepped(timeout_s)
+        if timeout_s is None:
+            if self._failure is not None:
+                raise LinkError(f"CAN receive failed: {self._failure}")
+        elif timeout_s <= 0:
+            return None
+        loop = self._loop
+        assert loop is not None
+        fut: asyncio.Future[None] = loop.create_future()
+        self._waiter = fut
+        timer = loop.call_later(timeout_s, _resolve, fut) if timeout_s is not None else None
+        try:
+            await fut
+        finally:
+            self._waiter = None
+            if timer is not None:
+                timer.cancel()
+        if queue:
+            return queue.popleft()
+        if self._closed:
+            raise LinkClosed("the link is closed")
+        return None
+
+    async def _recv_stepped(self, timeout_s: float | None) -> can.Message | None:
+        # The one await of a stepped receive: a cancellation point, and a chance for the
+        # other tasks (parameter waits, consumers of subscribers) to run. While a receiver
+        # is here, it alone drives the bus (see `wait`).
+        self._receivers += 1
+        try:
+            await asyncio.sleep(0)
+        finally:
+            self._receivers -= 1
+        queue = self._queue
+        if queue:
+            return queue.popleft()
+        if self._closed:
+            raise LinkClosed("the link is closed")
+        now = self.clock.now
+        deadline = None if timeout_s is None else now() + max(0.0, timeout_s)
+        while True:
+            remaining = None if deadline is None else max(0.0, deadline - now())
+            self._pull(remaining)
+            if queue:
+                return queue.popleft()
+            if remaining is not None and (remaining == 0.0 or now() >= deadline):  # type: ignore[operator]
+                return None
+
+    def _pull(self, timeout_s: float | None) -> None:
+        """Stepped bus: take one frame from the bus (advancing virtual time) into intake."""
+        before = self.clock.now()
+        frame = self.bus.recv(timeout_s)
+        if frame is not None:
+            self._stalls = 0
+            self._intake(frame)
+        elif timeout_s != 0.0 and self.clock.now() == before:
+            # A stepped bus must advance its time when it has nothing to deliver;
+            # otherwise every waiter here would spin forever. (A few stalls are float
+            # rounding on a tiny remaining timeout.)
+            self._stalls += 1
+            if self._stalls > 1000:
+                raise LinkError(f"{self.bus.channel_info}: stepped bus returns nothing without advancing time")
+
+    async def wait(self, fut: asyncio.Future[Any], timeout_s: float) -> bool:
+        """Wait until ``fut`` is done or ``timeout_s`` passes on the link clock.
+
+        Frames keep flowing meanwhile: on a normal bus they arrive by themselves (and
+        listeners resolve what they resolve); on a stepped bus this call drives the bus,
+        putting the frames into the queue for the stream's consumer. Returns whether
+        ``fut`` is done; never cancels it.
+        """
+        if fut.done():
+            return True
+        if not self._started:
+            self.start()
+        if not self.stepped:
+            done, _ = await asyncio.wait([fut], timeout=timeout_s)
+            return bool(done)
+        # A stepped bus has no time of its own: whoever waits moves it. If the stream's
+        # consumer is inside `recv`, it moves it (one frame per turn, so it sends its
+        # COMMAND before the next SYNC); this waiter only yields to it. Otherwise (nobody
+        # reads the stream now) this waiter pulls frames into the queue itself.
+        now = self.clock.now
+        deadline = now() + timeout_s
+        while not fut.done():
+            await asyncio.sleep(0)
+            if fut.done():
+                break
+            remaining = deadline - now()
+            if remaining <= 0 or self._closed:
+                return False
+            if not self._receivers:
+                self._pull(remaining)
+        return True
+
+    def flush(self) -> int:
+        """Drop every queued frame (stale ones before a fresh start); returns how many."""
+        n = len(self._queue)
+        self._queue.clear()
+        return n
+
+    @property
+    def pending(self) -> int:
+        """Frames queued for :meth:`recv`."""
+        return len(self._queue)
+
+    def __aiter__(self) -> CanLink:
+        return self
+
+    async def __anext__(self) -> can.Message:
+        try:
+            frame = await self.recv(None)
+        except LinkClosed:
+            raise StopAsyncIteration from None
+        assert frame is not None
+        return frame
+
+    # ---------------------------------------------------------------- send side
+
+    def send(self, frame: can.Message) -> bool:
+        """Send one frame now; synchronous, so it works from a ``finally`` during
+        cancellation. Returns ``False`` (and records a :class:`SendFailed` event, counted
+        in ``stats.send_errors``) instead of raising if python-can refuses it.
+        ``frame.timestamp`` is set to the link-clock time of sending.
+        """
+        t = self.clock.now()
+        frame.timestamp = t
+        if self._closed and self._own_bus:
+            return self._send_failed(t, frame, "link closed")
+        try:
+            self.bus.send(frame)
+        except (can.CanError, OSError, ValueError) as exc:
+            return self._send_failed(t, frame, f"{type(exc).__name__}: {exc}")
+        self.stats.frames_out += 1
+        self.stats._note(t, frame, True)
+        return True
+
+    def _send_failed(self, t: float, frame: can.Message, why: str) -> bool:
+        self.stats.send_errors += 1
+        self._events.append(SendFailed(t, frame.arbitration_id, why))
+        return False
+
+    # ---------------------------------------------------------------- events
+
+    def _poll_state(self) -> None:
+        if not self._state_readable:
+            return
+        now = self.clock.now()
+        if now < self._next_state_poll:
+            return
+        self._next_state_poll = now + self._state_poll_s
+        self.poll_state()
+
+    def poll_state(self) -> can.BusState | None:
+        """Read ``bus.state`` now; a change becomes a :class:`BusStateEvent`.
+
+        Returns the state, or ``None`` if the interface cannot report it (then it is
+        not asked again).
+        """
+        try:
+            state = self.bus.state
+        except Exception:  # NotImplementedError, or a driver call that failed
+            self._state_readable = False
+            return None
+        if state is not self._last_state:
+            # The first reading is an event only if the bus is not healthy.
+            if self._last_state is not None or state is not can.BusState.ACTIVE:
+                self._events.append(BusStateEvent(self.clock.now(), self._last_state, state))
+            self._last_state = state
+        return state
+
+    def take_events(self) -> list[LinkEvent]:
+        """Every event since the last call, oldest first (at most the last 1024)."""
+        if not self._events:
+            return []
+        out = list(self._events)
+        self._events.clear()
+        return out
+
+
+def _resolve(fut: asyncio.Future[None]) -> None:
+    if not fut.done():
+        fut.set_result(None)

@@ -1,0 +1,121 @@
+"""Optional real-time helpers for the control loop: scheduling policy and garbage collection.
+
+Neither is needed for correctness. On a lab host they remove two sources of late cycles:
+
+* the scheduler: a SCHED_FIFO thread runs before every normal (SCHED_OTHER) thread on its
+  core, so a compiler or a browser cannot delay a cycle. It needs CAP_SYS_NICE (root, or
+  ``rtprio`` in /etc/security/limits.conf, or ``setcap cap_sys_nice+ep`` on the
+  interpreter). Where it is not permitted, :func:`request_fifo` says so and why, and the
+  loop runs on the normal scheduler.
+* the cyclic garbage collector: a generation-2 collection of a large heap can pause the
+  interpreter for milliseconds at an unpredictable moment. :func:`gc_paused` collects
+  once, freezes everything that survived (so later collections do not scan it) and
+  disables automatic collection until the loop ends. The cycle code creates no reference
+  cycles, so memory does not grow meanwhile; other code that runs in the same loop and
+  does create cycles keeps its garbage until the end of the block.
+
+Both apply to the calling thread / process only and are undone on exit. Measured effect on
+this project's machine: ``scripts/benchmarks/cycle_timing.py`` prints it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import gc
+import os
+import sys
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+DEFAULT_FIFO_PRIORITY = 40
+"""SCHED_FIFO priority (1..99): above every normal thread, below the kernel's threaded
+interrupt handlers (50 on PREEMPT_RT), which must keep delivering the CAN frames we wait for."""
+
+
+@dataclass(frozen=True)
+class RealtimeStatus:
+    """What :func:`request_fifo` obtained. ``message`` is one line meant for the user."""
+
+    granted: bool
+    policy: str
+    priority: int
+    message: str
+
+
+def request_fifo(priority: int = DEFAULT_FIFO_PRIORITY) -> RealtimeStatus:
+    """Ask for SCHED_FIFO at ``priority`` (1..99) for the calling thread.
+
+    Never raises for a refusal: the returned status says whether it was granted and, if
+    not, why and how to allow it. Raises ``ValueError`` for a priority out of range.
+    """
+    if not hasattr(os, "sched_setscheduler"):
+        return RealtimeStatus(False, "SCHED_OTHER", 0, f"SCHED_FIFO is not available on {sys.platform}")
+    lo, hi = os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO)
+    if not lo <= priority <= hi:
+        raise ValueError(f"SCHED_FIFO priority must be in {lo}..{hi}, got {priority}")
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError:
+        return RealtimeStatus(
+            False,
+            "SCHED_OTHER",
+            0,
+            f"SCHED_FIFO priority {priority} not permitted (needs CAP_SYS_NICE: run as root, set "
+            "'rtprio' in /etc/security/limits.conf, or setcap cap_sys_nice+ep on the interpreter); "
+            "running on the normal scheduler",
+        )
+    except OSError as exc:
+        return RealtimeStatus(False, "SCHED_OTHER", 0, f"SCHED_FIFO priority {priority} refused: {exc.strerror}")
+    return RealtimeStatus(True, "SCHED_FIFO", priority, f"running SCHED_FIFO at priority {priority}")
+
+
+@contextlib.contextmanager
+def fifo_scheduling(priority: int = DEFAULT_FIFO_PRIORITY, *, enabled: bool = True) -> Iterator[RealtimeStatus]:
+    """Run the block under SCHED_FIFO if permitted; restore the previous policy after.
+
+    Yields the :class:`RealtimeStatus` so the caller can print its ``message``.
+    """
+    if not enabled or not hasattr(os, "sched_getscheduler"):
+        yield RealtimeStatus(False, "SCHED_OTHER", 0, "real-time scheduling not requested")
+        return
+    old_policy = os.sched_getscheduler(0)
+    old_param = os.sched_getparam(0)
+    status = request_fifo(priority)
+    try:
+        yield status
+    finally:
+        if status.granted:
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(0, old_policy, old_param)
+
+
+@contextlib.contextmanager
+def gc_paused(*, enabled: bool = True) -> Iterator[None]:
+    """Keep the cyclic garbage collector out of the block (see the module docstring).
+
+    Collects once before (so the pause happens now, not mid-loop), freezes the survivors,
+    disables automatic collection, and on exit unfreezes and restores the previous
+    setting. Reference counting still frees everything acyclic immediately.
+    """
+    if not enabled:
+        yield
+        return
+    was_enabled = gc.isenabled()
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+        if was_enabled:
+            gc.enable()
+
+
+@contextlib.contextmanager
+def realtime_section(
+    *, fifo: bool = False, priority: int = DEFAULT_FIFO_PRIORITY, gc_off: bool = True
+) -> Iterator[RealtimeStatus]:
+    """Both helpers at once, for wrapping a control loop. Yields the scheduling status."""
+    with fifo_scheduling(priority, enabled=fifo) as status, gc_paused(enabled=gc_off):
+        yield status
