@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-from scipy.linalg import expm
+from scipy.linalg import expm, matrix_balance
 
 from .inertia import gamma_opt, mass_matrix, output_inertia_kgm2, reflected_inertia_kgm2
 from .params import ActuatorParams, LinkParams, Mode, TargetParams
@@ -65,6 +65,12 @@ _SEPARATE, _TOUCH, _STOP, _BREAK = "separate", "touch", "stop", "break"
 # has been clearly on its safe side since its mode was entered, so an event that just fired
 # (value ≈ 0) cannot fire again at once.
 _TOL = {_SEPARATE: 1e-9, _TOUCH: 1e-15, _STOP: 1e-9, _BREAK: 1e-12}
+
+# An unarmed event function counts as crossed once it is this many tolerances below zero.
+_UNARMED_FACTOR = 1e3
+
+# Consecutive events at one instant beyond this mean the modes cannot be resolved.
+_MAX_EVENTS_AT_ONCE = 20
 
 # Switching instants are located to within this (s).
 _ROOT_TOL_S = 1e-14
@@ -102,13 +108,21 @@ class _ModeData:
     a: np.ndarray  # (13, 13) generator of the augmented system
     g: np.ndarray  # (ne, 13) event functions, safe while > 0
     ga: np.ndarray  # (ne, 13) their time derivatives
-    kinds: list[tuple]  # per event: (kind, motor index or None)
+    kinds: list[tuple]  # per event: (kind, motor index or None, direction of a breakaway or 0)
     tol: np.ndarray
     stacks: dict[float, tuple[int, np.ndarray]] = field(default_factory=dict)
     xh_rows: dict[float, np.ndarray] = field(default_factory=dict)
+    _scale: np.ndarray | None = None
+    _balanced: np.ndarray | None = None
 
     def expm(self, tau_s: float) -> np.ndarray:
-        return expm(self.a * tau_s)
+        """E(τ) = exp(A τ). The state mixes radians of motor shafts with metres of the plate
+        (θ_S is ~900 times x_mr), so A is balanced first by a diagonal power-of-two similarity
+        (exact); that keeps the norm near the spectral radius, for speed and accuracy."""
+        if self._scale is None:
+            self._balanced, (self._scale, _) = matrix_balance(self.a, permute=False, separate=True)
+        e = expm(self._balanced * tau_s)
+        return self._scale[:, None] * e / self._scale[None, :]
 
 
 class DmaDynamics:
@@ -119,8 +133,9 @@ class DmaDynamics:
     ``gravity_torque_fn`` gives τ_g(θ_L) in N·m (positive toward the target), evaluated at the
     start of each sub-step; a float is a constant torque. ``torque_lag_s`` is the time constant
     of a first-order lag between commanded and actual motor torque (the current loop), 0 = none.
-    ``max_substep_s`` bounds the sub-step, the granularity of event detection (events are then
-    located exactly inside it). ``record_events`` keeps a list of (t_s, description).
+    ``substep_s`` is the fixed sub-step (s): the granularity of event detection (events are
+    located exactly inside it) and of the gravity torque's update; steps are cut into whole
+    sub-steps, whose matrices are precomputed, plus a remainder computed on demand. ``record_events`` keeps a list of (t_s, description).
     """
 
     def __init__(
@@ -133,7 +148,7 @@ class DmaDynamics:
         contact_angle_rad: float = 0.0,
         gravity_torque_fn: Callable[[float], float] | float | None = None,
         torque_lag_s: float = 0.0,
-        max_substep_s: float = 1e-4,
+        substep_s: float = 1e-4,
         initial_state: DmaState | None = None,
         record_events: bool = False,
     ) -> None:
@@ -142,15 +157,15 @@ class DmaDynamics:
             raise ValueError(f"locked must be None, 'sun' or 'ring', got {locked!r}")
         if not (torque_lag_s >= 0.0 and math.isfinite(torque_lag_s)):
             raise ValueError(f"torque_lag_s must be >= 0, got {torque_lag_s}")
-        if not (max_substep_s > 0.0 and math.isfinite(max_substep_s)):
-            raise ValueError(f"max_substep_s must be > 0, got {max_substep_s}")
+        if not (substep_s > 0.0 and math.isfinite(substep_s)):
+            raise ValueError(f"substep_s must be > 0, got {substep_s}")
         if not math.isfinite(contact_angle_rad):
             raise ValueError(f"contact_angle_rad must be finite, got {contact_angle_rad}")
         self.act, self.link, self.target = act, link, target
         self.locked = locked
         self.contact_angle_rad = float(contact_angle_rad)
         self.torque_lag_s = float(torque_lag_s)
-        self.max_substep_s = float(max_substep_s)
+        self.substep_s = float(substep_s)
         if gravity_torque_fn is None or callable(gravity_torque_fn):
             self._gravity_fn = gravity_torque_fn
             self._gravity_const = 0.0
@@ -168,8 +183,6 @@ class DmaDynamics:
         self._modes: dict[tuple[bool, int, int], _ModeData] = {}
 
         self.events: list[tuple[float, str]] | None = [] if record_events else None
-        self.first_contact_t_s: float | None = None
-        self.contact_phases = 0
         self._recorder: list[tuple[float, np.ndarray, tuple[bool, int, int]]] | None = None
         self.set_state(initial_state or DmaState())
 
@@ -243,24 +256,24 @@ class DmaDynamics:
         rows, kinds = [], []
         if contact:
             rows.append(fenv)
-            kinds.append((_SEPARATE, None))
+            kinds.append((_SEPARATE, None, 0))
         else:
             rows.append(_unit(_DL) - self._delta_row)
-            kinds.append((_TOUCH, None))
+            kinds.append((_TOUCH, None, 0))
         for i in (0, 1):
             if motor[i] in (SLIP_FORWARD, SLIP_BACKWARD):
                 rows.append(motor[i] * _unit(_W[i]))
-                kinds.append((_STOP, i))
+                kinds.append((_STOP, i, 0))
             elif motor[i] == STUCK:
                 hold = self._hold_row(i, rhs, acc, free)
-                for sign in (1.0, -1.0):
+                for sign in (1, -1):  # T_c ∓ hold > 0; crossing it, the motor slips that way
                     row = -sign * hold
                     row[_ONE] += self._tc[i]
                     rows.append(row)
-                    kinds.append((_BREAK, i))
+                    kinds.append((_BREAK, i, sign))
         g = np.array(rows)
         ga = g @ a
-        tol = np.array([_TOL[k] for k, _ in kinds])
+        tol = np.array([_TOL[k[0]] for k in kinds])
         return _ModeData(key, a, g, ga, kinds, tol)
 
     def _hold_row(self, i: int, rhs: list[np.ndarray], acc: dict, free: list[int]) -> np.ndarray:
@@ -294,6 +307,7 @@ class DmaDynamics:
         # A new trajectory: counters restart; one that starts touching counts as a contact.
         self.contact_phases = 1 if contact else 0
         self.first_contact_t_s = self.t_s if contact else None
+        self.first_contact_state: DmaState | None = self.state if contact else None
 
     @property
     def state(self) -> DmaState:
@@ -317,48 +331,59 @@ class DmaDynamics:
         rate = t.k_d * float(self._delta_rate_row @ w)
         return rate > 0.0 or (rate == 0.0 and gap > 0.0)
 
-    def _resolve(self, w: np.ndarray, contact: bool, exclude_stuck: int | None = None) -> tuple[bool, int, int]:
-        """Stick/slip modes consistent with the state (motors at zero speed decide by torque)."""
+    def _resolve(self, w: np.ndarray, contact: bool, forced: tuple[int, int] | None = None) -> tuple[bool, int, int]:
+        """Stick/slip modes consistent with the state: a moving motor slips its way; a motor
+        at rest sticks if the friction needed to hold it is within ±T_c, else slips the way
+        it accelerates. ``forced`` = (motor, mode) sets one motor (a breakaway's direction)."""
         fixed: list[int | None] = []
         for i in (0, 1):
             if (self.locked == "sun" and i == 0) or (self.locked == "ring" and i == 1):
                 fixed.append(LOCKED)
+            elif forced is not None and forced[0] == i:
+                fixed.append(forced[1])
             elif w[_W[i]] > 0.0:
                 fixed.append(SLIP_FORWARD)
             elif w[_W[i]] < 0.0:
                 fixed.append(SLIP_BACKWARD)
             else:
                 fixed.append(None)
-        options = [
-            [fixed[i]] if fixed[i] is not None
-            else ([STUCK] if exclude_stuck != i else []) + [SLIP_FORWARD, SLIP_BACKWARD]
-            for i in (0, 1)
-        ]
-        fallback = None
+        options = [[m] if m is not None else [STUCK, SLIP_FORWARD, SLIP_BACKWARD] for m in fixed]
         for ms in options[0]:
             for mr in options[1]:
                 key = (contact, ms, mr)
-                data = self._mode(key)
-                ok = True
-                for i, m in ((0, ms), (1, mr)):
-                    if fixed[i] is not None:
-                        continue
-                    if m == STUCK:
-                        for k, (kind, j) in enumerate(data.kinds):
-                            if kind == _BREAK and j == i:
-                                ok &= _heads_positive(data.g[k], data.a, w, data.tol[k], strict=False)
-                    else:
-                        ok &= _heads_positive(m * _unit(_W[i]), data.a, w, 0.0, strict=True)
-                if ok:
+                if self._consistent(key, w, fixed):
                     return key
-                if fallback is None:
-                    fallback = key
-        # Only reachable through exact ties (zero net torque on a motor without Coulomb friction).
-        return fallback if fallback is not None else (contact, fixed[0], fixed[1])  # type: ignore[return-value]
+        # No combination passes (a tie within rounding): decide each motor at rest by the
+        # friction needed to hold it with every such motor held.
+        held = (contact, *(STUCK if m is None else m for m in fixed))
+        data = self._mode(held)  # type: ignore[arg-type]
+        out = list(held[1:])
+        for k, (kind, i, sign) in enumerate(data.kinds):
+            if kind == _BREAK and fixed[i] is None and float(data.g[k] @ w) < 0.0:
+                out[i] = sign
+        return (contact, out[0], out[1])
+
+    def _consistent(self, key: tuple[bool, int, int], w: np.ndarray, fixed: list[int | None]) -> bool:
+        data = self._mode(key)
+        for i in (0, 1):
+            if fixed[i] is not None:
+                continue
+            m = key[1 + i]
+            if m == STUCK:
+                for k, (kind, j, _sign) in enumerate(data.kinds):
+                    if kind == _BREAK and j == i and not _heads_positive(data.g[k], data.a, w, data.tol[k], strict=False):
+                        return False
+            elif not _heads_positive(m * _unit(_W[i]), data.a, w, 0.0, strict=True):
+                return False
+        return True
 
     def _arm(self) -> None:
         data = self._mode(self._key)
-        self._armed = (data.g @ self._w) > data.tol
+        self._set_armed((data.g @ self._w) > data.tol)
+
+    def _set_armed(self, armed: np.ndarray) -> None:
+        self._armed = armed
+        self._all_armed = bool(armed.all())
 
     def _set_gravity(self) -> None:
         if self._gravity_fn is not None:
@@ -421,10 +446,10 @@ class DmaDynamics:
         """Kinetic energy of motors, link and plate plus the springs' energy (J); gravity excluded."""
         w, t = self._w, self.target
         qd = w[2:4]
+        # The layer's spring keeps its energy while it relaxes out of contact (its damper
+        # dissipates it), so it counts through δ_layer, which equals δ in contact.
         e = 0.5 * qd @ self._m @ qd + 0.5 * t.m_h * w[_VH] ** 2 + 0.5 * t.k_h * w[_XH] ** 2
-        if self._key[0]:
-            e += 0.5 * t.k_d * float(self._delta_row @ w) ** 2
-        return float(e)
+        return float(e + 0.5 * t.k_d * w[_DL] ** 2)
 
     # ------------------------------------------------------------------ stepping
     def step(
@@ -438,17 +463,27 @@ class DmaDynamics:
     ) -> list[float]:
         """Advance by ``dt_s`` with the commanded torques held (N·m at the motor shafts).
 
-        ``substeps`` defaults to ceil(dt / max_substep_s). Returns F_s (N) at each absolute
-        time of ``sample_times_s`` (each inside (t, t + dt], ascending), evaluated on the exact
-        solution.
+        By default the step is cut into whole sub-steps of ``substep_s`` and a remainder;
+        ``substeps`` instead cuts it into that many equal sub-steps. Returns F_s (N) at each
+        absolute time of ``sample_times_s`` (ascending, inside (t, t + dt]), evaluated on the
+        exact solution.
         """
         if not (dt_s > 0.0 and math.isfinite(dt_s)):
             raise ValueError(f"dt_s must be > 0, got {dt_s}")
         if not (math.isfinite(tau_sun_nm) and math.isfinite(tau_ring_nm)):
             raise ValueError(f"torques must be finite, got {tau_sun_nm}, {tau_ring_nm}")
-        n = substeps if substeps is not None else max(1, math.ceil(dt_s / self.max_substep_s - 1e-9))
-        if n < 1:
-            raise ValueError(f"substeps must be >= 1, got {n}")
+        if substeps is not None:
+            if substeps < 1:
+                raise ValueError(f"substeps must be >= 1, got {substeps}")
+            n, h, rem = int(substeps), dt_s / substeps, 0.0
+        else:
+            h = self.substep_s
+            n = math.floor(dt_s / h + 1e-9)
+            # A remainder below 1e-9 sub-steps is rounding of dt (e.g. 1e-3 / 1e-4): dropping it
+            # moves the state by less than 1e-13 s of motion, and the clock still advances by dt.
+            rem = dt_s - n * h if n > 0 else dt_s
+            if rem <= 1e-9 * h:
+                rem = 0.0
         t0, t_end = self.t_s, self.t_s + dt_s
         samples = [float(s) for s in sample_times_s]
         for s in samples:
@@ -459,7 +494,6 @@ class DmaDynamics:
         self._w[_U[0]], self._w[_U[1]] = tau_sun_nm, tau_ring_nm
         self._out: list[float] = []
         self._samples, self._si = samples, 0
-        h = dt_s / n
         j = 0
         while j < n:
             tb = t0 + j * h
@@ -474,6 +508,11 @@ class DmaDynamics:
                 self.t_s = t0 + j * h
                 self._interval(h, exact_substep=h)
                 j += 1
+        if rem > 0.0:
+            self.t_s = t0 + n * h
+            if self._gravity_fn is not None:
+                self._set_gravity()
+            self._interval(rem)
         self.t_s = t_end
         self._flush_samples(t_end)
         return self._out
@@ -502,8 +541,21 @@ class DmaDynamics:
         ne = len(data.kinds)
         r = (self._stack(data, h, k) @ self._w).reshape(k + 1, _NW + 2 * ne)
         g, d = r[:, _NW:_NW + ne], r[:, _NW + ne:]
+        if self._all_armed and g.min() > 0.0 and not ((d[:-1] < 0.0) & (d[1:] > 0.0)).any():
+            # The common case, one product and three reductions: every event function stays
+            # safe at every boundary and none has an interior minimum that could dip below zero.
+            states = r[:, :_NW]
+            if self._samples:
+                self._take_samples(data, states, tb, h)
+            if self._recorder is not None:
+                for j in range(1, k + 1):
+                    self._recorder.append((tb + j * h, states[j].copy(), self._key))
+            self._w = states[k].copy()
+            return k
         armed = np.logical_or.accumulate(np.vstack([self._armed, g > data.tol]), axis=0)[1:]
-        hit = armed[:-1] & (g[1:] <= 0.0)
+        # An unarmed function (≈ 0 when its mode began) that goes clearly negative is an event
+        # too: e.g. a motor that stuck right at its Coulomb limit while the load keeps rising.
+        hit = (armed[:-1] & (g[1:] <= 0.0)) | (g[1:] < -_UNARMED_FACTOR * data.tol)
         graze = armed[:-1] & (g[:-1] > 0.0) & (d[:-1] < 0.0) & (d[1:] > 0.0)
         first = k
         if hit.any():
@@ -522,7 +574,7 @@ class DmaDynamics:
                 for j in range(1, first + 1):
                     self._recorder.append((tb + j * h, states[j].copy(), self._key))
             self._w = states[first].copy()
-            self._armed = armed[first]
+            self._set_armed(armed[first])
         return first
 
     def _grazes(self, data: _ModeData, w0, g0, d0, g1, d1, mask, length: float) -> bool:
@@ -536,6 +588,7 @@ class DmaDynamics:
     def _interval(self, length: float, exact_substep: float | None = None) -> None:
         """Advance exactly by ``length`` (s), handling every event inside."""
         remaining = length
+        at_once = 0
         while remaining > 0.0:
             data = self._mode(self._key)
             w0 = self._w
@@ -545,7 +598,7 @@ class DmaDynamics:
             d0, d1 = data.ga @ w0, data.ga @ w1
             roots = []
             for k in range(len(data.kinds)):
-                if not self._armed[k]:
+                if not self._armed[k] and not g1[k] < -_UNARMED_FACTOR * data.tol[k]:
                     continue  # not yet clearly safe since the mode began (it may arm at the end)
                 if g0[k] <= 0.0:
                     roots.append((0.0, k))
@@ -561,11 +614,17 @@ class DmaDynamics:
                 self._take_samples(data, np.vstack([w0, w1]), self.t_s, remaining)
                 self.t_s += remaining
                 self._w = w1
-                self._armed |= g1 > data.tol
+                self._set_armed(self._armed | (g1 > data.tol))
                 if self._recorder is not None:
                     self._recorder.append((self.t_s, w1.copy(), self._key))
                 return
             tau, k = min(roots)
+            at_once = at_once + 1 if tau == 0.0 else 0
+            if at_once > _MAX_EVENTS_AT_ONCE:
+                raise RuntimeError(
+                    f"stick/slip and contact modes could not be resolved at t = {self.t_s} s "
+                    f"(mode {self._key}, event {data.kinds[k]})"
+                )
             w_e = data.expm(tau) @ w0 if tau > 0.0 else w0.copy()
             if tau > 0.0:
                 self._take_samples(data, np.vstack([w0, w_e]), self.t_s, tau)
@@ -617,9 +676,9 @@ class DmaDynamics:
 
     def _switch(self, kind: tuple) -> None:
         """Apply the transition of an event that has just occurred at self.t_s."""
-        what, i = kind
+        what, i, sign = kind
         contact = self._key[0]
-        exclude = None
+        forced = None
         if what == _SEPARATE:
             contact = False
             self._w[_DL] = float(self._delta_row @ self._w)
@@ -630,12 +689,13 @@ class DmaDynamics:
             self.contact_phases += 1
             if self.first_contact_t_s is None:
                 self.first_contact_t_s = self.t_s
+                self.first_contact_state = self.state
             self._log("touch")
         elif what == _STOP:
             self._w[_W[i]] = 0.0
         elif what == _BREAK:
-            exclude = i
-        self._key = self._resolve(self._w, contact, exclude_stuck=exclude)
+            forced = (i, sign)
+        self._key = self._resolve(self._w, contact, forced)
         if what in (_STOP, _BREAK):
             self._log(f"{('sun', 'ring')[i]} {_MODE_NAMES[self._key[1 + i]]}")
         self._arm()
@@ -681,9 +741,11 @@ class DmaDynamics:
 
 def _heads_positive(row: np.ndarray, a: np.ndarray, w: np.ndarray, tol: float, *, strict: bool) -> bool:
     """Whether row·w(t) is, or is about to become, positive at this instant: the first of its
-    value and time derivatives that is clearly non-zero decides (lexicographic sign). With
-    ``strict`` False a function that stays at exactly zero also passes (a motor held with
-    exactly the Coulomb limit)."""
+    value and time derivatives that is clearly non-zero decides (lexicographic sign). A
+    derivative counts as zero when it is within rounding of the terms that cancel in it (at a
+    breakaway the net torque equals the friction limit, so the acceleration is zero up to
+    rounding and the next derivative decides). With ``strict`` False a function that stays
+    at zero also passes (a motor held with exactly the Coulomb limit)."""
     v = float(row @ w)
     if v > tol:
         return True
@@ -692,8 +754,9 @@ def _heads_positive(row: np.ndarray, a: np.ndarray, w: np.ndarray, tol: float, *
     r = row
     for _ in range(3):
         r = r @ a
-        d = float(r @ w)
-        if d != 0.0:
+        terms = r * w
+        d = float(terms.sum())
+        if abs(d) > 1e-9 * float(np.abs(terms).sum()):
             return d > 0.0
     return not strict
 
@@ -791,7 +854,7 @@ def simulate_passive_collision(
     gamma0: float | None = None,
     gravity: bool = False,
     duration_s: float | None = None,
-    max_substep_s: float = 1e-4,
+    substep_s: float = 1e-4,
 ) -> PassiveCollision:
     """The passive collision of the motor-side model (2) against the target, from first contact.
 
@@ -830,14 +893,14 @@ def simulate_passive_collision(
     tau_g = link.payload_kg * STANDARD_GRAVITY_M_S2 * l if gravity else None
     dyn = DmaDynamics(
         act, link, target, locked=locked, contact_angle_rad=0.0, gravity_torque_fn=tau_g,
-        max_substep_s=max_substep_s, record_events=True,
+        substep_s=substep_s, record_events=True,
         initial_state=DmaState(sun_speed_rad_s=sun_speed, ring_speed_rad_s=ring_speed),
     )
     if not dyn.in_contact:  # only if c_d = 0 and v0 = 0, excluded above
         raise ValueError("the initial state is not in contact")
     record: list[tuple[float, np.ndarray, tuple[bool, int, int]]] = [(0.0, dyn._w.copy(), dyn._key)]
     dyn._recorder = record
-    n = max(1, math.ceil(duration_s / max_substep_s - 1e-9))
+    n = max(1, math.ceil(duration_s / substep_s - 1e-9))
     h = duration_s / n
     chunk = 200
     done = 0
@@ -878,7 +941,7 @@ def _exact_peak(dyn: DmaDynamics, record: list) -> tuple[float, float]:
             continue
         data = dyn._mode(key)
         a_mat = data.a
-        probe = _ModeData(key, a_mat, vh_row[None, :], (vh_row @ a_mat)[None, :], [(_STOP, None)], np.zeros(1))
+        probe = _ModeData(key, a_mat, vh_row[None, :], (vh_row @ a_mat)[None, :], [(_STOP, None, 0)], np.zeros(1))
         tau = dyn._root(probe, wa, 0, 0.0, tb - ta, wa[_VH], float(probe.ga[0] @ wa), wb[_VH], float(probe.ga[0] @ wb))
         x = float((probe.expm(tau) @ wa)[_XH])
         if x > best_x:
