@@ -19,6 +19,7 @@ place the driver imports ``sim_backend``.
 from __future__ import annotations
 
 import abc
+import asyncio
 import itertools
 import os
 from typing import Any
@@ -165,10 +166,23 @@ class SimBackend(Backend):
                 raise UserError(f"sim.can_interface: cannot open {interface!r} channel {channel!r}: {exc}") from None
             self._handle = self.bench.start_realtime(bench_bus)
             self._bench_bus = bench_bus
+            await self._wait_booted()
             self.link = CanLink(self._host_bus, bitrate_bit_s=cfg.can.bitrate, own_bus=True)
             self.clock = self.link.clock
             self.force = reader_from_config(cfg.prms, url=self._handle.prms_url)
         await self.force.open()
+
+    async def _wait_booted(self, timeout_s: float = 5.0) -> None:
+        """Like powering the bench on before the experiment: the simulated controllers
+        ignore the bus while they boot, so wait until both have."""
+        from .protocol import ControllerState
+
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+        while any(c.state is ControllerState.BOOT for c in (self.bench.sun, self.bench.ring)):
+            if loop.time() > deadline:
+                raise UserError("sim: the simulated controllers did not boot within 5 s")
+            await asyncio.sleep(0.005)
 
     async def close(self) -> None:
         await super().close()
@@ -181,7 +195,9 @@ class SimBackend(Backend):
         if self.cfg.sim.clock == "lockstep":
             # The simulated device's clock is the plant's, which is the bus's virtual time.
             return sample.timestamp_us * 1e-6
-        return super().force_time_s(sample)
+        # Real time: the device stamps plant time; the runner knows when plant time 0 was
+        # on this process's perf_counter clock (the link's clock).
+        return sample.timestamp_us * 1e-6 + self._handle.runner.plant_epoch_s
 
     def ground_truth(self) -> dict[str, Any] | None:
         return None if self.bench is None else self.bench.plant.truth()

@@ -84,7 +84,6 @@ class PrmsForceSink:
         # A ring buffer rather than a dict: the paced device reads from another thread.
         self._k = [-1] * self.RING
         self._f = [0.0] * self.RING
-        self._last = 0.0
         source.force_fn = self._force_at
 
     def sample_times_in(self, t0_s: float, t1_s: float) -> Sequence[float]:
@@ -100,6 +99,7 @@ class PrmsForceSink:
             i = k % self.RING
             self._f[i] = f
             self._k[i] = k
+            self._latest_k, self._latest_f = k, f
         if self.on_bytes is not None and len(times_s):
             data = self.source.frames_until(times_s[-1])
             if data:
@@ -109,8 +109,13 @@ class PrmsForceSink:
         k = round(t_s * self.source.rate_hz)
         i = k % self.RING
         if self._k[i] == k:
-            self._last = self._f[i]
-        return self._last
+            return self._f[i]
+        # The paced device ran ahead of the plant (or fell more than RING samples behind):
+        # hold the newest force the plant has produced.
+        return self._latest_f
+
+    _latest_k: int = -1
+    _latest_f: float = 0.0
 
 
 @dataclass
@@ -157,18 +162,52 @@ class SimBench:
 
     # -- real time -----------------------------------------------------------------------
     def start_realtime(self, bus: can.BusABC, prms_port: int = 0) -> "RealtimeHandle":
-        """Run the bench on ``bus`` in a thread and serve the PRMS stream on 127.0.0.1."""
-        device = PrmsTcpDevice(self.prms_source, port=prms_port)
+        """Run the bench on ``bus`` in a thread and serve the PRMS stream on 127.0.0.1.
+
+        The PRMS frames of each period are written by the bench's own thread as its plant
+        produces them, stamped with plant time: the device and the plant share one clock,
+        as on the real bench, even when a starved runner has to let its clock slip."""
+        device = TickedPrmsTcp(PrmsTcpDevice(self.prms_source, port=prms_port))
+        self.prms_sink.on_bytes = device.push
         runner = RealtimeRunner(bus, core=self.core)
         handle = RealtimeHandle(runner, device)
         handle.start()
         return handle
 
 
+class TickedPrmsTcp:
+    """The PRMS TCP transport written from the bench's thread instead of its own paced one."""
+
+    def __init__(self, device: PrmsTcpDevice) -> None:
+        self.device = device
+        self._opened = False
+
+    @property
+    def url(self) -> str:
+        return self.device.url
+
+    @property
+    def port(self) -> int:
+        return self.device.port
+
+    def start(self) -> None:
+        self.device._open()  # noqa: SLF001 - the transport without its pacing thread
+        self._opened = True
+
+    def push(self, data: bytes) -> None:
+        if self._opened:
+            self.device._service(False, data)  # noqa: SLF001
+
+    def stop(self) -> None:
+        if self._opened:
+            self._opened = False
+            self.device._close()  # noqa: SLF001
+
+
 @dataclass
 class RealtimeHandle:
     runner: RealtimeRunner
-    prms_device: PrmsTcpDevice
+    prms_device: TickedPrmsTcp
 
     @property
     def prms_url(self) -> str:

@@ -92,23 +92,29 @@ class BenchCore:
         return self._t_s
 
     # -- time ------------------------------------------------------------------------
-    def advance(self, now_s: float) -> None:
-        """Move the plant (and the PRMS samples) from the last instant to ``now_s``."""
-        dt = now_s - self._t_s
-        if dt <= 0:
-            return
-        if self.plant is not None:
-            # Force samples are placed in plant time (which starts at 0), the device's clock.
-            t0 = self.plant.t_s
-            times = self.force_sink.sample_times_in(t0, t0 + dt) if self.force_sink else ()
-            forces = self.plant.step(dt, times)
-            if self.force_sink is not None and len(times):
-                self.force_sink.push(times, forces)
-        self._t_s = now_s
+    def advance(self, now_s: float, plant_t_s: float | None = None) -> None:
+        """Move the plant (and the PRMS samples) from the last instant to ``now_s``.
 
-    def tick(self, now_s: float) -> list[can.Message]:
+        ``plant_t_s``: the plant time to reach, when the runner keeps a nominal schedule
+        (real time: tick k is at exactly k·T in plant time whatever the wall-clock jitter,
+        so every step is a whole period and the plant's exact propagators are reused)."""
+        if self.plant is None:
+            self._t_s = max(self._t_s, now_s)
+            return
+        t0 = self.plant.t_s
+        dt = (plant_t_s - t0) if plant_t_s is not None else (now_s - self._t_s)
+        self._t_s = max(self._t_s, now_s)
+        if dt <= 1e-12:
+            return
+        # Force samples are placed in plant time (which starts at 0), the device's clock.
+        times = self.force_sink.sample_times_in(t0, t0 + dt) if self.force_sink else ()
+        forces = self.plant.step(dt, times)
+        if self.force_sink is not None and len(times):
+            self.force_sink.push(times, forces)
+
+    def tick(self, now_s: float, plant_t_s: float | None = None) -> list[can.Message]:
         """The sun's timer fires: SYNC, both FEEDBACKs, due heartbeats. Returns the wire frames."""
-        self.advance(now_s)
+        self.advance(now_s, plant_t_s)
         self._close_cycle()
         sun = self.controllers[0]
         frames: list[can.Message] = [sun.make_sync(self.cycle)]

@@ -110,7 +110,7 @@ class LockstepBus(can.BusABC):
             self._now_s = nxt
             self._tick_index += 1
             self._next_tick_s = self._first_tick_s + self._tick_index * self._period_s
-            self._rx.extend(core.tick(nxt))
+            self._rx.extend(core.tick(nxt, nxt))  # plant time is virtual time
             self._rx.extend(core.due_late_frames(nxt))
         if not self._rx:
             self._now_s = max(self._now_s, deadline)

@@ -22,6 +22,8 @@ from .faults import WireFaults
 
 #: The runner spins (instead of sleeping) for this long before each tick.
 SPIN_S = 0.0003
+#: Behind the wall clock by more than this many periods, the bench's clock slips.
+MAX_CATCH_UP_PERIODS = 3
 
 
 def precise_wait_until(t_s: float, spin_s: float = SPIN_S) -> None:
@@ -59,10 +61,12 @@ class RealtimeRunner:
         self.core = core
         self.bus = bus
         self.period_s = core.period_s
+        #: periods the bench's clock slipped because the runner fell behind the wall clock
         self.overruns = 0
         self.error: BaseException | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._t0 = time.perf_counter()
 
     def start(self) -> "RealtimeRunner":
         if self._thread is not None:
@@ -95,12 +99,19 @@ class RealtimeRunner:
                 # A full TX queue on a real adapter: the frame is lost, like on hardware.
                 self.core.faults.dropped += 1
 
+    @property
+    def plant_epoch_s(self) -> float:
+        """``time.perf_counter()`` at plant time 0, moved by every slip: plant (and PRMS
+        device) time t happened at wall time ``plant_epoch_s + t``."""
+        return self._t0
+
     def _run(self) -> None:
         core, period = self.core, self.period_s
-        t0 = time.perf_counter()
-        core._t_s = t0  # the plant starts now
-        self._send_all(core.poll(t0))
-        next_tick = t0 + period
+        self._t0 = time.perf_counter()
+        core._t_s = self._t0  # the plant starts now
+        self._send_all(core.poll(self._t0))
+        k = 1
+        next_tick = self._t0 + period
         try:
             while not self._stop.is_set():
                 # Serve the host until just before the tick.
@@ -116,15 +127,20 @@ class RealtimeRunner:
                     if self._stop.is_set():
                         return
                 precise_wait_until(next_tick)
-                self._send_all(core.tick(next_tick))
-                next_tick += period
+                self._send_all(core.tick(next_tick, k * period))
+                k += 1
+                next_tick = self._t0 + k * period
                 lag = time.perf_counter() - next_tick
-                if lag > 0:
-                    # We fell a whole period behind (a pause of the VM): skip the lost
-                    # ticks rather than firing a burst of them.
+                if lag > MAX_CATCH_UP_PERIODS * period:
+                    # Far behind (a pause of the VM, a starved core). Catching up would fire
+                    # a burst of ticks the host cannot answer, so the bench's clock slips by
+                    # the lost periods instead; plant time stays continuous.
                     skipped = int(lag // period) + 1
                     self.overruns += skipped
-                    next_tick += skipped * period
+                    self._t0 += skipped * period
+                    next_tick = self._t0 + k * period
+                # Less than that behind: the next ticks come at once until the schedule is
+                # met again, so plant time keeps pace with the wall clock.
         except BaseException as exc:  # surfaced to the owner through .error
             self.error = exc
             raise

@@ -139,6 +139,10 @@ async def run_trial(
             force_task = asyncio.create_task(_read_force(backend, trace, force_csv))
             async with backend.actuator() as act:
                 res = act.last
+                for _ in range(50):  # a real-time start may lose the first feedbacks
+                    if res.sun is not None and res.ring is not None:
+                        break
+                    res = await act.cycle(0.0, 0.0)
                 t_end: float | None = None
                 t_start = res.timing.sync_s
                 sun = ring = None

@@ -1,0 +1,5 @@
+"""``python -m dmadrive`` is the ``dmadrive`` command."""
+
+from .cli import main
+
+main()

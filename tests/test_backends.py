@@ -1,0 +1,120 @@
+"""The same experiment-level trial on every way of reaching the simulated bench:
+
+- ``lockstep``: in-process, virtual time (the default for tests and batch runs);
+- ``realtime``: in-process, the bench's precise-clock thread on python-can's virtual bus;
+- ``sim-serve``: a ``dmadrive sim serve`` subprocess reached through the *hardware* backend
+  over python-can's stock socketcand client and a pyserial ``socket://`` URL;
+- ``vcan0``: the real-time bench and the host on SocketCAN vcan0 (Linux with vcan only).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from dmadrive.backend import open_backend
+from dmadrive.config import Config
+from dmadrive.errors import UserError
+from dmadrive.experiments import TrialSpec, run_trial
+from dmadrive.model import Mode
+
+
+def vcan0_missing() -> str | None:
+    if not sys.platform.startswith("linux"):
+        return "vcan0 needs Linux SocketCAN"
+    if not Path("/sys/class/net/vcan0").exists():
+        return "no vcan0 interface (modprobe vcan; ip link add vcan0 type vcan; ip link set up vcan0)"
+    try:
+        s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)  # type: ignore[attr-defined]
+        s.close()
+    except (AttributeError, OSError) as exc:
+        return f"this kernel has no AF_CAN support: {exc}"
+    return None
+
+
+def trial_config() -> Config:
+    cfg = Config()
+    cfg.bench.start_angle_rad = -0.3
+    cfg.experiment.record_after_contact_s = 0.12
+    return cfg
+
+
+@pytest.fixture
+def sim_serve() -> Iterator[dict[str, object]]:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "dmadrive", "sim", "serve", "--can-port", "0", "--prms-port", "0",
+         "--json", "--mode", "sda-sun"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        line = proc.stdout.readline() if proc.stdout else ""
+        if not line:
+            err = proc.stderr.read() if proc.stderr else ""
+            pytest.fail(f"sim serve did not start: {err}")
+        yield json.loads(line)
+    finally:
+        proc.terminate()
+        try:
+            rc = proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            raise
+        assert rc == 0, proc.stderr.read() if proc.stderr else rc  # a clean shutdown on SIGTERM
+
+
+@pytest.mark.parametrize("how", ["lockstep", "realtime", "sim-serve", "vcan0"])
+def test_same_trial_on_every_path_to_the_bench(how: str, tmp_path: Path, request: pytest.FixtureRequest) -> None:
+    cfg = trial_config()
+    kind = "sim"
+    if how == "realtime":
+        cfg.sim.clock = "realtime"
+    elif how == "vcan0":
+        why = vcan0_missing()
+        if why:
+            pytest.skip(why)
+        cfg.sim.clock = "realtime"
+        cfg.sim.can_interface, cfg.sim.can_channel = "socketcan", "vcan0"
+    elif how == "sim-serve":
+        info = request.getfixturevalue("sim_serve")
+        kind = "hardware"
+        cfg.can.interface, cfg.can.channel = "socketcand", "can0"
+        cfg.can.options = {"host": "127.0.0.1", "port": info["can_port"]}
+        cfg.prms.url = str(info["prms_url"])
+    # Real-time paths run at 5 ms: this machine is shared, and bench and host share one
+    # Python process (and its GIL) here; the lockstep path runs the 1 ms of the study.
+    period_s = 0.001 if how == "lockstep" else 0.005
+    res = asyncio.run(run_trial(cfg, TrialSpec(Mode.SDA_SUN, None, period_s), tmp_path, backend_kind=kind))
+    assert res.status == "completed", res.reason
+    assert res.model_peak_force_n > 0
+    # Lockstep agrees with the model within 5 %. In real time the force stream's clock is
+    # aligned to the cycle's by its arrival, so the contact speed the model is given can
+    # come from a cycle a few ms off: 10 %, the experiments' tolerance.
+    tol = 0.05 if how == "lockstep" else 0.10
+    assert abs(res.peak_force_n - res.model_peak_force_n) <= tol * res.model_peak_force_n
+    assert 0.3 < res.contact_speed_m_s <= 0.41
+
+
+def test_hardware_backend_names_the_interface_it_cannot_open() -> None:
+    cfg = Config()
+    cfg.can.interface, cfg.can.channel = "socketcan", "can-does-not-exist"
+
+    async def main() -> None:
+        async with open_backend(cfg, "hardware"):
+            pass
+
+    with pytest.raises(UserError, match="can-does-not-exist"):
+        asyncio.run(main())
+
+
+def test_unknown_backend_kind_is_a_user_error() -> None:
+    with pytest.raises(UserError, match="backend.kind"):
+        open_backend(Config(), "telepathy")
