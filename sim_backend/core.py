@@ -65,7 +65,7 @@ class CoreStats:
     cycles_without_command: int = 0
     frames_to_host: int = 0
     frames_from_host: int = 0
-    bits_on_wire: int = 0
+    frames_on_wire: int = 0
     undecodable_from_host: int = 0
 
 
@@ -190,7 +190,9 @@ class BenchCore:
             self.stats.cycles_without_command += 1
 
     def _account(self, frames: Sequence[can.Message]) -> None:
-        for f in frames:
-            self.stats.bits_on_wire += protocol.frame_bits(f)
-            if self.wire_tap is not None:
+        # Bus load is the link's to measure (it counts stuffed bits lazily); here only the
+        # frame count, and the tap for a candump log.
+        self.stats.frames_on_wire += len(frames)
+        if self.wire_tap is not None:
+            for f in frames:
                 self.wire_tap(f)

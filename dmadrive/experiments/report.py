@@ -133,3 +133,11 @@ def _save(fig, path: Path, plt) -> Path:  # type: ignore[no-untyped-def]
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def present(result) -> None:  # type: ignore[no-untyped-def]
+    """Plot an :class:`ExperimentResult` into its folder and print its table and folder."""
+    plots = plot_experiment(result.trials, result.run_dir)
+    result.plots = plots
+    print(trials_table(result.trials))
+    print(f"run folder: {result.run_dir}")
