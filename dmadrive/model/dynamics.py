@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-from scipy.linalg import expm, matrix_balance
+from scipy.linalg import matrix_balance
 
 from .inertia import gamma_opt, mass_matrix, output_inertia_kgm2, reflected_inertia_kgm2
 from .params import ActuatorParams, LinkParams, Mode, TargetParams
@@ -114,6 +114,8 @@ class _ModeData:
     xh_rows: dict[float, np.ndarray] = field(default_factory=dict)
     _scale: np.ndarray | None = None
     _balanced: np.ndarray | None = None
+    _norm: float = 0.0
+    _series: tuple[np.ndarray, np.ndarray] | None = None
 
     def expm(self, tau_s: float) -> np.ndarray:
         """E(τ) = exp(A τ). The state mixes radians of motor shafts with metres of the plate
@@ -121,8 +123,51 @@ class _ModeData:
         (exact); that keeps the norm near the spectral radius, for speed and accuracy."""
         if self._scale is None:
             self._balanced, (self._scale, _) = matrix_balance(self.a, permute=False, separate=True)
-        e = expm(self._balanced * tau_s)
+            self._norm = float(np.abs(self._balanced).sum(axis=0).max())
+        e = _expm_taylor(self._balanced, self._norm, tau_s)
         return self._scale[:, None] * e / self._scale[None, :]
+
+    def series(self) -> tuple[np.ndarray, np.ndarray]:
+        """Stacked powers [B⁰; B¹; …] of the balanced generator, and the event functions
+        (in balanced coordinates) times them, for _Flow."""
+        if self._series is None:
+            if self._scale is None:
+                self.expm(0.0)
+            b = self._balanced
+            g_bal = self.g * self._scale
+            powers, pk = [], np.eye(_NW)
+            for _ in range(_SERIES_ORDER + 1):
+                powers.append(pk)
+                pk = b @ pk
+            self._series = (np.vstack(powers), np.vstack([g_bal @ p for p in powers]))
+        return self._series
+
+
+# Degree-12 Taylor series in Paterson–Stockmeyer form: exp(X) ≈ B0 + X⁴(B1 + X⁴(B2 + X⁴/12!))
+# with Bj = Σ_{i<4} X^i / (4j + i)!; the rows of _PS_COEF weigh X, X², X³ in B0, B1, B2.
+_PS_COEF = np.array([[1.0 / math.factorial(4 * j + i) for i in (1, 2, 3)] for j in range(3)])
+_PS_DIAG = np.array([1.0 / math.factorial(4 * j) for j in range(3)])
+_PS_LAST = 1.0 / math.factorial(12)
+_DIAG = np.arange(_NW)
+
+
+def _expm_taylor(b: np.ndarray, b_norm: float, tau: float) -> np.ndarray:
+    """exp(b τ) by scaling and squaring with a degree-12 Taylor polynomial (five products).
+    With ‖bτ/2^s‖₁ ≤ 1/4 the truncation error is below 1e-17 relative. Plain numpy products:
+    scipy's expm goes through a LAPACK whose threads, on a loaded two-core machine, made one
+    13×13 exponential cost ~0.7 ms instead of ~20 µs."""
+    nrm = b_norm * tau
+    s = max(0, math.ceil(math.log2(nrm / 0.25))) if nrm > 0.25 else 0
+    x = b * (tau / 2.0**s)
+    x2 = x @ x
+    powers = np.stack((x, x2, x2 @ x)).reshape(3, _NW * _NW)
+    blocks = (_PS_COEF @ powers).reshape(3, _NW, _NW)
+    blocks[:, _DIAG, _DIAG] += _PS_DIAG[:, None]
+    x4 = x2 @ x2
+    e = blocks[0] + x4 @ (blocks[1] + x4 @ (blocks[2] + _PS_LAST * x4))
+    for _ in range(s):
+        e = e @ e
+    return e
 
 
 class DmaDynamics:
@@ -579,9 +624,10 @@ class DmaDynamics:
 
     def _grazes(self, data: _ModeData, w0, g0, d0, g1, d1, mask, length: float) -> bool:
         """Whether an event function dips below zero inside an interval with both ends safe."""
+        flow = _Flow(data, w0, length)
         for k in np.nonzero(mask)[0]:
             s = _hermite_min(g0[k], d0[k], g1[k], d1[k], length)
-            if s is not None and float(data.g[k] @ (data.expm(s) @ w0)) <= 0.0:
+            if s is not None and flow.event(k, s)[0] <= 0.0:
                 return True
         return False
 
@@ -592,8 +638,11 @@ class DmaDynamics:
         while remaining > 0.0:
             data = self._mode(self._key)
             w0 = self._w
-            e = data.expm(remaining) if exact_substep != remaining else self._substep_expm(data, remaining)
-            w1 = e @ w0
+            flow = _Flow(data, w0, remaining)
+            if exact_substep == remaining:
+                w1 = self._substep_expm(data, remaining) @ w0
+            else:
+                w1 = flow.state(remaining)
             g0, g1 = data.g @ w0, data.g @ w1
             d0, d1 = data.ga @ w0, data.ga @ w1
             roots = []
@@ -603,15 +652,15 @@ class DmaDynamics:
                 if g0[k] <= 0.0:
                     roots.append((0.0, k))
                 elif g1[k] <= 0.0:
-                    roots.append((self._root(data, w0, k, 0.0, remaining, g0[k], d0[k], g1[k], d1[k]), k))
+                    roots.append((_root(flow, k, remaining, g0[k], d0[k], g1[k], d1[k]), k))
                 elif d0[k] < 0.0 < d1[k]:
                     s = _hermite_min(g0[k], d0[k], g1[k], d1[k], remaining)
                     if s is not None:
-                        gs = float(data.g[k] @ (data.expm(s) @ w0))
+                        gs = flow.event(k, s)[0]
                         if gs <= 0.0:
-                            roots.append((self._root(data, w0, k, 0.0, s, g0[k], d0[k], gs, None), k))
+                            roots.append((_root(flow, k, s, g0[k], d0[k], gs, None), k))
             if not roots:
-                self._take_samples(data, np.vstack([w0, w1]), self.t_s, remaining)
+                self._take_samples(data, np.vstack([w0, w1]), self.t_s, remaining, flow)
                 self.t_s += remaining
                 self._w = w1
                 self._set_armed(self._armed | (g1 > data.tol))
@@ -625,9 +674,9 @@ class DmaDynamics:
                     f"stick/slip and contact modes could not be resolved at t = {self.t_s} s "
                     f"(mode {self._key}, event {data.kinds[k]})"
                 )
-            w_e = data.expm(tau) @ w0 if tau > 0.0 else w0.copy()
+            w_e = flow.state(tau) if tau > 0.0 else w0.copy()
             if tau > 0.0:
-                self._take_samples(data, np.vstack([w0, w_e]), self.t_s, tau)
+                self._take_samples(data, np.vstack([w0, w_e]), self.t_s, tau, flow)
             self.t_s += tau
             remaining -= tau
             if self._recorder is not None:
@@ -644,35 +693,6 @@ class DmaDynamics:
         big = self._stack(data, h, 1)
         ne = len(data.kinds)
         return big[_NW + 2 * ne: 2 * _NW + 2 * ne]
-
-    def _root(self, data: _ModeData, w0, k: int, a: float, b: float, ga: float, da: float, gb: float, db) -> float:
-        """The τ in (a, b] where g_k crosses zero (g_k(a) > 0 ≥ g_k(b)) on the exact solution,
-        to within _ROOT_TOL_S; returns the bracket's far end, where the event has happened."""
-        row, drow = data.g[k], data.ga[k]
-        tau = b if gb == 0.0 else a + (b - a) * ga / (ga - gb)
-        if da < 0.0 and db is not None:
-            s = _hermite_root(ga, da, gb, db, b - a)
-            if s is not None:
-                tau = a + s
-        for _ in range(80):
-            if not (a < tau <= b):
-                tau = 0.5 * (a + b)
-            z = data.expm(tau) @ w0
-            gt, dt = float(row @ z), float(drow @ z)
-            if gt > 0.0:
-                a = tau
-            else:
-                b = tau
-            if b - a <= _ROOT_TOL_S:
-                break
-            nxt = tau - gt / dt if dt != 0.0 else 0.5 * (a + b)
-            if abs(nxt - tau) < 0.5 * _ROOT_TOL_S:
-                # Newton has converged from one side: step just past the root to close the bracket.
-                nxt = tau + (0.5 * _ROOT_TOL_S if gt > 0.0 else -0.5 * _ROOT_TOL_S)
-            if not (a < nxt < b):
-                nxt = 0.5 * (a + b)
-            tau = nxt
-        return b
 
     def _switch(self, kind: tuple) -> None:
         """Apply the transition of an event that has just occurred at self.t_s."""
@@ -705,8 +725,10 @@ class DmaDynamics:
             self.events.append((self.t_s, text))
 
     # ------------------------------------------------------------------ samples
-    def _take_samples(self, data: _ModeData, states: np.ndarray, tb: float, h: float) -> None:
-        """F_s at requested times inside (tb, tb + (len(states)-1) h], from the interval states."""
+    def _take_samples(self, data: _ModeData, states: np.ndarray, tb: float, h: float,
+                      flow: _Flow | None = None) -> None:
+        """F_s at requested times inside (tb, tb + (len(states)-1) h], from the interval states
+        (whole sub-steps: cached rows of E(offset); a single partial interval: its flow)."""
         samples, out = self._samples, self._out
         n = len(states) - 1
         t_last = tb + n * h
@@ -718,6 +740,8 @@ class DmaDynamics:
                 j, off = j + 1, 0.0
             if off <= _TIME_EPS_S:
                 x = states[j][_XH]
+            elif flow is not None:
+                x = flow.state(off)[_XH]
             else:
                 x = float(self._xh_row(data, off) @ states[j])
             out.append(self.target.k_h * float(x))
@@ -737,6 +761,77 @@ class DmaDynamics:
                 data.xh_rows.clear()
             data.xh_rows[key] = row
         return row
+
+
+# Order of the vector Taylor series of _Flow, valid while ‖B τ‖₁ ≤ _SERIES_REACH (the
+# truncation error is then below 1.2^27 / 27! ≈ 1e-26 of the state). The reach covers a
+# 0.1 ms sub-step even with a 0.1 ms current loop (‖B‖₁ ≈ 1/τ_lag).
+_SERIES_ORDER = 26
+_SERIES_REACH = 1.2
+_SERIES_K = np.arange(_SERIES_ORDER + 1)
+_SERIES_INV_FACT = np.array([1.0 / math.factorial(k) for k in range(_SERIES_ORDER + 1)])
+
+
+class _Flow:
+    """The exact solution w(τ) = exp(A τ) w0 of one mode, evaluated anywhere in [0, span].
+
+    Locating a switching instant needs the solution at several τ; instead of an exponential
+    per trial τ, the Krylov vectors B^k y0 (balanced coordinates; one product with the mode's
+    stacked powers of B) make w(τ) and every event function polynomials in τ. Spans too long
+    for the series fall back to the matrix exponential."""
+
+    def __init__(self, data: _ModeData, w0: np.ndarray, span: float) -> None:
+        self.data, self.w0 = data, w0
+        powers, event_powers = data.series()
+        self.series = data._norm * span <= _SERIES_REACH
+        if self.series:
+            y0 = w0 / data._scale
+            self.v = (powers @ y0).reshape(_SERIES_ORDER + 1, _NW)
+            self.gv = (event_powers @ y0).reshape(_SERIES_ORDER + 1, -1)  # event functions
+
+    def state(self, tau: float) -> np.ndarray:
+        if self.series:
+            return ((tau**_SERIES_K * _SERIES_INV_FACT) @ self.v) * self.data._scale
+        return self.data.expm(tau) @ self.w0
+
+    def event(self, k: int, tau: float) -> tuple[float, float]:
+        """(g_k, dg_k/dτ) at τ."""
+        if self.series:
+            c = tau**_SERIES_K * _SERIES_INV_FACT
+            col = self.gv[:, k]
+            return float(c @ col), float(c[:-1] @ col[1:])
+        z = self.state(tau)
+        return float(self.data.g[k] @ z), float(self.data.ga[k] @ z)
+
+
+def _root(flow: _Flow, k: int, b: float, ga: float, da: float, gb: float, db: float | None) -> float:
+    """The τ in (0, b] where event function k crosses zero (g(0) > 0 ≥ g(b)) on the exact
+    solution, to within _ROOT_TOL_S; returns the bracket's far end, where it has happened.
+    Newton from the cubic Hermite guess, kept inside the bracket."""
+    a = 0.0
+    tau = b if gb == 0.0 else b * ga / (ga - gb)
+    if da < 0.0 and db is not None:
+        s = _hermite_root(ga, da, gb, db, b)
+        if s is not None:
+            tau = s
+    for _ in range(80):
+        if not (a < tau <= b):
+            tau = 0.5 * (a + b)
+        gt, dt = flow.event(k, tau)
+        if gt > 0.0:
+            a = tau
+        else:
+            b = tau
+        if b - a <= _ROOT_TOL_S:
+            break
+        nxt = tau - gt / dt if dt != 0.0 else 0.5 * (a + b)
+        if abs(nxt - tau) < 0.5 * _ROOT_TOL_S:
+            # Newton has converged from one side: step just past the root to close the bracket.
+            nxt = tau + (0.5 * _ROOT_TOL_S if gt > 0.0 else -0.5 * _ROOT_TOL_S)
+        if not (a < nxt < b):
+            nxt = 0.5 * (a + b)
+        tau = nxt
+    return b
 
 
 def _heads_positive(row: np.ndarray, a: np.ndarray, w: np.ndarray, tol: float, *, strict: bool) -> bool:
@@ -767,30 +862,53 @@ def _unit(i: int) -> np.ndarray:
     return v
 
 
-def _hermite_coeffs(g0: float, d0: float, g1: float, d1: float, length: float) -> np.ndarray:
-    """Cubic p(s) = c0 + c1 s + c2 s² + c3 s³ with p, p' matching at s = 0 and s = length."""
-    L = length
-    c2 = (3.0 * (g1 - g0) / L - 2.0 * d0 - d1) / L
-    c3 = (d0 + d1 - 2.0 * (g1 - g0) / L) / (L * L)
-    return np.array([g0, d0, c2, c3])
+def _hermite_cubic(g0: float, d0: float, g1: float, d1: float, length: float) -> tuple[float, float, float, float]:
+    """p(u) = g0 + c1 u + c2 u² + c3 u³ on u = s / length ∈ [0, 1], matching the values and
+    rates (per second) of an event function at both ends of an interval."""
+    dg = g1 - g0
+    c1, e1 = d0 * length, d1 * length
+    return g0, c1, 3.0 * dg - 2.0 * c1 - e1, c1 + e1 - 2.0 * dg
 
 
 def _hermite_min(g0: float, d0: float, g1: float, d1: float, length: float) -> float | None:
-    """Location of the cubic Hermite interpolant's interior minimum, if any."""
-    c = _hermite_coeffs(g0, d0, g1, d1, length)
-    roots = np.roots([3.0 * c[3], 2.0 * c[2], c[1]]) if (c[3] != 0.0 or c[2] != 0.0) else []
-    best = None
-    for s in roots:
-        if abs(s.imag) < 1e-30 and 0.0 < s.real < length and 6.0 * c[3] * s.real + 2.0 * c[2] > 0.0:
-            best = float(s.real)
-    return best
+    """Location (s) of the cubic Hermite interpolant's interior minimum, if any. Scalar
+    arithmetic: this runs whenever an event function has a local minimum in a sub-step."""
+    _, c1, c2, c3 = _hermite_cubic(g0, d0, g1, d1, length)
+    # p'(u) = c1 + 2 c2 u + 3 c3 u², a minimum where p' = 0 and p'' = 2 c2 + 6 c3 u > 0.
+    if c3 == 0.0:
+        candidates = [-c1 / (2.0 * c2)] if c2 > 0.0 else []
+    else:
+        disc = c2 * c2 - 3.0 * c3 * c1
+        if disc < 0.0:
+            return None
+        q = -(c2 + math.copysign(math.sqrt(disc), c2))
+        candidates = [q / (3.0 * c3)] + ([c1 / q] if q != 0.0 else [])
+    for u in candidates:
+        if 0.0 < u < 1.0 and 2.0 * c2 + 6.0 * c3 * u > 0.0:
+            return u * length
+    return None
 
 
 def _hermite_root(g0: float, d0: float, g1: float, d1: float, length: float) -> float | None:
-    """First root in (0, length] of the cubic Hermite interpolant (g0 > 0 ≥ g1)."""
-    c = _hermite_coeffs(g0, d0, g1, d1, length)
-    roots = [r.real for r in np.roots(c[::-1]) if abs(r.imag) < 1e-12 * length and 0.0 < r.real <= length]
-    return min(roots) if roots else None
+    """A root in (0, length] of the cubic Hermite interpolant (g0 > 0 ≥ g1), as a starting
+    guess: bracketed Newton on the cubic, scalar arithmetic."""
+    c0, c1, c2, c3 = _hermite_cubic(g0, d0, g1, d1, length)
+    lo, hi = 0.0, 1.0
+    u = g0 / (g0 - g1) if g0 != g1 else 0.5
+    for _ in range(30):
+        p = c0 + u * (c1 + u * (c2 + u * c3))
+        if p > 0.0:
+            lo = u
+        else:
+            hi = u
+        dp = c1 + u * (2.0 * c2 + 3.0 * u * c3)
+        nxt = u - p / dp if dp != 0.0 else 0.5 * (lo + hi)
+        if not lo < nxt < hi:
+            nxt = 0.5 * (lo + hi)
+        if abs(nxt - u) < 1e-12:
+            return nxt * length
+        u = nxt
+    return u * length
 
 
 def _check_params(act: ActuatorParams, link: LinkParams, target: TargetParams) -> None:
@@ -939,11 +1057,11 @@ def _exact_peak(dyn: DmaDynamics, record: list) -> tuple[float, float]:
         (ta, wa, key), (tb, wb, _) = record[i], record[i + 1]
         if tb <= ta or not (wa[_VH] > 0.0 >= wb[_VH]):
             continue
-        data = dyn._mode(key)
-        a_mat = data.a
+        a_mat = dyn._mode(key).a
         probe = _ModeData(key, a_mat, vh_row[None, :], (vh_row @ a_mat)[None, :], [(_STOP, None, 0)], np.zeros(1))
-        tau = dyn._root(probe, wa, 0, 0.0, tb - ta, wa[_VH], float(probe.ga[0] @ wa), wb[_VH], float(probe.ga[0] @ wb))
-        x = float((probe.expm(tau) @ wa)[_XH])
+        flow = _Flow(probe, wa, tb - ta)
+        tau = _root(flow, 0, tb - ta, wa[_VH], float(probe.ga[0] @ wa), wb[_VH], float(probe.ga[0] @ wb))
+        x = float(flow.state(tau)[_XH])
         if x > best_x:
             best_x, best_t = x, ta + tau
     return dyn.target.k_h * best_x, best_t

@@ -1,0 +1,213 @@
+"""The simulated bench's plant: the DMA on its link against the PRMS, behind two motor axes.
+
+The physics is :class:`dmadrive.model.dynamics.DmaDynamics` (so the bench and the model
+cannot drift apart); this module adds what sits between that physics and the controllers:
+
+- a current loop per motor: the actual current follows the setpoint with a first-order lag
+  of time constant ``sim.current_loop_tau_s`` (integrated exactly, inside the dynamics), and
+  the motor torque is k_t · current;
+- the measured current: the actual current plus seeded Gaussian noise of standard deviation
+  ``sim.current_noise_a``, drawn once per plant step (so a measurement is repeatable within a
+  period and the trace is bit-identical for a given ``sim.seed``);
+- the measured position: the motor angle quantised to ``sim.encoder_counts_per_rev`` counts
+  per revolution (nearest count; 0 = ideal). The measured velocity is the true shaft speed
+  (the firmware's velocity estimate is not modelled);
+- gravity on the link when the bench is tilted (``bench.tilt_deg``): the link rotates in a
+  plane tilted from horizontal, and the plane's downhill direction is the tip's direction of
+  motion at the contact angle, so τ_g(θ_L) = (m_link l_com + M_pl l) g sin(tilt) cos(θ_L − θ_c),
+  positive toward the target (at 90° the collision is in line with gravity);
+- the locked drive train of the SDA modes (``locked="ring"`` for SDA-sun, ``"sun"`` for
+  SDA-ring), the target at ``bench.contact_angle_rad`` and the start at rest at
+  ``bench.start_angle_rad``.
+
+Motor angles are absolute, θ_L = R_S θ_S + R_R θ_R. At the start the link angle is split
+between the motors as if it had been reached at the trial's γ (``experiment.gamma``, γ_opt
+when unset; all on the driving motor in the SDA modes). Units: rad, rad/s, A, N·m, N, s.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any, Literal
+
+import numpy as np
+
+from dmadrive.config import Config
+from dmadrive.model import STANDARD_GRAVITY_M_S2, gamma_opt
+from dmadrive.model.dynamics import DmaDynamics, DmaState
+
+_NOISE_BLOCK = 4096
+
+
+class PlantAxis:
+    """One motor as its controller sees it (the MotorAxis protocol of sim_backend.controller)."""
+
+    def __init__(self, plant: "DmaPlant", index: int) -> None:
+        self._plant = plant
+        self._i = index
+
+    def measure(self) -> tuple[float, float, float]:
+        """(position_rad, velocity_rad_s, current_a) at the motor shaft: encoder-quantised
+        angle, true speed, actual current plus this period's noise."""
+        return self._plant._measure(self._i)
+
+    def command_current(self, current_a: float) -> None:
+        """Current setpoint (A); the current loop follows it from now on."""
+        self._plant._command(self._i, current_a)
+
+
+class DmaPlant:
+    """The bench plant for one configuration; ``locked`` selects an SDA mode's locked train."""
+
+    def __init__(self, cfg: Config, *, locked: Literal[None, "sun", "ring"] = None) -> None:
+        if locked not in (None, "sun", "ring"):
+            raise ValueError(f"locked must be None, 'sun' or 'ring', got {locked!r}")
+        self.cfg = cfg
+        self.locked = locked
+        act, link, target, bench, sim = (
+            cfg.actuator.params(), cfg.bench.link(), cfg.target.params(), cfg.bench, cfg.sim,
+        )
+        self._kt = (cfg.actuator.sun.torque_constant_nm_per_a, cfg.actuator.ring.torque_constant_nm_per_a)
+        self._q = 2.0 * math.pi / sim.encoder_counts_per_rev if sim.encoder_counts_per_rev > 0 else 0.0
+        self._noise_a = sim.current_noise_a
+        self._rng = np.random.default_rng(sim.seed)
+        self._noise = np.zeros(0)
+        self._ni = 0
+        self._cmd_a = [0.0, 0.0]
+
+        gravity = None
+        if bench.tilt_deg != 0.0:
+            moment = (bench.link_mass_kg * bench.link_com_m + link.payload_kg * link.length_m)
+            amplitude = moment * STANDARD_GRAVITY_M_S2 * math.sin(math.radians(bench.tilt_deg))
+            theta_c = bench.contact_angle_rad
+
+            def gravity(theta_l: float) -> float:
+                return amplitude * math.cos(theta_l - theta_c)
+
+        if locked == "ring":
+            gamma = 0.0
+        elif locked == "sun":
+            gamma = 1.0
+        else:
+            gamma = cfg.experiment.gamma if cfg.experiment.gamma is not None else gamma_opt(act)
+        start = bench.start_angle_rad
+        self._dyn = DmaDynamics(
+            act, link, target,
+            locked=locked,
+            contact_angle_rad=bench.contact_angle_rad,
+            gravity_torque_fn=gravity,
+            torque_lag_s=sim.current_loop_tau_s,
+            substep_s=cfg.experiment.period_s / sim.substeps,
+            initial_state=DmaState(
+                sun_angle_rad=(1.0 - gamma) * start / act.sun.r,
+                ring_angle_rad=gamma * start / act.ring.r,
+            ),
+        )
+        self.sun_axis = PlantAxis(self, 0)
+        self.ring_axis = PlantAxis(self, 1)
+        self._draw_noise()
+
+    # ------------------------------------------------------------------ stepping
+    def step(self, dt_s: float, force_sample_times_s: Sequence[float] = ()) -> list[float]:
+        """Advance by ``dt_s`` with the current setpoints held; return F_s (N) at each absolute
+        time of ``force_sample_times_s`` inside (t, t + dt]."""
+        kt = self._kt
+        out = self._dyn.step(
+            dt_s, kt[0] * self._cmd_a[0], kt[1] * self._cmd_a[1], sample_times_s=force_sample_times_s,
+        )
+        self._draw_noise()
+        return out
+
+    def _draw_noise(self) -> None:
+        if self._ni + 2 > len(self._noise):
+            self._noise = self._rng.standard_normal(2 * _NOISE_BLOCK) * self._noise_a
+            self._ni = 0
+        self._n0, self._n1 = float(self._noise[self._ni]), float(self._noise[self._ni + 1])
+        self._ni += 2
+
+    def _command(self, i: int, current_a: float) -> None:
+        if not math.isfinite(current_a):
+            raise ValueError(f"current setpoint must be finite, got {current_a}")
+        self._cmd_a[i] = float(current_a)
+
+    def _measure(self, i: int) -> tuple[float, float, float]:
+        w = self._dyn._w
+        angle, speed = float(w[i]), float(w[2 + i])
+        if self._q > 0.0:
+            angle = round(angle / self._q) * self._q
+        current = self._dyn.torques_nm[i] / self._kt[i]
+        return angle, speed, current + (self._n0 if i == 0 else self._n1)
+
+    # ------------------------------------------------------------------ observables
+    @property
+    def t_s(self) -> float:
+        return self._dyn.t_s
+
+    @property
+    def dynamics(self) -> DmaDynamics:
+        """The physics core (read it; stepping it directly bypasses the current loop)."""
+        return self._dyn
+
+    @property
+    def link_angle_rad(self) -> float:
+        return self._dyn.link_angle_rad
+
+    @property
+    def link_speed_rad_s(self) -> float:
+        return self._dyn.link_speed_rad_s
+
+    @property
+    def tip_speed_m_s(self) -> float:
+        return self._dyn.tip_speed_m_s
+
+    @property
+    def in_contact(self) -> bool:
+        return self._dyn.in_contact
+
+    @property
+    def contact_force_n(self) -> float:
+        """F_env, the force between tip and target (N)."""
+        return self._dyn.contact_force_n
+
+    @property
+    def prms_force_n(self) -> float:
+        """F_s = k_h x_h, the force the PRMS spring measures (N)."""
+        return self._dyn.prms_force_n
+
+    @property
+    def first_contact_t_s(self) -> float | None:
+        """The exact instant of the first touch (s, plant time), None before it."""
+        return self._dyn.first_contact_t_s
+
+    def truth(self) -> dict[str, Any]:
+        """The true state, for recording (SI units; currents in A, torques in N·m)."""
+        d = self._dyn
+        s = d.state
+        return {
+            "t_s": d.t_s,
+            "sun_angle_rad": s.sun_angle_rad,
+            "ring_angle_rad": s.ring_angle_rad,
+            "sun_speed_rad_s": s.sun_speed_rad_s,
+            "ring_speed_rad_s": s.ring_speed_rad_s,
+            "sun_current_a": s.sun_torque_nm / self._kt[0],
+            "ring_current_a": s.ring_torque_nm / self._kt[1],
+            "sun_torque_nm": s.sun_torque_nm,
+            "ring_torque_nm": s.ring_torque_nm,
+            "sun_current_setpoint_a": self._cmd_a[0],
+            "ring_current_setpoint_a": self._cmd_a[1],
+            "sun_mode": d.sun_mode,
+            "ring_mode": d.ring_mode,
+            "link_angle_rad": d.link_angle_rad,
+            "link_speed_rad_s": d.link_speed_rad_s,
+            "tip_speed_m_s": d.tip_speed_m_s,
+            "gamma": d.gamma,
+            "penetration_m": d.penetration_m,
+            "plate_position_m": s.plate_position_m,
+            "plate_speed_m_s": s.plate_speed_m_s,
+            "in_contact": d.in_contact,
+            "contact_force_n": d.contact_force_n,
+            "prms_force_n": d.prms_force_n,
+            "contact_phases": d.contact_phases,
+            "first_contact_t_s": d.first_contact_t_s,
+        }
