@@ -141,6 +141,28 @@ class BackendConfig(_Section):
     kind: Literal["sim", "hardware"] = Field("sim", description="which bench an experiment runs on")
 
 
+class SimFaultsConfig(_Section):
+    """Faults the simulated bench injects (``[sim.faults]``); times are bench seconds from
+    power-on. All off by default."""
+
+    can_drop_rate: float = Field(0.0, ge=0, le=1, description="probability that any CAN frame is lost")
+    can_error_frame_every: int = Field(0, ge=0, description="an error frame after every N frames (0 = never)")
+    feedback_delay_s: float = Field(0.0, ge=0, description="extra delay of both FEEDBACK frames toward the host, s")
+    bus_off_at_s: float | None = Field(None, ge=0, description="the bus goes bus-off at this time, s")
+    silent: Literal["sun", "ring"] | None = Field(None, description="this controller stops sending")
+    silent_at_s: float = Field(0.0, ge=0, description="from this time, s")
+    controller_fault: Literal["over-current", "over-temperature", "under-voltage", "encoder"] | None = Field(
+        None, description="a controller fault to raise")
+    fault_role: Literal["sun", "ring"] = Field("sun", description="the controller that faults")
+    fault_at_s: float = Field(0.0, ge=0, description="when it faults, s")
+    prms_corrupt_rate: float = Field(0.0, ge=0, le=1, description="probability that a PRMS frame has a flipped bit")
+    prms_drop_rate: float = Field(0.0, ge=0, le=1, description="probability that a PRMS frame is lost")
+    prms_stall_at_s: float | None = Field(None, ge=0, description="the PRMS stream goes silent at this time, s")
+    prms_stall_s: float = Field(0.05, gt=0, description="for this long, s")
+    prms_disconnect_at_s: float | None = Field(None, ge=0, description="the PRMS port disappears at this time, s")
+    prms_disconnect_s: float = Field(0.5, gt=0, description="for this long, s")
+
+
 class SimConfig(_Section):
     """The simulated bench."""
 
@@ -156,6 +178,7 @@ class SimConfig(_Section):
         "(None = in-process 'virtual'; 'socketcan' with can_channel 'vcan0' on Linux)"
     )
     can_channel: str | None = Field(None, description="channel for can_interface (None = a private in-process channel)")
+    faults: SimFaultsConfig = Field(default_factory=SimFaultsConfig)
 
 
 class ExperimentConfig(_Section):

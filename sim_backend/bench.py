@@ -23,7 +23,8 @@ from typing import Any, Literal
 
 import can
 
-from dmadrive.config import Config
+from dmadrive.config import Config, SimFaultsConfig
+from dmadrive.protocol import Fault, FunctionCode, frame_id
 from dmadrive.model.params import Mode
 
 from .axis import FreeAxis
@@ -65,6 +66,36 @@ class FaultPlan:
     def controller(self, role: str) -> SimController:
         """The simulated controller of ``role`` ("sun"/"ring"): ``inject_fault``, ``set_silent``."""
         return self.controllers[role]
+
+    def apply_config(self, f: SimFaultsConfig, core: BenchCore) -> None:
+        """Arm the faults of a ``[sim.faults]`` section on this bench."""
+        w = self.wire
+        w.drop_rate = f.can_drop_rate
+        w.error_frame_every = f.can_error_frame_every
+        if f.feedback_delay_s > 0:
+            for c in self.controllers.values():
+                w.delay_s[frame_id(FunctionCode.FEEDBACK, c.node_id)] = f.feedback_delay_s
+        if f.bus_off_at_s is not None:
+            core.at(f.bus_off_at_s, lambda: w.set_bus_off(True))
+        if f.silent is not None:
+            silent = self.controllers[f.silent]
+            core.at(f.silent_at_s, lambda: silent.set_silent(True))
+        if f.controller_fault is not None:
+            target = self.controllers[f.fault_role]
+            fault = _FAULTS[f.controller_fault]
+            core.at(f.fault_at_s, lambda: target.inject_fault(fault))
+        if f.prms_stall_at_s is not None:
+            self.prms.add_stall(f.prms_stall_at_s, f.prms_stall_s)
+        if f.prms_disconnect_at_s is not None:
+            self.prms.add_disconnect(f.prms_disconnect_at_s, f.prms_disconnect_s)
+
+
+_FAULTS = {
+    "over-current": Fault.OVER_CURRENT,
+    "over-temperature": Fault.OVER_TEMPERATURE,
+    "under-voltage": Fault.UNDER_VOLTAGE,
+    "encoder": Fault.ENCODER,
+}
 
 
 class PrmsForceSink:
@@ -140,7 +171,9 @@ class SimBench:
         self.plant = DmaPlant(cfg, locked=locked_for_mode(self.mode))
         self.sun = SimController(cfg.actuator.sun.node_id, "sun", self.plant.sun_axis, controller_params(cfg, "sun"))
         self.ring = SimController(cfg.actuator.ring.node_id, "ring", self.plant.ring_axis, controller_params(cfg, "ring"))
-        prms_faults = PrmsFaults(seed=cfg.sim.seed) if "seed" in PrmsFaults.__dataclass_fields__ else PrmsFaults()
+        f = cfg.sim.faults
+        prms_faults = PrmsFaults(seed=cfg.sim.seed, corrupt_probability=f.prms_corrupt_rate,
+                                 drop_probability=f.prms_drop_rate)
         self.prms_source = PrmsFrameSource(
             cfg.sim.prms_rate_hz, gain_n_per_count=cfg.prms.gain_n_per_count, offset_n=cfg.prms.offset_n, faults=prms_faults
         )
@@ -148,6 +181,7 @@ class SimBench:
         wire = WireFaults(seed=cfg.sim.seed)
         self.core = BenchCore([self.sun, self.ring], cfg.experiment.period_s, self.plant, self.prms_sink, wire)
         self.faults = FaultPlan(wire, prms_faults, {"sun": self.sun, "ring": self.ring})
+        self.faults.apply_config(cfg.sim.faults, self.core)
 
     # -- lockstep ------------------------------------------------------------------------
     def lockstep_bus(self) -> LockstepBus:
@@ -196,7 +230,8 @@ class TickedPrmsTcp:
 
     def push(self, data: bytes) -> None:
         if self._opened:
-            self.device._service(False, data)  # noqa: SLF001
+            down = self.device.source.faults.link_down(self.device.source.next_time_s)
+            self.device._service(down, data)  # noqa: SLF001
 
     def stop(self) -> None:
         if self._opened:

@@ -18,6 +18,7 @@ runner injects them the same way.
 
 from __future__ import annotations
 
+import heapq
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -86,6 +87,11 @@ class BenchCore:
     _t_s: float = 0.0
     _current: CommandTiming | None = None
     _decoder: protocol.Decoder = field(default_factory=protocol.Decoder)
+    _schedule: list[tuple[float, int, Callable[[], None]]] = field(default_factory=list)
+
+    def at(self, t_s: float, action: Callable[[], None]) -> None:
+        """Run ``action`` at the first tick at or after plant time ``t_s`` (timed faults)."""
+        heapq.heappush(self._schedule, (t_s, len(self._schedule) + id(action) % 1000, action))
 
     @property
     def t_s(self) -> float:
@@ -115,6 +121,9 @@ class BenchCore:
     def tick(self, now_s: float, plant_t_s: float | None = None) -> list[can.Message]:
         """The sun's timer fires: SYNC, both FEEDBACKs, due heartbeats. Returns the wire frames."""
         self.advance(now_s, plant_t_s)
+        t_plant = self.plant.t_s if self.plant is not None else now_s
+        while self._schedule and self._schedule[0][0] <= t_plant + 1e-12:
+            heapq.heappop(self._schedule)[2]()
         self._close_cycle()
         sun = self.controllers[0]
         frames: list[can.Message] = [sun.make_sync(self.cycle)]

@@ -7,7 +7,8 @@ channel ``can0``), or attaches to a real python-can channel (``--interface socke
 
 Clocks: ``realtime`` runs the bench's precise-clock thread; ``lockstep`` ticks as soon as
 the host's COMMAND for the current cycle arrives (virtual time advances one period), and
-otherwise after ``idle_tick_s`` of wall time, so that a bench without a host still beats.
+otherwise after one period of wall time, so that a bench without a host beats at its
+real rate.
 """
 
 from __future__ import annotations
@@ -67,7 +68,9 @@ class ServeOptions:
     interface: str | None = None  # None = socketcand server; else a python-can interface
     channel: str = "can0"
     mode: Mode = Mode.DMA
-    idle_tick_s: float = 0.01
+    #: lockstep: tick after this much wall time without the cycle's COMMAND (None = one
+    #: period, so that a bench without a host beats at its real rate)
+    idle_tick_s: float | None = None
 
 
 class LockstepServeRunner:
@@ -144,7 +147,7 @@ async def serve(cfg: Config, opts: ServeOptions, ready: Callable[[dict[str, Any]
     device.start()
     runner: Any
     if opts.clock == "lockstep":
-        runner = LockstepServeRunner(bench, bus, opts.idle_tick_s)
+        runner = LockstepServeRunner(bench, bus, opts.idle_tick_s or cfg.experiment.period_s)
     else:
         runner = RealtimeRunner(bus, core=bench.core)
     runner.start()

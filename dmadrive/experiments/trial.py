@@ -28,6 +28,9 @@ from ..observer import CollisionObserver, detection_report
 from ..record import RunFolder
 from .analysis import ForceTrace, first_contact_s, model_peak_force_n, peak_after
 
+#: a controller whose FEEDBACK is missing this many cycles in a row is lost: abort
+LOST_CONTROLLER_CYCLES = 10
+
 #: force above this (N) on the PRMS counts as contact; the contact instant is then walked
 #: back to where the force left its resting level.
 CONTACT_THRESHOLD_N = 2.0
@@ -81,6 +84,7 @@ class TrialResult:
     missed_cycles: int
     run_dir: str
     events: dict[str, int] = field(default_factory=dict)
+    prms: dict[str, int] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -149,6 +153,7 @@ async def run_trial(
                 # Give up if contact never comes: planned contact time plus a margin.
                 t_give_up = t_start + controller.trajectory.t_contact_s + 1.0
                 tau = (0.0, 0.0)
+                missing_in_a_row = {"sun": 0, "ring": 0}
                 while True:
                     sun, ring = _meas(res.sun, sun), _meas(res.ring, ring)
                     t = res.timing.sync_s
@@ -162,6 +167,11 @@ async def run_trial(
                             missed += 1
                         if name in ("ControllerFaulted", "BusOff"):
                             raise TrialAborted(f"{name}: {ev}")
+                    for role, fb in (("sun", res.sun), ("ring", res.ring)):
+                        missing_in_a_row[role] = 0 if fb is not None else missing_in_a_row[role] + 1
+                        if missing_in_a_row[role] >= LOST_CONTROLLER_CYCLES:
+                            raise TrialAborted(f"{role} controller lost: no FEEDBACK for "
+                                               f"{LOST_CONTROLLER_CYCLES} cycles in a row")
                     theta, omega = controller.link_angle_rad, controller.link_speed_rad_s
                     cycle_t.append(t)
                     link_speed.append(omega)
@@ -204,6 +214,8 @@ async def run_trial(
 
     result = _analyse(cfg, spec, gamma, trace, observer, np.array(cycle_t), np.array(link_speed), run,
                       status, reason, n_cycles, missed, event_counts)
+    if backend.force is not None:
+        result.prms = backend.force.stats.as_dict()
     _finish(run, status, reason, result.as_dict())
     return result
 

@@ -1,0 +1,87 @@
+"""``dmadrive sim serve`` as its own process, reached from other processes with python-can's
+stock socketcand client (``dmadrive bus scan``) and a pyserial socket:// URL (``dmadrive prms
+stream``); clean shutdown on SIGTERM; a client that leaves and comes back."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+
+import can
+import pytest
+
+from dmadrive import protocol
+
+
+def start_serve(*extra: str) -> tuple[subprocess.Popen[str], dict[str, object]]:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "dmadrive", "sim", "serve", "--can-port", "0", "--prms-port", "0", "--json", *extra],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    line = proc.stdout.readline() if proc.stdout else ""
+    if not line:
+        proc.kill()
+        pytest.fail(f"sim serve did not start: {proc.stderr.read() if proc.stderr else ''}")
+    return proc, json.loads(line)
+
+
+@pytest.fixture(params=["realtime", "lockstep"])
+def served(request: pytest.FixtureRequest) -> Iterator[dict[str, object]]:
+    proc, info = start_serve("--clock", request.param)
+    try:
+        yield info
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        rc = proc.wait(10)
+        assert rc == 0, proc.stderr.read() if proc.stderr else rc
+
+
+def dmadrive(*args: str, timeout_s: float = 60) -> dict:  # type: ignore[type-arg]
+    out = subprocess.run([sys.executable, "-m", "dmadrive", *args], capture_output=True, text=True, timeout=timeout_s)
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout)
+
+
+def test_bus_scan_from_another_process_finds_sun_and_ring(served: dict[str, object]) -> None:
+    res = dmadrive("bus", "scan", "--interface", "socketcand", "--host", "127.0.0.1",
+                   "--port", str(served["can_port"]), "--channel", "can0", "--json")
+    roles = {c["role"]: c for c in res["controllers"]}
+    assert set(roles) == {"sun", "ring"}
+    assert roles["sun"]["protocol_version"] == protocol.PROTOCOL_VERSION
+
+
+def test_prms_stream_from_another_process(served: dict[str, object]) -> None:
+    # Without a host commanding cycles, lockstep serve ticks once per period of wall time.
+    res = dmadrive("prms", "stream", "--port", str(served["prms_url"]), "--duration", "1", "--json")
+    # 2000 samples a second of bench time; a starved bench's clock slips rather than lose
+    # samples, so on a loaded machine there are fewer, but none lost.
+    assert res["samples"] > 500
+    assert res["rate_hz"] == pytest.approx(2000, rel=0.01)  # device timestamps
+    assert res["crc_errors"] == 0 and res["lost"] == 0
+
+
+def test_a_client_that_leaves_and_comes_back_is_served_again(served: dict[str, object]) -> None:
+    for _ in range(2):
+        bus = can.Bus(interface="socketcand", host="127.0.0.1", port=int(served["can_port"]), channel="can0")
+        try:
+            seen = set()
+            deadline = time.monotonic() + 5
+            while time.monotonic() < deadline and not {0x51, 0x52} <= seen:
+                m = bus.recv(0.2)
+                if m is not None:
+                    seen.add(m.arbitration_id)
+            assert {protocol.frame_id(protocol.FunctionCode.HEARTBEAT, 1),
+                    protocol.frame_id(protocol.FunctionCode.HEARTBEAT, 2)} <= seen
+        finally:
+            bus.shutdown()
+
+
+def test_serve_refuses_a_bad_clock() -> None:
+    out = subprocess.run([sys.executable, "-m", "dmadrive", "sim", "serve", "--clock", "warp"],
+                         capture_output=True, text=True, timeout=30)
+    assert out.returncode == 2
+    assert "--clock" in out.stderr
