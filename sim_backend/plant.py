@@ -40,6 +40,11 @@ from dmadrive.model.dynamics import DmaDynamics, DmaState
 _NOISE_BLOCK = 4096
 
 
+def _from_dynamics(name: str, doc: str) -> property:
+    """A read-only attribute of the plant that is the physics core's own."""
+    return property(lambda self: getattr(self._dyn, name), doc=doc)
+
+
 class PlantAxis:
     """One motor as its controller sees it (the MotorAxis protocol of sim_backend.controller)."""
 
@@ -69,6 +74,7 @@ class DmaPlant:
             cfg.actuator.params(), cfg.bench.link(), cfg.target.params(), cfg.bench, cfg.sim,
         )
         self._kt = (cfg.actuator.sun.torque_constant_nm_per_a, cfg.actuator.ring.torque_constant_nm_per_a)
+        self._r = (act.sun.r, act.ring.r)
         self._q = 2.0 * math.pi / sim.encoder_counts_per_rev if sim.encoder_counts_per_rev > 0 else 0.0
         self._noise_a = sim.current_noise_a
         self._rng = np.random.default_rng(sim.seed)
@@ -132,12 +138,10 @@ class DmaPlant:
         self._cmd_a[i] = float(current_a)
 
     def _measure(self, i: int) -> tuple[float, float, float]:
-        w = self._dyn._w
-        angle, speed = float(w[i]), float(w[2 + i])
+        angle, speed, torque = self._dyn.motor_state(i)
         if self._q > 0.0:
             angle = round(angle / self._q) * self._q
-        current = self._dyn.torques_nm[i] / self._kt[i]
-        return angle, speed, current + (self._n0 if i == 0 else self._n1)
+        return angle, speed, torque / self._kt[i] + (self._n0 if i == 0 else self._n1)
 
     # ------------------------------------------------------------------ observables
     @property
@@ -149,36 +153,35 @@ class DmaPlant:
         """The physics core (read it; stepping it directly bypasses the current loop)."""
         return self._dyn
 
-    @property
-    def link_angle_rad(self) -> float:
-        return self._dyn.link_angle_rad
+    link_angle_rad = _from_dynamics("link_angle_rad", "θ_L = R_S θ_S + R_R θ_R, rad")
+    link_speed_rad_s = _from_dynamics("link_speed_rad_s", "θ̇_L, rad/s")
+    tip_speed_m_s = _from_dynamics("tip_speed_m_s", "l θ̇_L, m/s (positive toward the target)")
+    in_contact = _from_dynamics("in_contact", "whether the tip presses on the target")
+    contact_force_n = _from_dynamics("contact_force_n", "F_env, the force between tip and target, N")
+    prms_force_n = _from_dynamics("prms_force_n", "F_s = k_h x_h, the force the PRMS spring measures, N")
+    first_contact_t_s = _from_dynamics("first_contact_t_s", "the exact instant of the first touch (plant time, s), None before")
 
     @property
-    def link_speed_rad_s(self) -> float:
-        return self._dyn.link_speed_rad_s
+    def contact_speed_m_s(self) -> float | None:
+        """Tip speed at the exact instant of first touch (m/s), None before it."""
+        speeds = self._contact_speeds()
+        return None if speeds is None else speeds[0] * self.cfg.bench.link_length_m
 
     @property
-    def tip_speed_m_s(self) -> float:
-        return self._dyn.tip_speed_m_s
+    def contact_gamma(self) -> float | None:
+        """γ at the instant of first touch (NaN if the link was at rest), None before it."""
+        speeds = self._contact_speeds()
+        if speeds is None:
+            return None
+        return speeds[1] / speeds[0] if speeds[0] != 0.0 else math.nan
 
-    @property
-    def in_contact(self) -> bool:
-        return self._dyn.in_contact
-
-    @property
-    def contact_force_n(self) -> float:
-        """F_env, the force between tip and target (N)."""
-        return self._dyn.contact_force_n
-
-    @property
-    def prms_force_n(self) -> float:
-        """F_s = k_h x_h, the force the PRMS spring measures (N)."""
-        return self._dyn.prms_force_n
-
-    @property
-    def first_contact_t_s(self) -> float | None:
-        """The exact instant of the first touch (s, plant time), None before it."""
-        return self._dyn.first_contact_t_s
+    def _contact_speeds(self) -> tuple[float, float] | None:
+        """(θ̇_L, R_R θ̇_R) at the first touch."""
+        st = self._dyn.first_contact_state
+        if st is None:
+            return None
+        ring = self._r[1] * st.ring_speed_rad_s
+        return self._r[0] * st.sun_speed_rad_s + ring, ring
 
     def truth(self) -> dict[str, Any]:
         """The true state, for recording (SI units; currents in A, torques in N·m)."""
@@ -210,4 +213,6 @@ class DmaPlant:
             "prms_force_n": d.prms_force_n,
             "contact_phases": d.contact_phases,
             "first_contact_t_s": d.first_contact_t_s,
+            "contact_speed_m_s": self.contact_speed_m_s,
+            "contact_gamma": self.contact_gamma,
         }

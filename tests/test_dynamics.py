@@ -205,7 +205,8 @@ def test_step_size_does_not_change_the_trajectory() -> None:
     ws, wr = motor_speeds_rad_s(ACT, V0 / LINK.length_m, 0.2)
     start = DmaState(sun_speed_rad_s=ws, ring_speed_rad_s=wr, sun_angle_rad=-0.3, ring_angle_rad=-0.5)
     finals = []
-    for dt, substeps in ((1e-3, None), (1e-4, None), (2.5e-3, 7), (1e-3, 1)):
+    # 0.12 / 87 s is not a whole number of 0.1 ms sub-steps: it exercises the remainder.
+    for dt, substeps in ((1e-3, None), (1e-4, None), (2.5e-3, 7), (1e-3, 1), (0.12 / 87, None)):
         dyn = DmaDynamics(ACT, LINK, TARGET, contact_angle_rad=-0.0025, initial_state=start)
         for _ in range(round(0.12 / dt)):
             dyn.step(dt, 0.0, 0.0, substeps=substeps)

@@ -160,10 +160,9 @@ def test_passive_collision_through_the_plant_matches_the_model(mode: Mode) -> No
         t = plant.t_s
         k0, k1 = math.floor(t * rate + 1e-9) + 1, math.floor((t + 1e-3) * rate + 1e-9)
         forces += plant.step(1e-3, [k / rate for k in range(k0, k1 + 1)])
-    at_contact = plant.dynamics.first_contact_state
-    a, l = cfg.actuator.params(), cfg.bench.link_length_m
-    v = (a.sun.r * at_contact.sun_speed_rad_s + a.ring.r * at_contact.ring_speed_rad_s) * l
-    g = a.ring.r * at_contact.ring_speed_rad_s * l / v
+    a = cfg.actuator.params()
+    v, g = plant.contact_speed_m_s, plant.contact_gamma
+    assert 0.38 < v < 0.42 and plant.truth()["contact_speed_m_s"] == v  # friction slowed the approach
     model = simulate_passive_collision(a, cfg.bench.link(), cfg.target.params(), mode=mode, v0_m_s=v, gamma0=g)
     assert max(forces) == pytest.approx(model.peak_force_n, rel=0.01)
     assert 0.0 < plant.first_contact_t_s < 0.01

@@ -179,8 +179,14 @@ class DmaDynamics:
     start of each sub-step; a float is a constant torque. ``torque_lag_s`` is the time constant
     of a first-order lag between commanded and actual motor torque (the current loop), 0 = none.
     ``substep_s`` is the fixed sub-step (s): the granularity of event detection (events are
-    located exactly inside it) and of the gravity torque's update; steps are cut into whole
-    sub-steps, whose matrices are precomputed, plus a remainder computed on demand. ``record_events`` keeps a list of (t_s, description).
+    located exactly inside it) and of the gravity update; a step is cut into whole sub-steps,
+    whose matrices are precomputed, plus a remainder computed on demand.
+
+    After construction or :meth:`set_state`: ``t_s``, ``state`` (a :class:`DmaState`),
+    ``in_contact``, ``sun_mode`` / ``ring_mode`` ("slip+", "slip-", "stuck", "locked"),
+    ``contact_force_n`` (F_env), ``prms_force_n`` (F_s), ``contact_phases``,
+    ``first_contact_t_s`` and ``first_contact_state`` (the exact instant of the first touch),
+    and with ``record_events`` a list ``events`` of (t_s, "touch" | "separate" | "sun stuck" ...).
     """
 
     def __init__(
@@ -247,7 +253,6 @@ class DmaDynamics:
         self._pen_row, self._pen_rate_row = pen, pen_rate
         self._delta_row, self._delta_rate_row = delta, delta_rate
         self._fenv_row = t.k_d * delta + t.c_d * delta_rate
-        self._link_speed_row = pen_rate / l
 
     def _torque_row(self, i: int) -> np.ndarray:
         row = np.zeros(_NW)
@@ -480,6 +485,11 @@ class DmaDynamics:
         """γ = R_R θ̇_R / θ̇_L; NaN with the output at rest."""
         out = self.link_speed_rad_s
         return float(self._r[1] * self._w[3] / out) if out != 0.0 else math.nan
+
+    def motor_state(self, i: int) -> tuple[float, float, float]:
+        """(angle rad, speed rad/s, actual torque N·m) of motor ``i`` (0 = sun, 1 = ring)."""
+        w = self._w
+        return float(w[_TH[i]]), float(w[_W[i]]), float(w[(_TQ if self.torque_lag_s > 0.0 else _U)[i]])
 
     @property
     def torques_nm(self) -> tuple[float, float]:
