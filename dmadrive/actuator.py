@@ -47,7 +47,7 @@ from .canbus import BusStateEvent, CanLink, ErrorFrameEvent, ReceiveFailed, Send
 from .config import Config, MotorConfig
 from .errors import DmadriveError, UserError
 from .motor import ControllerFaulted, HeartbeatLost, MotorController, MotorError, MotorEvent, StateChanged
-from .protocol import ControllerState, FeedbackStatus, FunctionCode, Param
+from .protocol import ControllerState, FeedbackStatus, FunctionCode, Param, StateRequestKind
 
 log = logging.getLogger(__name__)
 
@@ -395,6 +395,7 @@ class Actuator:
         self._latest_sync_cycle: int | None = None
         self._expected_sync_s = _NAN
         self._deadline_s = _NAN
+        self._settle_pending = False
         self._reported_missing: dict[int, int] = {}  # node_id -> last cycle reported missing
         self._unwrap = {sun.node_id: protocol.PositionUnwrapper(), ring.node_id: protocol.PositionUnwrapper()}
         self._fb_sun_id = protocol.frame_id(FunctionCode.FEEDBACK, sun.node_id)
@@ -504,12 +505,30 @@ class Actuator:
         sent = self.link.send(frame)
         t_cmd = frame.timestamp
         command = CommandRecord(prev.cycle, tau_sun, tau_ring, t_cmd, sent)
-        # The next SYNC is most of a period away: size the frames for the bus load now.
-        self.link.stats.settle()
+        self._settle_stats()
         col = await self._collect((prev.cycle + 1) % _M, events)
         if col.sync_s == col.sync_s and col.sync_s < t_cmd and col.target == (prev.cycle + 1) % _M:
             events.append(LateCommand(prev.cycle, t_cmd - col.sync_s))
         return self._finish(col, command, t_cmd - prev.timing.feedback_s)
+
+    def _settle_stats(self) -> None:
+        """Size the frames for the bus load (~10 µs each) while the cycle is idle.
+
+        Not right after the COMMAND: on a thread-based bus the receiving side (python-can's
+        reader, or an in-process simulated controller) needs the interpreter then, so
+        this work would delay the COMMAND's delivery. Halfway to the next SYNC instead."""
+        if self.link.stepped:
+            self.link.stats.settle()
+            return
+        if self._settle_pending:
+            return
+        self._settle_pending = True
+        delay = 0.5 * self.period_s
+        asyncio.get_running_loop().call_later(delay, self._settle_now)
+
+    def _settle_now(self) -> None:
+        self._settle_pending = False
+        self.link.stats.settle()
 
     def _limit(
         self, tau_sun_nm: float, tau_ring_nm: float, prev: CycleResult, events: list[CycleEvent]
@@ -762,11 +781,16 @@ class Actuator:
         self.ring.disable()
         await self._first_cycle(deadline)
         setup = asyncio.ensure_future(self._configure(deadline))
+        intervals: list[float] = []
         try:
             while not setup.done():
+                prev_sync_s = self.last.timing.sync_s
                 res = await self._cycle(0.0, 0.0)
                 self._check_startup(res, deadline)
+                if res.ok:
+                    intervals.append(res.timing.sync_s - prev_sync_s)
             setup.result()
+            self._check_period(intervals)
         finally:
             if not setup.done():
                 setup.cancel()
@@ -837,8 +861,7 @@ class Actuator:
             if motor.state is ControllerState.BOOT:
                 await motor.wait_state(ControllerState.IDLE, ControllerState.FAULT, timeout_s=max(deadline - now(), 0.0))
             if motor.state is ControllerState.FAULT:
-                motor.clear_faults()
-                await motor.wait_state(ControllerState.IDLE, timeout_s=max(deadline - now(), 0.0))
+                await self._request(motor, StateRequestKind.CLEAR_FAULTS, ControllerState.IDLE, deadline)
             for param, value in (
                 (Param.WATCHDOG_CYCLES, self.watchdog_cycles),
                 (Param.HEARTBEAT_PERIOD_MS, self.heartbeat_period_ms),
@@ -847,10 +870,26 @@ class Actuator:
                 (Param.VELOCITY_LIMIT_RAD_S, lim.velocity_rad_s),
             ):
                 await motor.set_param(param, value, timeout_s=min(self.param_timeout_s, max(deadline - now(), 0.0)))
-            motor.enable()
-            await motor.wait_state(ControllerState.ENABLED, timeout_s=max(deadline - now(), 0.0))
+            await self._request(motor, StateRequestKind.ENABLE, ControllerState.ENABLED, deadline)
         except MotorError as exc:
             raise ActuatorError(f"start-up failed: {exc}") from None
+
+    async def _request(
+        self, motor: MotorController, kind: StateRequestKind, state: ControllerState, deadline: float
+    ) -> None:
+        """Send a state request until the heartbeat shows ``state`` (it answers at once;
+        a lost request is sent again every few periods) or the deadline passes."""
+        now = self.link.clock.now
+        retry_s = max(5 * self.period_s, 0.02)
+        while True:
+            motor.request(kind)
+            remaining = deadline - now()
+            try:
+                await motor.wait_state(state, timeout_s=max(min(retry_s, remaining), 0.0))
+                return
+            except MotorError:
+                if now() >= deadline:
+                    raise
 
     def _check_startup(self, res: CycleResult, deadline: float) -> None:
         for e in res.events:
@@ -863,6 +902,19 @@ class Actuator:
         # this is the backstop should one not.
         if self.link.clock.now() > deadline + max(10 * self.period_s, 0.05):
             raise ActuatorError(f"start-up did not finish within {self.startup_timeout_s:g} s")
+
+    def _check_period(self, intervals: list[float]) -> None:
+        """The SYNCs must come at the period this actuator was built for: its deadlines,
+        and the experiment's control law, depend on it."""
+        good = sorted(i for i in intervals if i == i)
+        if len(good) < 5:
+            return
+        median = good[len(good) // 2]
+        if abs(median / self.period_s - 1.0) > 0.25:
+            raise ActuatorError(
+                f"the SYNC period on the bus is {median * 1e3:.3g} ms (median of {len(good)}), but the actuator "
+                f"was set up for {self.period_s * 1e3:.3g} ms: set the same period on both sides"
+            )
 
     async def __aexit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: object) -> None:
         # First and synchronously: nothing below can be cancelled before this is sent.

@@ -31,6 +31,10 @@ Role = Literal["sun", "ring"]
 DEFAULT_PARAM_TIMEOUT_S = 0.1
 """A PARAM_REPLY comes within one period of the request; 100 ms allows for a busy bus."""
 
+DEFAULT_RETRIES = 2
+"""Parameter requests sent again after a timeout: CAN retransmits a frame that was not
+acknowledged, but a frame lost to a bus error, a full receive buffer or a bridge is lost."""
+
 
 class MotorError(DmadriveError):
     """A controller did not do what was asked; the message names the node and its role."""
@@ -261,42 +265,54 @@ class MotorController:
         faults = f", faults {_fault_names(self.faults)}" if self.faults else ""
         return f"last heartbeat {_ms(ago)} ago said {self.state.name}{faults}"
 
-    async def get_param(self, param: Param, timeout_s: float | None = None) -> float:
-        """Read one parameter (its unit is the name's suffix). Raises :class:`ParamTimeout`."""
-        reply = await self._transact(param, protocol.ParamGet(self.node_id, Param(param)), "PARAM_GET", timeout_s)
+    async def get_param(self, param: Param, timeout_s: float | None = None, retries: int = DEFAULT_RETRIES) -> float:
+        """Read one parameter (its unit is the name's suffix). Raises :class:`ParamTimeout`.
+
+        ``timeout_s`` is per attempt; after a timeout the request is sent again up to
+        ``retries`` times (reading and writing a parameter are idempotent)."""
+        msg = protocol.ParamGet(self.node_id, Param(param))
+        reply = await self._transact(Param(param), msg, "PARAM_GET", timeout_s, retries)
         return reply.value
 
-    async def set_param(self, param: Param, value: float, timeout_s: float | None = None) -> float:
+    async def set_param(
+        self, param: Param, value: float, timeout_s: float | None = None, retries: int = DEFAULT_RETRIES
+    ) -> float:
         """Write one parameter and return the value the controller now holds (quantised
         by the DBC scaling). A value outside the DBC range raises
         :class:`~dmadrive.protocol.OutOfRange` before anything is sent; a refusal raises
-        :class:`ParamRejected`; no reply, :class:`ParamTimeout`.
+        :class:`ParamRejected`; no reply, :class:`ParamTimeout` (timeout and retries as
+        for :meth:`get_param`).
         """
         param = Param(param)
         msg = protocol.ParamSet(self.node_id, param, value)
         protocol.check_range(msg)
-        reply = await self._transact(param, msg, "PARAM_SET", timeout_s)
+        reply = await self._transact(param, msg, "PARAM_SET", timeout_s, retries)
         if not reply.ok:
             raise ParamRejected(f"{self.name}: refused {param.name} = {value!r}; it keeps {reply.value!r}")
         return reply.value
 
     async def _transact(
-        self, param: Param, msg: protocol.Message, what: str, timeout_s: float | None
+        self, param: Param, msg: protocol.Message, what: str, timeout_s: float | None, retries: int
     ) -> protocol.ParamReply:
         timeout = self.param_timeout_s if timeout_s is None else timeout_s
+        if retries < 0:
+            raise ValueError(f"retries: must be >= 0, got {retries}")
         if self._lock is None:
             self._lock = asyncio.Lock()
+        frame = protocol.encode(msg)
         # One request per controller at a time: a reply names its parameter but not its
         # request, so two requests in flight for one parameter could not be told apart.
         async with self._lock:
             fut: asyncio.Future[protocol.ParamReply] = asyncio.get_running_loop().create_future()
             self._pending[param] = fut
             try:
-                if not self.link.send(protocol.encode(msg)):
-                    raise MotorError(f"{self.name}: could not send {what} {param.name}: the bus refused the frame")
-                if not await self.link.wait(fut, timeout):
-                    raise ParamTimeout(f"{self.name}: no PARAM_REPLY to {what} {param.name} within {_ms(timeout)}")
-                return fut.result()
+                for _ in range(retries + 1):
+                    if not self.link.send(frame):
+                        raise MotorError(f"{self.name}: could not send {what} {param.name}: the bus refused the frame")
+                    if await self.link.wait(fut, timeout):
+                        return fut.result()
+                attempts = f" ({retries + 1} attempts)" if retries else ""
+                raise ParamTimeout(f"{self.name}: no PARAM_REPLY to {what} {param.name} within {_ms(timeout)}{attempts}")
             finally:
                 if self._pending.get(param) is fut:
                     del self._pending[param]

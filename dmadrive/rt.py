@@ -14,7 +14,9 @@ Neither is needed for correctness. On a lab host they remove two sources of late
   cycles, so memory does not grow meanwhile; other code that runs in the same loop and
   does create cycles keeps its garbage until the end of the block.
 
-Both apply to the calling thread / process only and are undone on exit. Measured effect on
+The scheduling policy applies to the calling thread and to the threads it starts
+afterwards (Linux threads inherit it): request it before opening the CAN link, so that
+python-can's reader thread runs SCHED_FIFO too. Both are undone on exit. Measured effect on
 this project's machine: ``scripts/benchmarks/cycle_timing.py`` prints it.
 """
 

@@ -101,6 +101,15 @@ async def test_start_up_streams_a_command_for_every_cycle() -> None:
         assert bench.sun.stats.commands_stale == 0
 
 
+@pytest.mark.parametrize("seed", [1, 2, 3])
+async def test_start_rides_through_lost_frames(seed: int) -> None:
+    # 5 % of all frames lost, both ways: requests and replies are sent again
+    async with open_bench("lockstep", faults=WireFaults(seed=seed, drop_rate=0.05)) as bench:
+        async with bench.actuator():
+            assert bench.sun.state is ENABLED and bench.ring.state is ENABLED
+        assert bench.core.faults.dropped > 0
+
+
 async def test_start_fails_clearly_when_a_controller_is_silent() -> None:
     async with open_bench("lockstep") as bench:
         bench.ring.set_silent(True)
@@ -118,6 +127,14 @@ async def test_start_fails_clearly_without_sync() -> None:
         with pytest.raises(ActuatorError, match=r"no SYNC from the sun controller \(node 1 \(sun\)\)"):
             async with bench.actuator(startup_timeout_s=0.2):
                 pass
+
+
+async def test_start_refuses_a_bus_running_at_another_period() -> None:
+    async with open_bench("lockstep", period_s=0.001) as bench:
+        with pytest.raises(ActuatorError, match=r"SYNC period on the bus is 1 ms .* set up for 2 ms"):
+            async with Actuator.from_config(bench.link, bench.cfg, period_s=0.002):
+                pass
+        assert bench.sun.state is not ENABLED and bench.ring.state is not ENABLED
 
 
 async def test_cycle_outside_the_context_is_refused() -> None:

@@ -59,12 +59,24 @@ async def test_param_timeout_names_node_parameter_and_request() -> None:
         await ring.wait_state(IDLE, timeout_s=1.0)
         bench.ring.set_silent(True)
         t0 = bench.link.clock.now()
-        with pytest.raises(ParamTimeout, match=r"node 2 \(ring\): no PARAM_REPLY to PARAM_GET WATCHDOG_CYCLES within 20 ms"):
-            await ring.get_param(Param.WATCHDOG_CYCLES)
+        with pytest.raises(ParamTimeout, match=r"node 2 \(ring\): no PARAM_REPLY to PARAM_GET WATCHDOG_CYCLES within 20 ms$"):
+            await ring.get_param(Param.WATCHDOG_CYCLES, retries=0)
         assert bench.link.clock.now() - t0 == pytest.approx(0.02, abs=1e-9)  # virtual time
-        with pytest.raises(ParamTimeout, match=r"PARAM_SET VELOCITY_LIMIT_RAD_S"):
+        t0 = bench.link.clock.now()
+        with pytest.raises(ParamTimeout, match=r"PARAM_SET VELOCITY_LIMIT_RAD_S within 5 ms \(3 attempts\)"):
             await ring.set_param(Param.VELOCITY_LIMIT_RAD_S, 100.0, timeout_s=0.005)
+        assert bench.link.clock.now() - t0 == pytest.approx(0.015, abs=1e-9)
         assert isinstance(ParamTimeout("x"), TimeoutError)
+
+
+async def test_a_lost_request_is_sent_again() -> None:
+    async with open_bench("lockstep") as bench:
+        sun = MotorController(bench.link, 1, "sun", param_timeout_s=0.01)
+        await sun.wait_state(IDLE, timeout_s=1.0)
+        bench.core.faults.drop_next[protocol.frame_id(protocol.FunctionCode.PARAM_SET, 1)] = 2
+        assert await sun.set_param(Param.WATCHDOG_CYCLES, 12) == 12
+        assert bench.sun.stats.param_sets == 1  # two were lost on the wire
+        assert bench.core.faults.dropped == 2
 
 
 async def test_out_of_range_parameter_is_refused_before_sending() -> None:

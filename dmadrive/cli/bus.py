@@ -1,0 +1,455 @@
+"""``dmadrive bus scan`` and ``dmadrive timing``: the CAN bus from the command line.
+
+``bus scan`` listens for HEARTBEATs and lists the controllers it hears. Without
+``--interface`` it starts the two simulated controllers on an in-process python-can
+``virtual`` bus (the real-time runner of ``sim_backend``), so that a new user sees sun
+and ring at once.
+
+``timing`` runs the real cycle loop (:class:`~dmadrive.actuator.Actuator` over
+:class:`~dmadrive.canbus.CanLink`) against the simulated controllers on the virtual bus
+and reports, measured in the same run, two baselines of what this machine can do at all:
+a bare python-can echo round trip and the lateness of a bare precise timer thread.
+Definitions (issue 3, §4–5):
+
+- ``cycles``: cycles whose SYNC and both FEEDBACKs reached the host during the run;
+- ``missed``: cycles whose COMMAND reached the controllers after the next SYNC, or never
+  (counted by the simulated controllers' side, on its receive timestamps);
+- ``latency_*``: from the last FEEDBACK of a cycle reaching the host to that cycle's
+  COMMAND reaching the controllers;
+- ``bus_load``: wire bits (stuffing included) of every frame over the run / bit rate;
+- ``baseline_latency_p99_s``: p99 of a bare echo round trip (send a frame, a
+  Notifier-based responder echoes it) on the same kind of bus;
+- ``baseline_late_ticks``: ticks at which a bare precise timer thread woke more than half
+  a period late, over the same duration and period.
+
+The measuring functions are importable (``scripts/benchmarks/cycle_timing.py`` uses them).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import threading
+import time
+import uuid
+from collections import Counter
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import can
+import typer
+
+from .. import protocol
+from ..actuator import Actuator, CycleResult
+from ..canbus import CanLink
+from ..config import Config
+from ..errors import UserError
+from ..rt import fifo_scheduling, gc_paused
+from . import app
+from .common import CONFIG_OPTION, JSON_OPTION, echo_json, get_config
+
+bus_app = typer.Typer(help="The CAN bus: find the motor controllers.", no_args_is_help=True)
+app.add_typer(bus_app, name="bus")
+
+_HEARTBEAT_CODE = int(protocol.FunctionCode.HEARTBEAT)
+
+
+# --------------------------------------------------------------------------- buses
+
+
+@contextlib.contextmanager
+def simulated_bus(cfg: Config, period_s: float) -> Iterator[tuple[can.BusABC, Any]]:
+    """The two simulated controllers (free shafts) on a fresh in-process virtual bus,
+    run by the real-time runner; yields the host's end of the bus and the runner."""
+    from sim_backend.bench import make_sim_controllers
+    from sim_backend.runner import RealtimeRunner
+
+    channel = f"dmadrive-sim-{uuid.uuid4().hex[:8]}"
+    bench_bus = can.Bus(interface="virtual", channel=channel)
+    host_bus = can.Bus(interface="virtual", channel=channel)
+    sun, ring, plant = make_sim_controllers(cfg)
+    runner = RealtimeRunner(bench_bus, [sun, ring], period_s, plant)
+    runner.start()
+    try:
+        yield host_bus, runner
+    finally:
+        runner.stop()
+        host_bus.shutdown()
+        bench_bus.shutdown()
+
+
+def open_bus(
+    interface: str, channel: str | None, bitrate: int | None, host: str | None, port: int | None, cfg: Config
+) -> can.BusABC:
+    """A python-can bus from the command-line options (config ``[can]`` fills the gaps)."""
+    kwargs: dict[str, Any] = dict(cfg.can.options) if interface == cfg.can.interface else {}
+    kwargs["channel"] = channel if channel is not None else cfg.can.channel
+    if bitrate is not None:
+        kwargs["bitrate"] = bitrate
+    if host is not None:
+        kwargs["host"] = host
+    if port is not None:
+        kwargs["port"] = port
+    try:
+        return can.Bus(interface=interface, **kwargs)
+    except (can.CanError, OSError, ValueError, ImportError, TypeError) as exc:
+        shown = ", ".join(f"{k}={v!r}" for k, v in kwargs.items())
+        raise UserError(f"cannot open CAN interface {interface!r} ({shown}): {exc}") from None
+
+
+# --------------------------------------------------------------------------- scan
+
+
+async def scan_link(link: CanLink, cfg: Config, listen_s: float) -> list[dict[str, Any]]:
+    """Listen ``listen_s`` on ``link`` and return one entry per controller heard:
+    ``node_id``, ``role`` (from the config's node ids; "unknown" otherwise), ``state``,
+    ``protocol_version`` (and, for people, ``faults``)."""
+    heard: dict[int, protocol.Heartbeat] = {}
+
+    def on_frame(frame: can.Message) -> None:
+        if frame.arbitration_id >> 4 != _HEARTBEAT_CODE:
+            return
+        try:
+            msg = protocol.decode(frame)
+        except protocol.DecodeError:
+            link.stats.decode_errors += 1
+            return
+        if isinstance(msg, protocol.Heartbeat):
+            heard[msg.node_id] = msg
+
+    remove = link.add_listener(on_frame)
+    now = link.clock.now
+    end = now() + listen_s
+    try:
+        while (remaining := end - now()) > 0:
+            await link.recv(remaining)  # keep the stream flowing; the listener does the work
+    finally:
+        remove()
+    roles = {cfg.actuator.sun.node_id: "sun", cfg.actuator.ring.node_id: "ring"}
+    return [
+        {
+            "node_id": n,
+            "role": roles.get(n, "unknown"),
+            "state": hb.state.name,
+            "protocol_version": hb.protocol_version,
+            "faults": [f.name for f in protocol.Fault if f & hb.faults],
+        }
+        for n, hb in sorted(heard.items())
+    ]
+
+
+@bus_app.command("scan")
+def scan_cmd(
+    interface: str = typer.Option(None, "--interface", help="python-can interface (socketcan, pcan, socketcand, ...); default: the simulated controllers"),
+    channel: str = typer.Option(None, "--channel", help="python-can channel (default from the config's [can])"),
+    bitrate: int = typer.Option(None, "--bitrate", help="bit rate, bit/s (interfaces that set it)"),
+    host: str = typer.Option(None, "--host", help="host of a network interface (socketcand)"),
+    port: int = typer.Option(None, "--port", help="port of a network interface (socketcand)"),
+    listen: float = typer.Option(None, "--listen", help="how long to listen, s (default 1.5 heartbeat periods + 50 ms)"),
+    config: Path = CONFIG_OPTION,
+    json_out: bool = JSON_OPTION,
+) -> None:
+    """List the motor controllers on the bus, from their heartbeats."""
+    cfg = get_config(config)
+    listen_s = 1.5 * cfg.controller.heartbeat_period_s + 0.05 if listen is None else listen
+    if not listen_s > 0:
+        raise UserError(f"--listen: must be > 0, got {listen_s}")
+    bitrate_bit_s = bitrate or cfg.can.bitrate
+
+    async def run(bus: can.BusABC) -> list[dict[str, Any]]:
+        async with CanLink(bus, bitrate_bit_s=bitrate_bit_s) as link:
+            return await scan_link(link, cfg, listen_s)
+
+    if interface is None:
+        where = {"interface": "virtual (simulated controllers)", "channel": None}
+        with simulated_bus(cfg, cfg.experiment.period_s) as (bus, _):
+            controllers = asyncio.run(run(bus))
+    else:
+        where = {"interface": interface, "channel": channel if channel is not None else cfg.can.channel}
+        bus = open_bus(interface, channel, bitrate, host, port, cfg)
+        try:
+            controllers = asyncio.run(run(bus))
+        finally:
+            bus.shutdown()
+    if json_out:
+        echo_json({"controllers": controllers, **where, "listened_s": listen_s})
+        return
+    typer.echo(f"{where['interface']}" + (f" {where['channel']}" if where["channel"] else "") + f": listened {listen_s:g} s")
+    if not controllers:
+        typer.echo("no controller heard (no HEARTBEAT frames)")
+    for c in controllers:
+        faults = f"  faults {'|'.join(c['faults'])}" if c["faults"] else ""
+        typer.echo(f"  node {c['node_id']:2d}  {c['role']:<7s} {c['state']:<8s} protocol v{c['protocol_version']}{faults}")
+
+
+# --------------------------------------------------------------------------- timing
+
+
+@dataclass
+class TimingReport:
+    """What ``dmadrive timing`` reports (see the module docstring)."""
+
+    cycles: int
+    missed: int
+    rate_hz: float
+    latency_p50_s: float
+    latency_p99_s: float
+    latency_max_s: float
+    bus_load: float
+    baseline_latency_p99_s: float
+    baseline_late_ticks: int
+    period_s: float
+    duration_s: float
+    baseline_latency_p50_s: float
+    bench_overruns: int
+    scheduling: str
+    gc_paused: bool
+    events: dict[str, int]
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass
+class LoopRun:
+    """The cycle loop's own figures (before the baselines are added)."""
+
+    cycles: int
+    missed: int
+    duration_s: float
+    latencies_s: list[float]
+    bus_load: float
+    bench_overruns: int
+    scheduling: str
+    events: dict[str, int]
+
+
+def percentile(values: list[float], q: float) -> float:
+    """The ``q``-quantile (0..1) by nearest rank; NaN for no values."""
+    if not values:
+        return math.nan
+    s = sorted(values)
+    return s[min(len(s) - 1, max(0, math.ceil(q * len(s)) - 1))]
+
+
+async def _cycle_loop(
+    host_bus: can.BusABC, runner: Any, cfg: Config, period_s: float, duration_s: float, fifo: bool, gc_pause: bool, warmup_s: float
+) -> LoopRun:
+    results: list[CycleResult] = []
+    two_pi_f = 2 * math.pi * 5.0  # a 5 Hz torque wave: the loop computes something
+    # SCHED_FIFO first: python-can's reader thread, started with the link, inherits it.
+    with fifo_scheduling(enabled=fifo) as status:
+        link = CanLink(host_bus, bitrate_bit_s=cfg.can.bitrate)
+        act = Actuator.from_config(link, cfg, period_s=period_s)
+        now = link.clock.now
+        try:
+            async with act:
+                end = now() + warmup_s
+                while now() < end:
+                    await act.cycle(0.0, 0.0)
+                with gc_paused(enabled=gc_pause):
+                    stats = link.stats
+                    bits0 = stats.bits_in + stats.bits_out
+                    t0 = now()
+                    t_end = t0 + duration_s
+                    while (t := now()) < t_end:
+                        tau = 0.01 * math.sin(two_pi_f * t)
+                        results.append(await act.cycle(tau, -tau))
+                    t1 = now()
+                bits1 = stats.bits_in + stats.bits_out
+        finally:
+            link.close()
+    log = [r for r in list(runner.core.timing_log) if t0 <= r.sync_s < t1 - period_s]
+    missed = sum(not r.on_time for r in log)
+    events: Counter[str] = Counter(type(e).__name__ for r in results for e in r.events)
+    return LoopRun(
+        cycles=sum(r.sun is not None and r.ring is not None for r in results),
+        missed=missed,
+        duration_s=t1 - t0,
+        latencies_s=_latencies(results, log),
+        bus_load=(bits1 - bits0) / (cfg.can.bitrate * (t1 - t0)),
+        bench_overruns=runner.overruns,
+        scheduling=status.message,
+        events=dict(events),
+    )
+
+
+def _latencies(results: list[CycleResult], log: list[Any]) -> list[float]:
+    """Last FEEDBACK at the host -> COMMAND at the controllers, per cycle.
+
+    The controllers' log (one record per SYNC, chronological, ``received_s`` of the
+    COMMAND answering it) and the host's results are both on ``time.perf_counter``; a
+    record is matched to the host result of the same cycle counter whose feedback came
+    after that SYNC (the counter wraps every 256 cycles, far longer than any delay).
+    """
+    host = [r for r in results if r.timing.feedback_s == r.timing.feedback_s]
+    out: list[float] = []
+    j = 0
+    for rec in log:
+        if rec.received_s is None:
+            continue
+        while j < len(host) and host[j].timing.feedback_s < rec.sync_s:
+            j += 1
+        for r in host[j : j + 4]:
+            if r.cycle == rec.cycle:
+                out.append(rec.received_s - r.timing.feedback_s)
+                break
+    return out
+
+
+def timer_late_ticks(period_s: float, duration_s: float) -> int:
+    """Ticks at which a bare precise timer thread (the bench runner's own timer, doing
+    nothing else) woke more than half a period late over ``duration_s``."""
+    from sim_backend.runner import precise_wait_until
+
+    late = 0
+
+    def run() -> None:
+        nonlocal late
+        start = time.perf_counter()
+        tick = start + period_s
+        end = start + duration_s
+        while tick < end:
+            precise_wait_until(tick)
+            lag = time.perf_counter() - tick
+            if lag > 0.5 * period_s:
+                late += 1
+            tick += period_s
+            if time.perf_counter() > tick:  # a pause: skip the lost ticks, as the runner does
+                tick += (int((time.perf_counter() - tick) // period_s) + 1) * period_s
+
+    t = threading.Thread(target=run, name="dmadrive-baseline-timer", daemon=True)
+    t.start()
+    t.join()
+    return late
+
+
+def echo_round_trips(period_s: float, count: int) -> list[float]:
+    """Round trips of a bare python-can echo on a virtual bus: send a frame, a
+    Notifier-based responder sends it back; one per period. Seconds."""
+    channel = f"dmadrive-echo-{uuid.uuid4().hex[:8]}"
+    host = can.Bus(interface="virtual", channel=channel)
+    responder = can.Bus(interface="virtual", channel=channel)
+
+    def echo(msg: can.Message) -> None:
+        responder.send(can.Message(arbitration_id=msg.arbitration_id + 1, data=msg.data, is_extended_id=False))
+
+    notifier = can.Notifier(responder, [echo], timeout=0.05)
+    frame = can.Message(arbitration_id=0x020, data=bytes(5), is_extended_id=False)
+    rtts: list[float] = []
+    try:
+        next_t = time.perf_counter()
+        for _ in range(count):
+            next_t += period_s
+            t0 = time.perf_counter()
+            host.send(frame)
+            reply = host.recv(timeout=0.5)
+            if reply is not None:
+                rtts.append(time.perf_counter() - t0)
+            pause = next_t - time.perf_counter()
+            if pause > 0:
+                time.sleep(pause)
+    finally:
+        notifier.stop()
+        host.shutdown()
+        responder.shutdown()
+    return rtts
+
+
+def check_rate(rate_hz: float, duration_s: float) -> None:
+    if not (math.isfinite(rate_hz) and 50.0 <= rate_hz <= 4000.0):
+        raise UserError(f"--rate: must be in [50, 4000] Hz, got {rate_hz:g}")
+    if not (math.isfinite(duration_s) and 0 < duration_s <= 3600):
+        raise UserError(f"--duration: must be in (0, 3600] s, got {duration_s:g}")
+
+
+def run_cycle_loop(
+    rate_hz: float,
+    duration_s: float,
+    *,
+    cfg: Config | None = None,
+    fifo: bool = False,
+    gc_pause: bool = True,
+    warmup_s: float = 0.3,
+) -> LoopRun:
+    """The cycle loop alone against the simulated controllers (no baselines)."""
+    check_rate(rate_hz, duration_s)
+    period_s = 1.0 / rate_hz
+    cfg = (cfg or Config()).model_copy(deep=True)
+    cfg.experiment.period_ms = period_s * 1e3
+    with simulated_bus(cfg, period_s) as (host_bus, runner):
+        run = asyncio.run(_cycle_loop(host_bus, runner, cfg, period_s, duration_s, fifo, gc_pause, warmup_s))
+        if runner.error is not None:
+            raise RuntimeError(f"the simulated bench failed: {runner.error!r}")
+    return run
+
+
+def measure_timing(
+    rate_hz: float,
+    duration_s: float,
+    *,
+    cfg: Config | None = None,
+    fifo: bool = False,
+    gc_pause: bool = True,
+    echo_count: int | None = None,
+) -> TimingReport:
+    """The cycle loop, then both baselines, in this process (see the module docstring)."""
+    run = run_cycle_loop(rate_hz, duration_s, cfg=cfg, fifo=fifo, gc_pause=gc_pause)
+    period_s = 1.0 / rate_hz
+    late_ticks = timer_late_ticks(period_s, duration_s)
+    n_echo = echo_count if echo_count is not None else max(200, min(5000, int(rate_hz * min(duration_s, 3.0))))
+    rtts = echo_round_trips(period_s, n_echo)
+    lat = run.latencies_s
+    return TimingReport(
+        cycles=run.cycles,
+        missed=run.missed,
+        rate_hz=run.cycles / run.duration_s,
+        latency_p50_s=percentile(lat, 0.5),
+        latency_p99_s=percentile(lat, 0.99),
+        latency_max_s=max(lat) if lat else math.nan,
+        bus_load=run.bus_load,
+        baseline_latency_p99_s=percentile(rtts, 0.99),
+        baseline_late_ticks=late_ticks,
+        period_s=period_s,
+        duration_s=run.duration_s,
+        baseline_latency_p50_s=percentile(rtts, 0.5),
+        bench_overruns=run.bench_overruns,
+        scheduling=run.scheduling,
+        gc_paused=gc_pause,
+        events=run.events,
+    )
+
+
+@app.command("timing")
+def timing_cmd(
+    rate: float = typer.Option(1000.0, "--rate", help="cycle rate, Hz"),
+    duration: float = typer.Option(10.0, "--duration", help="how long to run the loop, s (each baseline takes about as long again)"),
+    fifo: bool = typer.Option(False, "--fifo", help="request SCHED_FIFO for the loop (reports whether it was granted)"),
+    gc_pause: bool = typer.Option(True, "--gc-pause/--no-gc-pause", help="keep garbage collection out of the loop"),
+    config: Path = CONFIG_OPTION,
+    json_out: bool = JSON_OPTION,
+) -> None:
+    """Run the real cycle loop against the simulated controllers and report its timing."""
+    check_rate(rate, duration)
+    cfg = get_config(config)
+    if not json_out:
+        typer.echo(f"cycle loop at {rate:g} Hz for {duration:g} s, then the baselines ...", err=True)
+    report = measure_timing(rate, duration, cfg=cfg, fifo=fifo, gc_pause=gc_pause)
+    if json_out:
+        echo_json(report.as_dict())
+        return
+    us = 1e6
+    typer.echo(f"cycles            {report.cycles} in {report.duration_s:.2f} s ({report.rate_hz:.1f} Hz)")
+    typer.echo(f"missed            {report.missed}   (baseline late ticks {report.baseline_late_ticks})")
+    typer.echo(
+        f"latency           p50 {report.latency_p50_s * us:.0f} µs  p99 {report.latency_p99_s * us:.0f} µs  "
+        f"max {report.latency_max_s * us:.0f} µs"
+    )
+    typer.echo(f"baseline echo     p50 {report.baseline_latency_p50_s * us:.0f} µs  p99 {report.baseline_latency_p99_s * us:.0f} µs")
+    typer.echo(f"bus load          {report.bus_load * 100:.1f} % of {cfg.can.bitrate / 1e6:g} Mbit/s")
+    typer.echo(f"scheduling        {report.scheduling}; gc {'paused' if report.gc_paused else 'running'} in the loop")
+    if report.events:
+        typer.echo("events            " + ", ".join(f"{k} {v}" for k, v in sorted(report.events.items())))

@@ -1,0 +1,148 @@
+"""``dmadrive bus scan`` and ``dmadrive timing``: output keys, the simulated default, errors.
+
+No figure is asserted here (speed is scripts/benchmarks/cycle_timing.py's business); the
+tests check that the commands find what is there, report every key with a sane type and
+refuse bad options clearly.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import uuid
+from types import SimpleNamespace
+
+import can
+import pytest
+
+from dmadrive import protocol
+from dmadrive.cli import main
+from dmadrive.cli.bus import _latencies, percentile
+from dmadrive.config import Config
+from sim_backend.bench import make_sim_controllers
+from sim_backend.runner import RealtimeRunner
+
+TIMING_KEYS = {
+    "cycles",
+    "missed",
+    "rate_hz",
+    "latency_p50_s",
+    "latency_p99_s",
+    "latency_max_s",
+    "bus_load",
+    "baseline_latency_p99_s",
+    "baseline_late_ticks",
+}
+
+
+def run_cli(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
+    try:
+        main(list(argv))
+        code = 0
+    except SystemExit as exc:
+        code = int(exc.code or 0)
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_scan_without_interface_finds_the_simulated_sun_and_ring(capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, _ = run_cli(capsys, "bus", "scan", "--json")
+    assert code == 0
+    data = json.loads(out)
+    found = {(c["node_id"], c["role"]) for c in data["controllers"]}
+    assert found == {(1, "sun"), (2, "ring")}
+    for c in data["controllers"]:
+        assert c["state"] in {s.name for s in protocol.ControllerState}
+        assert c["protocol_version"] == protocol.PROTOCOL_VERSION
+    assert data["listened_s"] >= 1.5 * Config().controller.heartbeat_period_s
+
+
+def test_scan_human_output_lists_both(capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, _ = run_cli(capsys, "bus", "scan")
+    assert code == 0
+    assert "node  1  sun" in out and "node  2  ring" in out
+
+
+def test_scan_on_a_named_interface(capsys: pytest.CaptureFixture[str]) -> None:
+    channel = f"scan-test-{uuid.uuid4().hex[:8]}"
+    bench_bus = can.Bus(interface="virtual", channel=channel)
+    sun, ring, plant = make_sim_controllers(Config())
+    try:
+        with RealtimeRunner(bench_bus, [sun, ring], 0.002, plant):
+            code, out, _ = run_cli(capsys, "bus", "scan", "--interface", "virtual", "--channel", channel, "--json")
+    finally:
+        bench_bus.shutdown()
+    assert code == 0
+    data = json.loads(out)
+    assert [c["node_id"] for c in data["controllers"]] == [1, 2]
+    assert data["interface"] == "virtual" and data["channel"] == channel
+
+
+def test_scan_on_an_empty_bus_finds_nothing(capsys: pytest.CaptureFixture[str]) -> None:
+    channel = f"scan-empty-{uuid.uuid4().hex[:8]}"
+    code, out, _ = run_cli(capsys, "bus", "scan", "--interface", "virtual", "--channel", channel, "--listen", "0.05", "--json")
+    assert code == 0 and json.loads(out)["controllers"] == []
+
+
+def test_scan_refuses_an_interface_that_does_not_exist(capsys: pytest.CaptureFixture[str]) -> None:
+    code, _, err = run_cli(capsys, "bus", "scan", "--interface", "no-such-interface")
+    assert code == 2
+    assert "cannot open CAN interface 'no-such-interface'" in err
+
+
+def test_timing_reports_every_key(capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, _ = run_cli(capsys, "timing", "--rate", "500", "--duration", "0.3", "--json")
+    assert code == 0
+    data = json.loads(out)
+    assert TIMING_KEYS <= set(data)
+    assert isinstance(data["cycles"], int) and data["cycles"] > 0
+    assert isinstance(data["missed"], int) and data["missed"] >= 0
+    assert isinstance(data["baseline_late_ticks"], int) and data["baseline_late_ticks"] >= 0
+    assert 0 < data["bus_load"] < 1
+    for key in ("latency_p50_s", "latency_p99_s", "latency_max_s", "baseline_latency_p99_s"):
+        assert data[key] is None or data[key] > 0, key
+    if data["latency_p50_s"] is not None:
+        assert data["latency_p50_s"] <= data["latency_p99_s"] <= data["latency_max_s"]
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--rate", "10"], "--rate: must be in [50, 4000] Hz, got 10"),
+        (["--duration", "0"], "--duration: must be in (0, 3600] s, got 0"),
+    ],
+)
+def test_timing_refuses_bad_options(capsys: pytest.CaptureFixture[str], argv: list[str], message: str) -> None:
+    code, _, err = run_cli(capsys, "timing", *argv)
+    assert code == 2 and message in err
+
+
+def test_percentile_is_nearest_rank() -> None:
+    values = [float(v) for v in range(1, 101)]
+    assert percentile(values, 0.5) == 50.0
+    assert percentile(values, 0.99) == 99.0
+    assert percentile([3.0], 0.99) == 3.0
+    assert math.isnan(percentile([], 0.5))
+
+
+def test_latency_pairs_each_command_with_its_own_cycle_across_the_wrap() -> None:
+    period = 0.001
+
+    def host(cycle: int, feedback_s: float) -> SimpleNamespace:
+        return SimpleNamespace(cycle=cycle, timing=SimpleNamespace(feedback_s=feedback_s))
+
+    def rec(cycle: int, sync_s: float, received_s: float | None) -> SimpleNamespace:
+        return SimpleNamespace(cycle=cycle, sync_s=sync_s, received_s=received_s)
+
+    # cycles 254, 255, 0, 1 at 1 ms; the host hears each feedback 0.2 ms after its SYNC;
+    # the command of 255 never arrives, the one of 0 arrives late (after the next SYNC)
+    cycles = [254, 255, 0, 1]
+    results = [host(c, i * period + 0.0002) for i, c in enumerate(cycles)]
+    log = [
+        rec(254, 0.0, 0.0003),
+        rec(255, 0.001, None),
+        rec(0, 0.002, 0.0031),
+        rec(1, 0.003, 0.0033),
+    ]
+    lat = _latencies(results, log)  # type: ignore[arg-type]
+    assert lat == pytest.approx([0.0001, 0.0009, 0.0001])
