@@ -16,7 +16,7 @@ SYNC(k+1). ``cycle(tau_sun, tau_ring)`` sends that COMMAND for the cycle of
 Pacing comes from the bus, never from ``asyncio.sleep``.
 
 A cycle never hangs: it returns by its deadline, at the latest ``sync_timeout_s`` after
-the SYNC was due (default half a period) plus ``feedback_timeout_s`` after a SYNC
+the SYNC was due (default one period) plus ``feedback_timeout_s`` after a SYNC
 (default 0.6 period), with typed events saying what went wrong. Nothing is raised
 into the caller for a bad frame, a lost frame or a bus error; the events carry them.
 
@@ -350,7 +350,9 @@ class Actuator:
     :param heartbeat_period_ms: controller heartbeat period written at start.
     :param feedback_timeout_s: how long after a SYNC both FEEDBACKs may take (default
         0.6 period).
-    :param sync_timeout_s: how long after it was due a SYNC may take (default 0.5 period).
+    :param sync_timeout_s: how long after it was due a SYNC may take (default one period:
+        answering a late SYNC beats reporting it missing, and a SYNC later than that is
+        followed by the next one anyway).
     :param startup_timeout_s: the whole start-up (first SYNC, parameters, enable), s.
     :param param_timeout_s: per parameter request during start-up, s.
     """
@@ -382,7 +384,7 @@ class Actuator:
         self.limits = limits
         self.period_s = period_s
         self.feedback_timeout_s = 0.6 * period_s if feedback_timeout_s is None else feedback_timeout_s
-        self.sync_timeout_s = 0.5 * period_s if sync_timeout_s is None else sync_timeout_s
+        self.sync_timeout_s = period_s if sync_timeout_s is None else sync_timeout_s
         if not self.feedback_timeout_s > 0 or not self.sync_timeout_s >= 0:
             raise ValueError("feedback_timeout_s must be > 0 and sync_timeout_s >= 0")
         self.startup_timeout_s = startup_timeout_s
@@ -909,11 +911,13 @@ class Actuator:
         good = sorted(i for i in intervals if i == i)
         if len(good) < 5:
             return
-        median = good[len(good) // 2]
-        if abs(median / self.period_s - 1.0) > 0.25:
+        # The lower quartile: a late SYNC lengthens an interval (and a busy host or bench
+        # makes many late), it never makes the period look shorter than it is for long.
+        typical = good[len(good) // 4]
+        if not 0.7 < typical / self.period_s < 1.4:
             raise ActuatorError(
-                f"the SYNC period on the bus is {median * 1e3:.3g} ms (median of {len(good)}), but the actuator "
-                f"was set up for {self.period_s * 1e3:.3g} ms: set the same period on both sides"
+                f"the SYNC period on the bus is {typical * 1e3:.3g} ms (lower quartile of {len(good)} intervals), "
+                f"but the actuator was set up for {self.period_s * 1e3:.3g} ms: set the same period on both sides"
             )
 
     async def __aexit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: object) -> None:

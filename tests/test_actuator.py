@@ -234,7 +234,8 @@ async def test_no_sync_returns_by_its_deadline() -> None:
             )
             res = await act.cycle(0.0, 0.0)
             assert NoSync((prev.cycle + 1) % protocol.CYCLE_MODULUS) in res.events
-            assert res.timing.returned_s <= due + 0.5 * bench.period_s + 1e-9
+            assert res.timing.returned_s <= due + act.sync_timeout_s + 1e-9
+            assert act.sync_timeout_s == bench.period_s
             assert res.sun is None and res.ring is None
             assert res.cycle == prev.cycle  # no new cycle began: the next COMMAND answers the same SYNC
 

@@ -1,0 +1,71 @@
+"""The real-time helpers of the control loop (dmadrive.rt) and the driver's clocks."""
+
+from __future__ import annotations
+
+import gc
+import os
+
+import pytest
+
+from dmadrive.clock import Clock, FunctionClock, MonotonicClock
+from dmadrive.rt import fifo_scheduling, gc_paused, realtime_section, request_fifo
+
+
+def test_gc_paused_keeps_collection_out_and_restores_it() -> None:
+    assert gc.isenabled()
+    with gc_paused():
+        assert not gc.isenabled()
+        assert gc.get_freeze_count() > 0  # the survivors are out of later collections
+    assert gc.isenabled()
+    assert gc.get_freeze_count() == 0
+    with gc_paused(enabled=False):
+        assert gc.isenabled()
+
+
+def test_gc_paused_leaves_a_disabled_collector_disabled() -> None:
+    gc.disable()
+    try:
+        with gc_paused():
+            pass
+        assert not gc.isenabled()
+    finally:
+        gc.enable()
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setscheduler"), reason="no POSIX scheduling on this platform")
+def test_fifo_is_granted_or_refused_with_a_reason_and_always_undone() -> None:
+    before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+    with fifo_scheduling(priority=10) as status:
+        if status.granted:
+            assert os.sched_getscheduler(0) == os.SCHED_FIFO
+            assert os.sched_getparam(0).sched_priority == 10
+            assert status.message == "running SCHED_FIFO at priority 10"
+        else:
+            assert "SCHED_FIFO" in status.message and status.policy == "SCHED_OTHER"
+    assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
+
+
+def test_fifo_priority_out_of_range_is_refused() -> None:
+    if not hasattr(os, "sched_setscheduler"):
+        pytest.skip("no POSIX scheduling on this platform")
+    with pytest.raises(ValueError, match=r"SCHED_FIFO priority must be in 1\.\.99, got 0"):
+        request_fifo(0)
+
+
+def test_realtime_section_without_fifo_only_pauses_gc() -> None:
+    with realtime_section(fifo=False) as status:
+        assert not status.granted and "not requested" in status.message
+        assert not gc.isenabled()
+    assert gc.isenabled()
+
+
+def test_clocks() -> None:
+    mono = MonotonicClock()
+    a, b = mono.now(), mono.now()
+    assert b >= a
+    t = [0.5]
+    fake = FunctionClock(lambda: t[0])
+    assert fake.now() == 0.5
+    t[0] = 0.75
+    assert fake.now() == 0.75
+    assert isinstance(mono, Clock) and isinstance(fake, Clock)
