@@ -116,6 +116,7 @@ class _ModeData:
     _balanced: np.ndarray | None = None
     _norm: float = 0.0
     _series: tuple[np.ndarray, np.ndarray] | None = None
+    _xh_series: np.ndarray | None = None
 
     def expm(self, tau_s: float) -> np.ndarray:
         """E(τ) = exp(A τ). The state mixes radians of motor shafts with metres of the plate
@@ -126,6 +127,12 @@ class _ModeData:
             self._norm = float(np.abs(self._balanced).sum(axis=0).max())
         e = _expm_taylor(self._balanced, self._norm, tau_s)
         return self._scale[:, None] * e / self._scale[None, :]
+
+    def xh_series(self) -> np.ndarray:
+        """The plate-position rows of the stacked powers of B, (order + 1, 13)."""
+        if self._xh_series is None:
+            self._xh_series = self.series()[0][_XH::_NW].copy()
+        return self._xh_series
 
     def series(self) -> tuple[np.ndarray, np.ndarray]:
         """Stacked powers [B⁰; B¹; …] of the balanced generator, and the event functions
@@ -275,7 +282,6 @@ class DmaDynamics:
         load = l * fenv  # T_L = l F_env − τ_g
         load[_UG] -= 1.0
         free = [i for i in (0, 1) if motor[i] in (SLIP_FORWARD, SLIP_BACKWARD)]
-        held = [i for i in (0, 1) if i not in free]
         # Net torque on each motor apart from inertia: T_i − v_i ω_i − s_i T_c,i − R_i T_L.
         rhs = []
         for i in (0, 1):
@@ -753,7 +759,7 @@ class DmaDynamics:
             elif flow is not None:
                 x = flow.state(off)[_XH]
             else:
-                x = float(self._xh_row(data, off) @ states[j])
+                x = self._xh_at(data, states[j], off)
             out.append(self.target.k_h * float(x))
             self._si += 1
 
@@ -762,7 +768,13 @@ class DmaDynamics:
             self._out.append(self.prms_force_n)
             self._si += 1
 
-    def _xh_row(self, data: _ModeData, off: float) -> np.ndarray:
+    def _xh_at(self, data: _ModeData, w0: np.ndarray, off: float) -> float:
+        """x_h at ``off`` after w0: the series' plate row (sample instants move with the wall
+        clock in real time, so exponentials per offset would rarely be reused), else a cached
+        row of E(off)."""
+        if data._scale is not None and data._norm * off <= _SERIES_REACH:
+            rows = data.xh_series()
+            return float((off**_SERIES_K * _SERIES_INV_FACT) @ (rows @ (w0 / data._scale))) * data._scale[_XH]
         key = round(off, 13)
         row = data.xh_rows.get(key)
         if row is None:
@@ -770,7 +782,7 @@ class DmaDynamics:
             if len(data.xh_rows) > 256:
                 data.xh_rows.clear()
             data.xh_rows[key] = row
-        return row
+        return float(row @ w0)
 
 
 # Order of the vector Taylor series of _Flow, valid while ‖B τ‖₁ ≤ _SERIES_REACH (the
