@@ -110,6 +110,7 @@ class DmaPlant:
                 ring_angle_rad=gamma * start / act.ring.r,
             ),
         )
+        self._dyn.warm_up(sim.substeps)
         self.sun_axis = PlantAxis(self, 0)
         self.ring_axis = PlantAxis(self, 1)
         self._draw_noise()

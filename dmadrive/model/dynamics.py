@@ -266,6 +266,20 @@ class DmaDynamics:
         row[_TQ[i] if self.torque_lag_s > 0.0 else _U[i]] = 1.0
         return row
 
+    def warm_up(self, substeps: int) -> None:
+        """Build every reachable mode's matrices for steps of ``substeps`` sub-steps now, so
+        the first collision of a real-time run does not pay for them (~1 ms per new mode)."""
+        options = [
+            [LOCKED] if self.locked == name else [SLIP_FORWARD, SLIP_BACKWARD, STUCK]
+            for name in ("sun", "ring")
+        ]
+        for contact in (False, True):
+            for ms in options[0]:
+                for mr in options[1]:
+                    data = self._mode((contact, ms, mr))
+                    self._stack(data, self.substep_s, substeps)
+                    data.xh_series()
+
     def _mode(self, key: tuple[bool, int, int]) -> _ModeData:
         data = self._modes.get(key)
         if data is None:

@@ -26,7 +26,9 @@ from sim_backend.plant import DmaPlant
 PERIOD_S = 1e-3
 
 
-def plant_costs_us(periods: int, collide: bool) -> list[float]:
+def plant_costs_us(periods: int, collide: bool) -> tuple[list[float], list[float]]:
+    """Wall-clock and thread-CPU µs of each period (the CPU time leaves out preemption by
+    other processes, which on a shared machine dominates the wall-clock tail)."""
     cfg = Config()
     plant = DmaPlant(cfg)
     act, l = cfg.actuator.params(), cfg.bench.link_length_m
@@ -42,19 +44,20 @@ def plant_costs_us(periods: int, collide: bool) -> list[float]:
         plant.sun_axis.command_current(0.8)
         plant.ring_axis.command_current(0.4)
     rate = cfg.sim.prms_rate_hz
-    costs = []
+    costs, cpu = [], []
     for _ in range(periods):
         t = plant.t_s
         k0, k1 = math.floor(t * rate + 1e-9) + 1, math.floor((t + PERIOD_S) * rate + 1e-9)
         times = [k / rate for k in range(k0, k1 + 1)]
-        start = time.perf_counter_ns()
+        start, start_cpu = time.perf_counter_ns(), time.thread_time_ns()
         plant.step(PERIOD_S, times)
         plant.sun_axis.measure()
         plant.ring_axis.measure()
+        cpu.append((time.thread_time_ns() - start_cpu) / 1e3)
         costs.append((time.perf_counter_ns() - start) / 1e3)
     if collide:
         assert plant.first_contact_t_s is not None
-    return costs
+    return costs, cpu
 
 
 def euler_peak(dt: float, act: ActuatorParams, link: LinkParams, target: TargetParams, v0: float,
@@ -135,11 +138,15 @@ def main() -> None:
     medians = {}
     for name, collide in (("free motion", False), ("collision", True)):
         periods = args.periods if not collide else min(args.periods, 400)
-        costs = sorted(plant_costs_us(periods, collide))
-        med = statistics.median(costs)
+        wall, cpu = (sorted(c) for c in plant_costs_us(periods, collide))
+        med = statistics.median(wall)
         medians[name] = med
-        p99 = costs[min(len(costs) - 1, int(0.99 * len(costs)))]
-        print(f"  {name:12s} median {med:7.1f} µs   p99 {p99:7.1f} µs   max {costs[-1]:7.1f} µs per period")
+
+        def p99(c: list[float]) -> float:
+            return c[min(len(c) - 1, int(0.99 * len(c)))]
+
+        print(f"  {name:12s} wall: median {med:6.1f} µs  p99 {p99(wall):7.1f}  max {wall[-1]:7.1f}   "
+              f"cpu: median {statistics.median(cpu):6.1f} µs  p99 {p99(cpu):6.1f}  max {cpu[-1]:6.1f}")
     print(f"baseline: Python Euler at dt = {chosen:.3g} s ({n_per_period} steps per period, peak "
           f"within {args.tolerance:g}): {euler_us:.0f} µs per period")
     for name, med in medians.items():
