@@ -22,8 +22,6 @@ from .faults import WireFaults
 
 #: The runner spins (instead of sleeping) for this long before each tick.
 SPIN_S = 0.0003
-#: Behind the wall clock by more than this many periods, the bench's clock slips.
-MAX_CATCH_UP_PERIODS = 3
 
 
 def precise_wait_until(t_s: float, spin_s: float = SPIN_S) -> None:
@@ -61,8 +59,10 @@ class RealtimeRunner:
         self.core = core
         self.bus = bus
         self.period_s = core.period_s
-        #: periods the bench's clock slipped because the runner fell behind the wall clock
+        #: ticks at which the runner was behind the wall clock, and the total time the
+        #: bench's clock slipped against it because of them, s
         self.overruns = 0
+        self.slip_s = 0.0
         self.error: BaseException | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -131,16 +131,17 @@ class RealtimeRunner:
                 k += 1
                 next_tick = self._t0 + k * period
                 lag = time.perf_counter() - next_tick
-                if lag > MAX_CATCH_UP_PERIODS * period:
-                    # Far behind (a pause of the VM, a starved core). Catching up would fire
-                    # a burst of ticks the host cannot answer, so the bench's clock slips by
-                    # the lost periods instead; plant time stays continuous.
-                    skipped = int(lag // period) + 1
-                    self.overruns += skipped
-                    self._t0 += skipped * period
+                if lag > 0:
+                    # Behind the schedule (a pause of the VM, a starved core). A hardware
+                    # timer would never be; a simulated one must not catch up with a burst
+                    # of SYNCs (the host sees a period shorter than the real one and cannot
+                    # answer them) nor integrate the lost time in one long step (it costs
+                    # more than it covers). So the bench's clock slips: the next tick is a
+                    # full period from now, and plant time stays continuous.
+                    self.overruns += 1
+                    self.slip_s += lag + period
+                    self._t0 += lag + period
                     next_tick = self._t0 + k * period
-                # Less than that behind: the next ticks come at once until the schedule is
-                # met again, so plant time keeps pace with the wall clock.
         except BaseException as exc:  # surfaced to the owner through .error
             self.error = exc
             raise
