@@ -783,16 +783,15 @@ class Actuator:
         self.ring.disable()
         await self._first_cycle(deadline)
         setup = asyncio.ensure_future(self._configure(deadline))
-        intervals: list[float] = []
+        syncs: list[tuple[float, int]] = [(self.last.timing.sync_s, self.last.cycle)]
         try:
             while not setup.done():
-                prev_sync_s = self.last.timing.sync_s
                 res = await self._cycle(0.0, 0.0)
                 self._check_startup(res, deadline)
-                if res.ok:
-                    intervals.append(res.timing.sync_s - prev_sync_s)
+                if res.timing.sync_s == res.timing.sync_s:
+                    syncs.append((res.timing.sync_s, res.cycle))
             setup.result()
-            self._check_period(intervals)
+            self._check_period(syncs)
         finally:
             if not setup.done():
                 setup.cancel()
@@ -905,19 +904,23 @@ class Actuator:
         if self.link.clock.now() > deadline + max(10 * self.period_s, 0.05):
             raise ActuatorError(f"start-up did not finish within {self.startup_timeout_s:g} s")
 
-    def _check_period(self, intervals: list[float]) -> None:
+    def _check_period(self, syncs: list[tuple[float, int]]) -> None:
         """The SYNCs must come at the period this actuator was built for: its deadlines,
-        and the experiment's control law, depend on it."""
-        good = sorted(i for i in intervals if i == i)
-        if len(good) < 5:
+        and the experiment's control law, depend on it. ``syncs``: (arrival, counter).
+
+        Time over counted cycles, not the intervals' spread: arrivals jitter and bunch
+        on a busy host, while the counter says how many periods really passed."""
+        good = [(t, c) for t, c in syncs if t == t]
+        cycles = sum((b[1] - a[1]) % _M for a, b in zip(good, good[1:]))
+        if cycles < 5:
             return
-        # The lower quartile: a late SYNC lengthens an interval (and a busy host or bench
-        # makes many late), it never makes the period look shorter than it is for long.
-        typical = good[len(good) // 4]
-        if not 0.7 < typical / self.period_s < 1.4:
+        measured = (good[-1][0] - good[0][0]) / cycles
+        # Wide bounds: the mistakes to catch are 1 vs 2 vs 5 ms; a simulated bench on a
+        # loaded machine slips (its ticks come late), so longer is allowed more slack.
+        if not 0.6 < measured / self.period_s < 1.8:
             raise ActuatorError(
-                f"the SYNC period on the bus is {typical * 1e3:.3g} ms (lower quartile of {len(good)} intervals), "
-                f"but the actuator was set up for {self.period_s * 1e3:.3g} ms: set the same period on both sides"
+                f"the SYNC period on the bus is {measured * 1e3:.3g} ms (over {cycles} cycles), but the actuator "
+                f"was set up for {self.period_s * 1e3:.3g} ms: set the same period on both sides"
             )
 
     async def __aexit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: object) -> None:

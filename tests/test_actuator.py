@@ -441,14 +441,16 @@ async def test_cancellation_mid_cycle_zeroes_and_disables(kind: str) -> None:
 
         def cancel_in_the_middle(res: CycleResult) -> None:
             # Called inside the 6th cycle(), which still returns; the cancellation lands at
-            # the next await, in the middle of the 7th cycle, after its COMMAND went out.
+            # the next await that suspends, in the middle of a later cycle() (the 7th, or
+            # later if frames were already queued), after its COMMAND went out.
             if cycles == 5:
                 task.cancel()
 
         act.subscribe(cancel_in_the_middle)
         with pytest.raises(asyncio.CancelledError):
             await asyncio.wait_for(task, 10.0)
-        assert cycles == 6
+        assert cycles >= 6
+        assert cycles == 6 or bench.realtime
         await assert_made_safe(bench)
 
 
