@@ -25,7 +25,7 @@ import binascii
 import collections
 import time
 from dataclasses import asdict, dataclass, replace
-from typing import TYPE_CHECKING, AsyncIterator, Awaitable, Callable, Iterable, Union
+from typing import TYPE_CHECKING, AsyncIterator, Awaitable, Callable, Iterable, NamedTuple, Union
 
 from firmware_proto.prms_format import (
     CRC_INIT,
@@ -67,9 +67,9 @@ __all__ = [
 # ---------------------------------------------------------------------------- events
 
 
-@dataclass(frozen=True, slots=True)
-class PrmsSample:
-    """One force sample.
+class PrmsSample(NamedTuple):
+    """One force sample (a NamedTuple: immutable, and built 2000 times a second, where a
+    frozen dataclass's construction alone would cost a third of the parser's time).
 
     ``timestamp_us``: device clock at the sample instant, µs, as sent (wraps at 2**32).
     ``seq``: the frame's 16-bit sequence counter. ``force_n``: calibrated force, N.
@@ -231,7 +231,7 @@ class PrmsParser:
         self._skipped_since_frame = 0
         self._last_seq: int | None = None
         self._last_ts = 0
-        self._period_us: int | None = None  # learnt from consecutive frames, resolves long gaps
+        self._period_us: int | None = None  # learnt from the first consecutive pair; resolves long gaps
 
     @property
     def calibration(self) -> Calibration:
@@ -270,15 +270,22 @@ class PrmsParser:
         """Parse ``data`` (any length, cut anywhere) and return the events it completes."""
         buf = self._buf
         buf += data
-        self.stats.bytes_read += len(data)
+        stats = self.stats
+        stats.bytes_read += len(data)
         events: list[PrmsEvent] = []
+        append = events.append
         n = len(buf)
         pos = 0
-        stats = self.stats
+        base = self._base
         unpack_from = FRAME_STRUCT.unpack_from
         crc_hqx = binascii.crc_hqx
         find = buf.find
-        base = self._base
+        gain, bias = self._gain, self._bias
+        new_sample = tuple.__new__  # skips the NamedTuple's Python-level __new__
+        last = self._last_seq
+        count = 0
+        # The hot path keeps the sequence state in locals; the rare paths (garbage, CRC
+        # failures, jumps) go through methods and re-read it.
         while True:
             # Fast path: a frame starts right here (the normal case in a clean stream).
             if not (n - pos >= FRAME_LEN and buf[pos] == _S0 and buf[pos + 1] == _S1):
@@ -294,46 +301,49 @@ class PrmsParser:
                     pos = idx
                 if n - pos < FRAME_LEN:
                     break
-            here = base + pos
             _, seq, ts, raw, status, crc = unpack_from(buf, pos)
             if crc_hqx(buf[pos : pos + _BODY_LEN], CRC_INIT) != crc:
-                if here >= self._covered:
-                    stats.crc_errors += 1
-                    events.append(CrcError(bytes(buf[pos : pos + FRAME_LEN])))
-                    if self._expect == here:
-                        # Probably a frame damaged in its place: the next one follows it.
-                        self._expect = here + FRAME_LEN
-                    self._skip(here, here + 1)
-                # else: a sync pattern inside a reported frame's payload, nothing more.
+                self._bad_crc(base + pos, buf, pos, events)
                 # Retry from the next byte: this may have been a false sync in garbage that
                 # overlaps a real frame, which must not be lost.
                 pos += 1
                 continue
-            if self._expect != here and self._skipped_since_frame:
-                stats.resyncs += 1
-                events.append(Resync(self._skipped_since_frame))
-            self._skipped_since_frame = 0
+            here = base + pos
+            if self._skipped_since_frame:
+                if self._expect != here:
+                    stats.resyncs += 1
+                    append(Resync(self._skipped_since_frame))
+                self._skipped_since_frame = 0
             self._expect = self._covered = here + FRAME_LEN
-            last = self._last_seq
-            if last is None:
-                pass
-            elif seq == (last + 1) & 0xFFFF:
-                self._period_us = (ts - self._last_ts) % TIMESTAMP_MODULO
-            else:
+            if last is not None and seq != (last + 1) & 0xFFFF:
                 self._sequence_jump(last, seq, ts, events)
-            self._last_seq = seq
+            elif self._period_us is None and last is not None:
+                self._period_us = (ts - self._last_ts) % TIMESTAMP_MODULO
+            last = seq
             self._last_ts = ts
-            stats.samples += 1
-            events.append(PrmsSample(ts, seq, self._gain * raw + self._bias, raw, status))
+            count += 1
+            append(new_sample(PrmsSample, (ts, seq, gain * raw + bias, raw, status)))
             # A sync pattern inside this frame may start another valid frame (debris of a
             # frame cut short, completed by accident, or the real frame that follows it):
             # look there before moving on, so no valid frame is ever jumped over.
             inner = find(SYNC, pos + 1, pos + FRAME_LEN + 1)
             pos = inner if inner >= 0 else pos + FRAME_LEN
+        self._last_seq = last
+        stats.samples += count
         if pos:
             del buf[:pos]
             self._base = base + pos
         return events
+
+    def _bad_crc(self, here: int, buf: bytearray, pos: int, events: list[PrmsEvent]) -> None:
+        if here < self._covered:
+            return  # a sync pattern inside a reported frame's payload, nothing more
+        self.stats.crc_errors += 1
+        events.append(CrcError(bytes(buf[pos : pos + FRAME_LEN])))
+        if self._expect == here:
+            # Probably a frame damaged in its place: the next one follows it.
+            self._expect = here + FRAME_LEN
+        self._skip(here, here + 1)
 
     def _skip(self, start: int, end: int) -> None:
         """Count the absolute byte range [start, end) as skipped, less what a reported
@@ -496,9 +506,15 @@ class PrmsReader:
                 yield Stall(self.stall_timeout_s or 0.0)
                 continue
             if data:
-                for event in self.parser.feed(data):
+                parser = self.parser
+                cal = parser.calibration
+                for event in parser.feed(data):
                     if type(event) is PrmsSample:
                         recent.append(event.raw)
+                        if parser.calibration is not cal:
+                            # tare() (or a new calibration) while this chunk was being
+                            # yielded: it applies to every sample yielded after it.
+                            event = event._replace(force_n=parser.calibration.force_n(event.raw))
                     yield event
                 continue
             if self._closed:
