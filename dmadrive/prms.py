@@ -471,7 +471,9 @@ class PrmsReader:
                 raise UserError(f"{self.name}: cannot open: {exc}") from None
 
     async def close(self) -> None:
-        """Stop the iteration and close the stream."""
+        """Stop the iteration and close the stream. A read pending on a stream that has
+        no writer (one given to :meth:`from_stream`) wakes at its next data or EOF; cancel
+        the iterating task to stop at once."""
         self._closed = True
         await self._drop_stream()
 
