@@ -127,7 +127,9 @@ class SimBackend(Backend):
     the PRMS bytes reach the reader through an in-memory stream. ``"realtime"``: the bench
     runs in its own thread on python-can's in-process ``virtual`` interface (or on
     ``[sim] can_interface``/``can_channel``, e.g. socketcan on vcan0) and serves the PRMS
-    stream on a 127.0.0.1 TCP port that the reader opens as ``socket://``.
+    stream on a 127.0.0.1 TCP port that the reader opens as ``socket://``. By default
+    (``[sim] realtime_process``) that bench runs in a child process, wired by a local
+    packet socket, so that it never competes with the host's cycle for the interpreter.
     """
 
     kind = "sim"
@@ -137,14 +139,15 @@ class SimBackend(Backend):
         self.mode = Mode(mode or cfg.experiment.mode)
         self.bench: Any = None
         self._handle: Any = None
+        self._process: Any = None
         self._host_bus: can.BusABC | None = None
 
     async def open(self) -> None:
         from sim_backend.bench import SimBench  # the one import of the simulated bench
 
         cfg = self.cfg
-        self.bench = SimBench(cfg, self.mode)
         if cfg.sim.clock == "lockstep":
+            self.bench = SimBench(cfg, self.mode)
             bus = self.bench.lockstep_bus()
             self.link = CanLink(bus, bitrate_bit_s=cfg.can.bitrate, own_bus=True)
             self.clock = self.link.clock
@@ -153,6 +156,15 @@ class SimBackend(Backend):
                 calibration=_calibration(cfg),
                 stall_timeout_s=None,
             )
+        elif cfg.sim.realtime_process:
+            from sim_backend.process import ProcessBench
+
+            self._process = await asyncio.to_thread(ProcessBench(cfg, self.mode.value).start)
+            self.link = CanLink(self._process.host_bus, bitrate_bit_s=cfg.can.bitrate, own_bus=True)
+            self.clock = self.link.clock
+            self.force = reader_from_config(cfg.prms, url=self._process.prms_url)
+            # The child reports once its bench runs; its controllers boot like powered hardware.
+            await asyncio.sleep(0.1)
         else:
             interface = cfg.sim.can_interface or "virtual"
             channel = cfg.sim.can_channel or f"dmadrive-sim-{os.getpid()}-{next(_channel_ids)}"
@@ -164,12 +176,13 @@ class SimBackend(Backend):
                 self._host_bus = can.Bus(interface=interface, channel=channel, **kwargs)
             except (can.CanError, OSError, ValueError, ImportError) as exc:
                 raise UserError(f"sim.can_interface: cannot open {interface!r} channel {channel!r}: {exc}") from None
+            self.bench = SimBench(cfg, self.mode)
             self._handle = self.bench.start_realtime(bench_bus)
             self._bench_bus = bench_bus
-            await self._wait_booted()
             self.link = CanLink(self._host_bus, bitrate_bit_s=cfg.can.bitrate, own_bus=True)
             self.clock = self.link.clock
             self.force = reader_from_config(cfg.prms, url=self._handle.prms_url)
+            await self._wait_booted()
         await self.force.open()
 
     async def _wait_booted(self, timeout_s: float = 5.0) -> None:
@@ -186,6 +199,9 @@ class SimBackend(Backend):
 
     async def close(self) -> None:
         await super().close()
+        if self._process is not None:
+            await asyncio.to_thread(self._process.stop)
+            self._process = None
         if self._handle is not None:
             self._handle.stop()
             self._handle = None
@@ -196,10 +212,12 @@ class SimBackend(Backend):
             # The simulated device's clock is the plant's, which is the bus's virtual time.
             return sample.timestamp_us * 1e-6
         # Real time: the device stamps plant time; the runner knows when plant time 0 was
-        # on this process's perf_counter clock (the link's clock).
-        return sample.timestamp_us * 1e-6 + self._handle.runner.plant_epoch_s
+        # on the perf_counter clock (CLOCK_MONOTONIC, system-wide: the link's clock too).
+        epoch = self._process.plant_epoch_s if self._process is not None else self._handle.runner.plant_epoch_s
+        return sample.timestamp_us * 1e-6 + epoch
 
     def ground_truth(self) -> dict[str, Any] | None:
+        """The plant's true state; None when the bench runs in another process."""
         return None if self.bench is None else self.bench.plant.truth()
 
     def describe(self) -> dict[str, Any]:

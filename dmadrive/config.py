@@ -178,6 +178,9 @@ class SimConfig(_Section):
         "(None = in-process 'virtual'; 'socketcan' with can_channel 'vcan0' on Linux)"
     )
     can_channel: str | None = Field(None, description="channel for can_interface (None = a private in-process channel)")
+    realtime_process: bool = Field(
+        True, description="real-time clock: run the bench in its own process (it then never competes "
+        "with the host for the interpreter); False runs it in a thread of the host's process")
     faults: SimFaultsConfig = Field(default_factory=SimFaultsConfig)
 
 

@@ -225,18 +225,18 @@ class TickedPrmsTcp:
         return self.device.port
 
     def start(self) -> None:
-        self.device._open()  # noqa: SLF001 - the transport without its pacing thread
+        self.device.open_transport()  # the transport without its pacing thread
         self._opened = True
 
     def push(self, data: bytes) -> None:
         if self._opened:
             down = self.device.source.faults.link_down(self.device.source.next_time_s)
-            self.device._service(down, data)  # noqa: SLF001
+            self.device.deliver(data, down)
 
     def stop(self) -> None:
         if self._opened:
             self._opened = False
-            self.device._close()  # noqa: SLF001
+            self.device.close_transport()
 
 
 @dataclass

@@ -49,10 +49,13 @@ def trial_config() -> Config:
 
 
 @pytest.fixture
-def sim_serve() -> Iterator[dict[str, object]]:
+def sim_serve(tmp_path: Path) -> Iterator[dict[str, object]]:
+    # The served bench must be the bench the host thinks it drives: same start angle.
+    bench_toml = tmp_path / "bench.toml"
+    bench_toml.write_text(f"[bench]\nstart_angle_rad = {trial_config().bench.start_angle_rad}\n")
     proc = subprocess.Popen(
         [sys.executable, "-m", "dmadrive", "sim", "serve", "--can-port", "0", "--prms-port", "0",
-         "--json", "--mode", "sda-sun"],
+         "--json", "--mode", "sda-sun", "--period-ms", "5", "--config", str(bench_toml)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     try:

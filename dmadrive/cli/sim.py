@@ -25,6 +25,7 @@ def serve_cmd(
     clock: str = typer.Option("realtime", "--clock", help="realtime or lockstep"),
     interface: str = typer.Option(None, "--interface", help="attach to a python-can interface instead of serving socketcand"),
     channel: str = typer.Option("can0", "--channel", help="CAN channel (socketcand name, or e.g. vcan0)"),
+    period_ms: float = typer.Option(None, "--period-ms", help="SYNC period of the sun controller's timer, ms (default: the config's, 1)"),
     mode: str = typer.Option("dma", "--mode", help="which drive train is locked: dma (none), sda-sun (ring), sda-ring (sun)"),
     config: Path = CONFIG_OPTION,
     json_out: bool = typer.Option(False, "--json", help="print the endpoints as one JSON line when ready"),
@@ -40,7 +41,7 @@ def serve_cmd(
         mode_v = Mode(mode)
     except ValueError:
         raise UserError(f"--mode: must be one of dma, sda-sun, sda-ring, got {mode!r}") from None
-    cfg = get_config(config)
+    cfg = get_config(config, {"experiment": {"period_ms": period_ms}} if period_ms is not None else None)
     opts = ServeOptions(host=host, can_port=can_port, prms_port=prms_port, clock=clock,
                         interface=interface, channel=channel, mode=mode_v)
 

@@ -1,0 +1,173 @@
+"""The real-time bench in its own process, wired to the host by a local packet socket.
+
+In one Python process the bench's precise-clock thread and the host's cycle compete for
+one interpreter lock, and on a busy machine each starves the other. In its own process
+the bench keeps its clock like a device on the far side of the wire would. The CAN side is
+a :class:`PipeBus`: a python-can bus over an ``AF_UNIX``/``SOCK_SEQPACKET`` socket pair,
+one frame per packet, with a file descriptor, so python-can's Notifier watches it from the
+event loop (no reader thread). The PRMS side is the bench's usual 127.0.0.1 TCP stream.
+
+:class:`ProcessBench` starts the child (``spawn``, so nothing of the parent's threads or
+event loop is inherited), reports the PRMS URL and the bench's plant epoch (shared memory,
+updated when the bench's clock slips) and stops it on exit.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import select
+import socket
+import struct
+from typing import Any
+
+import can
+
+_RECORD = struct.Struct("<dIBB8s")  # timestamp, id, dlc, flags, data
+_EXT, _ERR, _RTR = 1, 2, 4
+
+
+class PipeBus(can.BusABC):
+    """A python-can bus over one end of a ``SOCK_SEQPACKET`` socket pair."""
+
+    def __init__(self, sock: socket.socket, channel: str = "pipe", **kwargs: Any) -> None:
+        self._sock = sock
+        self.channel_info = f"dmadrive bench pipe ({channel})"
+        super().__init__(channel=channel, **kwargs)
+
+    def fileno(self) -> int:
+        return self._sock.fileno()
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        flags = (_EXT if msg.is_extended_id else 0) | (_ERR if msg.is_error_frame else 0) | (
+            _RTR if msg.is_remote_frame else 0)
+        data = bytes(msg.data).ljust(8, b"\0")[:8]
+        try:
+            self._sock.send(_RECORD.pack(msg.timestamp or 0.0, msg.arbitration_id, msg.dlc, flags, data))
+        except OSError as exc:
+            raise can.CanOperationError(f"bench pipe: {exc}") from exc
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if timeout is not None:
+            ready, _, _ = select.select([self._sock], [], [], max(0.0, timeout))
+            if not ready:
+                return None, False
+        try:
+            rec = self._sock.recv(_RECORD.size)
+        except BlockingIOError:
+            return None, False
+        except OSError as exc:
+            raise can.CanOperationError(f"bench pipe: {exc}") from exc
+        if len(rec) != _RECORD.size:
+            if not rec:
+                raise can.CanOperationError("bench pipe closed")
+            return None, False
+        ts, aid, dlc, flags, data = _RECORD.unpack(rec)
+        return can.Message(
+            timestamp=ts, arbitration_id=aid, is_extended_id=bool(flags & _EXT),
+            is_error_frame=bool(flags & _ERR), is_remote_frame=bool(flags & _RTR),
+            dlc=dlc, data=data[:dlc] if not flags & _RTR else b"",
+        ), False
+
+    def shutdown(self) -> None:
+        super().shutdown()
+        self._sock.close()
+
+
+def _child(cfg_json: str, mode: str, sock: socket.socket, ctrl: Any, epoch: Any) -> None:
+    """The bench process: build the bench, run it in real time, serve until told to stop."""
+    import threading
+
+    from dmadrive.config import Config
+
+    from .bench import SimBench
+
+    cfg = Config.model_validate_json(cfg_json)
+    bench = SimBench(cfg, mode)  # type: ignore[arg-type]
+    if cfg.sim.can_interface:
+        bus: can.BusABC = can.Bus(interface=cfg.sim.can_interface, channel=cfg.sim.can_channel, bitrate=cfg.can.bitrate)
+    else:
+        bus = PipeBus(sock)
+    handle = bench.start_realtime(bus)
+    stop = threading.Event()
+
+    def publish_epoch() -> None:
+        while not stop.wait(0.01):
+            epoch.value = handle.runner.plant_epoch_s
+
+    threading.Thread(target=publish_epoch, daemon=True).start()
+    epoch.value = handle.runner.plant_epoch_s
+    ctrl.send({"prms_url": handle.prms_url})
+    try:
+        ctrl.recv()  # anything, or EOF when the parent goes away
+    except (EOFError, OSError):
+        pass
+    stop.set()
+    handle.stop()
+    bus.shutdown()
+
+
+class ProcessBench:
+    """A real-time simulated bench in a child process; use as a context manager."""
+
+    def __init__(self, cfg: Any, mode: str, start_timeout_s: float = 30.0) -> None:
+        self.cfg = cfg
+        self.mode = mode
+        self.start_timeout_s = start_timeout_s
+        self.host_bus: can.BusABC | None = None
+        self.prms_url = ""
+        self._proc: Any = None
+        self._ctrl: Any = None
+        self._epoch: Any = None
+
+    @property
+    def plant_epoch_s(self) -> float:
+        """``time.perf_counter()`` (system-wide CLOCK_MONOTONIC) at the bench's plant time 0."""
+        return float(self._epoch.value)
+
+    def start(self) -> "ProcessBench":
+        ctx = mp.get_context("spawn")
+        host_sock, bench_sock = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        parent_ctrl, child_ctrl = ctx.Pipe()
+        self._epoch = ctx.Value("d", 0.0, lock=False)
+        self._proc = ctx.Process(
+            target=_child, args=(self.cfg.model_dump_json(), str(self.mode), bench_sock, child_ctrl, self._epoch),
+            name="dmadrive-sim-bench", daemon=True,
+        )
+        self._proc.start()
+        bench_sock.close()
+        child_ctrl.close()
+        self._ctrl = parent_ctrl
+        if not parent_ctrl.poll(self.start_timeout_s):
+            self.stop()
+            raise RuntimeError(f"the simulated bench process did not start within {self.start_timeout_s:g} s")
+        info = parent_ctrl.recv()
+        self.prms_url = info["prms_url"]
+        if self.cfg.sim.can_interface:
+            host_sock.close()
+            self.host_bus = can.Bus(interface=self.cfg.sim.can_interface, channel=self.cfg.sim.can_channel,
+                                    bitrate=self.cfg.can.bitrate)
+        else:
+            self.host_bus = PipeBus(host_sock)
+        return self
+
+    def stop(self) -> None:
+        if self._ctrl is not None:
+            try:
+                self._ctrl.send("stop")
+            except (OSError, BrokenPipeError):
+                pass
+        if self._proc is not None:
+            self._proc.join(5.0)
+            if self._proc.is_alive():
+                self._proc.kill()
+                self._proc.join(2.0)
+            self._proc = None
+        if self._ctrl is not None:
+            self._ctrl.close()
+            self._ctrl = None
+
+    def __enter__(self) -> "ProcessBench":
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
