@@ -909,8 +909,11 @@ class Actuator:
         and the experiment's control law, depend on it. ``syncs``: (arrival, counter).
 
         Time over counted cycles, not the intervals' spread: arrivals jitter and bunch
-        on a busy host, while the counter says how many periods really passed."""
+        on a busy host, while the counter says how many periods really passed. Over the
+        second half of start-up only: frames queued in the interface before the link
+        started arrive in one burst at first."""
         good = [(t, c) for t, c in syncs if t == t]
+        good = good[len(good) // 2 :]
         cycles = sum((b[1] - a[1]) % _M for a, b in zip(good, good[1:]))
         if cycles < 5:
             return
