@@ -161,10 +161,11 @@ class SimBackend(Backend):
 
             self._process = await asyncio.to_thread(ProcessBench(cfg, self.mode.value).start)
             self.link = CanLink(self._process.host_bus, bitrate_bit_s=cfg.can.bitrate, own_bus=True)
+            # Receive from now on, so frames do not pile up in the socket while the bench
+            # boots (a backlog read in one gulp looks like a bus running too fast).
+            self.link.start()
             self.clock = self.link.clock
             self.force = reader_from_config(cfg.prms, url=self._process.prms_url)
-            # The child reports once its bench runs; its controllers boot like powered hardware.
-            await asyncio.sleep(0.1)
         else:
             interface = cfg.sim.can_interface or "virtual"
             channel = cfg.sim.can_channel or f"dmadrive-sim-{os.getpid()}-{next(_channel_ids)}"
@@ -180,6 +181,7 @@ class SimBackend(Backend):
             self._handle = self.bench.start_realtime(bench_bus)
             self._bench_bus = bench_bus
             self.link = CanLink(self._host_bus, bitrate_bit_s=cfg.can.bitrate, own_bus=True)
+            self.link.start()
             self.clock = self.link.clock
             self.force = reader_from_config(cfg.prms, url=self._handle.prms_url)
             await self._wait_booted()

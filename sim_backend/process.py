@@ -24,6 +24,8 @@ import can
 
 _RECORD = struct.Struct("<dIBB8s")  # timestamp, id, dlc, flags, data
 _EXT, _ERR, _RTR = 1, 2, 4
+#: the child reports ready after this many ticks of its bench
+WARM_UP_TICKS = 100
 
 
 class PipeBus(can.BusABC):
@@ -95,6 +97,13 @@ def _child(cfg_json: str, mode: str, sock: socket.socket, ctrl: Any, epoch: Any)
             epoch.value = handle.runner.plant_epoch_s
 
     threading.Thread(target=publish_epoch, daemon=True).start()
+    # Warm up before reporting ready: the first ticks of a fresh interpreter are slow
+    # (first calls, caches), and a host measuring the SYNC period at start would see it.
+    import time
+
+    t_end = time.monotonic() + 3.0
+    while bench.core.stats.ticks < WARM_UP_TICKS and time.monotonic() < t_end:
+        time.sleep(0.01)
     epoch.value = handle.runner.plant_epoch_s
     ctrl.send({"prms_url": handle.prms_url})
     try:
@@ -147,6 +156,14 @@ class ProcessBench:
             self.host_bus = can.Bus(interface=self.cfg.sim.can_interface, channel=self.cfg.sim.can_channel,
                                     bitrate=self.cfg.can.bitrate)
         else:
+            # What the bench sent while warming up is stale: drop it.
+            host_sock.setblocking(False)
+            try:
+                while host_sock.recv(_RECORD.size):
+                    pass
+            except BlockingIOError:
+                pass
+            host_sock.setblocking(True)
             self.host_bus = PipeBus(host_sock)
         return self
 

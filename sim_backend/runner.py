@@ -120,7 +120,13 @@ class RealtimeRunner:
                     remaining = next_tick - now - SPIN_S
                     if remaining <= 0:
                         break
-                    msg = self.bus.recv(timeout=min(remaining, 0.05))
+                    try:
+                        msg = self.bus.recv(timeout=min(remaining, 0.05))
+                    except can.CanOperationError as exc:
+                        # The wire is gone (the host closed its end of a pipe, an adapter
+                        # was unplugged): the bench stops, as a device would go quiet.
+                        self.error = exc
+                        return
                     if msg is not None and not msg.is_error_frame:
                         self._send_all(core.deliver(msg, time.perf_counter()))
                     self._send_all(core.due_late_frames(time.perf_counter()))

@@ -81,6 +81,10 @@ def test_client_receives_broadcast_frames(server: SocketcandThread) -> None:
             )
             assert round(got.timestamp * 1e6) == round(frame.timestamp * 1e6)
             assert got.channel == "can0"
+        # The counter is the server thread's; it may lag the bytes the client already read.
+        deadline = time.monotonic() + TIMEOUT_S
+        while server.stats.frames_out < len(sent) and time.monotonic() < deadline:
+            time.sleep(0.01)
         assert server.stats.frames_out == len(sent)
     finally:
         bus.shutdown()
