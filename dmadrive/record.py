@@ -7,7 +7,7 @@ A run folder holds::
     events.jsonl     one JSON object per event (typed cycle events, aborts, detection)
     cycles.csv       one row per control cycle (streamed, flushed at least every 100 ms)
     force.csv        one row per PRMS sample (streamed likewise)
-    can.log          the raw CAN frames in candump -L format (when the backend taps the wire)
+    can.log          the CAN frames the host received, in candump -L format
     summary.json     the trial's result (peak force, detection delay, ...) when it ended
     *.png            plots
 

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from dmadrive.candump import read_candump
 from dmadrive.config import Config
 from dmadrive.experiments import TrialSpec, run_trial, run_trials
 from dmadrive.model import Mode
@@ -49,6 +50,9 @@ def test_every_trial_completes_with_a_run_folder(campaign) -> None:  # type: ign
         assert run["summary"]["peak_force_n"] == pytest.approx(t.peak_force_n)
         assert len(run["cycles"]["t_s"]) == t.cycles
         assert len(run["force"]["force_n"]) > 100
+        frames = read_candump(Path(t.run_dir) / "can.log")
+        syncs = [f for f in frames if f.arbitration_id == 0x010]
+        assert len(syncs) >= t.cycles  # every cycle's SYNC is in the log
 
 
 def test_dma_below_sda_sun_below_sda_ring(campaign) -> None:  # type: ignore[no-untyped-def]

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from ..backend import Backend, open_backend
+from ..candump import CandumpWriter
 from ..config import Config, config_to_dict
 from ..control import Controller, MotorMeasurement, mode_gamma
 from ..model.params import Mode
@@ -138,8 +139,12 @@ async def run_trial(
     cycle_t: list[float] = []
     link_speed: list[float] = []
     force_task: asyncio.Task[None] | None = None
+    can_log: CandumpWriter | None = None
     try:
         async with backend:
+            assert backend.link is not None
+            can_log = CandumpWriter(run.path / "can.log")
+            remove_tap = backend.link.add_listener(can_log.write)
             force_task = asyncio.create_task(_read_force(backend, trace, force_csv))
             async with backend.actuator() as act:
                 res = act.last
@@ -211,6 +216,9 @@ async def run_trial(
         if force_task is not None:
             force_task.cancel()
             await asyncio.gather(force_task, return_exceptions=True)
+        if can_log is not None:
+            remove_tap()
+            can_log.close()
 
     result = _analyse(cfg, spec, gamma, trace, observer, np.array(cycle_t), np.array(link_speed), run,
                       status, reason, n_cycles, missed, event_counts)
