@@ -414,6 +414,8 @@ class Actuator:
         self._closed = False
         #: after exit: the controllers that did not confirm DISABLE (see _confirm_disabled)
         self.stop_unconfirmed: list[str] = []
+        #: the SYNC period seen during start-up, s (NaN until then, or if too few cycles)
+        self.measured_period_s = _NAN
 
     # ---------------------------------------------------------------- construction
 
@@ -918,12 +920,20 @@ class Actuator:
         if cycles < 5:
             return
         measured = (good[-1][0] - good[0][0]) / cycles
-        # Wide bounds: the mistakes to catch are 1 vs 2 vs 5 ms; a simulated bench on a
-        # loaded machine slips (its ticks come late), so longer is allowed more slack.
-        if not 0.6 < measured / self.period_s < 1.8:
+        self.measured_period_s = measured
+        # SYNCs faster than configured are a configuration mistake (1 vs 2 vs 5 ms): every
+        # deadline would be wrong. Slower can also be a simulated bench on a loaded machine
+        # slipping (its ticks come late); that is reported, the experiment decides.
+        if measured < 0.7 * self.period_s:
             raise ActuatorError(
                 f"the SYNC period on the bus is {measured * 1e3:.3g} ms (over {cycles} cycles), but the actuator "
                 f"was set up for {self.period_s * 1e3:.3g} ms: set the same period on both sides"
+            )
+        if measured > 1.4 * self.period_s:
+            log.warning(
+                "SYNCs came every %.3g ms during start-up, the actuator was set up for %.3g ms",
+                measured * 1e3,
+                self.period_s * 1e3,
             )
 
     async def __aexit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: object) -> None:

@@ -129,12 +129,19 @@ async def test_start_fails_clearly_without_sync() -> None:
                 pass
 
 
-async def test_start_refuses_a_bus_running_at_another_period() -> None:
+async def test_start_refuses_a_bus_faster_than_its_period() -> None:
     async with open_bench("lockstep", period_s=0.001) as bench:
         with pytest.raises(ActuatorError, match=r"SYNC period on the bus is 1 ms .* set up for 2 ms"):
             async with Actuator.from_config(bench.link, bench.cfg, period_s=0.002):
                 pass
         assert bench.sun.state is not ENABLED and bench.ring.state is not ENABLED
+
+
+async def test_start_reports_a_bus_slower_than_its_period(caplog: pytest.LogCaptureFixture) -> None:
+    async with open_bench("lockstep", period_s=0.002) as bench:
+        async with Actuator.from_config(bench.link, bench.cfg, period_s=0.001) as act:
+            assert act.measured_period_s == pytest.approx(0.002)
+    assert "SYNCs came every 2 ms during start-up, the actuator was set up for 1 ms" in caplog.text
 
 
 async def test_cycle_outside_the_context_is_refused() -> None:
