@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import gc
 import sys
+import time
 
 from dmadrive.cli.bus import LoopRun, TimingReport, measure_timing, percentile, run_cycle_loop
 from dmadrive.rt import request_fifo
@@ -77,6 +78,10 @@ def gc_effect(duration_s: float) -> None:
     print("--- what keeping gc out of the loop buys (1 kHz, 300 000 live objects, each setting run twice)")
     ballast = [{"sample": i, "tags": [i]} for i in range(150_000)]  # a lab process's heap
     gc.collect()
+    t0 = time.perf_counter()
+    gc.collect()
+    pause_s = time.perf_counter() - t0
+    print(f"  a full collection of this heap pauses the interpreter {pause_s * 1e3:.1f} ms (once per period it lands in)")
     try:
         for _ in range(2):
             print(loop_line("gc running", run_cycle_loop(1000, duration_s, gc_pause=False)))
