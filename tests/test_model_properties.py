@@ -108,11 +108,11 @@ def test_padding_never_raises_the_closed_form_peak(mass, k_h, v0, k_r, gravity) 
 
 
 @FAST
-@given(mass=masses, k_h=stiffnesses, v0=speeds, k_r=st.floats(1e3, 1.5e5), gravity=st.booleans())
-def test_soft_padding_never_raises_the_simulated_peak(mass, k_h, v0, k_r, gravity) -> None:
+@given(mass=masses, k_h=stiffnesses, v0=speeds, k_r=st.floats(1e3, 1.5e5))
+def test_soft_padding_never_raises_a_horizontal_simulated_peak(mass, k_h, v0, k_r) -> None:
     # Soft: k_r up to about half of k_d. A stiffer padding can raise the two-mass peak by
-    # ~1 %, and a padding damping below c_d lowers c_c and raises it more (docs/model.md).
-    # A mass set down slowly peaks near 2 m g whatever the springs: padding is neutral there.
-    r = sweep_collisions(mass, k_h, v0, gravity=gravity)
-    p = sweep_collisions(mass, k_h, v0, gravity=gravity, padding=PaddingParams(k_r))
-    assert float(p.peak_force_n) <= float(r.peak_force_n) * (1 + 1e-6)
+    # ~1 %, a padding damping below c_d lowers c_c and raises it more, and a slow falling
+    # mass (peak near 2 m g whatever the springs) by ~0.1 % (docs/model.md).
+    r = sweep_collisions(mass, k_h, v0)
+    p = sweep_collisions(mass, k_h, v0, padding=PaddingParams(k_r))
+    assert float(p.peak_force_n) <= float(r.peak_force_n) * (1 + 1e-9)
