@@ -32,6 +32,9 @@ from .analysis import ForceTrace, first_contact_s, model_peak_force_n, peak_afte
 #: a controller whose FEEDBACK is missing this many cycles in a row is lost: abort
 LOST_CONTROLLER_CYCLES = 10
 
+#: the trial loop yields to other tasks (the force reader) this often, in cycles
+YIELD_EVERY_CYCLES = 4
+
 #: force above this (N) on the PRMS counts as contact; the contact instant is then walked
 #: back to where the force left its resting level.
 CONTACT_THRESHOLD_N = 2.0
@@ -198,8 +201,10 @@ async def run_trial(
                         raise TrialAborted("no contact: the force never rose above "
                                            f"{CONTACT_THRESHOLD_N} N within 1 s of the planned contact")
                     # Let the force reader (and any subscriber task) run: in lockstep the
-                    # cycle itself never has to wait.
-                    await asyncio.sleep(0)
+                    # cycle itself never has to wait. Every few cycles is enough (it only
+                    # sets when the record window ends) and keeps the loop's overhead down.
+                    if n_cycles % YIELD_EVERY_CYCLES == 0:
+                        await asyncio.sleep(0)
                     res = await act.cycle(*tau)
             await _drain_force(trace, cycle_t[-1] if cycle_t else 0.0)
     except TrialAborted as exc:
