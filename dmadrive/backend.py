@@ -77,16 +77,22 @@ class Backend(abc.ABC):
         return Actuator.from_config(self.link, self.cfg, **kwargs)
 
     def force_time_s(self, sample: PrmsSample) -> float:
-        """The sample's instant on :attr:`clock`. Default: the device timestamp mapped by
-        the offset between the device clock and the host clock seen on the first sample."""
-        return sample.timestamp_us * 1e-6 + self._force_offset_s(sample)
+        """The sample's instant on :attr:`clock`, called as the sample arrives.
 
-    def _force_offset_s(self, sample: PrmsSample) -> float:
-        off = getattr(self, "_force_offset", None)
-        if off is None:
-            off = self.clock.now() - sample.timestamp_us * 1e-6
-            self._force_offset = off
-        return off
+        Default (a device with its own clock): the device timestamp plus the smallest
+        arrival-minus-timestamp seen so far. Every sample arrives late by the serial and OS
+        delay, so the least delayed one gives the best offset; :meth:`final_force_times`
+        re-maps a whole trace with the offset reached at its end."""
+        candidate = self.clock.now() - sample.timestamp_us * 1e-6
+        if candidate < self._force_offset:
+            self._force_offset = candidate
+        return sample.timestamp_us * 1e-6 + self._force_offset
+
+    def final_force_times(self, device_s: Any, mapped_s: Any) -> Any:
+        """The trace's times on :attr:`clock` once it is complete (numpy arrays in, out)."""
+        return device_s + self._force_offset
+
+    _force_offset: float = float("inf")
 
     def ground_truth(self) -> dict[str, Any] | None:
         """The simulated plant's true state (None on hardware)."""
@@ -217,6 +223,11 @@ class SimBackend(Backend):
         # on the perf_counter clock (CLOCK_MONOTONIC, system-wide: the link's clock too).
         epoch = self._process.plant_epoch_s if self._process is not None else self._handle.runner.plant_epoch_s
         return sample.timestamp_us * 1e-6 + epoch
+
+    def final_force_times(self, device_s: Any, mapped_s: Any) -> Any:
+        # The simulated device stamps plant time and the bench knows the plant's epoch at
+        # each arrival: the times mapped on arrival are already right.
+        return mapped_s
 
     def ground_truth(self) -> dict[str, Any] | None:
         """The plant's true state; None when the bench runs in another process."""

@@ -126,7 +126,8 @@ class BenchCore:
             heapq.heappop(self._schedule)[2]()
         self._close_cycle()
         sun = self.controllers[0]
-        frames: list[can.Message] = [sun.make_sync(self.cycle)]
+        # The sun's timer makes SYNC: a silent sun controller puts none on the wire.
+        frames: list[can.Message] = [] if sun.silent else [sun.make_sync(self.cycle)]
         for c in self.controllers:
             frames.extend(c.on_sync(self.cycle, now_s))
         for c in self.controllers:

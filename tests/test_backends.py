@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import os
-import socket
 import subprocess
 import sys
 import time
@@ -27,18 +25,7 @@ from dmadrive.errors import UserError
 from dmadrive.experiments import TrialSpec, run_trial
 from dmadrive.model import Mode
 
-
-def vcan0_missing() -> str | None:
-    if not sys.platform.startswith("linux"):
-        return "vcan0 needs Linux SocketCAN"
-    if not Path("/sys/class/net/vcan0").exists():
-        return "no vcan0 interface (modprobe vcan; ip link add vcan0 type vcan; ip link set up vcan0)"
-    try:
-        s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)  # type: ignore[attr-defined]
-        s.close()
-    except (AttributeError, OSError) as exc:
-        return f"this kernel has no AF_CAN support: {exc}"
-    return None
+from .test_canbus_benches import vcan0_unavailable
 
 
 def trial_config() -> Config:
@@ -81,7 +68,7 @@ def test_same_trial_on_every_path_to_the_bench(how: str, tmp_path: Path, request
     if how == "realtime":
         cfg.sim.clock = "realtime"
     elif how == "vcan0":
-        why = vcan0_missing()
+        why = vcan0_unavailable()
         if why:
             pytest.skip(why)
         cfg.sim.clock = "realtime"

@@ -18,10 +18,20 @@ class ForceTrace:
     def __init__(self) -> None:
         self._t: list[float] = []
         self._f: list[float] = []
+        self._device: list[float] = []
 
-    def append(self, t_s: float, force_n: float) -> None:
+    def append(self, t_s: float, force_n: float, device_s: float | None = None) -> None:
         self._t.append(t_s)
         self._f.append(force_n)
+        self._device.append(t_s if device_s is None else device_s)
+
+    def device_times(self) -> np.ndarray:
+        """The samples' own timestamps (device clock), s."""
+        return np.asarray(self._device, dtype=float)
+
+    def remap(self, t_s: np.ndarray) -> None:
+        """Replace the times (the backend's final clock mapping)."""
+        self._t = list(map(float, t_s))
 
     def last_force_n(self) -> float:
         return self._f[-1] if self._f else 0.0

@@ -44,7 +44,8 @@ CYCLE_COLUMNS = (
     "ring_position_rad", "ring_velocity_rad_s", "ring_current_a",
     "tau_sun_nm", "tau_ring_nm", "link_angle_rad", "link_speed_rad_s", "estimate_n", "events",
 )
-FORCE_COLUMNS = ("t_s", "force_n", "seq")
+#: t_s is the host clock as mapped on arrival; device_t_s the PRMS's own timestamp
+FORCE_COLUMNS = ("t_s", "device_t_s", "force_n", "seq")
 
 
 class TrialAborted(Exception):
@@ -108,8 +109,8 @@ async def _read_force(backend: Backend, trace: ForceTrace, stream: Any) -> None:
     assert backend.force is not None
     async for s in backend.force.samples():
         t = backend.force_time_s(s)
-        trace.append(t, s.force_n)
-        stream.write((f"{t:.6f}", f"{s.force_n:.4f}", s.seq))
+        trace.append(t, s.force_n, s.timestamp_us * 1e-6)
+        stream.write((f"{t:.6f}", f"{s.timestamp_us * 1e-6:.6f}", f"{s.force_n:.4f}", s.seq))
 
 
 async def run_trial(
@@ -207,6 +208,9 @@ async def run_trial(
                         await asyncio.sleep(0)
                     res = await act.cycle(*tau)
             await _drain_force(trace, cycle_t[-1] if cycle_t else 0.0)
+            if len(trace):
+                t_dev = trace.device_times()
+                trace.remap(backend.final_force_times(t_dev, trace.arrays()[0]))
     except TrialAborted as exc:
         status, reason = "aborted", str(exc)
         run.event("aborted", reason=reason)
