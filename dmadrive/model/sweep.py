@@ -401,9 +401,10 @@ class _Engine:
             roots, found = _first_rise(
                 lambda x: _event_columns(sub, touching, fric, poly, x), np.repeat(rest[:, None], 3, axis=1)
             )
-            hit = found[:, :2]
+            kinds = [CONTACT_EVENT, FRICTION_EVENT]  # the first two columns, in this order
+            hit = found[:, kinds]
             any_hit = hit.any(axis=-1)
-            events = np.where(hit, roots[:, :2], np.inf)
+            events = np.where(hit, roots[:, kinds], np.inf)
             tau = np.where(any_hit, events.min(axis=-1), rest)
             which = events.argmin(axis=-1)
             # the plate turning back before the event (or the end of the step)
