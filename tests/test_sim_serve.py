@@ -48,7 +48,7 @@ def dmadrive(*args: str, timeout_s: float = 60) -> dict:  # type: ignore[type-ar
 
 def test_bus_scan_from_another_process_finds_sun_and_ring(served: dict[str, object]) -> None:
     res = dmadrive("bus", "scan", "--interface", "socketcand", "--host", "127.0.0.1",
-                   "--port", str(served["can_port"]), "--channel", "can0", "--json")
+                   "--port", str(served["can_port"]), "--channel", "can0", "--listen", "1.0", "--json")
     roles = {c["role"]: c for c in res["controllers"]}
     assert set(roles) == {"sun", "ring"}
     assert roles["sun"]["protocol_version"] == protocol.PROTOCOL_VERSION
