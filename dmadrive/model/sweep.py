@@ -9,8 +9,8 @@ scaled state, where 16 terms reach rounding error within a step); a scan and a f
 Illinois iterations find the event time, the phase switches, and the rest of the step
 follows in the new phase. Turning points of the plate (ẋ_h = 0 going back) that may be a
 new peak are located the same way, so peaks and their times are exact, not sampled.
-Cases are sorted by their number of steps so that the cases still running are a prefix of
-the arrays, and processed in chunks to bound memory.
+Each case keeps its own step count, so that the cases where an event fired can wait a few
+rounds and be resolved together; cases run in chunks to bound memory.
 
 It computes what :func:`~.collision.simulate_collision` computes (same phases, same
 switching rules, same default window, an event seen when its function has changed sign
@@ -19,6 +19,7 @@ at the end of a step); the two agree to about 1e-9 in peak force over the study'
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -42,6 +43,7 @@ ROOT_ITERATIONS = 4
 SCAN_POINTS = 16
 _SCAN = np.linspace(0.0, 1.0, SCAN_POINTS + 1)
 MAX_EVENTS_PER_STEP = 32
+RESOLVE_EVERY = 8
 
 
 @dataclass(frozen=True, eq=False)
@@ -302,56 +304,70 @@ class _Engine:
                 term = term @ a_scaled / k
             ops[:, :, k] = functionals[:, None] @ term
         self.poly_ops = ops
-        self._prefixes: dict[int, LinearContactModel] = {}
+        self._hit = np.zeros(n, dtype=bool)
         self.peak = np.zeros(n)
         self.t_peak = np.zeros(n)
         self.contacts = np.ones(n, dtype=np.int64)
 
-    def prefix(self, m: int) -> LinearContactModel:
-        """The model of the first m cases (the ones still running), built once per m."""
-        if m not in self._prefixes:
-            self._prefixes[m] = _take(self.model, slice(0, m))
-        return self._prefixes[m]
-
     def run(self, v0: np.ndarray, progress: Callable[[float], None] | None = None):
-        """Peak F_s, its time and the contact count of every case, in the input order."""
+        """Peak F_s, its time and the contact count of every case, in the input order.
+
+        Each case keeps its own step count. A case whose step fires an event waits, and the
+        waiting cases are resolved together every RESOLVE_EVERY rounds: handling events
+        costs about the same per call whatever the number of cases, so batching them
+        matters more than the few rounds a case waits."""
         model, h, scale = self.model, self.h, self.scale
         self.touching, self.fric, z = model.initial_state(v0[self.order])
         self.s = z * scale
-        running_at = np.searchsorted(-self.n_steps, -np.arange(1, self.n_steps.max() + 1), side="right")
-        # work done up to each step, for progress: the running cases summed over steps
-        work = np.cumsum(running_at) / running_at.sum()
-        every = max(1, running_at.size // 100)
-        for step in range(int(self.n_steps.max())):
-            if progress is not None and step % every == 0:
-                progress(float(work[step]))
-            m = int(running_at[step])
-            sub = slice(0, m)
-            touching, fric = self.touching[sub], self.fric[sub]
-            s0 = self.s[sub].copy()  # self.s is overwritten below; hits restart from here
-            slot = self.slot_of[3 * touching + fric]
-            s1 = (self.phi[np.arange(m), slot] @ s0[:, :, None])[:, :, 0]
-            z0, z1 = s0 / scale[sub], s1 / scale[sub]
-            hit = np.any(self.prefix(m).event_values(touching, fric, z1) >= 0.0, axis=-1)
-            t0 = step * h[sub]
-            turning = ~hit & self.may_peak(sub, z0, z1, h[sub])
-            if np.any(turning):
-                i = np.flatnonzero(turning)
-                poly = self.poly(i, slot[i], s0[i])
-                tau, found = _first_rise(lambda x: -_at(poly[:, :, PLATE_SPEED : PLATE_SPEED + 1], x[:, 0])[:, None, :, 0], h[i][:, None])
-                x_h = _at(poly[:, :, PLATE_POSITION : PLATE_POSITION + 1], tau[:, 0])[:, 0]
-                self.offer_peak(i, model.k_h[i] * x_h, t0[i] + tau[:, 0])
-            self.s[sub] = s1
-            if np.any(hit):
-                i = np.flatnonzero(hit)
-                self.s[i] = s0[i]
-                self.resolve_events(i, t0[i], h[i])
+        steps = np.zeros(model.n, dtype=np.int64)
+        waiting = np.zeros(model.n, dtype=bool)
+        total = float(self.n_steps.sum())
+        for round_ in itertools.count():
+            if progress is not None and round_ % 64 == 0:
+                progress(float(steps.sum()) / total)
+            running = steps < self.n_steps
+            i = np.flatnonzero(running & ~waiting)
+            if i.size:
+                self._step(i, steps)
+            due = waiting if i.size == 0 or round_ % RESOLVE_EVERY == RESOLVE_EVERY - 1 else None
+            if due is not None and due.any():
+                j = np.flatnonzero(due)
+                self.resolve_events(j, steps[j] * h[j], h[j])
+                steps[j] += 1
+                waiting[j] = False
+            elif i.size == 0:
+                break
+            waiting |= self._hit
+            self._hit[:] = False
         z_end = self.s / scale
         self.offer_peak(np.arange(model.n), model.k_h * z_end[:, 2], self.duration)
         if progress is not None:
             progress(1.0)
         inverse = np.argsort(self.order)
         return self.peak[inverse], self.t_peak[inverse], self.contacts[inverse]
+
+    def _step(self, i: np.ndarray, steps: np.ndarray) -> None:
+        """One exact step of cases i; those where an event fires are marked in _hit and
+        keep their state (their step is redone by resolve_events)."""
+        h, scale = self.h[i], self.scale[i]
+        touching, fric = self.touching[i], self.fric[i]
+        s0 = self.s[i]
+        slot = self.slot_of[3 * touching + fric]
+        s1 = (self.phi[i, slot] @ s0[:, :, None])[:, :, 0]
+        z0, z1 = s0 / scale, s1 / scale
+        hit = np.any(_take(self.model, i).event_values(touching, fric, z1) >= 0.0, axis=-1)
+        turning = ~hit & self.may_peak(i, z0, z1, h)
+        if np.any(turning):
+            j = np.flatnonzero(turning)
+            poly = self.poly(i[j], slot[j], s0[j])
+            speed = poly[:, :, PLATE_SPEED : PLATE_SPEED + 1]
+            tau, _ = _first_rise(lambda x: -_at(speed, x[:, 0])[:, None, :, 0], h[j][:, None])
+            x_h = _at(poly[:, :, PLATE_POSITION : PLATE_POSITION + 1], tau[:, 0])[:, 0]
+            self.offer_peak(i[j], self.model.k_h[i[j]] * x_h, steps[i[j]] * h[j] + tau[:, 0])
+        moved = i[~hit]
+        self.s[moved] = s1[~hit]
+        steps[moved] += 1
+        self._hit[i[hit]] = True
 
     def poly(self, idx: np.ndarray, slot: np.ndarray, s0: np.ndarray) -> np.ndarray:
         """Taylor coefficients of the functionals from scaled states s0: (n, K, 5)."""
