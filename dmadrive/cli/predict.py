@@ -388,6 +388,7 @@ def sweep(
         "target": _target_json(base) | {"k_h_n_per_m": None},
         "padding": _padding_json(pad),
         "simulation": "solve_ivp per case" if adaptive else "vectorised exact piecewise-linear sweep",
+        "dynamics": ONE_DOF,  # a bench mode's robot is its 1-DOF reduction here (predict: 2-DOF)
     }
     if csv_file is not None:
         _write_csv(csv_file, rows)
