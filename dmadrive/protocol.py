@@ -19,7 +19,6 @@ in A; positive is the motor's positive direction. The cycle counter wraps at
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass
 from enum import IntEnum, IntFlag
 from typing import Callable, Final, Union
@@ -752,66 +751,76 @@ def _crc15_bits(crc: int, value: int, width: int) -> int:
 _CRC15_TABLE: Final = tuple(_crc15_bits(0, i, 8) for i in range(256))
 
 
-def _crc15_bytes(crc: int, data: bytes) -> int:
-    table = _CRC15_TABLE
-    for byte in data:
-        crc = ((crc << 8) & 0x7FFF) ^ table[((crc >> 7) ^ byte) & 0xFF]
-    return crc
-
-
 # Bits after the CRC sequence, never stuffed: CRC delimiter 1, ACK slot 1, ACK delimiter 1,
 # end of frame 7. Then the intermission between frames, 3 bits, during which no frame starts.
 _TAIL_BITS: Final = 10
 INTERMISSION_BITS: Final = 3
 # An error frame: 6-bit error flag, up to 6 bits of superposed flags, 8-bit delimiter.
 ERROR_FRAME_BITS: Final = 20
-# (id, extended, rtr, dlc) -> (bits from SOF to DLC, CRC after them): ids repeat, data does not.
-_HEADERS: dict[tuple[int, bool, int, int], tuple[str, int]] = {}
+# Stuffing as a state machine, so that it runs a byte at a time from tables. The state
+# after any bit is (value of the last bit, length of its run, 1..4): a fifth equal bit
+# brings a stuff bit, which is the first bit of a run of the other value. Packed into
+# 0..7 as ``bit * 4 + run - 1``.
+_AFTER_IDLE: Final = 4  # the bus idles recessive (1): SOF (0) starts the first run
+
+
+def _stuff_step(state: int, value: int, width: int) -> tuple[int, int]:
+    """Feed ``width`` bits of ``value``, most significant first: (stuff bits, new state)."""
+    bit, run, stuffed = state >> 2, (state & 3) + 1, 0
+    for i in range(width - 1, -1, -1):
+        if (value >> i) & 1 == bit:
+            run += 1
+            if run == 5:
+                stuffed += 1
+                bit, run = bit ^ 1, 1
+        else:
+            bit, run = bit ^ 1, 1
+    return stuffed, bit * 4 + run - 1
+
+
+def _stuff_table(width: int) -> tuple[int, ...]:
+    """``[state << width | value]`` -> ``stuff_bits << 3 | new_state``, for every state and value."""
+    out = []
+    for state in range(8):
+        for value in range(1 << width):
+            stuffed, new = _stuff_step(state, value, width)
+            out.append(stuffed << 3 | new)
+    return tuple(out)
+
+
+_STUFF8: Final = _stuff_table(8)  # a data byte, the CRC's low byte
+_STUFF7: Final = _stuff_table(7)  # the CRC's top 7 bits
+
+# (id, extended, rtr, dlc) -> (bits from SOF to DLC, their stuff bits, stuff state after
+# them, CRC after them): ids repeat, data does not.
+_HEADERS: dict[tuple[int, bool, int, int], tuple[int, int, int, int]] = {}
 _MAX_HEADERS: Final = 4096
 
 
-def _header(arb: int, extended: bool, rtr: int, dlc: int) -> tuple[str, int]:
+def _header(arb: int, extended: bool, rtr: int, dlc: int) -> tuple[int, int, int, int]:
     if extended:
         # SOF, base id (11), SRR = 1, IDE = 1, id extension (18), RTR, r1 = 0, r0 = 0, DLC
         head = f"0{arb >> 18:011b}11{arb & 0x3FFFF:018b}{rtr}00{dlc:04b}"
     else:
         # SOF, id (11), RTR, IDE = 0, r0 = 0, DLC
         head = f"0{arb:011b}{rtr}00{dlc:04b}"
-    return head, _crc15_bits(0, int(head, 2), len(head))
-
-
-# Only runs of four or more equal bits can reach five (with a carried stuff bit).
-_LONG_RUNS: Final = re.compile("0{4,}|1{4,}")
-
-
-def _stuff_bits(bits: str) -> int:
-    """Number of stuff bits a transmitter inserts into ``bits`` (a string of '0'/'1').
-
-    A stuff bit (the complement) follows every fifth equal bit; it counts as the first bit
-    of the next run of the other value, so a run that ends exactly on a stuff bit hands one
-    bit to the run right after it.
-    """
-    stuffed = 0
-    carry_at = -1  # index where a run starts that inherits a stuff bit
-    for match in _LONG_RUNS.finditer(bits):
-        start, end = match.span()
-        length = end - start + (1 if start == carry_at else 0)
-        count = length // 5
-        stuffed += count
-        if count and length % 5 == 0:
-            carry_at = end
-    return stuffed
+    value, width = int(head, 2), len(head)
+    stuffed, state = _stuff_step(_AFTER_IDLE, value, width)
+    return width, stuffed, state, _crc15_bits(0, value, width)
 
 
 def frame_bits(frame: can.Message, intermission: bool = True) -> int:
     """Bits a classical CAN frame occupies on the wire, stuff bits included.
 
-    Builds the frame's bit stream (SOF, arbitration, control, data, CRC-15), counts the
-    stuff bit a transmitter inserts after every five equal bits from SOF to the end of the
-    CRC sequence, adds the fixed tail (CRC delimiter, ACK slot and delimiter, EOF) and,
-    with ``intermission``, the 3-bit intermission that separates it from the next frame.
-    An 8-byte standard frame takes 111 to 135 bits with intermission. An error frame
-    counts ERROR_FRAME_BITS (+ intermission). CAN FD frames raise ValueError.
+    Counts the frame's bit stream (SOF, arbitration, control, data, CRC-15), the stuff
+    bit a transmitter inserts after every five equal bits from SOF to the end of the CRC
+    sequence, the fixed tail (CRC delimiter, ACK slot and delimiter, EOF) and, with
+    ``intermission``, the 3-bit intermission that separates it from the next frame. An
+    8-byte standard frame takes 111 to 135 bits with intermission. An error frame counts
+    ERROR_FRAME_BITS (+ intermission). CAN FD frames raise ValueError.
+
+    It runs for every frame the host sees (the bus load), so CRC and stuffing go a byte
+    at a time through tables; the header's share is cached per id.
     """
     if frame.is_error_frame:
         return ERROR_FRAME_BITS + (INTERMISSION_BITS if intermission else 0)
@@ -827,11 +836,16 @@ def frame_bits(frame: can.Message, intermission: bool = True) -> int:
         if len(_HEADERS) >= _MAX_HEADERS:  # a bus full of foreign ids must not grow memory
             _HEADERS.clear()
         cached = _HEADERS[key] = _header(*key)
-    head, crc = cached
-    data = b"" if rtr else bytes(frame.data[: min(dlc, 8)])
-    crc = _crc15_bytes(crc, data)
-    bits = head
-    if data:
-        bits += format(int.from_bytes(data, "big"), f"0{8 * len(data)}b")
-    bits += f"{crc:015b}"
-    return len(bits) + _stuff_bits(bits) + _TAIL_BITS + (INTERMISSION_BITS if intermission else 0)
+    bits, stuffed, state, crc = cached
+    if not rtr:
+        data = frame.data[: min(dlc, 8)]
+        bits += 8 * len(data)
+        crc_table, stuff8 = _CRC15_TABLE, _STUFF8
+        for byte in data:
+            crc = ((crc << 8) & 0x7FFF) ^ crc_table[((crc >> 7) ^ byte) & 0xFF]
+            e = stuff8[state << 8 | byte]
+            stuffed += e >> 3
+            state = e & 7
+    e = _STUFF7[state << 7 | crc >> 8]
+    e = _STUFF8[(e & 7) << 8 | (crc & 0xFF)] + (e & ~7)
+    return bits + 15 + (e >> 3) + stuffed + _TAIL_BITS + (INTERMISSION_BITS if intermission else 0)

@@ -361,6 +361,13 @@ def test_frame_bits_matches_a_bit_level_reference(frame: can.Message) -> None:
     assert P.frame_bits(frame, intermission=False) == bits - 3
 
 
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, 0x1FFFFFFF), st.booleans(), st.integers(0, 8))
+def test_frame_bits_of_remote_frames_match_the_reference(arb: int, ext: bool, dlc: int) -> None:
+    frame = can.Message(arbitration_id=arb if ext else arb & 0x7FF, is_extended_id=ext, is_remote_frame=True, dlc=dlc)
+    assert P.frame_bits(frame) == reference_frame_bits(frame)
+
+
 def test_frame_bits_known_cases() -> None:
     assert P.frame_bits(can.Message(arbitration_id=0x7FF, data=b"", is_extended_id=False, dlc=0, is_remote_frame=True)) >= 47
     assert P.frame_bits(can.Message(is_error_frame=True)) == P.ERROR_FRAME_BITS + 3
