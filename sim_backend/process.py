@@ -18,6 +18,7 @@ import multiprocessing as mp
 import select
 import socket
 import struct
+from dataclasses import dataclass, field
 from typing import Any
 
 import can
@@ -113,6 +114,31 @@ def _child(cfg_json: str, mode: str, sock: socket.socket, ctrl: Any, epoch: Any)
     stop.set()
     handle.stop()
     bus.shutdown()
+    # What only the bench side knows, for the host to read after the run (timing
+    # checks): when each COMMAND reached the controllers (on time.perf_counter, which is
+    # CLOCK_MONOTONIC and so shared with the host process), the clock slips, the error.
+    runner = handle.runner
+    report = FinalReport(
+        timing_log=[(r.cycle, r.sync_s, r.received_s, r.on_time) for r in bench.core.timing_log],
+        overruns=runner.overruns,
+        error=repr(runner.error) if runner.error is not None else None,
+    )
+    try:
+        ctrl.send(report)
+    except (OSError, BrokenPipeError):
+        pass
+
+
+@dataclass
+class FinalReport:
+    """What the bench process hands back when it stops."""
+
+    #: (cycle, sync_s, received_s, on_time) per SYNC, as :class:`~sim_backend.core.CommandTiming`
+    timing_log: list[tuple[int, float, float | None, bool]] = field(default_factory=list)
+    #: ticks at which the bench's clock slipped (the runner woke too late)
+    overruns: int = 0
+    #: the runner's error, if it stopped on one
+    error: str | None = None
 
 
 class ProcessBench:
@@ -127,6 +153,8 @@ class ProcessBench:
         self._proc: Any = None
         self._ctrl: Any = None
         self._epoch: Any = None
+        #: the child's :class:`FinalReport`, once :meth:`stop` has returned (None if it died)
+        self.final_report: FinalReport | None = None
 
     @property
     def plant_epoch_s(self) -> float:
@@ -171,7 +199,11 @@ class ProcessBench:
         if self._ctrl is not None:
             try:
                 self._ctrl.send("stop")
-            except (OSError, BrokenPipeError):
+                if self._ctrl.poll(5.0):
+                    report = self._ctrl.recv()
+                    if isinstance(report, FinalReport):
+                        self.final_report = report
+            except (OSError, EOFError):
                 pass
         if self._proc is not None:
             self._proc.join(5.0)

@@ -90,11 +90,16 @@ def test_scan_refuses_an_interface_that_does_not_exist(capsys: pytest.CaptureFix
     assert "cannot open CAN interface 'no-such-interface'" in err
 
 
-def test_timing_reports_every_key(capsys: pytest.CaptureFixture[str]) -> None:
-    code, out, _ = run_cli(capsys, "timing", "--rate", "500", "--duration", "0.3", "--json")
+@pytest.mark.parametrize("bench", ["process", "thread"])
+def test_timing_reports_every_key(capsys: pytest.CaptureFixture[str], bench: str) -> None:
+    code, out, _ = run_cli(capsys, "timing", "--rate", "500", "--duration", "0.3", "--bench", bench, "--json")
     assert code == 0
     data = json.loads(out)
     assert TIMING_KEYS <= set(data)
+    assert data["bench"] == bench
+    # The bench's own log came back (from the child process, for "process"): commands
+    # were seen arriving, so latencies exist and not every cycle counts as missed.
+    assert data["latency_p50_s"] is not None and data["missed"] < data["cycles"]
     assert isinstance(data["cycles"], int) and data["cycles"] > 0
     assert isinstance(data["missed"], int) and data["missed"] >= 0
     assert isinstance(data["baseline_late_ticks"], int) and data["baseline_late_ticks"] >= 0
@@ -110,6 +115,7 @@ def test_timing_reports_every_key(capsys: pytest.CaptureFixture[str]) -> None:
     [
         (["--rate", "10"], "--rate: must be in [50, 4000] Hz, got 10"),
         (["--duration", "0"], "--duration: must be in (0, 3600] s, got 0"),
+        (["--bench", "gpu"], "--bench: must be one of process, thread, got 'gpu'"),
     ],
 )
 def test_timing_refuses_bad_options(capsys: pytest.CaptureFixture[str], argv: list[str], message: str) -> None:

@@ -6,8 +6,11 @@
 and ring at once.
 
 ``timing`` runs the real cycle loop (:class:`~dmadrive.actuator.Actuator` over
-:class:`~dmadrive.canbus.CanLink`) against the simulated controllers on the virtual bus
-and reports, measured in the same run, two baselines of what this machine can do at all:
+:class:`~dmadrive.canbus.CanLink`) against the simulated controllers (``--bench process``,
+the default: the bench in its own process over the bench pipe, as the simulated backend
+runs it in real time; ``--bench thread``: a thread of this process on python-can's
+``virtual`` bus) and reports, measured in the same run, two baselines of what this
+machine can do at all:
 a bare python-can echo round trip and the lateness of a bare precise timer thread.
 Definitions (issue 3, §4–5):
 
@@ -79,6 +82,43 @@ def simulated_bus(cfg: Config, period_s: float) -> Iterator[tuple[can.BusABC, An
         runner.stop()
         host_bus.shutdown()
         bench_bus.shutdown()
+
+
+class _ProcessBenchView:
+    """What the timing loop reads of a bench in its own process: its timing log and clock
+    slips, which arrive when the process stops (see :class:`sim_backend.process.FinalReport`)."""
+
+    def __init__(self) -> None:
+        self.timing_log: list[Any] = []
+        self.overruns = 0
+        self.error: str | None = None
+
+
+@contextlib.contextmanager
+def process_bus(cfg: Config) -> Iterator[tuple[can.BusABC, _ProcessBenchView]]:
+    """The simulated bench in its own process (as ``SimBackend`` runs it in real time);
+    yields the host's end of the bench pipe and a view that is filled when it stops."""
+    from sim_backend.core import CommandTiming
+    from sim_backend.process import ProcessBench
+
+    view = _ProcessBenchView()
+    bench = ProcessBench(cfg, cfg.experiment.mode.value).start()
+    assert bench.host_bus is not None
+    try:
+        yield bench.host_bus, view
+    finally:
+        # Stop the bench before closing its pipe: a bench that finds its pipe closed
+        # under it reports that as its error.
+        host_bus = bench.host_bus
+        bench.stop()
+        host_bus.shutdown()
+        report = bench.final_report
+        if report is None:
+            view.error = "the bench process ended without its report"
+        else:
+            view.timing_log = [CommandTiming(c, s, r, o) for c, s, r, o in report.timing_log]
+            view.overruns = report.overruns
+            view.error = report.error
 
 
 def open_bus(
@@ -208,6 +248,8 @@ class TimingReport:
     scheduling: str
     gc_paused: bool
     events: dict[str, int]
+    #: where the simulated controllers ran: "process" or "thread"
+    bench: str = "process"
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -235,9 +277,20 @@ def percentile(values: list[float], q: float) -> float:
     return s[min(len(s) - 1, max(0, math.ceil(q * len(s)) - 1))]
 
 
+@dataclass
+class _HostRun:
+    """The host's side of a timing run, before the bench's log is matched to it."""
+
+    results: list[CycleResult]
+    t0_s: float
+    t1_s: float
+    bits: int
+    scheduling: str
+
+
 async def _cycle_loop(
-    host_bus: can.BusABC, runner: Any, cfg: Config, period_s: float, duration_s: float, fifo: bool, gc_pause: bool, warmup_s: float
-) -> LoopRun:
+    host_bus: can.BusABC, cfg: Config, period_s: float, duration_s: float, fifo: bool, gc_pause: bool, warmup_s: float
+) -> _HostRun:
     results: list[CycleResult] = []
     two_pi_f = 2 * math.pi * 5.0  # a 5 Hz torque wave: the loop computes something
     # SCHED_FIFO first: python-can's reader thread, started with the link, inherits it.
@@ -262,7 +315,13 @@ async def _cycle_loop(
                 bits1 = stats.bits_in + stats.bits_out
         finally:
             link.close()
-    log = [r for r in list(runner.core.timing_log) if t0 <= r.sync_s < t1 - period_s]
+    return _HostRun(results, t0, t1, bits1 - bits0, status.message)
+
+
+def _loop_run(host: _HostRun, timing_log: Any, overruns: int, cfg: Config, period_s: float) -> LoopRun:
+    """The host's results matched with the bench's log of when each COMMAND arrived."""
+    t0, t1, results = host.t0_s, host.t1_s, host.results
+    log = [r for r in list(timing_log) if t0 <= r.sync_s < t1 - period_s]
     missed = sum(not r.on_time for r in log)
     events: Counter[str] = Counter(type(e).__name__ for r in results for e in r.events)
     return LoopRun(
@@ -270,9 +329,9 @@ async def _cycle_loop(
         missed=missed,
         duration_s=t1 - t0,
         latencies_s=_latencies(results, log),
-        bus_load=(bits1 - bits0) / (cfg.can.bitrate * (t1 - t0)),
-        bench_overruns=runner.overruns,
-        scheduling=status.message,
+        bus_load=host.bits / (cfg.can.bitrate * (t1 - t0)),
+        bench_overruns=overruns,
+        scheduling=host.scheduling,
         events=dict(events),
     )
 
@@ -374,17 +433,37 @@ def run_cycle_loop(
     fifo: bool = False,
     gc_pause: bool = True,
     warmup_s: float = 0.3,
+    bench: str = "process",
 ) -> LoopRun:
-    """The cycle loop alone against the simulated controllers (no baselines)."""
+    """The cycle loop alone against the simulated controllers (no baselines).
+
+    ``bench="process"`` (default) runs the bench in its own process, as the simulated
+    backend does in real time: the controllers keep their clock like devices across a
+    wire. ``bench="thread"`` runs it on a thread of this process, on python-can's
+    ``virtual`` bus; there the bench's clock and the host's loop share one interpreter
+    lock, which on a loaded two-core machine costs both (see the README's figures).
+    """
     check_rate(rate_hz, duration_s)
+    if bench not in BENCH_KINDS:
+        raise UserError(f"--bench: must be one of {', '.join(BENCH_KINDS)}, got {bench!r}")
     period_s = 1.0 / rate_hz
     cfg = (cfg or Config()).model_copy(deep=True)
     cfg.experiment.period_ms = period_s * 1e3
-    with simulated_bus(cfg, period_s) as (host_bus, runner):
-        run = asyncio.run(_cycle_loop(host_bus, runner, cfg, period_s, duration_s, fifo, gc_pause, warmup_s))
-        if runner.error is not None:
-            raise RuntimeError(f"the simulated bench failed: {runner.error!r}")
-    return run
+    if bench == "thread":
+        with simulated_bus(cfg, period_s) as (host_bus, runner):
+            host = asyncio.run(_cycle_loop(host_bus, cfg, period_s, duration_s, fifo, gc_pause, warmup_s))
+            if runner.error is not None:
+                raise RuntimeError(f"the simulated bench failed: {runner.error!r}")
+            return _loop_run(host, runner.core.timing_log, runner.overruns, cfg, period_s)
+    with process_bus(cfg) as (host_bus, view):
+        host = asyncio.run(_cycle_loop(host_bus, cfg, period_s, duration_s, fifo, gc_pause, warmup_s))
+    if view.error is not None:
+        raise RuntimeError(f"the simulated bench failed: {view.error}")
+    return _loop_run(host, view.timing_log, view.overruns, cfg, period_s)
+
+
+#: where ``dmadrive timing`` runs the simulated controllers
+BENCH_KINDS = ("process", "thread")
 
 
 def measure_timing(
@@ -395,9 +474,10 @@ def measure_timing(
     fifo: bool = False,
     gc_pause: bool = True,
     echo_count: int | None = None,
+    bench: str = "process",
 ) -> TimingReport:
     """The cycle loop, then both baselines, in this process (see the module docstring)."""
-    run = run_cycle_loop(rate_hz, duration_s, cfg=cfg, fifo=fifo, gc_pause=gc_pause)
+    run = run_cycle_loop(rate_hz, duration_s, cfg=cfg, fifo=fifo, gc_pause=gc_pause, bench=bench)
     period_s = 1.0 / rate_hz
     late_ticks = timer_late_ticks(period_s, duration_s)
     n_echo = echo_count if echo_count is not None else max(200, min(5000, int(rate_hz * min(duration_s, 3.0))))
@@ -420,6 +500,7 @@ def measure_timing(
         scheduling=run.scheduling,
         gc_paused=gc_pause,
         events=run.events,
+        bench=bench,
     )
 
 
@@ -429,15 +510,18 @@ def timing_cmd(
     duration: float = typer.Option(10.0, "--duration", help="how long to run the loop, s (each baseline takes about as long again)"),
     fifo: bool = typer.Option(False, "--fifo", help="request SCHED_FIFO for the loop (reports whether it was granted)"),
     gc_pause: bool = typer.Option(True, "--gc-pause/--no-gc-pause", help="keep garbage collection out of the loop"),
+    bench: str = typer.Option("process", "--bench", help="where the simulated controllers run: 'process' (their own, as the sim backend runs them) or 'thread' (a thread of this process)"),
     config: Path = CONFIG_OPTION,
     json_out: bool = JSON_OPTION,
 ) -> None:
     """Run the real cycle loop against the simulated controllers and report its timing."""
     check_rate(rate, duration)
+    if bench not in BENCH_KINDS:
+        raise UserError(f"--bench: must be one of {', '.join(BENCH_KINDS)}, got {bench!r}")
     cfg = get_config(config)
     if not json_out:
         typer.echo(f"cycle loop at {rate:g} Hz for {duration:g} s, then the baselines ...", err=True)
-    report = measure_timing(rate, duration, cfg=cfg, fifo=fifo, gc_pause=gc_pause)
+    report = measure_timing(rate, duration, cfg=cfg, fifo=fifo, gc_pause=gc_pause, bench=bench)
     if json_out:
         echo_json(report.as_dict())
         return

@@ -1,9 +1,10 @@
 """Cycle timing of the host driver against the simulated controllers (issue 3, §5).
 
-Runs the real cycle loop (Actuator over CanLink, python-can ``virtual`` bus, the simulated
-controllers in the real-time runner's thread) and, in the same run, the two baselines of
-this machine: a bare python-can echo round trip and a bare precise timer thread. Prints
-the figures against the targets:
+Runs the real cycle loop (Actuator over CanLink against the simulated controllers: by
+default in their own process over the bench pipe, as the simulated backend runs them;
+``--bench thread`` puts them on a thread of this process on python-can's ``virtual`` bus)
+and, in the same run, the two baselines of this machine: a bare python-can echo round trip
+and a bare precise timer thread. Prints the figures against the targets:
 
     1 kHz for 10 s: cycles >= 9 900; missed <= 3 x baseline_late_ticks + 10;
                     latency_p99 <= 2 x baseline echo p99; bus load < 50 % of 1 Mbit/s
@@ -14,7 +15,7 @@ Then what the two real-time helpers buy, measured on the same loop at 1 kHz:
   objects such as a lab process carries (numpy, plotting, recorded runs);
 - SCHED_FIFO (``rt.fifo_scheduling``) against the normal scheduler, where permitted.
 
-Usage: python scripts/benchmarks/cycle_timing.py [--duration 10] [--skip-extras]
+Usage: python scripts/benchmarks/cycle_timing.py [--duration 10] [--bench process|thread] [--skip-extras]
 """
 
 from __future__ import annotations
@@ -74,7 +75,7 @@ def loop_line(name: str, run: LoopRun) -> str:
     )
 
 
-def gc_effect(duration_s: float) -> None:
+def gc_effect(duration_s: float, bench: str) -> None:
     print("--- what keeping gc out of the loop buys (1 kHz, 300 000 live objects, each setting run twice)")
     ballast = [{"sample": i, "tags": [i]} for i in range(150_000)]  # a lab process's heap
     gc.collect()
@@ -84,13 +85,13 @@ def gc_effect(duration_s: float) -> None:
     print(f"  a full collection of this heap pauses the interpreter {pause_s * 1e3:.1f} ms (once per period it lands in)")
     try:
         for _ in range(2):
-            print(loop_line("gc running", run_cycle_loop(1000, duration_s, gc_pause=False)))
-            print(loop_line("gc paused (rt.gc_paused)", run_cycle_loop(1000, duration_s, gc_pause=True)))
+            print(loop_line("gc running", run_cycle_loop(1000, duration_s, gc_pause=False, bench=bench)))
+            print(loop_line("gc paused (rt.gc_paused)", run_cycle_loop(1000, duration_s, gc_pause=True, bench=bench)))
     finally:
         del ballast
 
 
-def fifo_effect(duration_s: float) -> None:
+def fifo_effect(duration_s: float, bench: str) -> None:
     print("--- what SCHED_FIFO buys (1 kHz, host loop and python-can reader at priority 40)")
     probe = request_fifo()
     if probe.granted:
@@ -101,24 +102,26 @@ def fifo_effect(duration_s: float) -> None:
         print(f"  not measurable here: {probe.message}")
         return
     for _ in range(2):
-        print(loop_line("normal scheduler", run_cycle_loop(1000, duration_s, fifo=False)))
-        print(loop_line("SCHED_FIFO", run_cycle_loop(1000, duration_s, fifo=True)))
+        print(loop_line("normal scheduler", run_cycle_loop(1000, duration_s, fifo=False, bench=bench)))
+        print(loop_line("SCHED_FIFO", run_cycle_loop(1000, duration_s, fifo=True, bench=bench)))
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=10.0, help="seconds per loop run (targets are for 10)")
     ap.add_argument("--skip-extras", action="store_true", help="only the 1 and 2 kHz reports")
+    ap.add_argument("--bench", choices=["process", "thread"], default="process", help="where the simulated controllers run")
     args = ap.parse_args()
-    r1 = measure_timing(1000, args.duration)
+    print(f"simulated controllers: {args.bench}")
+    r1 = measure_timing(1000, args.duration, bench=args.bench)
     show(r1, 1000)
     ok = targets(r1, args.duration)
-    r2 = measure_timing(2000, args.duration)
+    r2 = measure_timing(2000, args.duration, bench=args.bench)
     show(r2, 2000)
     if not args.skip_extras:
         extra = min(args.duration, 5.0)
-        gc_effect(extra)
-        fifo_effect(extra)
+        gc_effect(extra, args.bench)
+        fifo_effect(extra, args.bench)
     print("1 kHz targets: " + ("all met" if ok else "NOT all met"))
     return 0
 
