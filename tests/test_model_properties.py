@@ -88,11 +88,14 @@ def test_simulation_peak_scales_with_speed(mass, k_h, v0, scale) -> None:
 
 
 @FAST
-@given(mass=masses, k_h=stiffnesses, dm=st.floats(0.05, 15.0), dk=st.floats(500.0, 140_000.0), v0=speeds)
+@given(mass=st.floats(5.0, 19.9), k_h=st.floats(10_000.0, 149_000.0), dm=st.floats(0.05, 15.0),
+       dk=st.floats(500.0, 140_000.0), v0=speeds)
 def test_more_mass_or_stiffness_raises_a_horizontal_peak(mass, k_h, dm, dk, v0) -> None:
-    # No clamping to the strategy's range: a clamp turns dm into a rounding-error step
-    # (19.999999999999996 -> 20.0), whose peaks differ only in the last bit.
-    m2, k2 = mass + dm, k_h + dk
+    # Over the study's range (5-20 kg, 10-150 kN/m). The bases stop short of the top so
+    # that the clamped step is always a real one (>= 0.05 kg, >= 500 N/m): a base of
+    # 19.999999999999996 kg stepped to 20.0 gives peaks that differ only in rounding.
+    m2, k2 = min(mass + dm, 20.0), min(k_h + dk, 150_000.0)
+    assert m2 >= mass + 0.05 and k2 >= k_h + 500.0
     r = sweep_collisions(np.array([mass, m2, mass]), np.array([k_h, k_h, k2]), v0)
     assert r.peak_force_n[1] > r.peak_force_n[0]
     assert r.peak_force_n[2] > r.peak_force_n[0]
