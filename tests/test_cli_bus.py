@@ -17,7 +17,7 @@ import pytest
 
 from dmadrive import protocol
 from dmadrive.cli import main
-from dmadrive.cli.bus import _latencies, percentile
+from dmadrive.cli.bus import _latencies, echo_round_trips, percentile
 from dmadrive.config import Config
 from sim_backend.bench import make_sim_controllers
 from sim_backend.runner import RealtimeRunner
@@ -121,6 +121,13 @@ def test_timing_reports_every_key(capsys: pytest.CaptureFixture[str], bench: str
 def test_timing_refuses_bad_options(capsys: pytest.CaptureFixture[str], argv: list[str], message: str) -> None:
     code, _, err = run_cli(capsys, "timing", *argv)
     assert code == 2 and message in err
+
+
+@pytest.mark.parametrize("bench", ["process", "thread"])
+def test_echo_baseline_answers_on_either_kind_of_bus(bench: str) -> None:
+    rtts = echo_round_trips(0.002, 50, bench)
+    assert len(rtts) >= 45  # a reply can miss its 0.5 s window only on a stalled machine
+    assert all(0 < r < 0.5 for r in rtts)
 
 
 def test_percentile_is_nearest_rank() -> None:

@@ -21,7 +21,8 @@ Definitions (issue 3, §4–5):
   COMMAND reaching the controllers;
 - ``bus_load``: wire bits (stuffing included) of every frame over the run / bit rate;
 - ``baseline_latency_p99_s``: p99 of a bare echo round trip (send a frame, a
-  Notifier-based responder echoes it) on the same kind of bus;
+  Notifier-based responder echoes it) on the same kind of bus: a bench pipe to another
+  process for ``--bench process``, python-can ``virtual`` in this process for ``thread``;
 - ``baseline_late_ticks``: ticks at which a bare precise timer thread woke more than half
   a period late, over the same duration and period.
 
@@ -386,20 +387,90 @@ def timer_late_ticks(period_s: float, duration_s: float) -> int:
     return late
 
 
-def echo_round_trips(period_s: float, count: int) -> list[float]:
-    """Round trips of a bare python-can echo on a virtual bus: send a frame, a
-    Notifier-based responder sends it back; one per period. Seconds."""
-    channel = f"dmadrive-echo-{uuid.uuid4().hex[:8]}"
-    host = can.Bus(interface="virtual", channel=channel)
-    responder = can.Bus(interface="virtual", channel=channel)
+def _echo_responder(sock: Any) -> None:
+    """Child process of the ``process`` echo baseline: a Notifier-based responder on the
+    far end of a bench pipe, until the pipe closes."""
+    from sim_backend.process import PipeBus
 
-    def echo(msg: can.Message) -> None:
-        responder.send(can.Message(arbitration_id=msg.arbitration_id + 1, data=msg.data, is_extended_id=False))
+    bus = PipeBus(sock)
+    echo = _Echo(bus)
+    notifier = can.Notifier(bus, [echo], timeout=0.05)
+    echo.done.wait()
+    notifier.stop()
+    bus.shutdown()
 
-    notifier = can.Notifier(responder, [echo], timeout=0.05)
+
+class _Echo(can.Listener):
+    """Answers every frame with the next id; ``done`` is set when the bus fails (the
+    parent closed the pipe)."""
+
+    def __init__(self, bus: can.BusABC) -> None:
+        self.bus = bus
+        self.done = threading.Event()
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.bus.send(can.Message(arbitration_id=msg.arbitration_id + 1, data=msg.data, is_extended_id=False))
+
+    def on_error(self, exc: Exception) -> None:
+        self.done.set()
+
+
+@contextlib.contextmanager
+def _echo_pair(bench: str) -> Iterator[can.BusABC]:
+    """The host's end of a bus with a Notifier-based echo responder on the other end, of
+    the same kind as the timing loop's bench: python-can ``virtual`` in this process
+    (``thread``), or a bench pipe to another process (``process``)."""
+    if bench == "thread":
+        channel = f"dmadrive-echo-{uuid.uuid4().hex[:8]}"
+        host = can.Bus(interface="virtual", channel=channel)
+        responder = can.Bus(interface="virtual", channel=channel)
+
+        def echo(msg: can.Message) -> None:
+            responder.send(can.Message(arbitration_id=msg.arbitration_id + 1, data=msg.data, is_extended_id=False))
+
+        notifier = can.Notifier(responder, [echo], timeout=0.05)
+        try:
+            yield host
+        finally:
+            notifier.stop()
+            host.shutdown()
+            responder.shutdown()
+        return
+    import multiprocessing as mp
+    import socket
+
+    from sim_backend.process import PipeBus
+
+    host_sock, child_sock = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    proc = mp.get_context("spawn").Process(target=_echo_responder, args=(child_sock,), name="dmadrive-echo", daemon=True)
+    proc.start()
+    child_sock.close()
+    host = PipeBus(host_sock)
+    try:
+        # Wait for the responder to answer once: a spawned interpreter takes a while.
+        probe = can.Message(arbitration_id=0x7E0, data=b"", is_extended_id=False)
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline:
+            host.send(probe)
+            if host.recv(timeout=0.2) is not None:
+                break
+        while host.recv(timeout=0.05) is not None:  # late answers to the probes
+            pass
+        yield host
+    finally:
+        host.shutdown()
+        proc.join(5.0)
+        if proc.is_alive():
+            proc.kill()
+
+
+def echo_round_trips(period_s: float, count: int, bench: str = "thread") -> list[float]:
+    """Round trips of a bare python-can echo on the same kind of bus as the timing loop's
+    (see :func:`_echo_pair`): send a frame, a Notifier-based responder sends it back; one
+    per period. Seconds."""
     frame = can.Message(arbitration_id=0x020, data=bytes(5), is_extended_id=False)
     rtts: list[float] = []
-    try:
+    with _echo_pair(bench) as host:
         next_t = time.perf_counter()
         for _ in range(count):
             next_t += period_s
@@ -411,10 +482,6 @@ def echo_round_trips(period_s: float, count: int) -> list[float]:
             pause = next_t - time.perf_counter()
             if pause > 0:
                 time.sleep(pause)
-    finally:
-        notifier.stop()
-        host.shutdown()
-        responder.shutdown()
     return rtts
 
 
@@ -481,7 +548,7 @@ def measure_timing(
     period_s = 1.0 / rate_hz
     late_ticks = timer_late_ticks(period_s, duration_s)
     n_echo = echo_count if echo_count is not None else max(200, min(5000, int(rate_hz * min(duration_s, 3.0))))
-    rtts = echo_round_trips(period_s, n_echo)
+    rtts = echo_round_trips(period_s, n_echo, bench)
     lat = run.latencies_s
     return TimingReport(
         cycles=run.cycles,
