@@ -49,6 +49,8 @@ from .errors import DmadriveError, UserError
 from .motor import ControllerFaulted, HeartbeatLost, MotorController, MotorError, MotorEvent, StateChanged
 from .protocol import ControllerState, FeedbackStatus, FunctionCode, Param, StateRequestKind
 
+_FB_FAULT = int(FeedbackStatus.FAULT)
+
 log = logging.getLogger(__name__)
 
 __all__ = [
@@ -723,7 +725,7 @@ class Actuator:
                 events.append(MissingFeedback(motor.node_id, motor.role, col.target))
                 self._reported_missing[motor.node_id] = col.target
             return None
-        if fb.status & FeedbackStatus.FAULT:
+        if int(fb.status) & _FB_FAULT:  # int: an IntFlag ``&`` builds a member per call
             motor.note_feedback_fault()
         if abs(fb.current_a) > lim.current_a:
             events.append(CurrentLimitExceeded(motor.node_id, motor.role, fb.current_a, lim.current_a))

@@ -25,6 +25,11 @@ from dmadrive import protocol as proto
 from dmadrive.errors import UserError
 from dmadrive.protocol import ControllerState, Fault, FeedbackStatus, Param, StateRequestKind
 
+_ENABLED, _FAULT = int(FeedbackStatus.ENABLED), int(FeedbackStatus.FAULT)
+_CURRENT_LIMITED, _COMMAND_MISSED = int(FeedbackStatus.CURRENT_LIMITED), int(FeedbackStatus.COMMAND_MISSED)
+#: every FEEDBACK status, indexed by its bits
+_FEEDBACK_STATUS = tuple(FeedbackStatus(i) for i in range(16))
+
 #: OVER_CURRENT when the measured current exceeds this multiple of the current limit: the
 #: current loop may overshoot a little, a short or a runaway loop overshoots a lot.
 OVER_CURRENT_RATIO = 1.25
@@ -341,7 +346,7 @@ class SimController:
         if self.state is not ControllerState.BOOT:
             # the speed limit guards what the drive does; an idle shaft may be spun from outside
             causes = self._causes(sample, check_velocity=self.state is ControllerState.ENABLED)
-            if causes & ~self.faults:
+            if causes and causes & ~self.faults:  # usually no cause: skip the Flag arithmetic
                 out += self._fault(causes)
         self._cycle = cycle
         self._command_this_cycle = False
@@ -353,15 +358,18 @@ class SimController:
         position, velocity, current = sample
         if not all(math.isfinite(v) for v in sample):
             position = velocity = current = 0.0  # no valid reading; StatusFault says why
-        status = FeedbackStatus(0)
+        # Bits as plain ints, then one member from a table: an IntFlag ``|`` builds a new
+        # member each time, and this runs for every FEEDBACK.
+        bits = 0
         if self.state is ControllerState.ENABLED:
-            status |= FeedbackStatus.ENABLED
+            bits = _ENABLED
         elif self.state is ControllerState.FAULT:
-            status |= FeedbackStatus.FAULT
+            bits = _FAULT
         if self.current_limited:
-            status |= FeedbackStatus.CURRENT_LIMITED
+            bits |= _CURRENT_LIMITED
         if missed:
-            status |= FeedbackStatus.COMMAND_MISSED
+            bits |= _COMMAND_MISSED
+        status = _FEEDBACK_STATUS[bits]
         return proto.encode(
             proto.Feedback(
                 self.node_id,

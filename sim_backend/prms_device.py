@@ -44,6 +44,9 @@ ForceFn = Callable[[float], float]
 
 LOOPBACK = "127.0.0.1"
 
+#: no status bit: one member, so that a reading in range does not build a Flag each time
+_NO_STATUS = PrmsStatus(0)
+
 
 def demo_force_n(t_s: float) -> float:
     """A lab-like signal for demos: a 1 Hz train of 30 ms half-sine impacts of 120 N on a
@@ -123,6 +126,12 @@ class PrmsFaults:
 
     def apply(self, index: int, t_s: float, frame: bytes) -> bytes:
         """The bytes that reach the wire for sample ``index`` at ``t_s`` (b"" if none)."""
+        if not (self.stalls or self.disconnects or self.drop_frames or self.drop_probability
+                or self.corrupt_bytes or self.corrupt_probability):
+            # No fault configured (the usual bench): the frame goes out as it is. Checked
+            # per call, since stalls and disconnects may be added while running.
+            self._emitted += len(frame)
+            return frame
         if _in_windows(self.stalls, t_s) or self.link_down(t_s):  # type: ignore[arg-type]
             self.frames_withheld += 1
             return b""
@@ -210,7 +219,7 @@ class PrmsFrameSource:
         raw = round((force_n - self.offset_n) / self.gain_n_per_count)
         if raw > RAW_MAX or raw < RAW_MIN:
             return (RAW_MAX if raw > 0 else RAW_MIN), PrmsStatus.OVERLOAD
-        return raw, PrmsStatus(0)
+        return raw, _NO_STATUS
 
     def frames_until(self, t_s: float) -> bytes:
         """Bytes of every sample not yet taken whose instant is ≤ ``t_s`` (device time, s),
@@ -220,17 +229,21 @@ class PrmsFrameSource:
         if last < self.frames_made:
             return b""
         out = []
+        # Two samples per control cycle on the bench: the loop works on plain ints (an
+        # IntFlag ``|`` builds a new member each time) and local names.
+        rate, force_fn, counts, apply = self.rate_hz, self.force_fn, self.counts, self.faults.apply
+        status = int(self.status)
         for k in range(self.frames_made, last + 1):
-            t_k = k / self.rate_hz
-            force = self.force_fn(t_k) if self.force_fn is not None else self._force_n
-            raw, overload = self.counts(force)
+            t_k = k / rate
+            force = force_fn(t_k) if force_fn is not None else self._force_n
+            raw, overload = counts(force)
             frame = encode_frame(
                 (self.start_seq + k) % SEQ_MODULO,
-                (self.clock_offset_us + round(k * 1e6 / self.rate_hz)) % TIMESTAMP_MODULO,
+                (self.clock_offset_us + round(k * 1e6 / rate)) % TIMESTAMP_MODULO,
                 raw,
-                int(self.status | overload),
+                status | int(overload),
             )
-            out.append(self.faults.apply(k, t_k, frame))
+            out.append(apply(k, t_k, frame))
         self.frames_made = last + 1
         return b"".join(out)
 
