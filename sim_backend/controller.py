@@ -196,18 +196,23 @@ class SimController:
         the frame: deliver it to every controller (this one too) with handle/on_sync."""
         return proto.encode(proto.Sync(cycle))
 
-    def handle(self, frame: can.Message, now_s: float) -> list[can.Message]:
-        """Any frame seen on the bus at ``now_s``; returns the frames to send in reply."""
+    def handle(self, frame: can.Message, now_s: float, msg: proto.Message | None = None) -> list[can.Message]:
+        """Any frame seen on the bus at ``now_s``; returns the frames to send in reply.
+
+        ``msg``: ``frame`` already decoded (the bench decodes a host frame once for all
+        its controllers); ``None`` decodes it here.
+        """
         out = self._wake(now_s)
         self.stats.frames_in += 1
-        try:
-            msg = proto.decode(frame)
-        except proto.UnknownId:
-            self.stats.unknown_ids += 1
-            return self._emit(out)
-        except proto.DecodeError:
-            self.stats.decode_errors += 1
-            return self._emit(out)
+        if msg is None:
+            try:
+                msg = proto.decode(frame)
+            except proto.UnknownId:
+                self.stats.unknown_ids += 1
+                return self._emit(out)
+            except proto.DecodeError:
+                self.stats.decode_errors += 1
+                return self._emit(out)
         kind = type(msg)
         if kind is proto.Command:
             out += self._on_command(msg)  # type: ignore[arg-type]

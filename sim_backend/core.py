@@ -163,7 +163,7 @@ class BenchCore:
             self._note_command(msg, now_s)
         replies: list[can.Message] = []
         for c in self.controllers:
-            replies.extend(c.handle(frame, now_s))
+            replies.extend(c.handle(frame, now_s, msg))  # decoded once for all (None: they say why)
         out = self.faults.to_host(replies, now_s)
         self._account(out)
         self.stats.frames_to_host += len(out)

@@ -80,6 +80,14 @@ class WireFaults:
 
     def to_host(self, frames: Iterable[can.Message], now_s: float) -> list[can.Message]:
         """Frames from the controllers as they reach the wire (lost ones removed, late ones held)."""
+        if not (self.bus_off or self.drop_ids or self.drop_next or self.drop_rate > 0.0
+                or self.delay_s or self.error_frame_every > 0):
+            # No wire fault configured (the usual bench): every frame goes out now. Checked
+            # per call, since a test may inject a fault while running.
+            out = list(frames)
+            for f in out:
+                f.timestamp = now_s
+            return out
         out: list[can.Message] = []
         if self.bus_off and not self._bus_off_reported:
             self._bus_off_reported = True
