@@ -181,7 +181,11 @@ class _Field:
         return raw
 
     def value(self, word: int) -> float:
-        return self.raw(word) * self.scale + self.offset
+        # raw() inlined: two decoded values per FEEDBACK field, every cycle
+        raw = (word >> self.start) & self.mask
+        if raw & self.sign_bit:
+            raw -= self.mask + 1
+        return raw * self.scale + self.offset
 
     def in_range(self, value: float) -> bool:
         try:

@@ -324,9 +324,10 @@ class SimController:
 
     def _causes(self, sample: tuple[float, float, float], check_velocity: bool) -> Fault:
         """Faults whose cause is present in this sample (and the held injected ones)."""
-        _, velocity, current = sample
+        position, velocity, current = sample
         causes = self._held_causes
-        if not all(math.isfinite(v) for v in sample):
+        isfinite = math.isfinite  # spelt out, not all(<genexpr>): this runs every SYNC
+        if not (isfinite(position) and isfinite(velocity) and isfinite(current)):
             return causes | Fault.ENCODER
         if abs(current) > OVER_CURRENT_RATIO * self.params.current_limit_a:
             causes |= Fault.OVER_CURRENT
@@ -361,7 +362,8 @@ class SimController:
     def _feedback(self, cycle: int, sample: tuple[float, float, float], missed: bool) -> can.Message:
         self.stats.feedbacks += 1
         position, velocity, current = sample
-        if not all(math.isfinite(v) for v in sample):
+        isfinite = math.isfinite
+        if not (isfinite(position) and isfinite(velocity) and isfinite(current)):
             position = velocity = current = 0.0  # no valid reading; StatusFault says why
         # Bits as plain ints, then one member from a table: an IntFlag ``|`` builds a new
         # member each time, and this runs for every FEEDBACK.
