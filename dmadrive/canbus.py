@@ -532,16 +532,10 @@ class CanLink:
     def _pull(self, timeout_s: float | None) -> None:
         """Stepped bus: take one frame from the bus (advancing virtual time) into intake."""
         before = self.clock.now()
-        recv = self.bus.recv
-        frame = recv(timeout_s)
+        frame = self.bus.recv(timeout_s)
         if frame is not None:
             self._stalls = 0
             self._intake(frame)
-            # And whatever else the bus holds at this instant (``recv(0)`` does not move
-            # a stepped bus's time): a SYNC and its FEEDBACKs then cost one turn of the
-            # event loop per cycle, not one per frame.
-            while (frame := recv(0.0)) is not None:
-                self._intake(frame)
         elif timeout_s != 0.0 and self.clock.now() == before:
             # A stepped bus must advance its time when it has nothing to deliver;
             # otherwise every waiter here would spin forever. (A few stalls are float
