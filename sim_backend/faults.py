@@ -62,6 +62,14 @@ class WireFaults:
     def __post_init__(self) -> None:
         self._rng = random.Random(self.seed)
 
+    @property
+    def inactive(self) -> bool:
+        """No fault configured: frames pass untouched (frames held by an earlier delay
+        still leave through :meth:`release`). Read per call, since faults may be injected
+        while running; a new fault field belongs here."""
+        return not (self.bus_off or self.drop_ids or self.drop_next or self.drop_rate > 0.0
+                    or self.delay_s or self.error_frame_every > 0)
+
     def set_bus_off(self, on: bool = True) -> None:
         self.bus_off = on
         self._bus_off_reported = False
@@ -80,10 +88,8 @@ class WireFaults:
 
     def to_host(self, frames: Iterable[can.Message], now_s: float) -> list[can.Message]:
         """Frames from the controllers as they reach the wire (lost ones removed, late ones held)."""
-        if not (self.bus_off or self.drop_ids or self.drop_next or self.drop_rate > 0.0
-                or self.delay_s or self.error_frame_every > 0):
-            # No wire fault configured (the usual bench): every frame goes out now. Checked
-            # per call, since a test may inject a fault while running.
+        if self.inactive:
+            # No wire fault configured (the usual bench): every frame goes out now.
             out = list(frames)
             for f in out:
                 f.timestamp = now_s

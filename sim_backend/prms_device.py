@@ -124,12 +124,17 @@ class PrmsFaults:
         """Whether the port is gone at device time ``t_s``."""
         return _in_windows(self.disconnects, t_s)  # type: ignore[arg-type]
 
+    @property
+    def inactive(self) -> bool:
+        """No fault configured: frames pass untouched. Read per call, since stalls and
+        disconnects may be added while running; a new fault field belongs here."""
+        return not (self.stalls or self.disconnects or self.drop_frames or self.drop_probability
+                    or self.corrupt_bytes or self.corrupt_probability)
+
     def apply(self, index: int, t_s: float, frame: bytes) -> bytes:
         """The bytes that reach the wire for sample ``index`` at ``t_s`` (b"" if none)."""
-        if not (self.stalls or self.disconnects or self.drop_frames or self.drop_probability
-                or self.corrupt_bytes or self.corrupt_probability):
-            # No fault configured (the usual bench): the frame goes out as it is. Checked
-            # per call, since stalls and disconnects may be added while running.
+        if self.inactive:
+            # No fault configured (the usual bench): the frame goes out as it is.
             self._emitted += len(frame)
             return frame
         if _in_windows(self.stalls, t_s) or self.link_down(t_s):  # type: ignore[arg-type]

@@ -119,7 +119,7 @@ def _child(cfg_json: str, mode: str, sock: socket.socket, ctrl: Any, epoch: Any)
     # CLOCK_MONOTONIC and so shared with the host process), the clock slips, the error.
     runner = handle.runner
     report = FinalReport(
-        timing_log=[(r.cycle, r.sync_s, r.received_s, r.on_time) for r in bench.core.timing_log],
+        timing_log=list(bench.core.timing_log),
         overruns=runner.overruns,
         error=repr(runner.error) if runner.error is not None else None,
     )
@@ -133,8 +133,8 @@ def _child(cfg_json: str, mode: str, sock: socket.socket, ctrl: Any, epoch: Any)
 class FinalReport:
     """What the bench process hands back when it stops."""
 
-    #: (cycle, sync_s, received_s, on_time) per SYNC, as :class:`~sim_backend.core.CommandTiming`
-    timing_log: list[tuple[int, float, float | None, bool]] = field(default_factory=list)
+    #: one :class:`~sim_backend.core.CommandTiming` per SYNC
+    timing_log: list[Any] = field(default_factory=list)
     #: ticks at which the bench's clock slipped (the runner woke too late)
     overruns: int = 0
     #: the runner's error, if it stopped on one

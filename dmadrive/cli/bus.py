@@ -85,41 +85,23 @@ def simulated_bus(cfg: Config, period_s: float) -> Iterator[tuple[can.BusABC, An
         bench_bus.shutdown()
 
 
-class _ProcessBenchView:
-    """What the timing loop reads of a bench in its own process: its timing log and clock
-    slips, which arrive when the process stops (see :class:`sim_backend.process.FinalReport`)."""
-
-    def __init__(self) -> None:
-        self.timing_log: list[Any] = []
-        self.overruns = 0
-        self.error: str | None = None
-
-
 @contextlib.contextmanager
-def process_bus(cfg: Config) -> Iterator[tuple[can.BusABC, _ProcessBenchView]]:
+def process_bus(cfg: Config) -> Iterator[tuple[can.BusABC, Any]]:
     """The simulated bench in its own process (as ``SimBackend`` runs it in real time);
-    yields the host's end of the bench pipe and a view that is filled when it stops."""
-    from sim_backend.core import CommandTiming
+    yields the host's end of the bench pipe and the :class:`~sim_backend.process.ProcessBench`,
+    whose ``final_report`` is there once the block has ended."""
     from sim_backend.process import ProcessBench
 
-    view = _ProcessBenchView()
     bench = ProcessBench(cfg, cfg.experiment.mode.value).start()
-    assert bench.host_bus is not None
+    host_bus = bench.host_bus
+    assert host_bus is not None
     try:
-        yield bench.host_bus, view
+        yield host_bus, bench
     finally:
         # Stop the bench before closing its pipe: a bench that finds its pipe closed
         # under it reports that as its error.
-        host_bus = bench.host_bus
         bench.stop()
         host_bus.shutdown()
-        report = bench.final_report
-        if report is None:
-            view.error = "the bench process ended without its report"
-        else:
-            view.timing_log = [CommandTiming(c, s, r, o) for c, s, r, o in report.timing_log]
-            view.overruns = report.overruns
-            view.error = report.error
 
 
 def open_bus(
@@ -424,11 +406,7 @@ def _echo_pair(bench: str) -> Iterator[can.BusABC]:
         channel = f"dmadrive-echo-{uuid.uuid4().hex[:8]}"
         host = can.Bus(interface="virtual", channel=channel)
         responder = can.Bus(interface="virtual", channel=channel)
-
-        def echo(msg: can.Message) -> None:
-            responder.send(can.Message(arbitration_id=msg.arbitration_id + 1, data=msg.data, is_extended_id=False))
-
-        notifier = can.Notifier(responder, [echo], timeout=0.05)
+        notifier = can.Notifier(responder, [_Echo(responder)], timeout=0.05)
         try:
             yield host
         finally:
@@ -485,6 +463,13 @@ def echo_round_trips(period_s: float, count: int, bench: str = "thread") -> list
     return rtts
 
 
+def check_options(rate_hz: float, duration_s: float, bench: str = "process") -> None:
+    """The timing options, each refused with its name."""
+    check_rate(rate_hz, duration_s)
+    if bench not in BENCH_KINDS:
+        raise UserError(f"--bench: must be one of {', '.join(BENCH_KINDS)}, got {bench!r}")
+
+
 def check_rate(rate_hz: float, duration_s: float) -> None:
     if not (math.isfinite(rate_hz) and 50.0 <= rate_hz <= 4000.0):
         raise UserError(f"--rate: must be in [50, 4000] Hz, got {rate_hz:g}")
@@ -510,9 +495,7 @@ def run_cycle_loop(
     ``virtual`` bus; there the bench's clock and the host's loop share one interpreter
     lock, which on a loaded two-core machine costs both (see the README's figures).
     """
-    check_rate(rate_hz, duration_s)
-    if bench not in BENCH_KINDS:
-        raise UserError(f"--bench: must be one of {', '.join(BENCH_KINDS)}, got {bench!r}")
+    check_options(rate_hz, duration_s, bench)
     period_s = 1.0 / rate_hz
     cfg = (cfg or Config()).model_copy(deep=True)
     cfg.experiment.period_ms = period_s * 1e3
@@ -522,11 +505,12 @@ def run_cycle_loop(
             if runner.error is not None:
                 raise RuntimeError(f"the simulated bench failed: {runner.error!r}")
             return _loop_run(host, runner.core.timing_log, runner.overruns, cfg, period_s)
-    with process_bus(cfg) as (host_bus, view):
+    with process_bus(cfg) as (host_bus, bench_process):
         host = asyncio.run(_cycle_loop(host_bus, cfg, period_s, duration_s, fifo, gc_pause, warmup_s))
-    if view.error is not None:
-        raise RuntimeError(f"the simulated bench failed: {view.error}")
-    return _loop_run(host, view.timing_log, view.overruns, cfg, period_s)
+    report = bench_process.final_report
+    if report is None or report.error is not None:
+        raise RuntimeError(f"the simulated bench failed: {report.error if report else 'it ended without its report'}")
+    return _loop_run(host, report.timing_log, report.overruns, cfg, period_s)
 
 
 #: where ``dmadrive timing`` runs the simulated controllers
@@ -582,9 +566,7 @@ def timing_cmd(
     json_out: bool = JSON_OPTION,
 ) -> None:
     """Run the real cycle loop against the simulated controllers and report its timing."""
-    check_rate(rate, duration)
-    if bench not in BENCH_KINDS:
-        raise UserError(f"--bench: must be one of {', '.join(BENCH_KINDS)}, got {bench!r}")
+    check_options(rate, duration, bench)
     cfg = get_config(config)
     if not json_out:
         typer.echo(f"cycle loop at {rate:g} Hz for {duration:g} s, then the baselines ...", err=True)
