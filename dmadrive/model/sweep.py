@@ -12,6 +12,9 @@ new peak are located the same way, so peaks and their times are exact, not sampl
 Each case keeps its own step count, so that the cases where an event fired can wait a few
 rounds and be resolved together; cases run in chunks to bound memory.
 
+:func:`sweep_traces` runs the same engine and keeps the plate's state at every step end:
+the force traces themselves, for fitting a model to a measured trace (:mod:`.identify`).
+
 It computes what :func:`~.collision.simulate_collision` computes (same phases, same
 switching rules, same default window, an event seen when its function has changed sign
 at the end of a step); the two agree to about 1e-9 in peak force over the study's grid.
@@ -179,6 +182,72 @@ def closed_form_sweep(
     return (k_eff * out[:, 0]).reshape(g.shape), out[:, 1].reshape(g.shape)
 
 
+def sweep_traces(
+    m_r_kg,
+    k_h_n_per_m,
+    v0_m_s,
+    t_s,
+    *,
+    m_h_kg=0.46,
+    k_d_n_per_m=330_000.0,
+    c_d_n_s_per_m=34.0,
+    gravity: bool = False,
+    c_act_n_s_per_m=0.0,
+    coulomb_n=0.0,
+    padding: PaddingParams | None = None,
+    weight_n=None,
+    steps_per_period: int = 16,
+    chunk_size: int = 4096,
+) -> np.ndarray:
+    """F_s = k_h x_h (N) of every case at the times ``t_s`` after first contact (s).
+
+    The parameters are those of :func:`sweep_collisions` and broadcast to a shape S of
+    cases; ``t_s`` has shape (m,) (the same times for every case) or S + (m,) (each case
+    its own). Returns shape S + (m,). Before contact (t < 0) the plate rests: 0 N. Each
+    case is simulated exactly over [0, its last time]; between the exact step ends the
+    trace is the cubic Hermite interpolant of x_h and ẋ_h (ẋ_h is continuous through every
+    switch), whose error at 16 steps per fastest period is about 1e-4 of the fast mode's
+    amplitude.
+    """
+    g = _grid(m_r_kg, k_h_n_per_m, v0_m_s, m_h_kg, k_d_n_per_m, c_d_n_s_per_m, c_act_n_s_per_m, coulomb_n)
+    times = np.asarray(t_s, dtype=float)
+    if times.ndim == 0 or not np.all(np.isfinite(times)):
+        raise ValueError("t_s: must be an array of finite times")
+    m = times.shape[-1]
+    times = np.broadcast_to(times, g.shape + (m,)).reshape(-1, m)
+    k_c, c_c = padded_layer(g.k_d, g.c_d, padding)
+    accel = _accel(g, gravity, weight_n)
+    model = LinearContactModel(g.m_r, g.k_h, g.m_h, k_c, c_c, g.c_act, accel, g.coulomb)
+    # a window a hair longer than the last time, so that it falls inside the last step
+    duration = np.maximum(times.max(axis=-1), 0.0) * (1.0 + 1e-9) + 1e-9
+    n = g.m_r.size
+    out = np.empty((n, m))
+    bounds = np.linspace(0, n, -(-n // chunk_size) + 1).astype(int)
+    for start, stop in zip(bounds[:-1], bounds[1:], strict=True):
+        part = slice(start, stop)
+        engine = _Engine(_take(model, part), duration[part], steps_per_period, record=True)
+        engine.run(g.v0[part])
+        plate, h = engine.plate_trace()
+        out[part] = g.k_h[part, None] * _hermite(plate, h, times[part])
+    return out.reshape(g.shape + (m,))
+
+
+def _hermite(plate: np.ndarray, h: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """x_h at times t (n, m) from (x_h, ẋ_h) at the step ends k·h (plate: (n, K, 2));
+    0 before t = 0."""
+    last = np.sum(np.isfinite(plate[:, :, 0]), axis=1) - 1  # each case's own step count
+    u = np.clip(t, 0.0, None) / h[:, None]
+    k = np.clip(np.floor(u).astype(np.int64), 0, np.maximum(last - 1, 0)[:, None])
+    u = u - k
+    x0 = np.take_along_axis(plate[:, :, 0], k, axis=1)
+    v0 = np.take_along_axis(plate[:, :, 1], k, axis=1) * h[:, None]
+    x1 = np.take_along_axis(plate[:, :, 0], k + 1, axis=1)
+    v1 = np.take_along_axis(plate[:, :, 1], k + 1, axis=1) * h[:, None]
+    u2, u3 = u * u, u * u * u
+    x = (2 * u3 - 3 * u2 + 1) * x0 + (u3 - 2 * u2 + u) * v0 + (-2 * u3 + 3 * u2) * x1 + (u3 - u2) * v1
+    return np.where(t < 0.0, 0.0, x)
+
+
 # --------------------------------------------------------------------------- the engine
 
 # Rows of the functionals: z ↦ (F_env as if touching, δ, ẋ_r, x_h, ẋ_h). The state is
@@ -271,7 +340,9 @@ def _first_rise(fun, tau_end: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 class _Engine:
     """One chunk of cases, sorted longest-first, and their running state."""
 
-    def __init__(self, model: LinearContactModel, duration: np.ndarray, steps_per_period: int) -> None:
+    def __init__(
+        self, model: LinearContactModel, duration: np.ndarray, steps_per_period: int, *, record: bool = False
+    ) -> None:
         n = model.n
         omega = model.fastest_omega_rad_s()
         n_steps = np.maximum(np.ceil(duration * omega / (2.0 * np.pi) * steps_per_period), 1).astype(np.int64)
@@ -305,6 +376,8 @@ class _Engine:
             ops[:, :, k] = functionals[:, None] @ term
         self.poly_ops = ops
         self._hit = np.zeros(n, dtype=bool)
+        # record: x_h and ẋ_h at the end of every step (column k = time k·h), for traces
+        self.plate: np.ndarray | None = np.full((n, int(self.n_steps.max()) + 1, 2), np.nan) if record else None
         self.peak = np.zeros(n)
         self.t_peak = np.zeros(n)
         self.contacts = np.ones(n, dtype=np.int64)
@@ -320,6 +393,7 @@ class _Engine:
         self.touching, self.fric, z = model.initial_state(v0[self.order])
         self.s = z * scale
         steps = np.zeros(model.n, dtype=np.int64)
+        self._record(np.arange(model.n), steps)
         waiting = np.zeros(model.n, dtype=bool)
         total = float(self.n_steps.sum())
         for round_ in itertools.count():
@@ -334,6 +408,7 @@ class _Engine:
                 j = np.flatnonzero(due)
                 self.resolve_events(j, steps[j] * h[j], h[j])
                 steps[j] += 1
+                self._record(j, steps)
                 waiting[j] = False
             elif i.size == 0:
                 break
@@ -367,7 +442,20 @@ class _Engine:
         moved = i[~hit]
         self.s[moved] = s1[~hit]
         steps[moved] += 1
+        self._record(moved, steps)
         self._hit[i[hit]] = True
+
+    def _record(self, idx: np.ndarray, steps: np.ndarray) -> None:
+        if self.plate is not None:
+            z = self.s[idx] / self.scale[idx]
+            self.plate[idx, steps[idx]] = z[:, 2:4]
+
+    def plate_trace(self) -> tuple[np.ndarray, np.ndarray]:
+        """(x_h, ẋ_h) at every step end, shape (n, max steps + 1, 2), and the step h of
+        each case, in the input order (after :meth:`run` with ``record``)."""
+        assert self.plate is not None, "built without record"
+        inverse = np.argsort(self.order)
+        return self.plate[inverse], self.h[inverse]
 
     def poly(self, idx: np.ndarray, slot: np.ndarray, s0: np.ndarray) -> np.ndarray:
         """Taylor coefficients of the functionals from scaled states s0: (n, K, 5)."""
