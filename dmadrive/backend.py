@@ -251,3 +251,64 @@ def open_backend(cfg: Config, kind: str | None = None, *, mode: Mode | str | Non
     if kind == "sim":
         return SimBackend(cfg, mode)
     raise UserError(f"backend.kind: must be 'sim' or 'hardware', got {kind!r}")
+
+
+class ForceOnlyBackend:
+    """The PRMS force stream alone, for a drop test: no CAN bus, no motors.
+
+    ``kind`` "hardware" (default ``[backend] kind``): the reader on ``[prms] url``, which
+    records whatever the target sees. "sim": :class:`sim_backend.drop.DropBench`, a mass of
+    ``mass_kg`` reaching the target at ``speed_m_s`` is the simulated target's plant, on
+    the ``[sim] clock``; its device has frames for ``record_s`` (device time). Use
+    ``async with``; :attr:`force` is the :class:`~dmadrive.prms.PrmsReader`.
+    """
+
+    def __init__(self, cfg: Config, kind: str | None = None, *, mass_kg: float, speed_m_s: float,
+                 record_s: float, noise_n: float = 0.0) -> None:
+        self.cfg = cfg
+        self.kind = kind or cfg.backend.kind
+        if self.kind not in ("sim", "hardware"):
+            raise UserError(f"backend.kind: must be 'sim' or 'hardware', got {self.kind!r}")
+        self._drop = (mass_kg, speed_m_s, record_s, noise_n)
+        self.force: PrmsReader | None = None
+        self.bench: Any = None
+        self._feeder: asyncio.Task[None] | None = None
+
+    async def __aenter__(self) -> "ForceOnlyBackend":
+        cfg = self.cfg
+        if self.kind == "hardware":
+            self.force = reader_from_config(cfg.prms)
+        else:
+            from sim_backend.drop import DropBench
+
+            mass, speed, record, noise = self._drop
+            self.bench = DropBench(cfg, mass, speed, record_s=record, noise_n=noise)
+            if cfg.sim.clock == "lockstep":
+                stream, self._feeder = self.bench.lockstep_stream()
+                self.force = PrmsReader.from_stream(stream, calibration=_calibration(cfg), stall_timeout_s=None)
+            else:
+                self.force = reader_from_config(cfg.prms, url=self.bench.start_realtime())
+        try:
+            await self.force.open()
+        except BaseException:
+            await self.__aexit__()
+            raise
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        if self.force is not None:
+            await self.force.close()
+        if self._feeder is not None:
+            self._feeder.cancel()
+            await asyncio.gather(self._feeder, return_exceptions=True)
+        if self.bench is not None:
+            self.bench.stop()
+
+    def ground_truth(self) -> dict[str, Any] | None:
+        """The simulated drop as it really was (None on hardware)."""
+        return None if self.bench is None else self.bench.truth()
+
+    def describe(self) -> dict[str, Any]:
+        if self.kind == "hardware":
+            return {"kind": self.kind, "prms_url": self.cfg.prms.url}
+        return {"kind": self.kind, "clock": self.cfg.sim.clock, "seed": self.cfg.sim.seed}
