@@ -96,8 +96,9 @@ class DropBench:
             faults.add_stall(f.prms_stall_at_s, f.prms_stall_s)
         if f.prms_disconnect_at_s is not None:
             faults.add_disconnect(f.prms_disconnect_at_s, f.prms_disconnect_s)
-        self.source = PrmsFrameSource(cfg.sim.prms_rate_hz, self.plant.force_at, gain_n_per_count=cfg.prms.gain_n_per_count,
-                                      offset_n=cfg.prms.offset_n, faults=faults)
+        self.source = PrmsFrameSource(cfg.sim.prms_rate_hz, self.plant.force_at,
+                                      gain_n_per_count=cfg.prms.gain_n_per_count, offset_n=cfg.prms.offset_n,
+                                      faults=faults)
         self._device: PrmsTcpDevice | None = None
 
     # -- lockstep ------------------------------------------------------------------------

@@ -22,6 +22,7 @@ class Kind(str, Enum):
     dma = "dma"
     sampling_rate = "sampling-rate"
     all = "all"
+    ball_drop = "ball-drop"
 
 
 def _gammas(values: list[str] | None) -> list[float] | None:
@@ -38,7 +39,7 @@ def _gammas(values: list[str] | None) -> list[float] | None:
 
 @app.command("run")
 def run(
-    kind: Kind = typer.Argument(..., help="sda-sun, sda-ring, dma, sampling-rate, or all (the campaign)"),
+    kind: Kind = typer.Argument(..., help="sda-sun, sda-ring, dma, sampling-rate, all (the campaign), or ball-drop"),
     backend: str = typer.Option(None, "--backend", help="sim or hardware (default: the config's, else sim)"),
     config: Path = CONFIG_OPTION,
     speed: float = typer.Option(None, "--speed", help="tip speed at contact, m/s (default 0.4)"),
@@ -50,9 +51,20 @@ def run(
     out: Path = typer.Option(None, "--out", help="parent folder of the run folders (default ./runs)"),
     yes: bool = typer.Option(False, "--yes", help="hardware: do not ask for confirmation"),
     no_plots: bool = typer.Option(False, "--no-plots", help="skip the PNG plots"),
+    mass: float = typer.Option(None, "--mass", help="ball-drop: the dropped mass, kg"),
+    height: float = typer.Option(None, "--height", help="ball-drop: drop height, m (or --speed at contact)"),
+    timeout: float = typer.Option(10.0, "--timeout", help="ball-drop: how long to wait for the drop, s"),
     json_out: bool = JSON_OPTION,
 ) -> None:
     """Run an experiment and print its table (or --json). Without a config: the simulated bench."""
+    if kind is Kind.ball_drop:  # the PRMS alone, no motors: its own options and output
+        from .ball_drop import ball_drop_command
+
+        ball_drop_command(config=config, backend=backend, mass=mass, height=height, speed=speed, k_h=k_h,
+                          clock=clock, out=out, timeout_s=timeout, no_plots=no_plots, json_out=json_out)
+        return
+    if mass is not None or height is not None:
+        raise UserError("--mass, --height: only for `dmadrive run ball-drop`")
     over: dict[str, Any] = {"experiment": {}, "target": {}, "sim": {}, "backend": {}}
     if speed is not None:
         over["experiment"]["speed_m_s"] = speed

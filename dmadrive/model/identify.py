@@ -96,7 +96,8 @@ class FitOptions:
     def __post_init__(self) -> None:
         if self.popsize < 4 or self.maxiter < 1 or not self.tol > 0 or min(self.steps_per_period,
                                                                               self.global_steps_per_period) < 4:
-            raise ValueError(f"fit options: need popsize >= 4, maxiter >= 1, tol > 0, steps per period >= 4, got {self}")
+            raise ValueError("fit options: need popsize >= 4, maxiter >= 1, tol > 0, steps per period >= 4, "
+                             f"got {self}")
 
 
 @dataclass(frozen=True)
