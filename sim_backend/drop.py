@@ -121,8 +121,10 @@ class DropBench:
     # -- real time -----------------------------------------------------------------------
     def start_realtime(self, port: int = 0) -> str:
         """Serve the device on 127.0.0.1, paced by the wall clock from now; its URL."""
-        self._device = PrmsTcpDevice(self.source, port=port).start()
-        return self._device.url
+        device = PrmsTcpDevice(self.source, port=port)
+        device.start()
+        self._device = device
+        return device.url
 
     def stop(self) -> None:
         if self._device is not None:

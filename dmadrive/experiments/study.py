@@ -99,6 +99,7 @@ def falling_mass_sweeps(target: TargetParams = STUDY_TARGET) -> tuple[list[Curve
     i = np.unravel_index(int(np.argmax(ttp)), ttp.shape)
     longest = simulate_collision(float(MASSES_KG[i[0]]), replace(target, k_h=float(STIFFNESSES_N_PER_M[i[1]])),
                                  float(SPEEDS_M_S[i[2]]), gravity=True)
+    assert longest.t_s is not None and longest.contact_force_n is not None  # the simulation keeps its trace
     apart = (longest.contact_force_n <= 0.0) & (longest.t_s > 0.0) & (longest.t_s < longest.time_to_peak_s)
     summary = GridSummary(
         cases=int(grid.peak_n.size),

@@ -112,7 +112,7 @@ def write_figures(fig: StudyFigures, folder: Path) -> list[Path]:
     return out
 
 
-def _n(x: float, fmt: str = "{:.0f}") -> str:
+def _n(x: float | None, fmt: str = "{:.0f}") -> str:
     return "—" if x is None or not math.isfinite(x) else fmt.format(x)
 
 

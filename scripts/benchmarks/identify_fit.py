@@ -31,6 +31,7 @@ def main() -> None:
 
     target = TargetParams(k_h=10_000.0, m_h=0.46, k_d=330_000.0, c_d=34.0)
     ref = simulate_collision(5.0, target, 0.5, gravity=True, duration_s=0.3, rtol=1e-10)
+    assert ref.t_s is not None and ref.force_n is not None
     t = np.arange(0.0, 0.3, 1.0 / 2000.0)
     f = np.interp(t - 0.0437, ref.t_s, ref.force_n, left=0.0) + np.random.default_rng(0).normal(0.0, 0.5, t.size)
     setup = DropSetup(5.0, 0.5, 10_000.0)
@@ -56,15 +57,17 @@ def main() -> None:
     c_d = np.exp(rng.uniform(np.log(0.5), np.log(2000.0), n))
     m_h = rng.uniform(0.05, 5.0, n)
     tau = t[None, :320] - rng.uniform(0.03, 0.044, (n, 1))
-    kw = {"gravity": True, "steps_per_period": options.global_steps_per_period}
+    steps = options.global_steps_per_period
     vec, loop = [], []
     for _ in range(args.repeats):
         w0 = time.perf_counter()
-        sweep_traces(5.0, 10_000.0, 0.5, tau, m_h_kg=m_h, k_d_n_per_m=k_d, c_d_n_s_per_m=c_d, **kw)
+        sweep_traces(5.0, 10_000.0, 0.5, tau, m_h_kg=m_h, k_d_n_per_m=k_d, c_d_n_s_per_m=c_d, gravity=True,
+                     steps_per_period=steps)
         vec.append(time.perf_counter() - w0)
         w0 = time.perf_counter()
         for i in range(n):
-            sweep_traces(5.0, 10_000.0, 0.5, tau[i], m_h_kg=m_h[i], k_d_n_per_m=k_d[i], c_d_n_s_per_m=c_d[i], **kw)
+            sweep_traces(5.0, 10_000.0, 0.5, tau[i], m_h_kg=m_h[i], k_d_n_per_m=k_d[i], c_d_n_s_per_m=c_d[i],
+                         gravity=True, steps_per_period=steps)
         loop.append(time.perf_counter() - w0)
     v, lp = statistics.median(vec), statistics.median(loop)
     print(f"one generation ({n} members): vectorised {v * 1e3:.0f} ms, one call each {lp * 1e3:.0f} ms, "
