@@ -8,6 +8,8 @@ small here (a few seconds a fit); the CLI's defaults are for real use.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -64,7 +66,8 @@ def test_traces_of_the_vectorised_engine_match_the_adaptive_simulation() -> None
 )
 def test_recovers_known_parameters_from_a_noisy_trace(mass_kg, speed_m_s, target, contact_s) -> None:
     t, f = synthesise(mass_kg, speed_m_s, target, contact_s=contact_s, noise_n=0.8, offset_n=2.5)
-    fit = identify_drop(t, f, DropSetup(mass_kg, speed_m_s, target.k_h), options=QUICK)
+    # each case its own random start of the global stage: the result must not hang on it
+    fit = identify_drop(t, f, DropSetup(mass_kg, speed_m_s, target.k_h), options=replace(QUICK, seed=int(mass_kg)))
     assert fit.k_d_n_per_m == pytest.approx(target.k_d, rel=0.10)
     assert fit.m_h_kg == pytest.approx(target.m_h, rel=0.10)
     assert fit.c_d_n_s_per_m == pytest.approx(target.c_d, rel=0.35)

@@ -345,12 +345,12 @@ def identify_drop(
     feat = trace_features(t_all, f_all)
     window = slice(feat.start_index, feat.end_index + 1)
     t, y = t_all[window], f_all[window] - feat.baseline_n
-    # Contact is before the force is visibly up, and after the last sample still at rest
-    # minus the time the rise took: the plate starts from rest, so F_s grows at first
-    # like τ² and a small rise hides the first samples after contact.
+    # Contact is before the force is visibly up, and not earlier than that by as long as
+    # the rise to the peak took: the plate starts from rest, so F_s grows at first like τ²
+    # and the first samples after contact hide in the noise (for longer, the noisier).
     t_rise = float(t_all[feat.rise_index])
     rise_time = float(t_all[feat.peak_index]) - t_rise
-    t_c_range = (max(float(t[0]), t_rise - 0.5 * rise_time), t_rise)
+    t_c_range = (max(float(t[0]), t_rise - rise_time), t_rise)
     problem = _Problem(setup, t, y, bounds, t_c_range, options.global_steps_per_period)
 
     generation = 0

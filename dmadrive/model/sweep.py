@@ -206,8 +206,8 @@ def sweep_traces(
     its own). Returns shape S + (m,). Before contact (t < 0) the plate rests: 0 N. Each
     case is simulated exactly over [0, its last time]; between the exact step ends the
     trace is the cubic Hermite interpolant of x_h and ẋ_h (ẋ_h is continuous through every
-    switch), whose error at 16 steps per fastest period is about 1e-4 of the fast mode's
-    amplitude.
+    switch, so the interpolant's error is O(h⁴)): at 16 steps per fastest period it stays
+    within 1e-4 of the peak force of the adaptive simulation in the tests.
     """
     g = _grid(m_r_kg, k_h_n_per_m, v0_m_s, m_h_kg, k_d_n_per_m, c_d_n_s_per_m, c_act_n_s_per_m, coulomb_n)
     times = np.asarray(t_s, dtype=float)
