@@ -23,26 +23,28 @@ from dmadrive.model import Mode
 from sim_backend.bench import SimBench
 
 
-def whole_stack(repeats: int, mode: Mode, gamma: float | None) -> list[float]:
+def whole_stack(repeats: int, mode: Mode, gamma: float | None, *, period_s: float = 0.001) -> list[float]:
+    """Simulated seconds per wall second of complete trials, one figure per repeat."""
     ratios = []
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(repeats):
             t0 = time.perf_counter()
-            res = asyncio.run(run_trial(Config(), TrialSpec(mode, gamma, 0.001), Path(tmp)))
+            res = asyncio.run(run_trial(Config(), TrialSpec(mode, gamma, period_s), Path(tmp)))
             wall = time.perf_counter() - t0
-            ratios.append(res.cycles * 0.001 / wall)
+            ratios.append(res.cycles * period_s / wall)
     return ratios
 
 
-def bench_alone(repeats: int, cycles: int = 1000) -> list[float]:
+def bench_alone(repeats: int, cycles: int = 1000, *, period_s: float = 0.001, mode: Mode = Mode.DMA) -> list[float]:
+    """Simulated seconds per wall second of the bench ticked with no driver, one per repeat."""
     ratios = []
     for _ in range(repeats):
-        bench = SimBench(Config(), Mode.DMA)
+        bench = SimBench(Config(), mode)
         core = bench.core
         t0 = time.perf_counter()
         for k in range(1, cycles + 1):
-            core.tick(k * 0.001, k * 0.001)
-        ratios.append(cycles * 0.001 / (time.perf_counter() - t0))
+            core.tick(k * period_s, k * period_s)
+        ratios.append(cycles * period_s / (time.perf_counter() - t0))
     return ratios
 
 

@@ -1,0 +1,190 @@
+"""What one control cycle costs the host: Python calls and CPU time, in a lockstep trial.
+
+Runs complete lockstep trials (approach, passive impact, recording) and prints
+
+- Python calls per cycle (cProfile's total calls / cycles), for the whole stack and for
+  the host alone (the profiler is switched off while the simulated bench runs);
+- host CPU time per cycle, median and p90 (thread CPU time from one bench tick to the
+  next, minus the CPU time spent inside the bench in between), and the bench's own;
+- the whole stack in x real time against the bench alone, both measured in this run by
+  ``lockstep.py``'s functions, and their ratio.
+
+In lockstep the bench runs inside the host's ``recv`` (same thread, same event loop), so a
+tick-to-tick interval is one cycle of host work plus one cycle of bench work. Targets of
+issue 9: host CPU per cycle median <= 100 µs; whole stack >= 5x real time (aim 10x).
+
+    python scripts/benchmarks/cycle_cost.py [--mode sda-sun] [--period-ms 1] [--repeats 5] [--top 25]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import cProfile
+import pstats
+import statistics
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from dmadrive.config import Config
+from dmadrive.experiments import TrialSpec, run_trial
+from dmadrive.model import Mode
+from sim_backend.core import BenchCore
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import lockstep  # noqa: E402  (the sibling benchmark: whole stack and bench alone)
+
+#: the BenchCore entry points through which the host's recv/send run the bench
+_BENCH_ENTRIES = ("tick", "deliver", "due_late_frames", "poll")
+
+
+@contextmanager
+def _bench_wrapped(before: Callable[[str], None], after: Callable[[str], None]) -> Iterator[None]:
+    """Call ``before(name)`` / ``after(name)`` around every bench entry while inside."""
+    originals = {name: getattr(BenchCore, name) for name in _BENCH_ENTRIES}
+
+    def wrap(name: str, fn: Callable[..., Any]) -> Callable[..., Any]:
+        def wrapped(self: BenchCore, *args: Any, **kwargs: Any) -> Any:
+            before(name)
+            try:
+                return fn(self, *args, **kwargs)
+            finally:
+                after(name)
+
+        return wrapped
+
+    for name, fn in originals.items():
+        setattr(BenchCore, name, wrap(name, fn))
+    try:
+        yield
+    finally:
+        for name, fn in originals.items():
+            setattr(BenchCore, name, fn)
+
+
+def _trial(spec: TrialSpec, out: Path) -> int:
+    res = asyncio.run(run_trial(Config(), spec, out))
+    if res.status != "completed":
+        raise SystemExit(f"error: trial {spec.name} did not complete: {res.reason}")
+    return res.cycles
+
+
+def calls_per_cycle(spec: TrialSpec, out: Path) -> tuple[float, float, pstats.Stats]:
+    """(whole stack, host alone) Python calls per cycle, and the host-only profile."""
+    whole = cProfile.Profile()
+    whole.enable()
+    cycles = _trial(spec, out)
+    whole.disable()
+    total_whole = pstats.Stats(whole).total_calls
+
+    host = cProfile.Profile()
+    depth = [0]  # bench entries nest (tick inside nothing, but be safe)
+
+    def off(_: str) -> None:
+        if depth[0] == 0:
+            host.disable()
+        depth[0] += 1
+
+    def on(_: str) -> None:
+        depth[0] -= 1
+        if depth[0] == 0:
+            host.enable()
+
+    with _bench_wrapped(off, on):
+        host.enable()
+        cycles_h = _trial(spec, out)
+        host.disable()
+    host_stats = pstats.Stats(host)
+    return total_whole / cycles, host_stats.total_calls / cycles_h, host_stats
+
+
+class _CycleClock:
+    """Splits thread CPU time into host and bench shares, one pair per tick-to-tick interval."""
+
+    def __init__(self) -> None:
+        self.clock = time.thread_time
+        self.host_s: list[float] = []
+        self.bench_s: list[float] = []
+        self._depth = 0
+        self._entered = 0.0
+        self._in_bench = 0.0
+        self._tick_at: float | None = None
+        self._bench_at_tick = 0.0
+
+    def before(self, name: str) -> None:
+        now = self.clock()
+        if name == "tick":
+            if self._tick_at is not None:
+                bench = self._in_bench - self._bench_at_tick
+                self.host_s.append(now - self._tick_at - bench)
+                self.bench_s.append(bench)
+            self._tick_at, self._bench_at_tick = now, self._in_bench
+        if self._depth == 0:
+            self._entered = now
+        self._depth += 1
+
+    def after(self, _: str) -> None:
+        self._depth -= 1
+        if self._depth == 0:
+            self._in_bench += self.clock() - self._entered
+
+
+def cpu_per_cycle(spec: TrialSpec, out: Path, repeats: int) -> tuple[list[float], list[float]]:
+    """Per-cycle host and bench CPU time (s), pooled over ``repeats`` trials."""
+    host_s: list[float] = []
+    bench_s: list[float] = []
+    for _ in range(repeats):
+        cc = _CycleClock()
+        with _bench_wrapped(cc.before, cc.after):
+            _trial(spec, out)
+        host_s += cc.host_s
+        bench_s += cc.bench_s
+    return host_s, bench_s
+
+
+def _p(values: list[float], q: float) -> float:
+    return statistics.quantiles(values, n=100, method="inclusive")[round(q * 100) - 1]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--mode", default="sda-sun", choices=[m.value for m in Mode])
+    ap.add_argument("--gamma", type=float, default=0.2, help="DMA only")
+    ap.add_argument("--period-ms", type=float, default=1.0)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--top", type=int, default=0, help="print the host profile's top N functions by own time")
+    args = ap.parse_args()
+    mode = Mode(args.mode)
+    gamma = args.gamma if mode is Mode.DMA else None
+    period_s = args.period_ms * 1e-3
+    spec = TrialSpec(mode, gamma, period_s)
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp)
+        _trial(spec, out)  # warm up: imports, caches, first-call costs
+        whole_calls, host_calls, host_stats = calls_per_cycle(spec, out)
+        host_s, bench_s = cpu_per_cycle(spec, out, args.repeats)
+    base = statistics.median(lockstep.bench_alone(args.repeats, period_s=period_s, mode=mode))
+    stack = statistics.median(lockstep.whole_stack(args.repeats, mode, gamma, period_s=period_s))
+
+    host_med, host_p90 = statistics.median(host_s) * 1e6, _p(host_s, 0.9) * 1e6
+    print(f"{spec.name}, {len(host_s)} cycles over {args.repeats} trials")
+    print(f"Python calls per cycle: whole stack {whole_calls:7.1f}, host alone {host_calls:7.1f}, "
+          f"bench {whole_calls - host_calls:7.1f}")
+    print(f"host CPU per cycle:  median {host_med:6.1f} µs, p90 {host_p90:6.1f} µs   "
+          f"target median <= 100 µs: {'met' if host_med <= 100 else 'NOT met'}")
+    print(f"bench CPU per cycle: median {statistics.median(bench_s) * 1e6:6.1f} µs, "
+          f"p90 {_p(bench_s, 0.9) * 1e6:6.1f} µs")
+    print(f"whole stack {stack:5.1f}x real time, bench alone {base:5.1f}x: {stack / base:.2f} of the bench alone   "
+          f"target >= 5x: {'met' if stack >= 5 else 'NOT met'}")
+    if args.top:
+        print(f"\nhost alone, top {args.top} by own time (cProfile):")
+        host_stats.sort_stats("tottime").print_stats(args.top)
+
+
+if __name__ == "__main__":
+    main()
