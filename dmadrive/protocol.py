@@ -2,9 +2,11 @@
 
 Every scaling, range, unit, bit position and identifier comes from
 ``firmware_proto/dmadrive.dbc``, read with cantools once at import. At import the fields
-are also compiled into shift/mask/scale tuples so that :func:`encode` and :func:`decode`
-of the per-cycle frames (SYNC, COMMAND, FEEDBACK) cost a few microseconds instead of the
-tens cantools needs; the tests check this codec against cantools bit for bit.
+are also compiled into shift/mask/scale tuples (the generic codec, every message), and the
+per-cycle frames (SYNC, COMMAND, FEEDBACK) once more into precompiled ``struct`` layouts
+and constants (the fast path, :data:`FAST_PATH`; about 1 µs per frame), so that
+:func:`encode` and :func:`decode` cost a fraction of what cantools needs. The tests check
+the codec against cantools bit for bit, and the fast path against the generic codec.
 
 Identifiers: ``(function code << 4) | node_id``; SYNC (0x010) and COMMAND (0x020) are
 broadcast, every other frame carries the controller's node id (1..15) in its low 4 bits
@@ -38,6 +40,7 @@ __all__ = [
     "DecodeError",
     "Decoder",
     "EncodeError",
+    "FAST_PATH",
     "Fault",
     "Feedback",
     "FeedbackStatus",
@@ -690,6 +693,218 @@ def _id_map() -> dict[int, tuple[Callable[[can.Message, int], Message], int]]:
 
 
 _BY_ID: Final = _id_map()
+
+
+# --------------------------------------------------------------------------- fast path
+#
+# SYNC, COMMAND and FEEDBACK cross the bus three to four times per cycle in each
+# direction, so their codec is compiled once more at import, from the same DBC fields:
+# a precompiled struct layout per message, the scale, offset, raw range, shift and mask
+# of every signal as plain constants, one function per direction and message, and one
+# positional can.Message per frame. No per-field method calls, no per-field objects.
+# Anything the fast path does not take as it comes (a value out of range, NaN or
+# infinite, not a plain int where one is due, a bad node id, a wrong length) is handed
+# to the generic codec above, so errors and edge cases are the generic path's by
+# construction; tests/test_protocol.py compares the two on random values.
+#
+# Each fast function knows its message's signals by name. If the DBC gives a message
+# other signals than these (someone extends COMMAND, say), that message is left on the
+# generic path rather than encoded wrongly; FAST_PATH says which messages are on it.
+
+import inspect  # noqa: E402  (used only by the fast path)
+import struct  # noqa: E402
+
+_GENERIC_ENCODERS: Final = dict(_ENCODERS)
+_GENERIC_BY_ID: Final = dict(_BY_ID)
+
+_STRUCT_CODES: Final = {8: "b", 16: "h", 32: "i", 64: "q"}
+_WORD_CODES: Final = {1: "B", 2: "H", 4: "I", 8: "Q"}
+
+
+def _struct_layout(layout: _Layout) -> tuple[struct.Struct, tuple[str, ...]] | None:
+    """The message as one struct (one code per signal, pad bytes between them) and the
+    signal names in its order; None unless every signal fills whole bytes."""
+    fmt, names, bit = "<", [], 0
+    for f in sorted(layout.fields.values(), key=lambda f: f.start):
+        code = _STRUCT_CODES.get(f.length)
+        if code is None or f.start % 8 or f.start < bit:
+            return None
+        fmt += "x" * ((f.start - bit) // 8) + (code if f.sign_bit else code.upper())
+        names.append(f.name.split(".", 1)[1])
+        bit = f.start + f.length
+    fmt += "x" * (layout.length - bit // 8)
+    packer = struct.Struct(fmt)
+    return (packer, tuple(names)) if packer.size == layout.length else None
+
+
+def _word_layout(layout: _Layout) -> struct.Struct | None:
+    """The whole message as one little-endian unsigned word, for fields that are not byte-aligned."""
+    code = _WORD_CODES.get(layout.length)
+    return struct.Struct("<" + code) if code else None
+
+
+def _positional_message() -> bool:
+    """can.Message's first parameters as the fast path passes them (positional: keywords cost ~0.3 µs)."""
+    params = list(inspect.signature(can.Message).parameters)[:8]
+    return params == ["timestamp", "arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame",
+                      "channel", "dlc", "data"]
+
+
+_Msg: Final = can.Message
+_SYNC_S = _struct_layout(_SYNC)
+_COMMAND_S = _struct_layout(_COMMAND)
+_FEEDBACK_W = _word_layout(_FEEDBACK)
+_STATUS_NAMES: Final = {"Status" + _camel(m.name) for m in FeedbackStatus}
+
+# SYNC
+_SY_ID, _SY_LEN = _SYNC.base_id, _SYNC.length
+_SY_CMIN, _SY_CMAX = _S_CYCLE.raw_min, _S_CYCLE.raw_max
+# COMMAND
+_CM_ID, _CM_LEN = _COMMAND.base_id, _COMMAND.length
+_CM_CMIN, _CM_CMAX = _C_CYCLE.raw_min, _C_CYCLE.raw_max
+_CM_S_SCALE, _CM_S_OFF, _CM_S_MIN, _CM_S_MAX = _C_SUN.scale, _C_SUN.offset, _C_SUN.raw_min, _C_SUN.raw_max
+_CM_R_SCALE, _CM_R_OFF, _CM_R_MIN, _CM_R_MAX = _C_RING.scale, _C_RING.offset, _C_RING.raw_min, _C_RING.raw_max
+# FEEDBACK: cycle, status bits, position (wrapping), velocity, current in one word
+_FB_ID, _FB_LEN = _FEEDBACK.base_id, _FEEDBACK.length
+_FB_C_START, _FB_C_MASK, _FB_CMIN, _FB_CMAX = _F_CYCLE.start, _F_CYCLE.mask, _F_CYCLE.raw_min, _F_CYCLE.raw_max
+_FB_P_START, _FB_P_MASK, _FB_P_SIGN = _F_POS.start, _F_POS.mask, _F_POS.sign_bit
+_FB_P_SCALE, _FB_P_OFF = _F_POS.scale, _F_POS.offset
+_FB_V_START, _FB_V_MASK, _FB_V_SIGN = _F_VEL.start, _F_VEL.mask, _F_VEL.sign_bit
+_FB_V_SCALE, _FB_V_OFF, _FB_V_MIN, _FB_V_MAX = _F_VEL.scale, _F_VEL.offset, _F_VEL.raw_min, _F_VEL.raw_max
+_FB_I_START, _FB_I_MASK, _FB_I_SIGN = _F_CUR.start, _F_CUR.mask, _F_CUR.sign_bit
+_FB_I_SCALE, _FB_I_OFF, _FB_I_MIN, _FB_I_MAX = _F_CUR.scale, _F_CUR.offset, _F_CUR.raw_min, _F_CUR.raw_max
+_BAD_FLOAT: Final = (ValueError, OverflowError, TypeError)  # round(nan), round(inf), not a number
+
+
+def _fast_enc_sync(m: Sync) -> can.Message:
+    cycle = m.cycle
+    if type(cycle) is not int or not _SY_CMIN <= cycle <= _SY_CMAX:
+        return _enc_sync(m)
+    return _Msg(0.0, _SY_ID, False, False, False, None, _SY_LEN, bytearray(_SY_PACK(cycle)))
+
+
+def _fast_dec_sync(frame: can.Message, node_id: int) -> Sync:
+    data = frame.data
+    if len(data) != _SY_LEN or frame.dlc != _SY_LEN:
+        return _dec_sync(frame, node_id)  # raises DecodeError
+    return Sync(_SY_UNPACK(data)[0])
+
+
+def _fast_enc_command(m: Command) -> can.Message:
+    cycle = m.cycle
+    try:
+        sun = round((m.tau_sun_nm - _CM_S_OFF) / _CM_S_SCALE)
+        ring = round((m.tau_ring_nm - _CM_R_OFF) / _CM_R_SCALE)
+    except _BAD_FLOAT:
+        return _enc_command(m)
+    if (type(cycle) is not int or not _CM_CMIN <= cycle <= _CM_CMAX
+            or not _CM_S_MIN <= sun <= _CM_S_MAX or not _CM_R_MIN <= ring <= _CM_R_MAX):
+        return _enc_command(m)  # raises OutOfRange / EncodeError, or takes what it accepts
+    return _Msg(0.0, _CM_ID, False, False, False, None, _CM_LEN, bytearray(_CM_PACK(cycle, sun, ring)))
+
+
+def _fast_dec_command(frame: can.Message, node_id: int) -> Command:
+    data = frame.data
+    if len(data) != _CM_LEN or frame.dlc != _CM_LEN:
+        return _dec_command(frame, node_id)
+    cycle, sun, ring = _CM_UNPACK(data)
+    return Command(cycle, sun * _CM_S_SCALE + _CM_S_OFF, ring * _CM_R_SCALE + _CM_R_OFF)
+
+
+def _fast_enc_feedback(m: Feedback) -> can.Message:
+    node, cycle = m.node_id, m.cycle
+    try:
+        pos = round((m.position_rad - _FB_P_OFF) / _FB_P_SCALE)
+        vel = round((m.velocity_rad_s - _FB_V_OFF) / _FB_V_SCALE)
+        cur = round((m.current_a - _FB_I_OFF) / _FB_I_SCALE)
+        status = int(m.status)
+    except _BAD_FLOAT:
+        return _enc_feedback(m)
+    if (type(node) is not int or not 1 <= node <= MAX_NODE_ID
+            or type(cycle) is not int or not _FB_CMIN <= cycle <= _FB_CMAX
+            or not _FB_V_MIN <= vel <= _FB_V_MAX or not _FB_I_MIN <= cur <= _FB_I_MAX):
+        return _enc_feedback(m)
+    word = (
+        cycle << _FB_C_START
+        | (status & _STATUS_MASK) << _STATUS_SHIFT
+        | (pos & _FB_P_MASK) << _FB_P_START  # the position wraps: no range to check
+        | (vel & _FB_V_MASK) << _FB_V_START
+        | (cur & _FB_I_MASK) << _FB_I_START
+    )
+    return _Msg(0.0, _FB_ID | node, False, False, False, None, _FB_LEN, bytearray(_FB_PACK(word)))
+
+
+def _fast_dec_feedback(frame: can.Message, node_id: int) -> Feedback:
+    data = frame.data
+    if len(data) != _FB_LEN or frame.dlc != _FB_LEN:
+        return _dec_feedback(frame, node_id)
+    w = _FB_UNPACK(data)[0]
+    # sign extension of a two's-complement field: (raw ^ sign) - sign
+    pos = (((w >> _FB_P_START) & _FB_P_MASK) ^ _FB_P_SIGN) - _FB_P_SIGN
+    vel = (((w >> _FB_V_START) & _FB_V_MASK) ^ _FB_V_SIGN) - _FB_V_SIGN
+    cur = (((w >> _FB_I_START) & _FB_I_MASK) ^ _FB_I_SIGN) - _FB_I_SIGN
+    return Feedback(
+        node_id,
+        (w >> _FB_C_START) & _FB_C_MASK,
+        pos * _FB_P_SCALE + _FB_P_OFF,
+        vel * _FB_V_SCALE + _FB_V_OFF,
+        cur * _FB_I_SCALE + _FB_I_OFF,
+        _STATUS_VALUES[(w >> _STATUS_SHIFT) & _STATUS_MASK],
+    )
+
+
+def _install_fast_path() -> frozenset[str]:
+    """Put the fast codec in the encode/decode tables for the messages whose DBC layout it
+    matches; returns their names."""
+    if not _positional_message():
+        return frozenset()
+    fast: dict[str, tuple[type, Callable[..., can.Message], Callable[..., Message]]] = {}
+    if _SYNC_S is not None and _SYNC_S[1] == ("Cycle",):
+        fast["SYNC"] = (Sync, _fast_enc_sync, _fast_dec_sync)
+    if _COMMAND_S is not None and _COMMAND_S[1] == ("Cycle", "TauSun", "TauRing"):
+        fast["COMMAND"] = (Command, _fast_enc_command, _fast_dec_command)
+    feedback_signals = {"Cycle", "Position", "Velocity", "Current"} | _STATUS_NAMES
+    if _FEEDBACK_W is not None and set(_FEEDBACK.fields) == feedback_signals and _FEEDBACK["Position"].wraps:
+        fast["FEEDBACK"] = (Feedback, _fast_enc_feedback, _fast_dec_feedback)
+    for name, (cls, enc, dec) in fast.items():
+        _ENCODERS[cls] = enc
+        layout = next(lay for lay in _LAYOUTS if lay.name == name)
+        for frame_id_, (_, node_id) in list(_BY_ID.items()):
+            if frame_id_ & ~NODE_ID_MASK == layout.base_id:
+                _BY_ID[frame_id_] = (dec, node_id)
+    return frozenset(fast)
+
+
+# Bound names the fast functions call (a missing layout leaves that message generic).
+if _SYNC_S is not None:
+    _SY_PACK, _SY_UNPACK = _SYNC_S[0].pack, _SYNC_S[0].unpack
+if _COMMAND_S is not None:
+    _CM_PACK, _CM_UNPACK = _COMMAND_S[0].pack, _COMMAND_S[0].unpack
+if _FEEDBACK_W is not None:
+    _FB_PACK, _FB_UNPACK = _FEEDBACK_W.pack, _FEEDBACK_W.unpack
+
+FAST_PATH: Final[frozenset[str]] = _install_fast_path()
+"""The messages encoded and decoded by the fast path (the others by the generic codec)."""
+
+
+def _encode_generic(msg: Message) -> can.Message:
+    """:func:`encode` through the generic codec only (for tests and benchmarks)."""
+    try:
+        encoder = _GENERIC_ENCODERS[type(msg)]
+    except KeyError:
+        raise TypeError(f"not a dmadrive message: {msg!r}") from None
+    return encoder(msg)
+
+
+def _decode_generic(frame: can.Message) -> Message:
+    """:func:`decode` through the generic codec only (for tests and benchmarks)."""
+    if frame.is_extended_id or frame.is_error_frame or frame.is_remote_frame or frame.is_fd:
+        raise UnknownId(f"not a classical 11-bit data frame: id 0x{frame.arbitration_id:X}")
+    try:
+        dec, node_id = _GENERIC_BY_ID[frame.arbitration_id]
+    except KeyError:
+        raise UnknownId(f"unknown arbitration id 0x{frame.arbitration_id:03X}") from None
+    return dec(frame, node_id)
 
 
 def decode(frame: can.Message) -> Message:
