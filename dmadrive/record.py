@@ -122,9 +122,10 @@ class RunFolder:
         self.started_at = datetime.now(timezone.utc)
 
     @classmethod
-    def create(cls, parent: Path, name: str) -> "RunFolder":
+    def create(cls, parent: Path, name: str, stamp: str | None = None) -> "RunFolder":
+        """A new folder ``<stamp>-<name>`` in ``parent`` (``stamp`` None: now, UTC)."""
         parent.mkdir(parents=True, exist_ok=True)
-        stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S")
+        stamp = stamp or datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S")
         base = parent / f"{stamp}-{name}"
         path, n = base, 1
         while path.exists():

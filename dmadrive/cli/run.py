@@ -50,6 +50,7 @@ def run(
     out: Path = typer.Option(None, "--out", help="parent folder of the run folders (default ./runs)"),
     yes: bool = typer.Option(False, "--yes", help="hardware: do not ask for confirmation"),
     no_plots: bool = typer.Option(False, "--no-plots", help="skip the PNG plots"),
+    jobs: int = typer.Option(None, "--jobs", help="all: lockstep trials in N processes (default: the core count)"),
     json_out: bool = JSON_OPTION,
 ) -> None:
     """Run an experiment and print its table (or --json). Without a config: the simulated bench."""
@@ -81,7 +82,8 @@ def run(
             f"Run {kind.value} on the REAL bench ({cfg.can.interface}:{cfg.can.channel}); the link will move "
             f"and hit the target at {cfg.experiment.speed_m_s} m/s. Area clear?", abort=True,
         )
-    result = _run(kind, cfg, gammas, repeats, quiet=json_out)
+    n_jobs = _jobs(kind, cfg, jobs, quiet=json_out)
+    result = _run(kind, cfg, gammas, repeats, quiet=json_out, jobs=n_jobs)
     plots = [] if no_plots else _plots(result)
     result.plots = plots
     if json_out:
@@ -103,7 +105,25 @@ def _plots(result: Any) -> list[Path]:
     return plot_experiment(result.trials, result.run_dir)
 
 
-def _run(kind: Kind, cfg: Any, gammas: list[float] | None, repeats: int, *, quiet: bool) -> Any:
+def _jobs(kind: Kind, cfg: Any, jobs: int | None, *, quiet: bool) -> int:
+    """Trials at a time: ``--jobs`` (default the core count) for the lockstep campaign, else 1."""
+    from ..experiments.campaign import default_jobs, serial_reason
+
+    if jobs is not None and jobs < 1:
+        raise UserError(f"--jobs: must be >= 1, got {jobs}")
+    if kind is not Kind.all:
+        if jobs is not None and jobs > 1:
+            raise UserError("--jobs: only for `dmadrive run all`")
+        return 1
+    reason = serial_reason(cfg)
+    if reason is not None:
+        if jobs is not None and jobs > 1 and not quiet:
+            typer.echo(f"note: --jobs {jobs} ignored, one trial at a time: {reason}", err=True)
+        return 1
+    return default_jobs() if jobs is None else jobs
+
+
+def _run(kind: Kind, cfg: Any, gammas: list[float] | None, repeats: int, *, quiet: bool, jobs: int = 1) -> Any:
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -117,10 +137,13 @@ def _run(kind: Kind, cfg: Any, gammas: list[float] | None, repeats: int, *, quie
     def progress(done: int, total: int, spec: Any, trial: Any) -> None:
         desc = f"{kind.value}: {spec.name}" if trial is None else f"{kind.value}: {trial.mode} {trial.status}"
         bar.update(task, completed=done, total=total, description=desc)
+        if trial is not None and not quiet:  # one line per finished trial (in parallel: as they finish)
+            bar.console.print(f"[{done}/{total}] {spec.name}: {trial.status}"
+                              + (f" ({trial.reason})" if trial.reason else ""), markup=False, highlight=False)
 
     async def main() -> Any:
         if kind is Kind.all:
-            return await ex.run_campaign(cfg, out_dir, repeats=repeats, progress=progress)
+            return await ex.run_campaign(cfg, out_dir, repeats=repeats, progress=progress, jobs=jobs)
         if kind is Kind.sampling_rate:
             return await ex.run_sampling_rate(cfg, out_dir, repeats=repeats, progress=progress)
         if kind is Kind.dma:

@@ -2,18 +2,37 @@
 
 SDA-sun, SDA-ring and DMA at γ = 0, 0.2, 0.5, 0.8, 1.0 at T = 1 ms; then each mode at
 T = 2 and 5 ms (the 1 ms trials serve both parts). Thirteen trials, one folder.
+
+Lockstep trials are independent and deterministic (each trial's seed comes from its
+spec), so the campaign can run them in parallel processes (``jobs``): one trial per
+process at a time, results gathered in the campaign's order. Every trial folder is named
+from the campaign folder's stamp and the trial's spec, never from when the trial
+happened to start, so ``jobs = N`` writes the same folders, byte for byte where the
+content does not hold a wall-clock time, as ``jobs = 1``. A real-time clock or the
+hardware backend runs one trial at a time: trials there share one bench and one
+machine's timing.
 """
 
 from __future__ import annotations
 
+import asyncio
+import multiprocessing
+import os
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
 from pathlib import Path
 
-from ..config import Config
+from ..config import Config, config_to_dict
+from ..errors import UserError
 from ..model.params import Mode
-from .common import ExperimentResult, Progress, repeat_specs, run_trials
+from ..record import write_json
+from .common import ExperimentResult, Progress, experiment_dir, repeat_specs, run_trials
 from .dma import CAMPAIGN_GAMMAS
 from .sampling_rate import DMA_GAMMA, PERIODS_S
-from .trial import TrialSpec
+from .trial import TrialResult, TrialSpec, run_trial
+
+__all__ = ["campaign_specs", "default_jobs", "run_campaign", "serial_reason"]
 
 
 def campaign_specs() -> list[TrialSpec]:
@@ -26,9 +45,86 @@ def campaign_specs() -> list[TrialSpec]:
     return specs
 
 
+def default_jobs() -> int:
+    """The cores this process may run on (its CPU affinity where the system has one)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def serial_reason(cfg: Config, backend_kind: str | None = None) -> str | None:
+    """Why this configuration must run one trial at a time, or None if it may run in parallel."""
+    kind = backend_kind or cfg.backend.kind
+    if kind == "hardware":
+        return "the hardware backend drives one bench"
+    if cfg.sim.clock != "lockstep":
+        return f"the {cfg.sim.clock} clock needs the machine's timing to itself"
+    return None
+
+
 async def run_campaign(
     cfg: Config, out_dir: Path, *, repeats: int = 1, backend_kind: str | None = None,
-    progress: Progress | None = None,
+    progress: Progress | None = None, jobs: int = 1, specs: Sequence[TrialSpec] | None = None,
 ) -> ExperimentResult:
-    specs = repeat_specs(campaign_specs(), repeats)
-    return await run_trials(cfg, "campaign", specs, out_dir, backend_kind=backend_kind, progress=progress)
+    """Run the campaign (or ``specs``) into one new folder, ``jobs`` lockstep trials at a time.
+
+    ``jobs`` > 1 needs the lockstep clock on the simulated bench (see :func:`serial_reason`;
+    a caller that wants the fallback asks it first). ``progress`` is called once per
+    finished trial, in the order they finish; the result lists the trials in spec order.
+    """
+    if jobs < 1:
+        raise UserError(f"--jobs: must be >= 1, got {jobs}")
+    specs = repeat_specs(campaign_specs() if specs is None else specs, repeats)
+    if jobs > 1:
+        reason = serial_reason(cfg, backend_kind)
+        if reason is not None:
+            raise UserError(f"--jobs {jobs}: trials run one at a time here: {reason}")
+    folder = experiment_dir(out_dir, "campaign")
+    stamp = folder.name.split("-", 1)[0]
+    specs = [replace(s, run_stamp=stamp) for s in specs]
+    if len({s.name for s in specs}) != len(specs):
+        raise UserError("campaign: two trials with the same name would share a run folder")
+    if jobs == 1:
+        return await run_trials(cfg, "campaign", specs, out_dir, backend_kind=backend_kind,
+                                progress=progress, folder=folder)
+    return await _run_parallel(cfg, specs, folder, backend_kind, progress, min(jobs, len(specs)))
+
+
+def _trial_in_process(cfg: Config, spec: TrialSpec, folder: Path, backend_kind: str | None) -> TrialResult:
+    """One trial in a worker process (its own event loop, its own bench)."""
+    return asyncio.run(run_trial(cfg, spec, folder, backend_kind=backend_kind))
+
+
+async def _run_parallel(
+    cfg: Config, specs: list[TrialSpec], folder: Path, backend_kind: str | None,
+    progress: Progress | None, jobs: int,
+) -> ExperimentResult:
+    write_json(folder / "config.json", config_to_dict(cfg))
+    results: list[TrialResult | None] = [None] * len(specs)
+    if progress:
+        progress(0, len(specs), specs[0], None)
+    loop = asyncio.get_running_loop()
+    # spawn: a fresh interpreter per worker, nothing inherited from this process's event
+    # loop, threads or open bus (fork would copy them mid-flight).
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"))
+    pending: dict[asyncio.Future[TrialResult], int] = {}
+    try:
+        for i, spec in enumerate(specs):
+            pending[loop.run_in_executor(pool, _trial_in_process, cfg, spec, folder, backend_kind)] = i
+        done_count = 0
+        while pending:
+            done, _ = await asyncio.wait(pending, return_when=asyncio.FIRST_COMPLETED)
+            for fut in done:
+                i = pending.pop(fut)
+                results[i] = fut.result()  # a failed trial stops the campaign, as with jobs = 1
+                done_count += 1
+                if progress:
+                    progress(done_count, len(specs), specs[i], results[i])
+    finally:
+        for fut in pending:
+            fut.cancel()
+        pool.shutdown(wait=True, cancel_futures=True)
+        trials = [r for r in results if r is not None]
+        write_json(folder / "summary.json", ExperimentResult("campaign", trials, folder).as_dict())
+    return ExperimentResult("campaign", [r for r in results if r is not None], folder)

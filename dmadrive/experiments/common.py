@@ -50,12 +50,14 @@ async def run_trials(
     *,
     backend_kind: str | None = None,
     progress: Progress | None = None,
+    folder: Path | None = None,
 ) -> ExperimentResult:
-    """Run ``specs`` one after the other into a new experiment folder.
+    """Run ``specs`` one after the other into a new experiment folder (or ``folder``, made
+    by :func:`experiment_dir`).
 
     An aborted trial (soft limit, no contact) is recorded and the next one runs; Ctrl-C
     stops the experiment, and the folder keeps everything done so far."""
-    folder = experiment_dir(out_dir, kind)
+    folder = experiment_dir(out_dir, kind) if folder is None else folder
     write_json(folder / "config.json", config_to_dict(cfg))
     result = ExperimentResult(kind, [], folder)
     if progress:
@@ -72,4 +74,4 @@ async def run_trials(
 
 
 def repeat_specs(specs: Sequence[TrialSpec], repeats: int) -> list[TrialSpec]:
-    return [TrialSpec(s.mode, s.gamma, s.period_s, r) for s in specs for r in range(repeats)]
+    return [TrialSpec(s.mode, s.gamma, s.period_s, r, s.run_stamp) for s in specs for r in range(repeats)]

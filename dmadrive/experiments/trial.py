@@ -54,12 +54,17 @@ class TrialAborted(Exception):
 
 @dataclass
 class TrialSpec:
-    """What one trial runs: the mode, γ (DMA), the period and the repeat index."""
+    """What one trial runs: the mode, γ (DMA), the period and the repeat index.
+
+    ``run_stamp`` (UTC, ``YYYYmmddTHHMMSS``) names the run folder ``<run_stamp>-<name>``;
+    None: the time the trial starts. A campaign gives all its trials its own stamp, so
+    that their folder names do not depend on when (or in which process) each one ran."""
 
     mode: Mode
     gamma: float | None
     period_s: float
     repeat: int = 0
+    run_stamp: str | None = None
 
     @property
     def name(self) -> str:
@@ -127,7 +132,7 @@ async def run_trial(
     cfg.experiment.gamma = spec.gamma
     cfg.experiment.period_ms = spec.period_s * 1e3
     cfg.sim.seed = cfg.sim.seed + spec.repeat
-    run = RunFolder.create(out_dir, spec.name)
+    run = RunFolder.create(out_dir, spec.name, stamp=spec.run_stamp)
     run.write_config(config_to_dict(cfg))
     gamma = mode_gamma(cfg, spec.mode, spec.gamma)
     trace = ForceTrace()
