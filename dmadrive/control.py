@@ -27,7 +27,9 @@ regulated at any γ, including 0 and 1.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from .config import Config
 from .errors import UserError
@@ -43,6 +45,7 @@ __all__ = [
     "TorqueCutoff",
     "friction_torque_nm",
     "gains_for_period",
+    "gravity_torque_fn",
     "gravity_torque_nm",
     "loaded_output_inertia_kgm2",
     "mode_gamma",
@@ -57,12 +60,13 @@ __all__ = [
 SIGN_SMOOTHING_RAD_S = 1.0
 
 
-@dataclass(frozen=True, slots=True)
-class MotorMeasurement:
+class MotorMeasurement(NamedTuple):
     """One motor's feedback of one cycle, at the motor shaft.
 
     ``position_rad`` unwrapped, ``velocity_rad_s``, ``current_a`` (torque = k_t · current).
     Any object with these three attributes is accepted where a measurement is expected.
+    A tuple, not a dataclass: two are made every cycle, and a tuple is built in a third of
+    the time of a frozen dataclass.
     """
 
     position_rad: float
@@ -96,6 +100,19 @@ def gravity_torque_nm(cfg: Config, theta_l_rad: float) -> float:
     moment_kgm = b.link_mass_kg * b.link_com_m + b.payload_kg * b.link_length_m
     return (moment_kgm * STANDARD_GRAVITY_M_S2 * math.sin(math.radians(b.tilt_deg))
             * math.cos(theta_l_rad - b.contact_angle_rad))
+
+
+def gravity_torque_fn(cfg: Config) -> Callable[[float], float]:
+    """:func:`gravity_torque_nm` for this config as a function of θ_L alone, with the config
+    read once (the per-cycle callers: controller and observer). Same floats, same order."""
+    b = cfg.bench
+    if b.tilt_deg == 0.0:
+        return lambda theta_l_rad: 0.0
+    amplitude_nm = b.link_mass_kg * b.link_com_m + b.payload_kg * b.link_length_m
+    amplitude_nm = amplitude_nm * STANDARD_GRAVITY_M_S2 * math.sin(math.radians(b.tilt_deg))
+    contact_rad = b.contact_angle_rad
+    cos = math.cos
+    return lambda theta_l_rad: amplitude_nm * cos(theta_l_rad - contact_rad)
 
 
 def loaded_output_inertia_kgm2(cfg: Config) -> float:
@@ -295,6 +312,7 @@ class TorqueAllocator:
         self.limit_sun_nm, self.limit_ring_nm = torque_limit_nm(cfg)
         self.drives_sun = self.mode is not Mode.SDA_RING
         self.drives_ring = self.mode is not Mode.SDA_SUN
+        self._gravity_nm = gravity_torque_fn(cfg)  # per cycle: no config reads
 
     def motor_speeds_rad_s(self, link_speed_rad_s: float) -> tuple[float, float]:
         """Motor speeds (sun, ring) that give θ̇_L at this allocator's γ (eq. 6)."""
@@ -306,7 +324,7 @@ class TorqueAllocator:
         """(τ_sun, τ_ring) N·m, clipped, for desired θ̈_L and φ̈, the desired θ̇_L (friction
         feedforward) and the link angle (gravity compensation)."""
         g = self.gamma
-        tau_g = gravity_torque_nm(self.cfg, theta_l_rad)
+        tau_g = self._gravity_nm(theta_l_rad)
         ws, wr = self.motor_speeds_rad_s(link_speed_rad_s)
         tau_s = tau_r = 0.0
         if self.mode is Mode.DMA:
@@ -373,6 +391,7 @@ class Controller:
                 )
         self._t0_s: float | None = None
         self._sun0_rad = self._ring0_rad = 0.0
+        self._start_angle_rad = b.start_angle_rad  # per cycle: no config reads
         self.link_angle_rad = b.start_angle_rad
         self.link_speed_rad_s = 0.0
         self.internal_rad = 0.0
@@ -393,7 +412,7 @@ class Controller:
         t = t_s - self._t0_s
         ds = sun_meas.position_rad - self._sun0_rad
         dr = ring_meas.position_rad - self._ring0_rad
-        theta_l = self.cfg.bench.start_angle_rad + r_s * ds + r_r * dr
+        theta_l = self._start_angle_rad + r_s * ds + r_r * dr
         theta_l_dot = r_s * sun_meas.velocity_rad_s + r_r * ring_meas.velocity_rad_s
         self.link_angle_rad, self.link_speed_rad_s = theta_l, theta_l_dot
         if self.cutoff.update(t, theta_l, theta_l_dot):
@@ -408,7 +427,7 @@ class Controller:
         link_accel = accel_ff + kp * (theta_d - theta_l) + kd * (speed_d - theta_l_dot)
         internal_accel = 0.0
         if self.mode is Mode.DMA:
-            phi = r_r * dr - g * (theta_l - self.cfg.bench.start_angle_rad)
+            phi = r_r * dr - g * (theta_l - self._start_angle_rad)
             phi_dot = r_r * ring_meas.velocity_rad_s - g * theta_l_dot
             self.internal_rad = phi
             internal_accel = -kp * phi - kd * phi_dot

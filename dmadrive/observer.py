@@ -45,7 +45,7 @@ from .config import Config
 from .control import (
     MotorMeasurement,
     friction_torque_nm,
-    gravity_torque_nm,
+    gravity_torque_fn,
     loaded_output_inertia_kgm2,
     parse_mode,
 )
@@ -107,6 +107,13 @@ class CollisionObserver:
         self._l = cfg.bench.link_length_m
         self._use_sun = self.mode is not Mode.SDA_RING
         self._use_ring = self.mode is not Mode.SDA_SUN
+        # What update() needs, as plain floats and bools: no config or enum reads per cycle.
+        self._start_angle_rad = cfg.bench.start_angle_rad
+        self._gravity_nm = gravity_torque_fn(cfg)
+        self._weighted = self.mode is Mode.DMA  # DMA: each channel weighted by its mobility
+        self._from_current = torque_source == "current"
+        self._coulomb_s, self._viscous_s = self._sun.coulomb_nm, self._sun.viscous_nms
+        self._coulomb_r, self._viscous_r = self._ring.coulomb_nm, self._ring.viscous_nms
         self.reset()
 
     def reset(self) -> None:
@@ -143,12 +150,12 @@ class CollisionObserver:
         if first:
             self._started = True
             self._sun0_rad, self._ring0_rad = sun_meas.position_rad, ring_meas.position_rad
-        theta_l = (self.cfg.bench.start_angle_rad + self._r_s * (sun_meas.position_rad - self._sun0_rad)
+        theta_l = (self._start_angle_rad + self._r_s * (sun_meas.position_rad - self._sun0_rad)
                    + self._r_r * (ring_meas.position_rad - self._ring0_rad))
         p_s = self._m_ss * ws + self._m_sr * wr
         p_r = self._m_sr * ws + self._m_rr * wr
-        tau_g = gravity_torque_nm(self.cfg, theta_l)
-        if self.torque_source == "current":
+        tau_g = self._gravity_nm(theta_l)
+        if self._from_current:
             tau_s, tau_r = self._kt_s * sun_meas.current_a, self._kt_r * ring_meas.current_a
             if self._use_sun and not math.isfinite(tau_s) or self._use_ring and not math.isfinite(tau_r):
                 raise ValueError(f"observer: motor current is not a number (sun {sun_meas.current_a!r}, "
@@ -165,17 +172,17 @@ class CollisionObserver:
         num = den = 0.0
         l = self._l
         if self._use_sun:
-            d = self._channel(p_s - prev[0], tau_s, prev[2], ws, self._sun.coulomb_nm,
-                              self._sun.viscous_nms, self._r_s * g_mid)
+            d = self._channel(p_s - prev[0], tau_s, prev[2], ws, self._coulomb_s,
+                              self._viscous_s, self._r_s * g_mid)
             self.residual_sun_nm = a * self.residual_sun_nm + (1.0 - a) * d
-            w = 1.0 if self.mode is not Mode.DMA else self._mobility(ws)
+            w = self._mobility(ws) if self._weighted else 1.0
             num += w * self._r_s * self.residual_sun_nm
             den += w * self._r_s * self._r_s
         if self._use_ring:
-            d = self._channel(p_r - prev[1], tau_r, prev[3], wr, self._ring.coulomb_nm,
-                              self._ring.viscous_nms, self._r_r * g_mid)
+            d = self._channel(p_r - prev[1], tau_r, prev[3], wr, self._coulomb_r,
+                              self._viscous_r, self._r_r * g_mid)
             self.residual_ring_nm = a * self.residual_ring_nm + (1.0 - a) * d
-            w = 1.0 if self.mode is not Mode.DMA else self._mobility(wr)
+            w = self._mobility(wr) if self._weighted else 1.0
             num += w * self._r_r * self.residual_ring_nm
             den += w * self._r_r * self._r_r
         self.estimate_n = -num / (l * den)
