@@ -10,10 +10,12 @@ Runs complete lockstep trials (approach, passive impact, recording) and prints
   ``lockstep.py``'s functions, and their ratio.
 
 In lockstep the bench runs inside the host's ``recv`` (same thread, same event loop), so a
-tick-to-tick interval is one cycle of host work plus one cycle of bench work. Targets of
+tick-to-tick interval is one cycle of host work plus one cycle of bench work. The timing
+wrappers around the bench's entry points cost a few µs per cycle of their own, counted on
+the host's side (so the host figure is a slight overestimate; compare runs, not absolutes). Targets of
 issue 9: host CPU per cycle median <= 100 µs; whole stack >= 5x real time (aim 10x).
 
-    python scripts/benchmarks/cycle_cost.py [--mode sda-sun] [--period-ms 1] [--repeats 5] [--top 25]
+    python scripts/benchmarks/cycle_cost.py [--mode sda-sun] [--period-ms 1] [--repeats 5] [--top 25] [--by-module 20]
 """
 
 from __future__ import annotations
@@ -74,8 +76,8 @@ def _trial(spec: TrialSpec, out: Path) -> int:
     return res.cycles
 
 
-def calls_per_cycle(spec: TrialSpec, out: Path) -> tuple[float, float, pstats.Stats]:
-    """(whole stack, host alone) Python calls per cycle, and the host-only profile."""
+def calls_per_cycle(spec: TrialSpec, out: Path) -> tuple[float, float, pstats.Stats, int]:
+    """(whole stack, host alone) Python calls per cycle, the host-only profile, its cycles."""
     whole = cProfile.Profile()
     whole.enable()
     cycles = _trial(spec, out)
@@ -100,7 +102,12 @@ def calls_per_cycle(spec: TrialSpec, out: Path) -> tuple[float, float, pstats.St
         cycles_h = _trial(spec, out)
         host.disable()
     host_stats = pstats.Stats(host)
-    return total_whole / cycles, host_stats.total_calls / cycles_h, host_stats
+    # The wrappers' own calls (entered before the profiler goes off) are not the host's.
+    here = str(Path(__file__).resolve())
+    ours = sum(v[1] for k, v in host_stats.stats.items() if k[0] == here)  # type: ignore[attr-defined]
+    for key in [k for k in host_stats.stats if k[0] == here]:  # type: ignore[attr-defined]
+        del host_stats.stats[key]  # type: ignore[attr-defined]
+    return total_whole / cycles, (host_stats.total_calls - ours) / cycles_h, host_stats, cycles_h
 
 
 class _CycleClock:
@@ -147,6 +154,34 @@ def cpu_per_cycle(spec: TrialSpec, out: Path, repeats: int) -> tuple[list[float]
     return host_s, bench_s
 
 
+def by_module(stats: pstats.Stats, cycles_hint: float) -> list[tuple[str, float, float]]:
+    """(module, calls per cycle, share of own time) of a profile, largest share first.
+
+    C functions (builtins, methods of C types) are counted where they are defined, not
+    where they are called from, so they form rows of their own."""
+    rows: dict[str, list[float]] = {}
+    total = 0.0
+    for (filename, _, name), (_, ncalls, tottime, _, _) in stats.stats.items():  # type: ignore[attr-defined]
+        parts = Path(filename).parts
+        if filename == "~":
+            key = "(C) " + name.split(" of ")[-1].strip("<>'{}").split("'")[0]
+        elif "asyncio" in parts:
+            key = "asyncio"
+        elif "site-packages" in parts:
+            key = parts[parts.index("site-packages") + 1]
+        elif "dmadrive" in parts or "sim_backend" in parts:
+            root = "dmadrive" if "dmadrive" in parts else "sim_backend"
+            key = "/".join(parts[len(parts) - 1 - parts[::-1].index(root):])
+        else:
+            key = Path(filename).name
+        row = rows.setdefault(key, [0.0, 0.0])
+        row[0] += ncalls
+        row[1] += tottime
+        total += tottime
+    out = [(k, n / cycles_hint, t / total) for k, (n, t) in rows.items()]
+    return sorted(out, key=lambda r: -r[2])
+
+
 def _p(values: list[float], q: float) -> float:
     return statistics.quantiles(values, n=100, method="inclusive")[round(q * 100) - 1]
 
@@ -158,6 +193,8 @@ def main() -> None:
     ap.add_argument("--period-ms", type=float, default=1.0)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--top", type=int, default=0, help="print the host profile's top N functions by own time")
+    ap.add_argument("--by-module", type=int, default=0, metavar="N",
+                    help="print the host profile's N largest modules by own time")
     args = ap.parse_args()
     mode = Mode(args.mode)
     gamma = args.gamma if mode is Mode.DMA else None
@@ -166,7 +203,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
         _trial(spec, out)  # warm up: imports, caches, first-call costs
-        whole_calls, host_calls, host_stats = calls_per_cycle(spec, out)
+        whole_calls, host_calls, host_stats, host_cycles = calls_per_cycle(spec, out)
         host_s, bench_s = cpu_per_cycle(spec, out, args.repeats)
     base = statistics.median(lockstep.bench_alone(args.repeats, period_s=period_s, mode=mode))
     stack = statistics.median(lockstep.whole_stack(args.repeats, mode, gamma, period_s=period_s))
@@ -181,6 +218,10 @@ def main() -> None:
           f"p90 {_p(bench_s, 0.9) * 1e6:6.1f} µs")
     print(f"whole stack {stack:5.1f}x real time, bench alone {base:5.1f}x: {stack / base:.2f} of the bench alone   "
           f"target >= 5x: {'met' if stack >= 5 else 'NOT met'}")
+    if args.by_module:
+        print("\nhost alone, by module (cProfile): calls per cycle, share of the host's own time")
+        for key, calls, share in by_module(host_stats, host_cycles)[: args.by_module]:
+            print(f"  {key:40s} {calls:7.1f} {share * 100:5.1f} %")
     if args.top:
         print(f"\nhost alone, top {args.top} by own time (cProfile):")
         host_stats.sort_stats("tottime").print_stats(args.top)
