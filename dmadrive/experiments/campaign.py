@@ -4,8 +4,9 @@ SDA-sun, SDA-ring and DMA at γ = 0, 0.2, 0.5, 0.8, 1.0 at T = 1 ms; then each m
 T = 2 and 5 ms (the 1 ms trials serve both parts). Thirteen trials, one folder.
 
 Lockstep trials are independent and deterministic (each trial's seed comes from its
-spec), so the campaign can run them in parallel processes (``jobs``): one trial per
-process at a time, results gathered in the campaign's order. Every trial folder is named
+spec), so the campaign can run them in parallel processes (``jobs``; forkserver or spawn,
+never a plain fork): one trial per process at a time, results gathered in the
+campaign's order. Every trial folder is named
 from the campaign folder's stamp and the trial's spec, never from when the trial
 happened to start, so ``jobs = N`` writes the same folders, byte for byte where the
 content does not hold a wall-clock time, as ``jobs = 1``. A real-time clock or the
@@ -91,9 +92,36 @@ async def run_campaign(
     return await _run_parallel(cfg, specs, folder, backend_kind, progress, min(jobs, len(specs)))
 
 
+#: what a worker needs, imported once by the fork server instead of once per worker (~1 s of CPU each)
+_PRELOAD = ["dmadrive.experiments.trial", "dmadrive.backend", "sim_backend.bench"]
+
+
+def _worker_context() -> multiprocessing.context.BaseContext:
+    """forkserver where the system has it, else spawn: either way a worker starts from a
+    fresh interpreter and inherits nothing of this process's event loop, threads or open
+    bus (plain fork would copy them mid-flight)."""
+    if "forkserver" in multiprocessing.get_all_start_methods():
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(_PRELOAD)
+        return ctx
+    return multiprocessing.get_context("spawn")
+
+
+#: set in a worker once a trial there was interrupted (Ctrl-C reaches every process of the
+#: group): the worker then starts no further trial of the campaign
+_interrupted = False
+
+
 def _trial_in_process(cfg: Config, spec: TrialSpec, folder: Path, backend_kind: str | None) -> TrialResult:
     """One trial in a worker process (its own event loop, its own bench)."""
-    return asyncio.run(run_trial(cfg, spec, folder, backend_kind=backend_kind))
+    global _interrupted
+    if _interrupted:
+        raise KeyboardInterrupt("the campaign was interrupted")
+    try:
+        return asyncio.run(run_trial(cfg, spec, folder, backend_kind=backend_kind))
+    except KeyboardInterrupt:  # the trial has made its motors safe and marked its folder aborted
+        _interrupted = True
+        raise
 
 
 async def _run_parallel(
@@ -104,14 +132,10 @@ async def _run_parallel(
     results: list[TrialResult | None] = [None] * len(specs)
     if progress:
         progress(0, len(specs), specs[0], None)
-    loop = asyncio.get_running_loop()
-    # spawn: a fresh interpreter per worker, nothing inherited from this process's event
-    # loop, threads or open bus (fork would copy them mid-flight).
-    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"))
-    pending: dict[asyncio.Future[TrialResult], int] = {}
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=_worker_context())
+    submitted = [pool.submit(_trial_in_process, cfg, spec, folder, backend_kind) for spec in specs]
+    pending = {asyncio.wrap_future(f): i for i, f in enumerate(submitted)}
     try:
-        for i, spec in enumerate(specs):
-            pending[loop.run_in_executor(pool, _trial_in_process, cfg, spec, folder, backend_kind)] = i
         done_count = 0
         while pending:
             done, _ = await asyncio.wait(pending, return_when=asyncio.FIRST_COMPLETED)
@@ -122,9 +146,14 @@ async def _run_parallel(
                 if progress:
                     progress(done_count, len(specs), specs[i], results[i])
     finally:
+        # Stopping (Ctrl-C, a failed trial): no new trial starts, the running ones end (an
+        # interrupted one aborts, motors safe), and every trial that completed is in the summary.
         for fut in pending:
             fut.cancel()
         pool.shutdown(wait=True, cancel_futures=True)
+        for i, f in enumerate(submitted):
+            if results[i] is None and f.done() and not f.cancelled() and f.exception() is None:
+                results[i] = f.result()
         trials = [r for r in results if r is not None]
         write_json(folder / "summary.json", ExperimentResult("campaign", trials, folder).as_dict())
-    return ExperimentResult("campaign", [r for r in results if r is not None], folder)
+    return ExperimentResult("campaign", trials, folder)
