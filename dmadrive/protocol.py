@@ -754,7 +754,7 @@ _Msg: Final = can.Message
 _SYNC_S = _struct_layout(_SYNC)
 _COMMAND_S = _struct_layout(_COMMAND)
 _FEEDBACK_W = _word_layout(_FEEDBACK)
-_STATUS_NAMES: Final = {"Status" + _camel(m.name) for m in FeedbackStatus}
+_STATUS_NAMES: Final = {"Status" + _camel(str(m.name)) for m in FeedbackStatus}
 
 # SYNC
 _SY_ID, _SY_LEN = _SYNC.base_id, _SYNC.length

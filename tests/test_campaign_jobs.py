@@ -12,7 +12,7 @@ import pytest
 from dmadrive.cli import main
 from dmadrive.config import Config
 from dmadrive.errors import UserError
-from dmadrive.experiments import TrialSpec
+from dmadrive.experiments import ExperimentResult, TrialSpec
 from dmadrive.experiments.campaign import run_campaign, serial_reason
 from dmadrive.model import Mode
 
@@ -21,6 +21,10 @@ SPECS = [
     TrialSpec(Mode.DMA, 0.2, 0.002),
     TrialSpec(Mode.SDA_RING, None, 0.005),
 ]
+
+
+#: (jobs = 1 result, jobs = 2 result, progress calls of the jobs = 2 run: done, name, status)
+Campaigns = tuple[ExperimentResult, ExperimentResult, list[tuple[int, str, str | None]]]
 
 
 def short_config() -> Config:
@@ -44,7 +48,7 @@ def _files(folder: Path) -> dict[str, bytes]:
 
 
 @pytest.fixture(scope="module")
-def serial_and_parallel(tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untyped-def]
+def serial_and_parallel(tmp_path_factory: pytest.TempPathFactory) -> Campaigns:
     cfg = short_config()
     one = asyncio.run(run_campaign(cfg, tmp_path_factory.mktemp("jobs1"), specs=SPECS, jobs=1))
     seen: list[tuple[int, str, str | None]] = []
@@ -54,7 +58,7 @@ def serial_and_parallel(tmp_path_factory: pytest.TempPathFactory):  # type: igno
     return one, two, seen
 
 
-def test_parallel_trials_give_the_same_figures_in_the_same_order(serial_and_parallel) -> None:  # type: ignore[no-untyped-def]
+def test_parallel_trials_give_the_same_figures_in_the_same_order(serial_and_parallel: Campaigns) -> None:
     one, two, _ = serial_and_parallel
     assert [t.status for t in one.trials] == ["completed"] * len(SPECS)
     assert [(t.mode, t.gamma, t.period_s) for t in two.trials] == [(t.mode, t.gamma, t.period_s) for t in one.trials]
@@ -64,7 +68,7 @@ def test_parallel_trials_give_the_same_figures_in_the_same_order(serial_and_para
         assert json.dumps(da, sort_keys=True) == json.dumps(db, sort_keys=True)  # NaN-safe, exact floats
 
 
-def test_parallel_run_folders_are_byte_identical_but_for_wall_clock_times(serial_and_parallel) -> None:  # type: ignore[no-untyped-def]
+def test_parallel_run_folders_are_byte_identical_but_for_wall_clock_times(serial_and_parallel: Campaigns) -> None:
     one, two, _ = serial_and_parallel
     a, b = _files(one.run_dir), _files(two.run_dir)
     assert sorted(a) == sorted(b)
@@ -79,7 +83,7 @@ def test_parallel_run_folders_are_byte_identical_but_for_wall_clock_times(serial
     assert any(rel.endswith("cycles.csv") and len(a[rel]) > 10_000 for rel in a)  # real content was compared
 
 
-def test_progress_reports_each_trial_once_as_it_finishes(serial_and_parallel) -> None:  # type: ignore[no-untyped-def]
+def test_progress_reports_each_trial_once_as_it_finishes(serial_and_parallel: Campaigns) -> None:
     _, _, seen = serial_and_parallel
     assert seen[0][0] == 0 and seen[0][2] is None  # the start, as with jobs = 1
     finished = seen[1:]
@@ -99,7 +103,7 @@ def test_realtime_clock_and_hardware_run_one_trial_at_a_time(tmp_path: Path) -> 
     assert "hardware" in (serial_reason(Config(), "hardware") or "")
 
 
-def run_cli(capsys, *argv: str) -> tuple[int, str, str]:  # type: ignore[no-untyped-def]
+def run_cli(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
     try:
         main(list(argv))
         code = 0
@@ -113,7 +117,8 @@ def run_cli(capsys, *argv: str) -> tuple[int, str, str]:  # type: ignore[no-unty
     (("run", "all", "--jobs", "0"), "--jobs: must be >= 1, got 0"),
     (("run", "sda-sun", "--jobs", "2"), "--jobs: only for `dmadrive run all`"),
 ])
-def test_bad_jobs_is_one_error_line_exit_2(capsys, tmp_path: Path, argv: tuple[str, ...], text: str) -> None:  # type: ignore[no-untyped-def]
+def test_bad_jobs_is_one_error_line_exit_2(capsys: pytest.CaptureFixture[str], tmp_path: Path,
+                                          argv: tuple[str, ...], text: str) -> None:
     code, out, err = run_cli(capsys, *argv, "--out", str(tmp_path))
     assert code == 2
     assert text in err and "Traceback" not in err

@@ -82,7 +82,7 @@ def calls_per_cycle(spec: TrialSpec, out: Path) -> tuple[float, float, pstats.St
     whole.enable()
     cycles = _trial(spec, out)
     whole.disable()
-    total_whole = pstats.Stats(whole).total_calls
+    total_whole = pstats.Stats(whole).total_calls  # type: ignore[attr-defined]
 
     host = cProfile.Profile()
     depth = [0]  # bench entries nest (tick inside nothing, but be safe)
@@ -107,7 +107,8 @@ def calls_per_cycle(spec: TrialSpec, out: Path) -> tuple[float, float, pstats.St
     ours = sum(v[1] for k, v in host_stats.stats.items() if k[0] == here)  # type: ignore[attr-defined]
     for key in [k for k in host_stats.stats if k[0] == here]:  # type: ignore[attr-defined]
         del host_stats.stats[key]  # type: ignore[attr-defined]
-    return total_whole / cycles, (host_stats.total_calls - ours) / cycles_h, host_stats, cycles_h
+    host_calls = host_stats.total_calls - ours  # type: ignore[attr-defined]
+    return total_whole / cycles, host_calls / cycles_h, host_stats, cycles_h
 
 
 class _CycleClock:

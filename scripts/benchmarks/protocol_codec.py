@@ -55,7 +55,8 @@ def main() -> None:
          lambda: db.decode_message(sync.arbitration_id, sync.data)),
     ]
     print(f"fast path on: {', '.join(sorted(P.FAST_PATH))}")
-    print(f"{'operation':<18} {'dmadrive µs':>12} {'generic µs':>11} {'cantools µs':>12} {'/generic':>9} {'/cantools':>10}")
+    print(f"{'operation':<18} {'dmadrive µs':>12} {'generic µs':>11} {'cantools µs':>12} "
+          f"{'/generic':>9} {'/cantools':>10}")
     for name, ours, generic, theirs in rows:
         a, g, b = interleaved_us(ours, generic, theirs)
         print(f"{name:<18} {a:12.2f} {g:11.2f} {b:12.2f} {a / g:9.2f} {a / b:10.2f}")
