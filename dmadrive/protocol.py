@@ -21,6 +21,8 @@ in A; positive is the motor's positive direction. The cycle counter wraps at
 
 from __future__ import annotations
 
+import inspect
+import struct
 from dataclasses import dataclass
 from enum import IntEnum, IntFlag
 from typing import Callable, Final, Union
@@ -710,9 +712,6 @@ _BY_ID: Final = _id_map()
 # Each fast function knows its message's signals by name. If the DBC gives a message
 # other signals than these (someone extends COMMAND, say), that message is left on the
 # generic path rather than encoded wrongly; FAST_PATH says which messages are on it.
-
-import inspect  # noqa: E402  (used only by the fast path)
-import struct  # noqa: E402
 
 _GENERIC_ENCODERS: Final = dict(_ENCODERS)
 _GENERIC_BY_ID: Final = dict(_BY_ID)
