@@ -123,3 +123,18 @@ def test_bad_jobs_is_one_error_line_exit_2(capsys: pytest.CaptureFixture[str], t
     assert code == 2
     assert text in err and "Traceback" not in err
     assert not any(tmp_path.iterdir())
+
+
+def test_cli_runs_realtime_one_trial_at_a_time_and_says_so(capsys: pytest.CaptureFixture[str]) -> None:
+    from dmadrive.cli.run import Kind, _jobs
+
+    cfg = short_config()
+    assert _jobs(Kind.all, cfg, None, quiet=False) >= 1  # default: the core count
+    assert _jobs(Kind.all, cfg, 3, quiet=False) == 3
+    cfg.sim.clock = "realtime"
+    assert _jobs(Kind.all, cfg, 3, quiet=False) == 1
+    err = capsys.readouterr().err
+    assert "--jobs 3 ignored, one trial at a time" in err and "realtime" in err
+    cfg.sim.clock = "lockstep"
+    cfg.backend.kind = "hardware"
+    assert _jobs(Kind.all, cfg, None, quiet=False) == 1
