@@ -73,6 +73,8 @@ async def run_campaign(
     ``jobs`` > 1 needs the lockstep clock on the simulated bench (see :func:`serial_reason`;
     a caller that wants the fallback asks it first). ``progress`` is called once per
     finished trial, in the order they finish; the result lists the trials in spec order.
+    As with any multiprocessing pool, a script that calls this with ``jobs`` > 1 needs
+    the ``if __name__ == "__main__":`` guard (the workers import the main module).
     """
     if jobs < 1:
         raise UserError(f"--jobs: must be >= 1, got {jobs}")
