@@ -7,7 +7,7 @@ and the value: ``bench.link_length_m: must be > 0, got -0.3``.
 
 Sections (each a model below): ``[bench]``, ``[actuator.sun]``, ``[actuator.ring]``,
 ``[actuator]``, ``[target]``, ``[controller]``, ``[can]``, ``[prms]``, ``[backend]``,
-``[sim]``, ``[experiment]``.
+``[sim]``, ``[observer]``, ``[experiment]``.
 """
 
 from __future__ import annotations
@@ -182,6 +182,58 @@ class SimConfig(_Section):
         True, description="real-time clock: run the bench in its own process (it then never competes "
         "with the host for the interpreter); False runs it in a thread of the host's process")
     faults: SimFaultsConfig = Field(default_factory=SimFaultsConfig)
+    # -- fidelity: the bench is not its own model (sim_backend/truth.py says where each default
+    # comes from). Only the simulated bench reads these; the host keeps the nominal values.
+    ideal: bool = Field(False, description="true: the plant integrates exactly the nominal parameters "
+                        "(no draw, no cogging, no current offset), the bench as it was before these fields")
+    truth_seed: int = Field(0, description="which bench unit is drawn within the tolerances (repeats keep it; "
+                            "noise follows seed)")
+    inertia_tolerance: float = Field(0.10, ge=0, lt=1, allow_inf_nan=False,
+                                     description="true motor+gear inertia within ± this fraction of nominal")
+    coulomb_tolerance: float = Field(0.20, ge=0, lt=1, allow_inf_nan=False,
+                                     description="true Coulomb friction within ± this fraction of nominal")
+    viscous_tolerance: float = Field(0.20, ge=0, lt=1, allow_inf_nan=False,
+                                     description="true viscous friction within ± this fraction of nominal")
+    torque_constant_tolerance: float = Field(0.10, ge=0, lt=1, allow_inf_nan=False,
+                                             description="true k_t within ± this fraction of nominal")
+    cogging_torque_nm: float = Field(1.6e-3, ge=0, allow_inf_nan=False,
+                                     description="cogging torque amplitude at each motor shaft, N·m")
+    cogging_periods_per_rev: int = Field(24, ge=1, description="cogging periods per motor revolution")
+    current_offset_a: float = Field(0.03, ge=0, allow_inf_nan=False,
+                                    description="current-sensor offset of each drive within ± this, A")
+
+
+Reaction = Literal["cutoff", "on-detection"]
+
+
+class TunedObserver(_Section):
+    """The observer `dmadrive tune-observer` picked for one control period."""
+
+    period_ms: float = Field(gt=0, le=20, allow_inf_nan=False, description="the control period it is for, ms")
+    time_constant_cycles: float = Field(gt=0, allow_inf_nan=False,
+                                        description="residual time constant 1/(K T), in cycles")
+    free_motion_band_n: float = Field(ge=0, allow_inf_nan=False,
+                                      description="largest |estimate| seen in free motion with it, N")
+
+
+class ObserverConfig(_Section):
+    """The collision observer (``[observer]``); ``tuned`` is written by ``dmadrive tune-observer``."""
+
+    band_n: float = Field(15.0, gt=0, allow_inf_nan=False, description="detection band: |estimate| above it is a collision, N")
+    free_motion_limit_n: float = Field(10.0, gt=0, allow_inf_nan=False,
+                                       description="the free-motion estimate must stay within ± this (the study's rule), N")
+    tune_margin: float = Field(0.2, ge=0, lt=1, allow_inf_nan=False,
+                               description="tuning keeps the measured free-motion band below (1 − margin) × the limit")
+    time_constant_cycles: float = Field(10.0, gt=0, allow_inf_nan=False,
+                                        description="residual time constant, cycles, for a period with no tuned entry")
+    tuned: list[TunedObserver] = Field(default_factory=list, description="tuned observers, one per period")
+
+    def time_constant_for(self, period_ms: float) -> float:
+        """The tuned time constant (cycles) for this period, else ``time_constant_cycles``."""
+        for t in self.tuned:
+            if abs(t.period_ms - period_ms) < 1e-9:
+                return t.time_constant_cycles
+        return self.time_constant_cycles
 
 
 class ExperimentConfig(_Section):
@@ -198,6 +250,12 @@ class ExperimentConfig(_Section):
     max_link_speed_rad_s: float = Field(4.0, gt=0, description="soft limit on link speed; beyond it the trial aborts, rad/s")
     min_link_angle_rad: float = Field(-1.0, description="soft limit on link angle, rad")
     max_link_angle_rad: float = Field(0.3, description="soft limit on link angle, rad")
+    reaction: Reaction | None = Field(
+        None, description="cutoff: torques zero just before contact (passive impact); on-detection: track "
+        "through contact, zero torque from the cycle the observer detects it; None: the experiment's default")
+    reaction_backstop_s: float = Field(
+        0.05, gt=0, allow_inf_nan=False, description="on-detection: zero torque at the latest this long after "
+        "the planned contact, detected or not, s")
 
     @property
     def period_s(self) -> float:
@@ -215,6 +273,7 @@ class Config(_Section):
     prms: PrmsConfig = Field(default_factory=PrmsConfig)
     backend: BackendConfig = Field(default_factory=BackendConfig)
     sim: SimConfig = Field(default_factory=SimConfig)
+    observer: ObserverConfig = Field(default_factory=ObserverConfig)
     experiment: ExperimentConfig = Field(default_factory=ExperimentConfig)
 
     @model_validator(mode="after")

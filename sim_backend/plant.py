@@ -20,6 +20,15 @@ cannot drift apart); this module adds what sits between that physics and the con
   SDA-ring), the target at ``bench.contact_angle_rad`` and the start at rest at
   ``bench.start_angle_rad``.
 
+The plant is not the host's model (``[sim] ideal = false``, the default): it integrates the
+true parameters of :func:`sim_backend.truth.draw_truth` (inertias, Coulomb and viscous
+friction, torque constants off their nominal values within the ``[sim]`` tolerances), adds
+each rotor's cogging torque τ_cog(θ) on its shaft and a per-drive current-sensor offset to
+the measured current, and then cuts its sub-steps to at most 0.1 ms so that cogging (about
+1.3 kHz on the sun at 0.4 m/s) is sampled several times per period at every T. The firmware
+converts torque to current with the nominal k_t it was given; the motor makes k_t,true · i.
+``ideal = true`` is the exact bench: nominal values, no cogging, no offset.
+
 Motor angles are absolute, θ_L = R_S θ_S + R_R θ_R. At the start the link angle is split
 between the motors as if it had been reached at the trial's γ (``experiment.gamma``, γ_opt
 when unset; all on the driving motor in the SDA modes). Units: rad, rad/s, A, N·m, N, s.
@@ -37,7 +46,12 @@ from dmadrive.config import Config
 from dmadrive.model import STANDARD_GRAVITY_M_S2, gamma_opt
 from dmadrive.model.dynamics import DmaDynamics, DmaState
 
+from .truth import BenchTruth, draw_truth
+
 _NOISE_BLOCK = 4096
+
+#: longest plant sub-step on the non-ideal bench, s: cogging at ~1.3 kHz needs several per period
+_MAX_SUBSTEP_S = 1.0e-4
 
 
 def _from_dynamics(name: str, doc: str) -> property:
@@ -73,7 +87,11 @@ class DmaPlant:
         act, link, target, bench, sim = (
             cfg.actuator.params(), cfg.bench.link(), cfg.target.params(), cfg.bench, cfg.sim,
         )
-        self._kt = (cfg.actuator.sun.torque_constant_nm_per_a, cfg.actuator.ring.torque_constant_nm_per_a)
+        #: the bench as it really is; the host never sees this (it keeps cfg's nominal values)
+        self.true_params: BenchTruth = draw_truth(cfg)
+        truth = self.true_params
+        self._kt = (truth.sun.torque_constant_nm_per_a, truth.ring.torque_constant_nm_per_a)
+        self._offset_a = (truth.sun.current_offset_a, truth.ring.current_offset_a)
         self._r = (act.sun.r, act.ring.r)
         self._q = 2.0 * math.pi / sim.encoder_counts_per_rev if sim.encoder_counts_per_rev > 0 else 0.0
         self._noise_a = sim.current_noise_a
@@ -98,19 +116,24 @@ class DmaPlant:
         else:
             gamma = cfg.experiment.gamma if cfg.experiment.gamma is not None else gamma_opt(act)
         start = bench.start_angle_rad
+        substep_s = cfg.experiment.period_s / sim.substeps
+        if not truth.ideal:
+            substep_s = cfg.experiment.period_s / max(sim.substeps, math.ceil(cfg.experiment.period_s / _MAX_SUBSTEP_S))
+        self._substeps = round(cfg.experiment.period_s / substep_s)
         self._dyn = DmaDynamics(
-            act, link, target,
+            truth.actuator(act), link, target,
             locked=locked,
             contact_angle_rad=bench.contact_angle_rad,
             gravity_torque_fn=gravity,
             torque_lag_s=sim.current_loop_tau_s,
-            substep_s=cfg.experiment.period_s / sim.substeps,
+            motor_torque_fn=truth.cogging_torques_nm if truth.cogs else None,
+            substep_s=substep_s,
             initial_state=DmaState(
                 sun_angle_rad=(1.0 - gamma) * start / act.sun.r,
                 ring_angle_rad=gamma * start / act.ring.r,
             ),
         )
-        self._dyn.warm_up(sim.substeps)
+        self._dyn.warm_up(self._substeps)
         self.sun_axis = PlantAxis(self, 0)
         self.ring_axis = PlantAxis(self, 1)
         self._draw_noise()
@@ -142,7 +165,7 @@ class DmaPlant:
         angle, speed, torque = self._dyn.motor_state(i)
         if self._q > 0.0:
             angle = round(angle / self._q) * self._q
-        return angle, speed, torque / self._kt[i] + (self._n0 if i == 0 else self._n1)
+        return angle, speed, torque / self._kt[i] + self._offset_a[i] + (self._n0 if i == 0 else self._n1)
 
     # ------------------------------------------------------------------ observables
     @property

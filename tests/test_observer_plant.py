@@ -23,7 +23,8 @@ FORCE_SAMPLES_PER_PERIOD = 5
 
 
 def _run(mode: str, period_s: float, after_contact_s: float = 0.08) -> dict:
-    cfg = Config(experiment=dict(mode=mode, period_ms=period_s * 1e3))
+    # The exact bench: these tests check the observer's algebra against a plant that is its model.
+    cfg = Config(experiment=dict(mode=mode, period_ms=period_s * 1e3), sim=dict(ideal=True))
     locked = {"sda-sun": "ring", "sda-ring": "sun"}.get(mode)
     plant = plant_mod.DmaPlant(cfg, locked=locked)
     ctl = Controller(cfg, mode, None, period_s)

@@ -18,8 +18,13 @@ FRICTIONLESS = {
 }
 
 
+#: these tests check the plant's physics against the model, so they run on the exact bench
+#: (the non-ideal bench's own tests are in test_truth.py)
+EXACT = {"sim": {"ideal": True}}
+
+
 def cfg_with(*overrides: dict) -> Config:
-    merged: dict = {}
+    merged: dict = EXACT
     for o in overrides:
         merged = _merge(merged, o)
     return load_config(None, merged)
@@ -202,8 +207,8 @@ def test_start_at_rest_at_the_start_angle_split_by_gamma() -> None:
 
 def test_bad_input_names_the_problem() -> None:
     with pytest.raises(ValueError, match="locked"):
-        DmaPlant(Config(), locked="both")  # type: ignore[arg-type]
-    plant = DmaPlant(Config())
+        DmaPlant(cfg_with(), locked="both")  # type: ignore[arg-type]
+    plant = DmaPlant(cfg_with())
     with pytest.raises(ValueError, match="outside the step"):
         plant.step(1e-3, [0.5])
     with pytest.raises(ValueError, match="finite"):

@@ -52,7 +52,8 @@ _TQ = (7, 8)  # actual motor torques (the lagged current loop's output)
 _U = (9, 10)  # commanded torques
 _UG = 11  # gravity torque on the output
 _ONE = 12
-_NW = 13
+_UX = (13, 14)  # position-dependent torques on each motor shaft (cogging), not through the current loop
+_NW = 15
 
 # Motor modes.
 SLIP_FORWARD, SLIP_BACKWARD, STUCK, LOCKED = 1, -1, 0, 2
@@ -185,6 +186,9 @@ class DmaDynamics:
     ``gravity_torque_fn`` gives τ_g(θ_L) in N·m (positive toward the target), evaluated at the
     start of each sub-step; a float is a constant torque. ``torque_lag_s`` is the time constant
     of a first-order lag between commanded and actual motor torque (the current loop), 0 = none.
+    ``motor_torque_fn`` gives extra torques (τ_S, τ_R) in N·m on the motor shafts as a function
+    of the motor angles (θ_S, θ_R), e.g. cogging; like gravity it is evaluated at the start of
+    each sub-step and held over it, and it acts on the shafts directly (not through the lag).
     ``substep_s`` is the fixed sub-step (s): the granularity of event detection (events are
     located exactly inside it) and of the gravity update; a step is cut into whole sub-steps,
     whose matrices are precomputed, plus a remainder computed on demand.
@@ -206,6 +210,7 @@ class DmaDynamics:
         contact_angle_rad: float = 0.0,
         gravity_torque_fn: Callable[[float], float] | float | None = None,
         torque_lag_s: float = 0.0,
+        motor_torque_fn: Callable[[float, float], tuple[float, float]] | None = None,
         substep_s: float = 1e-4,
         initial_state: DmaState | None = None,
         record_events: bool = False,
@@ -230,6 +235,9 @@ class DmaDynamics:
         else:
             self._gravity_fn = None
             self._gravity_const = float(gravity_torque_fn)
+        self._motor_fn = motor_torque_fn
+        # Held inputs that change with the state: re-evaluated at every sub-step boundary.
+        self._varying_inputs = self._gravity_fn is not None or motor_torque_fn is not None
 
         self._r = np.array([act.sun.r, act.ring.r])
         self._tc = np.array([act.sun.coulomb_nm, act.ring.coulomb_nm])
@@ -300,6 +308,8 @@ class DmaDynamics:
         rhs = []
         for i in (0, 1):
             row = self._torque_row(i) - self._r[i] * load
+            if self._motor_fn is not None:
+                row[_UX[i]] += 1.0
             if i in free:
                 row[_W[i]] -= self._visc[i]
                 row[_ONE] -= motor[i] * self._tc[i]
@@ -460,6 +470,9 @@ class DmaDynamics:
             self._w[_UG] = float(self._gravity_fn(self.link_angle_rad))
         else:
             self._w[_UG] = self._gravity_const
+        if self._motor_fn is not None:
+            w = self._w
+            w[_UX[0]], w[_UX[1]] = self._motor_fn(float(w[_TH[0]]), float(w[_TH[1]]))
 
     # ------------------------------------------------------------------ observables
     @property
@@ -573,7 +586,7 @@ class DmaDynamics:
         while j < n:
             tb = t0 + j * h
             self.t_s = tb
-            if self._gravity_fn is not None:
+            if self._varying_inputs:
                 self._set_gravity()
                 m = self._bulk(1, h, tb)
             else:
@@ -585,7 +598,7 @@ class DmaDynamics:
                 j += 1
         if rem > 0.0:
             self.t_s = t0 + n * h
-            if self._gravity_fn is not None:
+            if self._varying_inputs:
                 self._set_gravity()
             self._interval(rem)
         self.t_s = t_end
