@@ -341,14 +341,19 @@ class Controller:
     measurements, and returns (τ_sun, τ_ring) in N·m at the motor shafts. It tracks the
     trajectory with feedforward, friction and gravity compensation and a PD on the link
     angle/speed error and on the internal coordinate φ (DMA), and returns (0, 0) from the
-    cut-off on.
+    cut-off on; with ``track_through_contact`` it never cuts (the trajectory goes on at the
+    impact speed past the contact angle) and the caller decides when the torques go to zero.
     """
 
     def __init__(self, cfg: Config, mode: Mode | str, gamma: float | None, period_s: float, *,
                  speed_m_s: float | None = None, cutoff_distance_m: float | None = None,
                  cutoff_before_contact_s: float | None = None, cruise_distance_m: float = 0.05,
-                 max_accel_rad_s2: float = 20.0, gains: PdGains | None = None) -> None:
+                 max_accel_rad_s2: float = 20.0, gains: PdGains | None = None,
+                 track_through_contact: bool = False) -> None:
         self.cfg = cfg
+        # The sampling-rate trials' reaction: no cut-off, the caller zeroes the torques when its
+        # observer detects the contact (the torque limits still apply).
+        self.track_through_contact = bool(track_through_contact)
         self.allocator = TorqueAllocator(cfg, mode, gamma)
         self.mode = self.allocator.mode
         self.gamma = self.allocator.gamma
@@ -396,7 +401,7 @@ class Controller:
         theta_l = self.cfg.bench.start_angle_rad + r_s * ds + r_r * dr
         theta_l_dot = r_s * sun_meas.velocity_rad_s + r_r * ring_meas.velocity_rad_s
         self.link_angle_rad, self.link_speed_rad_s = theta_l, theta_l_dot
-        if self.cutoff.update(t, theta_l, theta_l_dot):
+        if not self.track_through_contact and self.cutoff.update(t, theta_l, theta_l_dot):
             self.tau_sun_nm = self.tau_ring_nm = 0.0
             return 0.0, 0.0
         g = self.gamma

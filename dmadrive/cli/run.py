@@ -47,6 +47,9 @@ def run(
     k_h: float = typer.Option(None, "--k-h", help="PRMS spring stiffness, N/m (default 10 000)"),
     repeats: int = typer.Option(1, "--repeats", min=1, help="trials per setting"),
     clock: str = typer.Option(None, "--clock", help="sim: lockstep (default) or realtime"),
+    reaction: str = typer.Option(None, "--reaction", help="cutoff (torque zero just before contact) or "
+                                 "on-detection (track through contact, zero once detected); default: "
+                                 "on-detection for sampling-rate, cutoff otherwise"),
     out: Path = typer.Option(None, "--out", help="parent folder of the run folders (default ./runs)"),
     yes: bool = typer.Option(False, "--yes", help="hardware: do not ask for confirmation"),
     no_plots: bool = typer.Option(False, "--no-plots", help="skip the PNG plots"),
@@ -64,6 +67,10 @@ def run(
         if clock not in ("lockstep", "realtime"):
             raise UserError(f"--clock: must be lockstep or realtime, got {clock!r}")
         over["sim"]["clock"] = clock
+    if reaction is not None:
+        if reaction not in ("cutoff", "on-detection"):
+            raise UserError(f"--reaction: must be cutoff or on-detection, got {reaction!r}")
+        over["experiment"]["reaction"] = reaction
     if backend is not None:
         if backend not in ("sim", "hardware"):
             raise UserError(f"--backend: must be sim or hardware, got {backend!r}")

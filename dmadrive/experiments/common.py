@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -72,4 +72,4 @@ async def run_trials(
 
 
 def repeat_specs(specs: Sequence[TrialSpec], repeats: int) -> list[TrialSpec]:
-    return [TrialSpec(s.mode, s.gamma, s.period_s, r) for s in specs for r in range(repeats)]
+    return [replace(s, repeat=r) for s in specs for r in range(repeats)]

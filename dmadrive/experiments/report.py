@@ -19,18 +19,21 @@ def _f(x: float | None, scale: float = 1.0, fmt: str = "{:.1f}") -> str:
 
 
 def trials_table(trials: Sequence[TrialResult]) -> str:
-    """A fixed-width table: mode, γ, T, contact speed, peak, time to peak, model, detection."""
-    head = ("mode", "γ", "T ms", "v_c m/s", "peak N", "t_peak ms", "model N", "Δ %",
-            "det. ms", "F_det N", "F_det/peak", "status")
+    """A fixed-width table: mode, γ, T, reaction, contact speed, peak, time to peak, model,
+    detection, and the reaction's delay (first contact → first zero-torque COMMAND; negative
+    for the cut-off before contact) with the share of the peak on the target by then."""
+    head = ("mode", "γ", "T ms", "reaction", "v_c m/s", "peak N", "t_peak ms", "model N", "Δ %",
+            "det. ms", "F_det N", "F_det/peak", "react ms", "F_react/peak", "status")
     rows = []
     for t in trials:
         dev = (t.peak_force_n / t.model_peak_force_n - 1) * 100 if (
             math.isfinite(t.model_peak_force_n) and t.model_peak_force_n > 0 and math.isfinite(t.peak_force_n)) else math.nan
         rows.append((
-            t.mode, "—" if t.gamma is None else f"{t.gamma:g}", f"{t.period_s * 1e3:g}",
+            t.mode, "—" if t.gamma is None else f"{t.gamma:g}", f"{t.period_s * 1e3:g}", t.reaction,
             _f(t.contact_speed_m_s, fmt="{:.3f}"), _f(t.peak_force_n), _f(t.time_to_peak_s, 1e3),
             _f(t.model_peak_force_n), _f(dev, fmt="{:+.1f}"), _f(t.detection_delay_s, 1e3),
             _f(t.force_at_detection_n), _f(t.share_of_peak_at_detection, 100, "{:.0f} %"),
+            _f(t.reaction_delay_s, 1e3), _f(t.share_of_peak_at_reaction, 100, "{:.0f} %"),
             t.status if t.reason is None else f"{t.status}: {t.reason}",
         ))
     widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(head)]
@@ -81,7 +84,11 @@ def plot_experiment(trials: Sequence[TrialResult], folder: Path) -> list[Path]:
     ax.legend(fontsize=7, ncol=2)
     out.append(_save(fig, folder / "force_traces.png", plt))
 
-    t1 = [t for t in ok if abs(t.period_s - min(x.period_s for x in ok)) < 1e-9]
+    # Mode and γ comparisons are of passive impacts (the cut-off) when there are any; the
+    # period plots of the reaction on detection when there are any.
+    passive = [t for t in ok if t.reaction == "cutoff"] or ok
+    reacting = [t for t in ok if t.reaction == "on-detection"] or ok
+    t1 = [t for t in passive if abs(t.period_s - min(x.period_s for x in passive)) < 1e-9]
     # Peak by mode at the shortest period.
     fig, ax = plt.subplots(figsize=(7, 4))
     labels = [t.mode if t.gamma is None else f"{t.mode}\nγ={t.gamma:g}" for t in t1]
@@ -110,13 +117,13 @@ def plot_experiment(trials: Sequence[TrialResult], folder: Path) -> list[Path]:
         ax.legend()
         out.append(_save(fig, folder / "peak_vs_gamma.png", plt))
 
-    periods = sorted({t.period_s for t in ok})
+    periods = sorted({t.period_s for t in reacting})
     if len(periods) >= 2:
         fig, ax = plt.subplots(figsize=(6, 4))
-        modes = sorted({(t.mode, t.gamma) for t in ok if any(x.period_s != t.period_s and (x.mode, x.gamma) == (t.mode, t.gamma) for x in ok)},
+        modes = sorted({(t.mode, t.gamma) for t in reacting if any(x.period_s != t.period_s and (x.mode, x.gamma) == (t.mode, t.gamma) for x in reacting)},
                        key=str)
         for mode, gamma in modes:
-            pts = sorted((t.period_s, t.detection_delay_s) for t in ok if (t.mode, t.gamma) == (mode, gamma))
+            pts = sorted((t.period_s, t.detection_delay_s) for t in reacting if (t.mode, t.gamma) == (mode, gamma))
             ax.plot([p * 1e3 for p, _ in pts], [d * 1e3 for _, d in pts], "o-",
                     label=f"{mode}{'' if gamma is None else f' γ={gamma:g}'}")
         ax.set_xlabel("sampling period T (ms)")
@@ -125,6 +132,17 @@ def plot_experiment(trials: Sequence[TrialResult], folder: Path) -> list[Path]:
         ax.grid(alpha=0.3)
         ax.legend()
         out.append(_save(fig, folder / "detection_delay_by_period.png", plt))
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for mode, gamma in modes:
+            pts = sorted((t.period_s, t.peak_force_n) for t in reacting if (t.mode, t.gamma) == (mode, gamma))
+            ax.plot([p * 1e3 for p, _ in pts], [f for _, f in pts], "o-",
+                    label=f"{mode}{'' if gamma is None else f' γ={gamma:g}'}")
+        ax.set_xlabel("sampling period T (ms)")
+        ax.set_ylabel("peak force (N)")
+        ax.set_title(f"Peak force by sampling period (reaction: {reacting[0].reaction})")
+        ax.grid(alpha=0.3)
+        ax.legend()
+        out.append(_save(fig, folder / "peak_by_period.png", plt))
     return out
 
 

@@ -13,6 +13,7 @@ from pathlib import Path
 from ..config import Config
 from ..model.params import Mode
 from .common import ExperimentResult, Progress, repeat_specs, run_trials
+from .reaction import reaction_for
 from .trial import TrialSpec
 
 
@@ -23,5 +24,6 @@ async def run_sda(
     mode = Mode(mode)
     if mode is Mode.DMA:
         raise ValueError("run_sda takes sda-sun or sda-ring; use run_dma for the DMA")
-    specs = repeat_specs([TrialSpec(mode, None, cfg.experiment.period_s)], repeats)
+    specs = repeat_specs([TrialSpec(mode, None, cfg.experiment.period_s, reaction=reaction_for(cfg, "cutoff"))],
+                         repeats)
     return await run_trials(cfg, mode.value, specs, out_dir, backend_kind=backend_kind, progress=progress)

@@ -22,12 +22,13 @@ import numpy as np
 
 from ..backend import Backend, open_backend
 from ..candump import CandumpWriter
-from ..config import Config, config_to_dict
+from ..config import Config, Reaction, config_to_dict
 from ..control import Controller, MotorMeasurement, mode_gamma
 from ..model.params import Mode
 from ..observer import CollisionObserver, detection_report
 from ..record import RunFolder
 from .analysis import ForceTrace, first_contact_s, model_peak_force_n, peak_after
+from .reaction import ReactionLatch, ZeroCommandWatch, reaction_report
 
 #: a controller whose FEEDBACK is missing this many cycles in a row is lost: abort
 LOST_CONTROLLER_CYCLES = 10
@@ -54,17 +55,20 @@ class TrialAborted(Exception):
 
 @dataclass
 class TrialSpec:
-    """What one trial runs: the mode, γ (DMA), the period and the repeat index."""
+    """What one trial runs: the mode, γ (DMA), the period, the repeat index and the reaction
+    (``"cutoff"``: passive impact; ``"on-detection"``: see :mod:`.reaction`)."""
 
     mode: Mode
     gamma: float | None
     period_s: float
     repeat: int = 0
+    reaction: Reaction = "cutoff"
 
     @property
     def name(self) -> str:
         g = "" if self.mode is not Mode.DMA or self.gamma is None else f"-g{self.gamma:g}"
-        return f"{self.mode.value}{g}-T{self.period_s * 1e3:g}ms-r{self.repeat}"
+        r = "-det" if self.reaction == "on-detection" else ""
+        return f"{self.mode.value}{g}-T{self.period_s * 1e3:g}ms{r}-r{self.repeat}"
 
 
 @dataclass
@@ -90,6 +94,14 @@ class TrialResult:
     run_dir: str
     events: dict[str, int] = field(default_factory=dict)
     prms: dict[str, int] = field(default_factory=dict)
+    #: the reaction (.reaction): what cut the torque ("cutoff", "detection", "backstop"), first
+    #: contact → first zero-torque COMMAND on the wire (s, negative for the cut-off), the share
+    #: of the peak on the target by then
+    reaction: str = "cutoff"
+    reaction_cause: str | None = None
+    reaction_delay_s: float = math.nan
+    force_at_reaction_n: float = math.nan
+    share_of_peak_at_reaction: float = math.nan
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -127,6 +139,7 @@ async def run_trial(
     cfg.experiment.gamma = spec.gamma
     cfg.experiment.period_ms = spec.period_s * 1e3
     cfg.sim.seed = cfg.sim.seed + spec.repeat
+    cfg.experiment.reaction = spec.reaction
     run = RunFolder.create(out_dir, spec.name)
     run.write_config(config_to_dict(cfg))
     gamma = mode_gamma(cfg, spec.mode, spec.gamma)
@@ -136,8 +149,12 @@ async def run_trial(
     status, reason = "completed", None
     n_cycles = missed = 0
     event_counts: dict[str, int] = {}
-    observer = CollisionObserver(cfg, spec.mode, spec.period_s)
-    controller = Controller(cfg, spec.mode, spec.gamma, spec.period_s)
+    observer = CollisionObserver(cfg, spec.mode, spec.period_s, band_n=cfg.observer.band_n,
+                                 time_constant_cycles=cfg.observer.time_constant_for(spec.period_s * 1e3))
+    on_detection = spec.reaction == "on-detection"
+    controller = Controller(cfg, spec.mode, spec.gamma, spec.period_s, track_through_contact=on_detection)
+    latch = ReactionLatch(spec.reaction, cfg.experiment.reaction_backstop_s)
+    zero_watch = ZeroCommandWatch()
     e = cfg.experiment
     backend = backend_factory(cfg, spec.mode) if backend_factory else open_backend(cfg, backend_kind, mode=spec.mode)
     cycle_t: list[float] = []
@@ -168,6 +185,9 @@ async def run_trial(
                     t = res.timing.sync_s
                     est = observer.update(t, sun, ring, *tau)
                     tau = controller.update(t, sun, ring)
+                    # On-detection: zero torque from the cycle the observer first crossed its band.
+                    if latch.update(t, observer.detected, controller.t_contact_s):
+                        tau = (0.0, 0.0)
                     n_cycles += 1
                     for ev in res.events:
                         name = type(ev).__name__
@@ -207,6 +227,7 @@ async def run_trial(
                     if n_cycles % YIELD_EVERY_CYCLES == 0:
                         await asyncio.sleep(0)
                     res = await act.cycle(*tau)
+                    zero_watch.observe(res.command)
             await _drain_force(trace, cycle_t[-1] if cycle_t else 0.0)
             if len(trace):
                 t_dev = trace.device_times()
@@ -233,8 +254,24 @@ async def run_trial(
                       status, reason, n_cycles, missed, event_counts)
     if backend.force is not None:
         result.prms = backend.force.stats.as_dict()
+    _add_reaction(result, spec, latch, zero_watch, trace, run)
     _finish(run, status, reason, result.as_dict())
     return result
+
+
+def _add_reaction(result: TrialResult, spec: TrialSpec, latch: ReactionLatch, watch: ZeroCommandWatch,
+                  trace: ForceTrace, run: RunFolder) -> None:
+    """The reaction's figures into the result (and an event into the run folder)."""
+    t, f = trace.arrays()
+    cause = latch.cause if spec.reaction == "on-detection" else ("cutoff" if watch.sent_at_s is not None else None)
+    rep = reaction_report(spec.reaction, cause, watch.sent_at_s, first_contact_s(t, f, CONTACT_THRESHOLD_N),
+                          t, f, result.peak_force_n)
+    result.reaction, result.reaction_cause = rep.reaction, rep.cause
+    result.reaction_delay_s = rep.delay_s
+    result.force_at_reaction_n, result.share_of_peak_at_reaction = rep.force_at_reaction_n, rep.share_of_peak_at_reaction
+    if watch.sent_at_s is not None:
+        run.event("reaction", t_s=watch.sent_at_s, cycle=watch.cycle, cause=cause, delay_s=rep.delay_s,
+                  force_n=rep.force_at_reaction_n)
 
 
 async def _drain_force(trace: ForceTrace, until_s: float, wall_timeout_s: float = 1.0) -> None:
