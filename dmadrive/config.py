@@ -201,6 +201,9 @@ class SimConfig(_Section):
     cogging_periods_per_rev: int = Field(24, ge=1, description="cogging periods per motor revolution")
     current_offset_a: float = Field(0.03, ge=0, allow_inf_nan=False,
                                     description="current-sensor offset of each drive within ± this, A")
+    velocity_window_s: float = Field(1.0e-3, ge=0, le=0.02, allow_inf_nan=False,
+                                     description="the drive reports speed as the difference of two quantised "
+                                     "encoder readings this far apart, s (0 = the true speed)")
 
 
 Reaction = Literal["cutoff", "on-detection"]

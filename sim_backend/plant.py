@@ -10,8 +10,11 @@ cannot drift apart); this module adds what sits between that physics and the con
   ``sim.current_noise_a``, drawn once per plant step (so a measurement is repeatable within a
   period and the trace is bit-identical for a given ``sim.seed``);
 - the measured position: the motor angle quantised to ``sim.encoder_counts_per_rev`` counts
-  per revolution (nearest count; 0 = ideal). The measured velocity is the true shaft speed
-  (the firmware's velocity estimate is not modelled);
+  per revolution (nearest count; 0 = ideal). The measured velocity is the true shaft speed on
+  the ideal bench; on the non-ideal one it is the drive's estimate, the difference of two
+  quantised readings ``sim.velocity_window_s`` apart (1 ms by default, as drives of this
+  class measure speed over about a millisecond; assumption), so it carries the encoder's
+  quantisation (± q / w: ± 0.38 rad/s for 14 bit over 1 ms) and lags the true speed by w/2;
 - gravity on the link when the bench is tilted (``bench.tilt_deg``): the link rotates in a
   plane tilted from horizontal, and the plane's downhill direction is the tip's direction of
   motion at the contact angle, so τ_g(θ_L) = (m_link l_com + M_pl l) g sin(tilt) cos(θ_L − θ_c),
@@ -92,6 +95,10 @@ class DmaPlant:
         truth = self.true_params
         self._kt = (truth.sun.torque_constant_nm_per_a, truth.ring.torque_constant_nm_per_a)
         self._offset_a = (truth.sun.current_offset_a, truth.ring.current_offset_a)
+        self._window_s = 0.0 if truth.ideal else sim.velocity_window_s
+        # quantised angles at the start of the velocity window, and its length (s)
+        self._window_start: tuple[float, float] | None = None
+        self._window_len_s = 0.0
         self._r = (act.sun.r, act.ring.r)
         self._q = 2.0 * math.pi / sim.encoder_counts_per_rev if sim.encoder_counts_per_rev > 0 else 0.0
         self._noise_a = sim.current_noise_a
@@ -143,11 +150,29 @@ class DmaPlant:
         """Advance by ``dt_s`` with the current setpoints held; return F_s (N) at each absolute
         time of ``force_sample_times_s`` inside (t, t + dt]."""
         kt = self._kt
-        out = self._dyn.step(
-            dt_s, kt[0] * self._cmd_a[0], kt[1] * self._cmd_a[1], sample_times_s=force_sample_times_s,
-        )
+        tau = (kt[0] * self._cmd_a[0], kt[1] * self._cmd_a[1])
+        if self._window_s <= 0.0:
+            out = self._dyn.step(dt_s, *tau, sample_times_s=force_sample_times_s)
+        else:
+            # Stop where the drive's velocity window starts and note the encoder there.
+            w = min(self._window_s, dt_s)
+            out = []
+            if w < dt_s:
+                split = self._dyn.t_s + (dt_s - w)
+                first = [s for s in force_sample_times_s if s <= split]
+                out = self._dyn.step(dt_s - w, *tau, sample_times_s=first)
+                rest = list(force_sample_times_s[len(first):])
+            else:
+                rest = list(force_sample_times_s)
+            self._window_start = (self._encoder(0), self._encoder(1))
+            self._window_len_s = w
+            out = out + self._dyn.step(w, *tau, sample_times_s=rest)
         self._draw_noise()
         return out
+
+    def _encoder(self, i: int) -> float:
+        angle = self._dyn.motor_state(i)[0]
+        return round(angle / self._q) * self._q if self._q > 0.0 else angle
 
     def _draw_noise(self) -> None:
         if self._ni + 2 > len(self._noise):
@@ -165,6 +190,10 @@ class DmaPlant:
         angle, speed, torque = self._dyn.motor_state(i)
         if self._q > 0.0:
             angle = round(angle / self._q) * self._q
+        if self._window_s > 0.0:
+            # The drive's estimate; at rest before the first period.
+            start = self._window_start
+            speed = 0.0 if start is None else (angle - start[i]) / self._window_len_s
         return angle, speed, torque / self._kt[i] + self._offset_a[i] + (self._n0 if i == 0 else self._n1)
 
     # ------------------------------------------------------------------ observables

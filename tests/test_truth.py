@@ -94,7 +94,7 @@ def test_the_plant_moves_with_the_true_torque_constant_and_inertia() -> None:
     cfg = load_config(None, {
         "actuator": {"sun": {"coulomb_nm": 0.0, "viscous_nms": 0.0}, "ring": {"coulomb_nm": 0.0, "viscous_nms": 0.0}},
         "sim": {"current_loop_tau_s": 0.0, "current_noise_a": 0.0, "encoder_counts_per_rev": 0,
-                "cogging_torque_nm": 0.0},
+                "cogging_torque_nm": 0.0, "velocity_window_s": 0.0},
         "bench": {"start_angle_rad": -0.9},
     })
     plant = DmaPlant(cfg)
@@ -112,6 +112,33 @@ def test_the_plant_moves_with_the_true_torque_constant_and_inertia() -> None:
                               np.array([cfg.actuator.sun.torque_constant_nm_per_a,
                                         cfg.actuator.ring.torque_constant_nm_per_a]) * i)
     assert not np.allclose(speeds, nominal * 0.02, rtol=1e-3)
+
+
+@pytest.mark.parametrize("period_s", [1e-3, 2e-3, 5e-3])
+def test_the_drive_reports_speed_from_two_quantised_readings(period_s: float) -> None:
+    counts = 4096
+    cfg = load_config(None, {"sim": {"encoder_counts_per_rev": counts, "velocity_window_s": 1e-3},
+                             "experiment": {"period_ms": period_s * 1e3}})
+    plant = DmaPlant(cfg)
+    assert plant.sun_axis.measure()[1] == 0.0  # at rest before the first period
+    plant.sun_axis.command_current(1.0)
+    q = 2 * math.pi / counts
+    seen = set()
+    for _ in range(30):
+        plant.step(period_s)
+        before = plant.dynamics.motor_state(0)[1]
+        speed = plant.sun_axis.measure()[1]
+        # a whole number of counts over the 1 ms window
+        counts_moved = speed * 1e-3 / q
+        assert counts_moved == pytest.approx(round(counts_moved), abs=1e-6)
+        seen.add(speed)
+        # within one count per window (plus the window's lag) of the true speed
+        assert abs(speed - before) < q / 1e-3 + abs(before) * 0.5
+    assert len(seen) > 5
+    ideal = DmaPlant(load_config(None, {"sim": {"ideal": True}}))
+    ideal.sun_axis.command_current(1.0)
+    ideal.step(1e-3)
+    assert ideal.sun_axis.measure()[1] == ideal.dynamics.motor_state(0)[1]
 
 
 def test_the_current_sensor_reads_with_its_offset() -> None:

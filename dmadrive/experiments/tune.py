@@ -38,7 +38,7 @@ from .sampling_rate import DMA_GAMMA
 from .trial import TrialSpec, run_trial
 
 #: residual time constants tried, in cycles (fastest first)
-CANDIDATE_TIME_CONSTANTS_CYCLES = (1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 12.0, 15.0, 20.0, 25.0, 30.0, 40.0, 50.0)
+CANDIDATE_TIME_CONSTANTS_CYCLES = (0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 12.0, 15.0, 20.0, 25.0, 30.0, 40.0, 50.0)
 
 #: the window of free motion ends this long after the planned contact, s
 WINDOW_AFTER_PLANNED_CONTACT_S = 0.05
@@ -130,9 +130,10 @@ def _load_run(spec: TrialSpec, run_dir: str, window_end_s: float) -> FreeRun:
 
 
 async def free_motion_runs(cfg: Config, period_s: float, out_dir: Path, *, repeats: int = 1,
-                           backend_kind: str | None = None,
+                           backend_kind: str | None = None, specs: Sequence[TrialSpec] | None = None,
                            progress: Callable[[str], None] | None = None) -> list[FreeRun]:
-    """Run the free-motion approaches of one period; each leaves a run folder under ``out_dir``."""
+    """Run the free-motion approaches of one period (``specs``, default :func:`free_motion_specs`);
+    each leaves a run folder under ``out_dir``."""
     from ..control import Controller
 
     away = _target_away(cfg)
@@ -144,7 +145,7 @@ async def free_motion_runs(cfg: Config, period_s: float, out_dir: Path, *, repea
         return open_backend(bench, backend_kind, mode=mode)
 
     runs = []
-    for base in free_motion_specs(period_s):
+    for base in free_motion_specs(period_s) if specs is None else specs:
         for r in range(repeats):
             spec = TrialSpec(base.mode, base.gamma, period_s, repeat=r, reaction="cutoff")
             if progress:

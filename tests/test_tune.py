@@ -1,0 +1,123 @@
+"""tune-observer (dmadrive/experiments/tune.py, dmadrive/cli/tune.py): free-motion runs on the
+non-ideal bench, the study's rule for the pick, the config it writes, and trials using it."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from dmadrive.cli import app
+from dmadrive.config import load_config
+from dmadrive.experiments.trial import TrialSpec, run_trial
+from dmadrive.experiments.tune import (
+    CANDIDATE_TIME_CONSTANTS_CYCLES,
+    free_motion_band_n,
+    free_motion_runs,
+    pick_observer,
+    write_tuned,
+)
+from dmadrive.config import TunedObserver
+from dmadrive.model import Mode
+
+
+@pytest.fixture(scope="module")
+def sda_sun_1ms(tmp_path_factory: pytest.TempPathFactory) -> list:
+    cfg = load_config(None)
+    out = tmp_path_factory.mktemp("free")
+    return asyncio.run(free_motion_runs(cfg, 0.001, out, specs=[TrialSpec(Mode.SDA_SUN, None, 0.001)]))
+
+
+def test_a_free_motion_run_never_touches_and_covers_the_approach(sda_sun_1ms: list) -> None:
+    (run,) = sda_sun_1ms
+    force = [float(x) for x in _column(Path(run.run_dir) / "force.csv", "force_n")]
+    assert max(abs(f) for f in force) < 1.0, "the target was in reach"
+    status = json.loads((Path(run.run_dir) / "status.json").read_text())
+    assert status["reason"].startswith("no contact")
+    # the window runs past the planned contact: the cruise at the impact speed is in it
+    speeds = [s.velocity_rad_s for s, t in zip(run.sun, run.t_s, strict=True) if t <= run.window_end_s]
+    assert max(speeds) * (1 / 297) * 0.34 == pytest.approx(0.4, rel=0.05)
+
+
+def test_the_pick_is_the_fastest_candidate_under_the_threshold(sda_sun_1ms: list) -> None:
+    cfg = load_config(None)
+    res = pick_observer(cfg, sda_sun_1ms)
+    assert res.threshold_n == pytest.approx(8.0)
+    assert res.time_constant_cycles is not None
+    assert res.free_motion_band_n is not None and res.free_motion_band_n <= res.threshold_n
+    faster = [tc for tc in CANDIDATE_TIME_CONSTANTS_CYCLES if tc < res.time_constant_cycles]
+    assert all(res.bands_n[tc] > res.threshold_n for tc in faster)
+    # On this bench the fastest observers do not stay quiet: its imperfections matter.
+    assert faster, "the fastest candidate passed: the bench is as quiet as its model"
+    # The same replay gives the same band (the observer is pure).
+    assert free_motion_band_n(cfg, sda_sun_1ms[0], res.time_constant_cycles) == res.free_motion_band_n
+
+
+def test_the_exact_bench_lets_a_faster_observer_through(tmp_path: Path, sda_sun_1ms: list) -> None:
+    ideal = load_config(None, {"sim": {"ideal": True}})
+    runs = asyncio.run(free_motion_runs(ideal, 0.001, tmp_path, specs=[TrialSpec(Mode.SDA_SUN, None, 0.001)]))
+    exact = pick_observer(ideal, runs)
+    real = pick_observer(load_config(None), sda_sun_1ms)
+    assert exact.bands_n[1.0] < real.bands_n[1.0]
+    assert exact.time_constant_cycles is not None and real.time_constant_cycles is not None
+    assert exact.time_constant_cycles <= real.time_constant_cycles
+
+
+def test_write_tuned_keeps_the_file_and_replaces_the_same_period(tmp_path: Path) -> None:
+    path = tmp_path / "bench.toml"
+    path.write_text("# our bench\n[target]\nk_h_n_per_m = 20000.0  # the stiff spring\n\n"
+                    "[[observer.tuned]]\nperiod_ms = 1.0\ntime_constant_cycles = 9.0\nfree_motion_band_n = 1.0\n\n"
+                    "[[observer.tuned]]\nperiod_ms = 5.0\ntime_constant_cycles = 7.0\nfree_motion_band_n = 2.0\n",
+                    encoding="utf-8")
+    write_tuned(path, [TunedObserver(period_ms=1.0, time_constant_cycles=3.0, free_motion_band_n=6.0),
+                       TunedObserver(period_ms=2.0, time_constant_cycles=1.0, free_motion_band_n=7.0)])
+    text = path.read_text(encoding="utf-8")
+    assert "# our bench" in text and "# the stiff spring" in text
+    cfg = load_config(path)
+    assert cfg.target.k_h_n_per_m == 20000.0
+    assert [(t.period_ms, t.time_constant_cycles) for t in cfg.observer.tuned] == [(1.0, 3.0), (2.0, 1.0), (5.0, 7.0)]
+    assert cfg.observer.time_constant_for(1.0) == 3.0
+    assert cfg.observer.time_constant_for(10.0) == cfg.observer.time_constant_cycles
+
+
+def test_trials_use_the_tuned_observer_for_their_period(tmp_path: Path) -> None:
+    spec = TrialSpec(Mode.SDA_SUN, None, 0.002, reaction="on-detection")
+    slow = asyncio.run(run_trial(load_config(None), spec, tmp_path))
+    fast_cfg = load_config(None, {"observer": {"tuned": [
+        {"period_ms": 2.0, "time_constant_cycles": 1.0, "free_motion_band_n": 7.0}]}})
+    fast = asyncio.run(run_trial(fast_cfg, spec, tmp_path))
+    assert json.loads((Path(fast.run_dir) / "config.json").read_text())["observer"]["tuned"][0]["period_ms"] == 2.0
+    assert fast.detection_delay_s < slow.detection_delay_s
+
+
+def test_cli_tunes_one_period_and_writes_the_config(tmp_path: Path) -> None:
+    path = tmp_path / "tuned.toml"
+    res = CliRunner().invoke(app, ["tune-observer", "--period-ms", "5", "--write-config", str(path),
+                                   "--out", str(tmp_path / "runs"), "--json"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    (period,) = out["periods"]
+    assert period["period_ms"] == 5.0 and period["free_motion_band_n"] <= period["threshold_n"]
+    cfg = load_config(path)
+    assert cfg.observer.time_constant_for(5.0) == period["time_constant_cycles"]
+
+
+@pytest.mark.parametrize("args", [["--period-ms", "0"], ["--period-ms", "x"], ["--backend", "moon"]])
+def test_cli_bad_input_is_one_line_and_exit_2(args: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    from dmadrive.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["tune-observer", *args])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and "Traceback" not in err[0]
+
+
+def _column(path: Path, name: str) -> list[str]:
+    import csv
+
+    with open(path, newline="") as fh:
+        return [row[name] for row in csv.DictReader(fh)]
