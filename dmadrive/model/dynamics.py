@@ -589,6 +589,11 @@ class DmaDynamics:
             if self._varying_inputs:
                 self._set_gravity()
                 m = self._bulk(1, h, tb)
+                if m == 1:
+                    # No event in this sub-step: the next one starts with its inputs re-evaluated
+                    # (not through _interval, which would hold these inputs over it too).
+                    j += 1
+                    continue
             else:
                 m = self._bulk(n - j, h, tb)
             j += m
