@@ -140,6 +140,10 @@ async def free_motion_runs(cfg: Config, period_s: float, out_dir: Path, *, repea
 
     def factory(c: Config, mode: Mode) -> Backend:
         # The trial's per-trial settings (mode, period, seed) on the bench with the target away.
+        # Only the simulated bench moves it: a hardware backend gets the config unchanged (the
+        # operator removes the target), so nothing derived from the contact angle moves there.
+        if (backend_kind or c.backend.kind) != "sim":
+            return open_backend(c, backend_kind, mode=mode)
         bench = c.model_copy(deep=True)
         bench.bench.contact_angle_rad = away.bench.contact_angle_rad
         return open_backend(bench, backend_kind, mode=mode)
