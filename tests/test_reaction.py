@@ -135,3 +135,27 @@ def test_the_peak_rises_with_the_period_when_the_reaction_is_the_detection(tmp_p
         delays.append(r.reaction_delay_s)
     assert peaks[0] < peaks[1] < peaks[2], peaks
     assert delays[0] < delays[1] < delays[2], delays
+
+
+# ---------------------------------------------------------------- command line
+def test_run_reaction_option_reaches_the_trial(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from dmadrive.cli import app
+
+    res = CliRunner().invoke(app, ["run", "sda-sun", "--reaction", "on-detection", "--period-ms", "2",
+                                   "--out", str(tmp_path), "--no-plots", "--json"])
+    assert res.exit_code == 0, res.output
+    (trial,) = json.loads(res.stdout)["trials"]
+    assert trial["reaction"] == "on-detection" and trial["reaction_cause"] == "detection"
+    assert trial["reaction_delay_s"] > 0
+
+
+def test_run_reaction_option_refuses_an_unknown_reaction(capsys: pytest.CaptureFixture[str]) -> None:
+    from dmadrive.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["run", "sda-sun", "--reaction", "later"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["error: --reaction: must be cutoff or on-detection, got 'later'"]
