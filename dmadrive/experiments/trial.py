@@ -2,8 +2,10 @@
 
 The trial opens a backend (simulated or hardware; it cannot tell which), enables the
 actuator, and cycles at the period T: each cycle's feedback goes to the collision observer
-and to the approach controller, whose torques go out in the next COMMAND. The controller
-cuts the torques to zero just before contact, so the impact is passive. The PRMS force
+and to the approach controller, whose torques go out in the next COMMAND. With the
+``cutoff`` reaction the controller cuts the torques to zero just before contact, so the
+impact is passive; with ``on-detection`` it tracks through contact and the torques go to zero
+from the cycle the observer detects the collision (:mod:`.reaction`). The PRMS force
 stream is read alongside. The trial ends a fixed time after first contact, or aborts on a
 soft limit (link angle or speed), a fault, or Ctrl-C — the actuator then commands zero
 torque and disables both motors, and the run folder says why.
