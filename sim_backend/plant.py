@@ -27,8 +27,11 @@ The plant is not the host's model (``[sim] ideal = false``, the default): it int
 true parameters of :func:`sim_backend.truth.draw_truth` (inertias, Coulomb and viscous
 friction, torque constants off their nominal values within the ``[sim]`` tolerances), adds
 each rotor's cogging torque τ_cog(θ) on its shaft and a per-drive current-sensor offset to
-the measured current, and then cuts its sub-steps to at most 0.1 ms so that cogging (about
-1.3 kHz on the sun at 0.4 m/s) is sampled several times per period at every T. The firmware
+the measured current. Cogging (about 1.3 kHz on the sun at 0.4 m/s) enters each integration
+chunk (a period, or its two parts around the drive's velocity window) as its mean along the
+chunk's sweep at the speed the chunk starts with, so each chunk gets the angular impulse the
+ripple gives it (to first order in the speed change over the chunk); the ripple inside a
+chunk is not resolved, and nothing on the host side samples faster than that. The firmware
 converts torque to current with the nominal k_t it was given; the motor makes k_t,true · i.
 ``ideal = true`` is the exact bench: nominal values, no cogging, no offset.
 
@@ -53,8 +56,6 @@ from .truth import BenchTruth, draw_truth
 
 _NOISE_BLOCK = 4096
 
-#: longest plant sub-step on the non-ideal bench, s: cogging at ~1.3 kHz needs several per period
-_MAX_SUBSTEP_S = 1.0e-4
 
 
 def _from_dynamics(name: str, doc: str) -> property:
@@ -124,16 +125,15 @@ class DmaPlant:
             gamma = cfg.experiment.gamma if cfg.experiment.gamma is not None else gamma_opt(act)
         start = bench.start_angle_rad
         substep_s = cfg.experiment.period_s / sim.substeps
-        if not truth.ideal:
-            substep_s = cfg.experiment.period_s / max(sim.substeps, math.ceil(cfg.experiment.period_s / _MAX_SUBSTEP_S))
-        self._substeps = round(cfg.experiment.period_s / substep_s)
+        self._substeps = sim.substeps
+        self._cogs = truth.cogs
         self._dyn = DmaDynamics(
             truth.actuator(act), link, target,
             locked=locked,
             contact_angle_rad=bench.contact_angle_rad,
             gravity_torque_fn=gravity,
             torque_lag_s=sim.current_loop_tau_s,
-            motor_torque_fn=truth.cogging_torques_nm if truth.cogs else None,
+            shaft_torque_inputs=truth.cogs,
             substep_s=substep_s,
             initial_state=DmaState(
                 sun_angle_rad=(1.0 - gamma) * start / act.sun.r,
@@ -152,7 +152,7 @@ class DmaPlant:
         kt = self._kt
         tau = (kt[0] * self._cmd_a[0], kt[1] * self._cmd_a[1])
         if self._window_s <= 0.0:
-            out = self._dyn.step(dt_s, *tau, sample_times_s=force_sample_times_s)
+            out = self._advance(dt_s, tau, force_sample_times_s)
         else:
             # Stop where the drive's velocity window starts and note the encoder there.
             w = min(self._window_s, dt_s)
@@ -160,15 +160,25 @@ class DmaPlant:
             if w < dt_s:
                 split = self._dyn.t_s + (dt_s - w)
                 first = [s for s in force_sample_times_s if s <= split]
-                out = self._dyn.step(dt_s - w, *tau, sample_times_s=first)
+                out = self._advance(dt_s - w, tau, first)
                 rest = list(force_sample_times_s[len(first):])
             else:
                 rest = list(force_sample_times_s)
             self._window_start = (self._encoder(0), self._encoder(1))
             self._window_len_s = w
-            out = out + self._dyn.step(w, *tau, sample_times_s=rest)
+            out = out + self._advance(w, tau, rest)
         self._draw_noise()
         return out
+
+    def _advance(self, dt_s: float, tau: tuple[float, float], samples: Sequence[float]) -> list[float]:
+        """One integration chunk with the motor torques held and cogging as its mean over the
+        chunk's predicted sweep."""
+        if not self._cogs:
+            return self._dyn.step(dt_s, *tau, sample_times_s=samples)
+        t = self.true_params
+        (a0, w0, _), (b0, v0, _) = self._dyn.motor_state(0), self._dyn.motor_state(1)
+        cog = (t.sun.mean_cogging_torque_nm(a0, a0 + w0 * dt_s), t.ring.mean_cogging_torque_nm(b0, b0 + v0 * dt_s))
+        return self._dyn.step(dt_s, *tau, sample_times_s=samples, shaft_torques_nm=cog)
 
     def _encoder(self, i: int) -> float:
         angle = self._dyn.motor_state(i)[0]

@@ -76,6 +76,18 @@ class MotorTruth:
             return 0.0
         return self.cogging_nm * math.sin(self.cogging_periods * angle_rad + self.cogging_phase_rad)
 
+    def mean_cogging_torque_nm(self, angle0_rad: float, angle1_rad: float) -> float:
+        """The mean of τ_cog over a sweep from θ0 to θ1 at constant speed, N·m: held over the
+        sweep's time it gives the shaft the same angular impulse as the ripple itself,
+        A (cos(nθ0 + φ) − cos(nθ1 + φ)) / (n (θ1 − θ0)); at rest, τ_cog(θ0)."""
+        a, n, phi = self.cogging_nm, self.cogging_periods, self.cogging_phase_rad
+        if a == 0.0:
+            return 0.0
+        sweep = n * (angle1_rad - angle0_rad)
+        if abs(sweep) < 1e-6:
+            return a * math.sin(n * 0.5 * (angle0_rad + angle1_rad) + phi)
+        return a * (math.cos(n * angle0_rad + phi) - math.cos(n * angle1_rad + phi)) / sweep
+
 
 @dataclass(frozen=True)
 class BenchTruth:
@@ -97,7 +109,7 @@ class BenchTruth:
         return self.sun.cogging_nm > 0.0 or self.ring.cogging_nm > 0.0
 
     def cogging_torques_nm(self, sun_angle_rad: float, ring_angle_rad: float) -> tuple[float, float]:
-        """(τ_cog,S, τ_cog,R) at the motor angles, N·m (the plant's ``motor_torque_fn``)."""
+        """(τ_cog,S, τ_cog,R) at the motor angles, N·m."""
         return self.sun.cogging_torque_nm(sun_angle_rad), self.ring.cogging_torque_nm(ring_angle_rad)
 
     def as_dict(self) -> dict[str, dict[str, float]]:

@@ -181,3 +181,12 @@ def test_ideal_with_cutoff_gives_back_todays_campaign_figures(tmp_path: Path, mo
     assert got.cycles == want["cycles"]
     for key in ("peak_force_n", "time_to_peak_s", "detection_delay_s", "contact_speed_m_s"):
         assert math.isclose(getattr(got, key), want[key], rel_tol=1e-9, abs_tol=1e-12), key
+
+
+def test_the_mean_cogging_over_a_sweep_gives_the_ripples_impulse() -> None:
+    t = draw_truth(Config()).sun
+    a0, a1 = 0.3, 0.3 + 0.35  # 1 ms at 350 rad/s: more than one ripple period (n = 24)
+    xs = np.linspace(a0, a1, 20001)
+    want = float(np.mean([t.cogging_torque_nm(x) for x in xs]))
+    assert t.mean_cogging_torque_nm(a0, a1) == pytest.approx(want, abs=1e-3 * t.cogging_nm)
+    assert t.mean_cogging_torque_nm(a0, a0) == pytest.approx(t.cogging_torque_nm(a0))

@@ -186,9 +186,9 @@ class DmaDynamics:
     ``gravity_torque_fn`` gives τ_g(θ_L) in N·m (positive toward the target), evaluated at the
     start of each sub-step; a float is a constant torque. ``torque_lag_s`` is the time constant
     of a first-order lag between commanded and actual motor torque (the current loop), 0 = none.
-    ``motor_torque_fn`` gives extra torques (τ_S, τ_R) in N·m on the motor shafts as a function
-    of the motor angles (θ_S, θ_R), e.g. cogging; like gravity it is evaluated at the start of
-    each sub-step and held over it, and it acts on the shafts directly (not through the lag).
+    ``shaft_torque_inputs`` adds two inputs, extra torques (τ_S, τ_R) in N·m acting on the
+    motor shafts directly (not through the lag), e.g. cogging; :meth:`step` holds the values
+    it is given (``shaft_torques_nm``) over the step.
     ``substep_s`` is the fixed sub-step (s): the granularity of event detection (events are
     located exactly inside it) and of the gravity update; a step is cut into whole sub-steps,
     whose matrices are precomputed, plus a remainder computed on demand.
@@ -210,7 +210,7 @@ class DmaDynamics:
         contact_angle_rad: float = 0.0,
         gravity_torque_fn: Callable[[float], float] | float | None = None,
         torque_lag_s: float = 0.0,
-        motor_torque_fn: Callable[[float, float], tuple[float, float]] | None = None,
+        shaft_torque_inputs: bool = False,
         substep_s: float = 1e-4,
         initial_state: DmaState | None = None,
         record_events: bool = False,
@@ -235,9 +235,9 @@ class DmaDynamics:
         else:
             self._gravity_fn = None
             self._gravity_const = float(gravity_torque_fn)
-        self._motor_fn = motor_torque_fn
+        self.shaft_torque_inputs = bool(shaft_torque_inputs)
         # Held inputs that change with the state: re-evaluated at every sub-step boundary.
-        self._varying_inputs = self._gravity_fn is not None or motor_torque_fn is not None
+        self._varying_inputs = self._gravity_fn is not None
 
         self._r = np.array([act.sun.r, act.ring.r])
         self._tc = np.array([act.sun.coulomb_nm, act.ring.coulomb_nm])
@@ -308,7 +308,7 @@ class DmaDynamics:
         rhs = []
         for i in (0, 1):
             row = self._torque_row(i) - self._r[i] * load
-            if self._motor_fn is not None:
+            if self.shaft_torque_inputs:
                 row[_UX[i]] += 1.0
             if i in free:
                 row[_W[i]] -= self._visc[i]
@@ -470,9 +470,6 @@ class DmaDynamics:
             self._w[_UG] = float(self._gravity_fn(self.link_angle_rad))
         else:
             self._w[_UG] = self._gravity_const
-        if self._motor_fn is not None:
-            w = self._w
-            w[_UX[0]], w[_UX[1]] = self._motor_fn(float(w[_TH[0]]), float(w[_TH[1]]))
 
     # ------------------------------------------------------------------ observables
     @property
@@ -548,6 +545,7 @@ class DmaDynamics:
         *,
         substeps: int | None = None,
         sample_times_s: Sequence[float] = (),
+        shaft_torques_nm: tuple[float, float] | None = None,
     ) -> list[float]:
         """Advance by ``dt_s`` with the commanded torques held (N·m at the motor shafts).
 
@@ -580,6 +578,12 @@ class DmaDynamics:
         if any(b < a for a, b in zip(samples, samples[1:])):
             raise ValueError("sample_times_s must be ascending")
         self._w[_U[0]], self._w[_U[1]] = tau_sun_nm, tau_ring_nm
+        if shaft_torques_nm is not None:
+            if not self.shaft_torque_inputs:
+                raise ValueError("shaft_torques_nm needs DmaDynamics(shaft_torque_inputs=True)")
+            if not (math.isfinite(shaft_torques_nm[0]) and math.isfinite(shaft_torques_nm[1])):
+                raise ValueError(f"shaft torques must be finite, got {shaft_torques_nm}")
+            self._w[_UX[0]], self._w[_UX[1]] = shaft_torques_nm
         self._out: list[float] = []
         self._samples, self._si = samples, 0
         j = 0

@@ -3,8 +3,9 @@
 Prints the median and 99th-percentile thread-CPU µs of one control period of
 ``sim_backend.plant.DmaPlant`` (constant currents, free motion, PRMS sampled at 2 kHz, both
 axes measured) for the exact bench (``[sim] ideal = true``, the baseline), the default
-non-ideal bench, and the non-ideal bench without cogging (the part that needs a sub-step
-re-evaluation) and without the drive's velocity window; with the ratio to the baseline.
+non-ideal bench, and the non-ideal bench without cogging and with the true speed instead of
+the drive's velocity window (each splits or extends the plant's work); with the ratio to
+the baseline.
 
     python scripts/benchmarks/plant_fidelity.py [--periods 2000]
 """
