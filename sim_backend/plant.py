@@ -10,8 +10,11 @@ cannot drift apart); this module adds what sits between that physics and the con
   ``sim.current_noise_a``, drawn once per plant step (so a measurement is repeatable within a
   period and the trace is bit-identical for a given ``sim.seed``);
 - the measured position: the motor angle quantised to ``sim.encoder_counts_per_rev`` counts
-  per revolution (nearest count; 0 = ideal). The measured velocity is the true shaft speed
-  (the firmware's velocity estimate is not modelled);
+  per revolution (nearest count; 0 = ideal). The measured velocity is the true shaft speed on
+  the ideal bench; on the non-ideal one it is the drive's estimate, the difference of two
+  quantised readings ``sim.velocity_window_s`` apart (1 ms by default, as drives of this
+  class measure speed over about a millisecond; assumption), so it carries the encoder's
+  quantisation (± q / w: ± 0.38 rad/s for 14 bit over 1 ms) and lags the true speed by w/2;
 - gravity on the link when the bench is tilted (``bench.tilt_deg``): the link rotates in a
   plane tilted from horizontal, and the plane's downhill direction is the tip's direction of
   motion at the contact angle, so τ_g(θ_L) = (m_link l_com + M_pl l) g sin(tilt) cos(θ_L − θ_c),
@@ -19,6 +22,18 @@ cannot drift apart); this module adds what sits between that physics and the con
 - the locked drive train of the SDA modes (``locked="ring"`` for SDA-sun, ``"sun"`` for
   SDA-ring), the target at ``bench.contact_angle_rad`` and the start at rest at
   ``bench.start_angle_rad``.
+
+The plant is not the host's model (``[sim] ideal = false``, the default): it integrates the
+true parameters of :func:`sim_backend.truth.draw_truth` (inertias, Coulomb and viscous
+friction, torque constants off their nominal values within the ``[sim]`` tolerances), adds
+each rotor's cogging torque τ_cog(θ) on its shaft and a per-drive current-sensor offset to
+the measured current. Cogging (about 1.3 kHz on the sun at 0.4 m/s) enters each integration
+chunk (a period, or its two parts around the drive's velocity window) as its mean along the
+chunk's sweep at the speed the chunk starts with, so each chunk gets the angular impulse the
+ripple gives it (to first order in the speed change over the chunk); the ripple inside a
+chunk is not resolved, and nothing on the host side samples faster than that. The firmware
+converts torque to current with the nominal k_t it was given; the motor makes k_t,true · i.
+``ideal = true`` is the exact bench: nominal values, no cogging, no offset.
 
 Motor angles are absolute, θ_L = R_S θ_S + R_R θ_R. At the start the link angle is split
 between the motors as if it had been reached at the trial's γ (``experiment.gamma``, γ_opt
@@ -37,7 +52,10 @@ from dmadrive.config import Config
 from dmadrive.model import STANDARD_GRAVITY_M_S2, gamma_opt
 from dmadrive.model.dynamics import DmaDynamics, DmaState
 
+from .truth import BenchTruth, draw_truth
+
 _NOISE_BLOCK = 4096
+
 
 
 def _from_dynamics(name: str, doc: str) -> property:
@@ -73,7 +91,15 @@ class DmaPlant:
         act, link, target, bench, sim = (
             cfg.actuator.params(), cfg.bench.link(), cfg.target.params(), cfg.bench, cfg.sim,
         )
-        self._kt = (cfg.actuator.sun.torque_constant_nm_per_a, cfg.actuator.ring.torque_constant_nm_per_a)
+        #: the bench as it really is; the host never sees this (it keeps cfg's nominal values)
+        self.true_params: BenchTruth = draw_truth(cfg)
+        truth = self.true_params
+        self._kt = (truth.sun.torque_constant_nm_per_a, truth.ring.torque_constant_nm_per_a)
+        self._offset_a = (truth.sun.current_offset_a, truth.ring.current_offset_a)
+        self._window_s = 0.0 if truth.ideal else sim.velocity_window_s
+        # quantised angles at the start of the velocity window, and its length (s)
+        self._window_start: tuple[float, float] | None = None
+        self._window_len_s = 0.0
         self._r = (act.sun.r, act.ring.r)
         self._q = 2.0 * math.pi / sim.encoder_counts_per_rev if sim.encoder_counts_per_rev > 0 else 0.0
         self._noise_a = sim.current_noise_a
@@ -98,19 +124,23 @@ class DmaPlant:
         else:
             gamma = cfg.experiment.gamma if cfg.experiment.gamma is not None else gamma_opt(act)
         start = bench.start_angle_rad
+        substep_s = cfg.experiment.period_s / sim.substeps
+        self._substeps = sim.substeps
+        self._cogs = truth.cogs
         self._dyn = DmaDynamics(
-            act, link, target,
+            truth.actuator(act), link, target,
             locked=locked,
             contact_angle_rad=bench.contact_angle_rad,
             gravity_torque_fn=gravity,
             torque_lag_s=sim.current_loop_tau_s,
-            substep_s=cfg.experiment.period_s / sim.substeps,
+            shaft_torque_inputs=truth.cogs,
+            substep_s=substep_s,
             initial_state=DmaState(
                 sun_angle_rad=(1.0 - gamma) * start / act.sun.r,
                 ring_angle_rad=gamma * start / act.ring.r,
             ),
         )
-        self._dyn.warm_up(sim.substeps)
+        self._dyn.warm_up(self._substeps)
         self.sun_axis = PlantAxis(self, 0)
         self.ring_axis = PlantAxis(self, 1)
         self._draw_noise()
@@ -120,11 +150,39 @@ class DmaPlant:
         """Advance by ``dt_s`` with the current setpoints held; return F_s (N) at each absolute
         time of ``force_sample_times_s`` inside (t, t + dt]."""
         kt = self._kt
-        out = self._dyn.step(
-            dt_s, kt[0] * self._cmd_a[0], kt[1] * self._cmd_a[1], sample_times_s=force_sample_times_s,
-        )
+        tau = (kt[0] * self._cmd_a[0], kt[1] * self._cmd_a[1])
+        if self._window_s <= 0.0:
+            out = self._advance(dt_s, tau, force_sample_times_s)
+        else:
+            # Stop where the drive's velocity window starts and note the encoder there.
+            w = min(self._window_s, dt_s)
+            out = []
+            if w < dt_s:
+                split = self._dyn.t_s + (dt_s - w)
+                first = [s for s in force_sample_times_s if s <= split]
+                out = self._advance(dt_s - w, tau, first)
+                rest = list(force_sample_times_s[len(first):])
+            else:
+                rest = list(force_sample_times_s)
+            self._window_start = (self._encoder(0), self._encoder(1))
+            self._window_len_s = w
+            out = out + self._advance(w, tau, rest)
         self._draw_noise()
         return out
+
+    def _advance(self, dt_s: float, tau: tuple[float, float], samples: Sequence[float]) -> list[float]:
+        """One integration chunk with the motor torques held and cogging as its mean over the
+        chunk's predicted sweep."""
+        if not self._cogs:
+            return self._dyn.step(dt_s, *tau, sample_times_s=samples)
+        t = self.true_params
+        (a0, w0, _), (b0, v0, _) = self._dyn.motor_state(0), self._dyn.motor_state(1)
+        cog = (t.sun.mean_cogging_torque_nm(a0, a0 + w0 * dt_s), t.ring.mean_cogging_torque_nm(b0, b0 + v0 * dt_s))
+        return self._dyn.step(dt_s, *tau, sample_times_s=samples, shaft_torques_nm=cog)
+
+    def _encoder(self, i: int) -> float:
+        angle = self._dyn.motor_state(i)[0]
+        return round(angle / self._q) * self._q if self._q > 0.0 else angle
 
     def _draw_noise(self) -> None:
         if self._ni + 2 > len(self._noise):
@@ -142,7 +200,11 @@ class DmaPlant:
         angle, speed, torque = self._dyn.motor_state(i)
         if self._q > 0.0:
             angle = round(angle / self._q) * self._q
-        return angle, speed, torque / self._kt[i] + (self._n0 if i == 0 else self._n1)
+        if self._window_s > 0.0:
+            # The drive's estimate; at rest before the first period.
+            start = self._window_start
+            speed = 0.0 if start is None else (angle - start[i]) / self._window_len_s
+        return angle, speed, torque / self._kt[i] + self._offset_a[i] + (self._n0 if i == 0 else self._n1)
 
     # ------------------------------------------------------------------ observables
     @property

@@ -52,7 +52,8 @@ _TQ = (7, 8)  # actual motor torques (the lagged current loop's output)
 _U = (9, 10)  # commanded torques
 _UG = 11  # gravity torque on the output
 _ONE = 12
-_NW = 13
+_UX = (13, 14)  # position-dependent torques on each motor shaft (cogging), not through the current loop
+_NW = 15
 
 # Motor modes.
 SLIP_FORWARD, SLIP_BACKWARD, STUCK, LOCKED = 1, -1, 0, 2
@@ -185,6 +186,9 @@ class DmaDynamics:
     ``gravity_torque_fn`` gives τ_g(θ_L) in N·m (positive toward the target), evaluated at the
     start of each sub-step; a float is a constant torque. ``torque_lag_s`` is the time constant
     of a first-order lag between commanded and actual motor torque (the current loop), 0 = none.
+    ``shaft_torque_inputs`` adds two inputs, extra torques (τ_S, τ_R) in N·m acting on the
+    motor shafts directly (not through the lag), e.g. cogging; :meth:`step` holds the values
+    it is given (``shaft_torques_nm``) over the step.
     ``substep_s`` is the fixed sub-step (s): the granularity of event detection (events are
     located exactly inside it) and of the gravity update; a step is cut into whole sub-steps,
     whose matrices are precomputed, plus a remainder computed on demand.
@@ -206,6 +210,7 @@ class DmaDynamics:
         contact_angle_rad: float = 0.0,
         gravity_torque_fn: Callable[[float], float] | float | None = None,
         torque_lag_s: float = 0.0,
+        shaft_torque_inputs: bool = False,
         substep_s: float = 1e-4,
         initial_state: DmaState | None = None,
         record_events: bool = False,
@@ -230,6 +235,9 @@ class DmaDynamics:
         else:
             self._gravity_fn = None
             self._gravity_const = float(gravity_torque_fn)
+        self.shaft_torque_inputs = bool(shaft_torque_inputs)
+        # Held inputs that change with the state: re-evaluated at every sub-step boundary.
+        self._varying_inputs = self._gravity_fn is not None
 
         self._r = np.array([act.sun.r, act.ring.r])
         self._tc = np.array([act.sun.coulomb_nm, act.ring.coulomb_nm])
@@ -300,6 +308,8 @@ class DmaDynamics:
         rhs = []
         for i in (0, 1):
             row = self._torque_row(i) - self._r[i] * load
+            if self.shaft_torque_inputs:
+                row[_UX[i]] += 1.0
             if i in free:
                 row[_W[i]] -= self._visc[i]
                 row[_ONE] -= motor[i] * self._tc[i]
@@ -535,6 +545,7 @@ class DmaDynamics:
         *,
         substeps: int | None = None,
         sample_times_s: Sequence[float] = (),
+        shaft_torques_nm: tuple[float, float] | None = None,
     ) -> list[float]:
         """Advance by ``dt_s`` with the commanded torques held (N·m at the motor shafts).
 
@@ -567,15 +578,26 @@ class DmaDynamics:
         if any(b < a for a, b in zip(samples, samples[1:])):
             raise ValueError("sample_times_s must be ascending")
         self._w[_U[0]], self._w[_U[1]] = tau_sun_nm, tau_ring_nm
+        if shaft_torques_nm is not None:
+            if not self.shaft_torque_inputs:
+                raise ValueError("shaft_torques_nm needs DmaDynamics(shaft_torque_inputs=True)")
+            if not (math.isfinite(shaft_torques_nm[0]) and math.isfinite(shaft_torques_nm[1])):
+                raise ValueError(f"shaft torques must be finite, got {shaft_torques_nm}")
+            self._w[_UX[0]], self._w[_UX[1]] = shaft_torques_nm
         self._out: list[float] = []
         self._samples, self._si = samples, 0
         j = 0
         while j < n:
             tb = t0 + j * h
             self.t_s = tb
-            if self._gravity_fn is not None:
+            if self._varying_inputs:
                 self._set_gravity()
                 m = self._bulk(1, h, tb)
+                if m == 1:
+                    # No event in this sub-step: the next one starts with its inputs re-evaluated
+                    # (not through _interval, which would hold these inputs over it too).
+                    j += 1
+                    continue
             else:
                 m = self._bulk(n - j, h, tb)
             j += m
@@ -585,7 +607,7 @@ class DmaDynamics:
                 j += 1
         if rem > 0.0:
             self.t_s = t0 + n * h
-            if self._gravity_fn is not None:
+            if self._varying_inputs:
                 self._set_gravity()
             self._interval(rem)
         self.t_s = t_end
