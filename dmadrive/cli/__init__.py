@@ -2,8 +2,8 @@
 
 Each command group lives in its own module and registers itself on :data:`app`. Every
 command uses the simulated bench unless a config selects hardware, prints human output by
-default and one JSON object with ``--json``. A :class:`~dmadrive.errors.UserError` ends the
-program with its message on one line and exit status 2, without a traceback.
+default and one JSON object with ``--json``. The exit codes and the one-line errors are
+the policy of :mod:`dmadrive.cli.common` (every command is wrapped by its ``command``).
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import sys
 import typer
 
 from .. import __version__
-from ..errors import UserError
+from .common import run_cli
 
 app = typer.Typer(
     name="dmadrive",
@@ -21,6 +21,8 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    # Plain text help: "[can]" in a help string is a TOML section, not rich markup.
+    rich_markup_mode=None,
 )
 
 
@@ -49,15 +51,5 @@ for _name in ("predict", "bus", "prms", "sim", "run"):
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Entry point of the ``dmadrive`` console script.
-
-    Usage errors are click's (exit 2, with the usage line); a :class:`UserError` from a
-    command is one line on stderr and exit 2; Ctrl-C is exit 130."""
-    try:
-        app(args=argv, standalone_mode=True)
-    except UserError as exc:
-        typer.echo(f"error: {exc}", err=True)
-        sys.exit(2)
-    except KeyboardInterrupt:
-        typer.echo("interrupted", err=True)
-        sys.exit(130)
+    """Entry point of the ``dmadrive`` console script: exit with the policy's code."""
+    sys.exit(run_cli(app, argv))

@@ -53,7 +53,7 @@ from ..config import Config
 from ..errors import UserError
 from ..rt import fifo_scheduling, gc_paused
 from . import app
-from .common import CONFIG_OPTION, JSON_OPTION, echo_json, get_config
+from .common import CONFIG_OPTION, command, JSON_OPTION, echo_json, get_config
 
 bus_app = typer.Typer(help="The CAN bus: find the motor controllers.", no_args_is_help=True)
 app.add_typer(bus_app, name="bus")
@@ -165,6 +165,7 @@ async def scan_link(link: CanLink, cfg: Config, listen_s: float) -> list[dict[st
 
 
 @bus_app.command("scan")
+@command
 def scan_cmd(
     interface: str = typer.Option(None, "--interface", help="python-can interface (socketcan, pcan, socketcand, ...); default: the simulated controllers"),
     channel: str = typer.Option(None, "--channel", help="python-can channel (default from the config's [can])"),
@@ -556,6 +557,7 @@ def measure_timing(
 
 
 @app.command("timing")
+@command
 def timing_cmd(
     rate: float = typer.Option(1000.0, "--rate", help="cycle rate, Hz"),
     duration: float = typer.Option(10.0, "--duration", help="how long to run the loop, s (each baseline takes about as long again)"),

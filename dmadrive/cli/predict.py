@@ -28,7 +28,7 @@ from ..safety import (
     simulated_permissible_speed_m_s,
 )
 from . import app
-from .common import CONFIG_OPTION, JSON_OPTION, echo_json, get_config, parse_float_list, require_positive
+from .common import CONFIG_OPTION, command, JSON_OPTION, echo_json, get_config, parse_float_list, require_positive
 
 # The study's falling-mass target (issue 2 §4); a --config file's [target] replaces them.
 DEFAULT_TARGET = TargetParams(k_h=50_000.0, m_h=0.46, k_d=330_000.0, c_d=34.0)
@@ -175,17 +175,18 @@ def _padding_json(p: PaddingParams | None) -> dict[str, float | None] | None:
 
 
 @app.command("predict")
+@command
 def predict(
     mass: float = typer.Option(None, "--mass", help="a falling mass of this effective mass, kg (not with --mode)."),
     mode: str = _mode_option(),
     payload: float = PAYLOAD,
     gamma: float = GAMMA,
     friction: bool = FRICTION,
-    k_h: float = typer.Option(None, "--k-h", help="PRMS spring stiffness k_h, N/m (default 50000)."),
+    k_h: float = typer.Option(None, "--k-h", help="PRMS spring stiffness k_h, N/m (default 50000, the falling-mass study's; `run` uses the bench's 10000)."),
     m_h: float = M_H,
     k_d: float = K_D,
     c_d: float = C_D,
-    speed: float = typer.Option(0.5, "--speed", help="speed at contact, m/s."),
+    speed: float = typer.Option(0.5, "--speed", help="speed at contact, m/s (0.5, the falling-mass study's; `run` uses 0.4)."),
     padding: float = PADDING,
     padding_damping: float = PADDING_DAMPING,
     gravity: bool = GRAVITY,
@@ -313,6 +314,7 @@ def _ms(t_s: float) -> str:
 
 
 @app.command("sweep")
+@command
 def sweep(
     mass: str = typer.Option(None, "--mass", help="comma list of falling masses, kg (default 5,12,20 without --mode)."),
     mode: str = _mode_option(),
@@ -524,7 +526,6 @@ def _plot(path: Path, rows: list[dict[str, Any]], gravity: bool) -> None:
     import matplotlib.pyplot as plt
 
     masses = sorted({r["robot_mass_kg"] for r in rows})
-    stiffness = sorted({r["k_h_n_per_m"] for r in rows})
     speeds = sorted({r["speed_m_s"] for r in rows})
     by_mass = len(masses) > 1
     x_key, x_label = ("robot_mass_kg", "robot mass m_r (kg)") if by_mass else ("k_h_n_per_m", "PRMS stiffness k_h (kN/m)")
@@ -562,6 +563,7 @@ def _plot(path: Path, rows: list[dict[str, Any]], gravity: bool) -> None:
 
 
 @app.command("safe-speed")
+@command
 def safe_speed(
     mass: float = typer.Option(..., "--mass", help="effective robot mass m_R at the contact point, kg."),
     region: str = typer.Option(..., "--body-region", help="ISO/TS 15066 body region (e.g. hand, chest, skull)."),

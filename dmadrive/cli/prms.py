@@ -19,7 +19,7 @@ import typer
 from ..config import Config
 from ..prms import PrmsEvent, PrmsReader, PrmsSample, reader_from_config
 from . import app
-from .common import CONFIG_OPTION, JSON_OPTION, echo_json, get_config, require_positive
+from .common import CONFIG_OPTION, command, JSON_OPTION, echo_json, get_config, require_positive
 
 prms_app = typer.Typer(help="The PRMS force stream (serial, 2 kHz).", no_args_is_help=True)
 app.add_typer(prms_app, name="prms")
@@ -53,6 +53,7 @@ class _Summary:
 
 
 @prms_app.command("stream")
+@command
 def stream(
     port: str = typer.Option(None, "--port", help="pyserial URL (/dev/ttyUSB0, socket://host:port, rfc2217://...). Default: the simulated device."),
     duration: float = typer.Option(5.0, "--duration", help="How long to read, s."),

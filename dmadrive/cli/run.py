@@ -1,9 +1,17 @@
-"""``dmadrive run sda-sun|sda-ring|dma|sampling-rate|all``: the experiments of the study."""
+"""``dmadrive run sda-sun|sda-ring|dma|sampling-rate|all``: the experiments of the study.
+
+Exit code (the policy of :mod:`.common`): 0 when every trial completed, 1 when one did
+not (aborted, invalid, failed), 2 for bad input or a start-up error, 130/143/129 when
+stopped by SIGINT/SIGTERM/SIGHUP (the running trial stops through its safe stop and its
+``status.json`` says "aborted", reason "interrupted" or "terminated").
+"""
 
 from __future__ import annotations
 
 import asyncio
 import sys
+import time
+import tomllib
 from enum import Enum
 from pathlib import Path
 from typing import Any
@@ -13,7 +21,17 @@ import typer
 from ..errors import UserError
 from ..model.params import Mode
 from . import app
-from .common import CONFIG_OPTION, JSON_OPTION, echo_json, get_config, parse_float_list
+from .common import (
+    CONFIG_OPTION,
+    JSON_OPTION,
+    CommandFailed,
+    Interrupted,
+    command,
+    echo_json,
+    get_config,
+    parse_float_list,
+    writable_dir,
+)
 
 
 class Kind(str, Enum):
@@ -36,23 +54,46 @@ def _gammas(values: list[str] | None) -> list[float] | None:
     return out
 
 
+def bus_named_but_unused(config: Path | None, backend_opt: str | None, kind: str) -> str | None:
+    """Why a config that names a bus must not run on the in-process simulated bench, or None.
+
+    A file that sets ``[can]`` or ``[prms] url`` means a bench on a wire (the real one, or
+    ``dmadrive sim serve``); running it on the in-process bench instead would report
+    results of a bench the user did not point at. So with such a file the backend must be
+    chosen: ``[backend] kind`` in the file or ``--backend``."""
+    if config is None or backend_opt is not None or kind != "sim":
+        return None
+    data = tomllib.loads(config.read_text(encoding="utf-8"))  # load_config has parsed it already
+    if "kind" in data.get("backend", {}):
+        return None
+    named = [name for name, present in (("[can]", "can" in data), ("[prms] url", "url" in data.get("prms", {})))
+             if present]
+    if not named:
+        return None
+    return (f"{config} names a bus ({' and '.join(named)}) but no backend: add [backend] kind = \"hardware\" "
+            f"(or --backend hardware) to run on it, or --backend sim to run on the in-process simulated bench")
+
+
 @app.command("run")
+@command
 def run(
     kind: Kind = typer.Argument(..., help="sda-sun, sda-ring, dma, sampling-rate, or all (the campaign)"),
-    backend: str = typer.Option(None, "--backend", help="sim or hardware (default: the config's, else sim)"),
+    backend: str = typer.Option(None, "--backend", help="sim or hardware (default: the config's [backend] kind, else sim)"),
     config: Path = CONFIG_OPTION,
-    speed: float = typer.Option(None, "--speed", help="tip speed at contact, m/s (default 0.4)"),
-    gamma: list[str] = typer.Option(None, "--gamma", help="γ for dma; repeat or give a list: --gamma 0,0.2,0.5"),
-    period_ms: float = typer.Option(None, "--period-ms", help="control period, ms (1, 2, 5)"),
-    k_h: float = typer.Option(None, "--k-h", help="PRMS spring stiffness, N/m (default 10 000)"),
-    repeats: int = typer.Option(1, "--repeats", min=1, help="trials per setting"),
+    speed: float = typer.Option(None, "--speed", help="tip speed at contact, m/s (default 0.4, the bench's; `predict` defaults to 0.5, the falling-mass study's)"),
+    gamma: list[str] = typer.Option(None, "--gamma", help="γ for dma; repeat or give a list: --gamma 0,0.2,0.5 (default γ_opt)"),
+    period_ms: float = typer.Option(None, "--period-ms", help="control period, ms: 1, 2, 5 (default 1)"),
+    k_h: float = typer.Option(None, "--k-h", help="PRMS spring stiffness, N/m (default 10 000, the bench's; `predict` defaults to 50 000)"),
+    repeats: int = typer.Option(1, "--repeats", min=1, help="trials per setting; repeat r runs with seed [sim] seed + r"),
     clock: str = typer.Option(None, "--clock", help="sim: lockstep (default) or realtime"),
     out: Path = typer.Option(None, "--out", help="parent folder of the run folders (default ./runs)"),
     yes: bool = typer.Option(False, "--yes", help="hardware: do not ask for confirmation"),
     no_plots: bool = typer.Option(False, "--no-plots", help="skip the PNG plots"),
     json_out: bool = JSON_OPTION,
 ) -> None:
-    """Run an experiment and print its table (or --json). Without a config: the simulated bench."""
+    """Run an experiment and print its table (or --json). Without a config: the simulated bench.
+
+    Exit 0 when every trial completed, 1 when one did not, 2 for bad input or set-up."""
     over: dict[str, Any] = {"experiment": {}, "target": {}, "sim": {}, "backend": {}}
     if speed is not None:
         over["experiment"]["speed_m_s"] = speed
@@ -71,30 +112,44 @@ def run(
     if out is not None:
         over["experiment"]["out_dir"] = str(out)
     cfg = get_config(config, over)
+    why = bus_named_but_unused(config, backend, cfg.backend.kind)
+    if why:
+        raise UserError(why, field="backend.kind")
+    writable_dir(Path(cfg.experiment.out_dir), "--out" if out is not None else "experiment.out_dir")
     gammas = _gammas(gamma)
     if gammas is not None and kind is not Kind.dma:
         raise UserError("--gamma: only for `dmadrive run dma`")
     if cfg.backend.kind == "hardware" and not yes:
         if not sys.stdin.isatty():
-            raise UserError("hardware backend: pass --yes to run without a confirmation prompt")
+            raise UserError("hardware backend: pass --yes to run without a confirmation prompt", field="--yes")
         typer.confirm(
             f"Run {kind.value} on the REAL bench ({cfg.can.interface}:{cfg.can.channel}); the link will move "
             f"and hit the target at {cfg.experiment.speed_m_s} m/s. Area clear?", abort=True,
         )
-    result = _run(kind, cfg, gammas, repeats, quiet=json_out)
+    folder: list[Path] = []
+    try:
+        result = _run(kind, cfg, gammas, repeats, json_out=json_out, on_folder=folder.append)
+    except KeyboardInterrupt:  # Ctrl-C, or SIGTERM/SIGHUP routed to it: the trial has stopped safely
+        raise Interrupted(folder[0] if folder else None) from None
     plots = [] if no_plots else _plots(result)
     result.plots = plots
+    failed = [t for t in result.trials if t.status != "completed"]
     if json_out:
-        echo_json({"trials": [t.as_dict() for t in result.trials], "run_dir": str(result.run_dir),
-                   "plots": [str(p) for p in plots]})
-        return
-    from ..experiments.report import trials_table
+        echo_json({"status": "completed" if not failed else "aborted", "trials": [t.as_dict() for t in result.trials],
+                   "run_dir": str(result.run_dir), "plots": [str(p) for p in plots]})
+    else:
+        from ..experiments.report import repeats_table, trials_table
 
-    typer.echo("")
-    typer.echo(trials_table(result.trials))
-    typer.echo(f"\nrun folder: {result.run_dir}")
-    for p in plots:
-        typer.echo(f"plot: {p}")
+        typer.echo("")
+        typer.echo(trials_table(result.trials))
+        if repeats > 1:
+            typer.echo("")
+            typer.echo(repeats_table(result.trials))
+        typer.echo(f"\nrun folder: {result.run_dir}")
+        for p in plots:
+            typer.echo(f"plot: {p}")
+    if failed:
+        raise CommandFailed("" if json_out else f"{len(failed)} of {len(result.trials)} trials not completed")
 
 
 def _plots(result: Any) -> list[Path]:
@@ -103,29 +158,52 @@ def _plots(result: Any) -> list[Path]:
     return plot_experiment(result.trials, result.run_dir)
 
 
-def _run(kind: Kind, cfg: Any, gammas: list[float] | None, repeats: int, *, quiet: bool) -> Any:
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+class _LineProgress:
+    """One line on stderr per finished trial, for output that is not a terminal (a log,
+    a CI job): a progress bar there is either invisible or a mess of carriage returns."""
 
+    def __init__(self, kind: str) -> None:
+        self.kind = kind
+        self.t0 = time.monotonic()
+
+    def __call__(self, done: int, total: int, spec: Any, trial: Any) -> None:
+        if trial is None:
+            return
+        peak = f", peak {trial.peak_force_n:.1f} N" if trial.peak_force_n == trial.peak_force_n else ""
+        why = f" ({trial.reason})" if trial.reason else ""
+        sys.stderr.write(f"[{done}/{total}] {spec.name}: {trial.status}{why}{peak}  "
+                         f"{time.monotonic() - self.t0:.1f} s\n")
+        sys.stderr.flush()
+
+
+def _run(kind: Kind, cfg: Any, gammas: list[float] | None, repeats: int, *, json_out: bool,
+         on_folder: Any) -> Any:
     from .. import experiments as ex
 
     out_dir = Path(cfg.experiment.out_dir)
+
+    async def main(progress: Any) -> Any:
+        kw = {"repeats": repeats, "progress": progress, "on_folder": on_folder}
+        if kind is Kind.all:
+            return await ex.run_campaign(cfg, out_dir, **kw)
+        if kind is Kind.sampling_rate:
+            return await ex.run_sampling_rate(cfg, out_dir, **kw)
+        if kind is Kind.dma:
+            return await ex.run_dma(cfg, gammas or [cfg.experiment.gamma], out_dir, **kw)
+        return await ex.run_sda(cfg, Mode(kind.value), out_dir, **kw)
+
+    if not sys.stderr.isatty():
+        return asyncio.run(main(_LineProgress(kind.value)))
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
     bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                   transient=False, disable=quiet, console=Console(stderr=True))
+                   transient=False, disable=json_out, console=Console(stderr=True))
     task = bar.add_task(kind.value, total=None)
 
     def progress(done: int, total: int, spec: Any, trial: Any) -> None:
         desc = f"{kind.value}: {spec.name}" if trial is None else f"{kind.value}: {trial.mode} {trial.status}"
         bar.update(task, completed=done, total=total, description=desc)
 
-    async def main() -> Any:
-        if kind is Kind.all:
-            return await ex.run_campaign(cfg, out_dir, repeats=repeats, progress=progress)
-        if kind is Kind.sampling_rate:
-            return await ex.run_sampling_rate(cfg, out_dir, repeats=repeats, progress=progress)
-        if kind is Kind.dma:
-            return await ex.run_dma(cfg, gammas or [cfg.experiment.gamma], out_dir, repeats=repeats, progress=progress)
-        return await ex.run_sda(cfg, Mode(kind.value), out_dir, repeats=repeats, progress=progress)
-
     with bar:
-        return asyncio.run(main())
+        return asyncio.run(main(progress))

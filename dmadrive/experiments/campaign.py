@@ -10,7 +10,7 @@ from pathlib import Path
 
 from ..config import Config
 from ..model.params import Mode
-from .common import ExperimentResult, Progress, repeat_specs, run_trials
+from .common import ExperimentResult, OnFolder, Progress, repeat_specs, run_trials
 from .dma import CAMPAIGN_GAMMAS
 from .sampling_rate import DMA_GAMMA, PERIODS_S
 from .trial import TrialSpec
@@ -28,7 +28,7 @@ def campaign_specs() -> list[TrialSpec]:
 
 async def run_campaign(
     cfg: Config, out_dir: Path, *, repeats: int = 1, backend_kind: str | None = None,
-    progress: Progress | None = None,
+    progress: Progress | None = None, on_folder: OnFolder | None = None,
 ) -> ExperimentResult:
     specs = repeat_specs(campaign_specs(), repeats)
-    return await run_trials(cfg, "campaign", specs, out_dir, backend_kind=backend_kind, progress=progress)
+    return await run_trials(cfg, "campaign", specs, out_dir, backend_kind=backend_kind, progress=progress, on_folder=on_folder)

@@ -2,18 +2,22 @@
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
+from .. import stop_signals
 from ..config import Config, config_to_dict
 from ..record import write_json
 from .trial import TrialResult, TrialSpec, run_trial
 
 #: progress(done, total, spec, result) after each trial (result None before the first)
 Progress = Callable[[int, int, TrialSpec, TrialResult | None], None]
+#: on_folder(path) once the experiment's folder exists
+OnFolder = Callable[[Path], None]
 
 
 @dataclass
@@ -50,12 +54,20 @@ async def run_trials(
     *,
     backend_kind: str | None = None,
     progress: Progress | None = None,
+    on_folder: OnFolder | None = None,
 ) -> ExperimentResult:
     """Run ``specs`` one after the other into a new experiment folder.
 
     An aborted trial (soft limit, no contact) is recorded and the next one runs; Ctrl-C
-    stops the experiment, and the folder keeps everything done so far."""
+    stops the experiment, and the folder keeps everything done so far. ``on_folder`` is
+    called with the folder as soon as it exists (so a caller can name it if stopped).
+    The folder's own ``status.json`` says "running", then how the experiment ended (see
+    :func:`experiment_status`)."""
     folder = experiment_dir(out_dir, kind)
+    started_at = datetime.now(timezone.utc)
+    _write_status(folder, started_at, "running", None, [], len(specs))
+    if on_folder:
+        on_folder(folder)
     write_json(folder / "config.json", config_to_dict(cfg))
     result = ExperimentResult(kind, [], folder)
     if progress:
@@ -66,9 +78,38 @@ async def run_trials(
             result.trials.append(trial)
             if progress:
                 progress(i + 1, len(specs), spec, trial)
+    except (KeyboardInterrupt, asyncio.CancelledError):
+        _write_status(folder, started_at, "aborted", stop_signals.stop_reason(), result.trials, len(specs))
+        raise
+    except BaseException as exc:
+        _write_status(folder, started_at, "failed", f"{type(exc).__name__}: {exc}", result.trials, len(specs))
+        raise
     finally:
         write_json(folder / "summary.json", result.as_dict())
+    _write_status(folder, started_at, *experiment_status(result.trials), result.trials, len(specs))
     return result
+
+
+def experiment_status(trials: Sequence[TrialResult]) -> tuple[str, str | None]:
+    """An experiment that ran to its end: "completed" when every trial completed, else
+    "aborted" with the trials that did not, by name and status."""
+    bad = [t for t in trials if t.status != "completed"]
+    if not bad:
+        return "completed", None
+    names = ", ".join(f"{Path(t.run_dir).name}: {t.status}" for t in bad)
+    return "aborted", f"{len(bad)} of {len(trials)} trials not completed ({names})"
+
+
+def _write_status(folder: Path, started_at: datetime, status: str, reason: str | None,
+                  trials: Sequence[TrialResult], planned: int) -> None:
+    counts: dict[str, int] = {}
+    for t in trials:
+        counts[t.status] = counts.get(t.status, 0) + 1
+    write_json(folder / "status.json", {
+        "status": status, "reason": reason, "started_at": started_at.isoformat(),
+        "updated_at": datetime.now(timezone.utc).isoformat(),
+        "trials_planned": planned, "trials_run": len(trials), "trials_by_status": counts,
+    })
 
 
 def repeat_specs(specs: Sequence[TrialSpec], repeats: int) -> list[TrialSpec]:

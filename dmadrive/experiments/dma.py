@@ -12,7 +12,7 @@ from pathlib import Path
 
 from ..config import Config
 from ..model.params import Mode
-from .common import ExperimentResult, Progress, repeat_specs, run_trials
+from .common import ExperimentResult, OnFolder, Progress, repeat_specs, run_trials
 from .trial import TrialSpec
 
 CAMPAIGN_GAMMAS = (0.0, 0.2, 0.5, 0.8, 1.0)
@@ -21,6 +21,8 @@ CAMPAIGN_GAMMAS = (0.0, 0.2, 0.5, 0.8, 1.0)
 async def run_dma(
     cfg: Config, gammas: Sequence[float | None], out_dir: Path, *, repeats: int = 1,
     backend_kind: str | None = None, progress: Progress | None = None,
+    on_folder: OnFolder | None = None,
 ) -> ExperimentResult:
     specs = repeat_specs([TrialSpec(Mode.DMA, g, cfg.experiment.period_s) for g in gammas], repeats)
-    return await run_trials(cfg, "dma", specs, out_dir, backend_kind=backend_kind, progress=progress)
+    return await run_trials(cfg, "dma", specs, out_dir, backend_kind=backend_kind, progress=progress,
+                            on_folder=on_folder)

@@ -19,8 +19,10 @@ def _f(x: float | None, scale: float = 1.0, fmt: str = "{:.1f}") -> str:
 
 
 def trials_table(trials: Sequence[TrialResult]) -> str:
-    """A fixed-width table: mode, γ, T, contact speed, peak, time to peak, model, detection."""
-    head = ("mode", "γ", "T ms", "v_c m/s", "peak N", "t_peak ms", "model N", "Δ %",
+    """A fixed-width table: mode, γ, T, (repeat r, whose seed is ``[sim] seed`` + r), contact
+    speed, peak, time to peak, model, detection, status."""
+    repeated = any(t.repeat for t in trials)
+    head = ("mode", "γ", "T ms", *(("r",) if repeated else ()), "v_c m/s", "peak N", "t_peak ms", "model N", "Δ %",
             "det. ms", "F_det N", "F_det/peak", "status")
     rows = []
     for t in trials:
@@ -28,16 +30,48 @@ def trials_table(trials: Sequence[TrialResult]) -> str:
             math.isfinite(t.model_peak_force_n) and t.model_peak_force_n > 0 and math.isfinite(t.peak_force_n)) else math.nan
         rows.append((
             t.mode, "—" if t.gamma is None else f"{t.gamma:g}", f"{t.period_s * 1e3:g}",
-            _f(t.contact_speed_m_s, fmt="{:.3f}"), _f(t.peak_force_n), _f(t.time_to_peak_s, 1e3),
+            *((str(t.repeat),) if repeated else ()), _f(t.contact_speed_m_s, fmt="{:.3f}"), _f(t.peak_force_n), _f(t.time_to_peak_s, 1e3),
             _f(t.model_peak_force_n), _f(dev, fmt="{:+.1f}"), _f(t.detection_delay_s, 1e3),
             _f(t.force_at_detection_n), _f(t.share_of_peak_at_detection, 100, "{:.0f} %"),
             t.status if t.reason is None else f"{t.status}: {t.reason}",
         ))
+    return _table(head, rows)
+
+
+def _table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(head)]
-    lines = ["  ".join(h.ljust(w) for h, w in zip(head, widths)),
+    lines = ["  ".join(h.ljust(w) for h, w in zip(head, widths, strict=True)),
              "  ".join("-" * w for w in widths)]
-    lines += ["  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows]
-    return "\n".join(lines)
+    lines += ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
+    return "\n".join(line.rstrip() for line in lines)
+
+
+def _mean_sd(values: Sequence[float], scale: float = 1.0, fmt: str = "{:.1f}") -> str:
+    finite = [v * scale for v in values if v is not None and math.isfinite(v)]
+    if not finite:
+        return "—"
+    mean = float(np.mean(finite))
+    sd = float(np.std(finite, ddof=1)) if len(finite) > 1 else math.nan
+    return f"{fmt.format(mean)} ± {fmt.format(sd)}" if math.isfinite(sd) else fmt.format(mean)
+
+
+def repeats_table(trials: Sequence[TrialResult]) -> str:
+    """Mean ± sample standard deviation over the repeats of each setting (mode, γ, T),
+    from its completed trials only (``n`` of how many ran)."""
+    groups: dict[tuple[str, float | None, float], list[TrialResult]] = {}
+    for t in trials:
+        groups.setdefault((t.mode, t.gamma, t.period_s), []).append(t)
+    head = ("mode", "γ", "T ms", "n", "v_c m/s", "peak N", "t_peak ms", "det. ms", "F_det N")
+    rows = []
+    for (mode, gamma, period_s), ts in groups.items():
+        ok = [t for t in ts if t.status == "completed"]
+        rows.append((
+            mode, "—" if gamma is None else f"{gamma:g}", f"{period_s * 1e3:g}", f"{len(ok)} of {len(ts)}",
+            _mean_sd([t.contact_speed_m_s for t in ok], fmt="{:.3f}"), _mean_sd([t.peak_force_n for t in ok]),
+            _mean_sd([t.time_to_peak_s for t in ok], 1e3), _mean_sd([t.detection_delay_s for t in ok], 1e3),
+            _mean_sd([t.force_at_detection_n for t in ok]),
+        ))
+    return "over repeats (mean ± sd)\n" + _table(head, rows)
 
 
 def _plt():  # type: ignore[no-untyped-def]
@@ -58,8 +92,14 @@ def plot_experiment(trials: Sequence[TrialResult], folder: Path) -> list[Path]:
     if not ok:
         return out
 
-    # Force traces, aligned at first contact.
+    # Force traces, aligned at first contact: one colour per mode (and γ), one line style
+    # per period, so that 13 traces stay tellable apart.
     fig, ax = plt.subplots(figsize=(8, 4.5))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    settings = sorted({(t.mode, t.gamma) for t in ok}, key=lambda mg: (mg[0], -1.0 if mg[1] is None else mg[1]))
+    colour_of = {mg: colours[i % len(colours)] for i, mg in enumerate(settings)}
+    styles = ("-", "--", ":", "-.")
+    style_of = {p: styles[i % len(styles)] for i, p in enumerate(sorted({t.period_s for t in ok}))}
     for t in ok:
         run = load_run(t.run_dir)
         force = run.get("force") or {}
@@ -70,10 +110,11 @@ def plot_experiment(trials: Sequence[TrialResult], folder: Path) -> list[Path]:
         rel = force["t_s"] - t0
         sel = (rel > -0.01) & (rel < 0.15)
         label = f"{t.mode}{'' if t.gamma is None else f' γ={t.gamma:g}'} T={t.period_s * 1e3:g} ms"
-        (line,) = ax.plot(rel[sel] * 1e3, force["force_n"][sel], lw=1.2, label=label)
+        colour = colour_of[(t.mode, t.gamma)]
+        ax.plot(rel[sel] * 1e3, force["force_n"][sel], lw=1.2, color=colour, ls=style_of[t.period_s], label=label)
         if "detection" in ev:
             td = ev["detection"]["t_s"] - t0
-            ax.plot([td * 1e3], [np.interp(td, rel, force["force_n"])], "o", color=line.get_color(), ms=5)
+            ax.plot([td * 1e3], [np.interp(td, rel, force["force_n"])], "o", color=colour, ms=5)
     ax.set_xlabel("time after first contact (ms)")
     ax.set_ylabel("PRMS force F_s (N)")
     ax.set_title("Collision force (dots: observer detection)")

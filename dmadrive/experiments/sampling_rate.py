@@ -12,7 +12,7 @@ from pathlib import Path
 
 from ..config import Config
 from ..model.params import Mode
-from .common import ExperimentResult, Progress, repeat_specs, run_trials
+from .common import ExperimentResult, OnFolder, Progress, repeat_specs, run_trials
 from .trial import TrialSpec
 
 PERIODS_S = (0.001, 0.002, 0.005)
@@ -31,6 +31,8 @@ def sampling_rate_specs(periods_s: Sequence[float] = PERIODS_S, dma_gamma: float
 async def run_sampling_rate(
     cfg: Config, out_dir: Path, *, periods_s: Sequence[float] = PERIODS_S, dma_gamma: float = DMA_GAMMA,
     repeats: int = 1, backend_kind: str | None = None, progress: Progress | None = None,
+    on_folder: OnFolder | None = None,
 ) -> ExperimentResult:
     specs = repeat_specs(sampling_rate_specs(periods_s, dma_gamma), repeats)
-    return await run_trials(cfg, "sampling-rate", specs, out_dir, backend_kind=backend_kind, progress=progress)
+    return await run_trials(cfg, "sampling-rate", specs, out_dir, backend_kind=backend_kind, progress=progress,
+                            on_folder=on_folder)

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import stop_signals
 from ..backend import Backend, open_backend
 from ..candump import CandumpWriter
 from ..config import Config, config_to_dict
@@ -215,8 +216,9 @@ async def run_trial(
         status, reason = "aborted", str(exc)
         run.event("aborted", reason=reason)
     except (KeyboardInterrupt, asyncio.CancelledError):
-        run.event("aborted", reason="interrupted")
-        _finish(run, "aborted", "interrupted", None)
+        why = stop_signals.stop_reason()  # "terminated" after SIGTERM/SIGHUP, else "interrupted"
+        run.event("aborted", reason=why)
+        _finish(run, "aborted", why, None)
         raise
     except BaseException as exc:
         _finish(run, "failed", f"{type(exc).__name__}: {exc}", None)
