@@ -9,6 +9,17 @@ Clocks: ``realtime`` runs the bench's precise-clock thread; ``lockstep`` ticks a
 the host's COMMAND for the current cycle arrives (virtual time advances one period), and
 otherwise after one period of wall time, so that a bench without a host beats at its
 real rate.
+
+One host after another (socketcand only): when the connection that drove the bus closes
+(the end of a trial, or a crash), the bench is reset: a fresh plant with the link at its
+start angle, controllers booting afresh (a watchdog fault the last host left behind is
+gone). Listeners that send nothing (``bus scan``) neither start nor end a session.
+
+The bench a host expects: the served bench is one mode, one period and one start angle,
+and a host that assumes another would plan its approach for a bench that is not there.
+A dmadrive host asks first (``< dmadrive_bench mode=... period_ms=... start_angle_rad=... >``
+on a connection of its own, see :mod:`.socketcand`); the server answers ``< ok >`` or
+refuses with the reason, which the host reports as a set-up error (exit 2).
 """
 
 from __future__ import annotations
@@ -48,6 +59,14 @@ class BridgeBus(can.BusABC):
 
     def push(self, frame: can.Message) -> None:
         self._q.put(frame)
+
+    def drain(self) -> None:
+        """Forget the frames not read yet (a bench reset: they were for the old one)."""
+        while True:
+            try:
+                self._q.get_nowait()
+            except queue.Empty:
+                return
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self.server.broadcast(msg)
@@ -117,15 +136,78 @@ class LockstepServeRunner:
                     break
 
 
+def bench_mismatch(cfg: Config, mode: Mode, expected: dict[str, str]) -> str | None:
+    """Why the bench ``cfg``/``mode`` is not the bench a host ``expected``, or None.
+
+    ``expected`` holds text values for ``mode``, ``period_ms`` and ``start_angle_rad``
+    (any may be absent; an unknown key is ignored, so a newer host can ask for more)."""
+    ours = {"mode": Mode(mode).value, "period_ms": cfg.experiment.period_ms,
+            "start_angle_rad": cfg.bench.start_angle_rad}
+    differs = []
+    if "mode" in expected and expected["mode"] != ours["mode"]:
+        differs.append(f"mode {expected['mode']} (served: {ours['mode']})")
+    for key, tol, unit in (("period_ms", 1e-6, " ms"), ("start_angle_rad", 1e-4, " rad")):
+        if key not in expected:
+            continue
+        try:
+            value = float(expected[key])
+        except ValueError:
+            return f"{key}: not a number: {expected[key]!r}"
+        if not abs(value - float(ours[key])) <= tol:
+            differs.append(f"{key} {value:g}{unit} (served: {float(ours[key]):g}{unit})")
+    if not differs:
+        return None
+    return (f"the host expects {', '.join(differs)}: start `dmadrive sim serve --mode {expected.get('mode', 'dma')} "
+            f"--period-ms {expected.get('period_ms', '1')}` with the host's [bench] config")
+
+
+class ServedBench:
+    """The bench behind ``sim serve`` and its runner, which :meth:`reset` replaces by a
+    fresh one (same config) between hosts. The bus and the PRMS port stay."""
+
+    def __init__(self, cfg: Config, opts: ServeOptions, bus: can.BusABC, device: TickedPrmsTcp) -> None:
+        self.cfg, self.opts, self.bus, self.device = cfg, opts, bus, device
+        self.resets = 0
+        self._lock = threading.Lock()
+        self.bench, self.runner = self._start()
+
+    def _start(self) -> tuple[SimBench, Any]:
+        bench = SimBench(self.cfg, self.opts.mode)
+        # The PRMS frames are written by the bench's thread as the plant produces them.
+        self.device.device.source = bench.prms_source
+        bench.prms_sink.on_bytes = self.device.push
+        runner: Any
+        if self.opts.clock == "lockstep":
+            runner = LockstepServeRunner(bench, self.bus, self.opts.idle_tick_s or self.cfg.experiment.period_s)
+        else:
+            runner = RealtimeRunner(self.bus, core=bench.core)
+        runner.start()
+        return bench, runner
+
+    def reset(self) -> None:
+        """Stop the runner, forget what the last host sent, start a fresh bench."""
+        with self._lock:
+            self.runner.stop()
+            if isinstance(self.bus, BridgeBus):
+                self.bus.drain()
+            self.bench, self.runner = self._start()
+            self.resets += 1
+
+    def stop(self) -> None:
+        with self._lock:
+            self.runner.stop()
+
+
 async def serve(cfg: Config, opts: ServeOptions, ready: Callable[[dict[str, Any]], None] | None = None,
                 stop_event: asyncio.Event | None = None) -> None:
-    """Run the bench until ``stop_event`` is set (or SIGINT/SIGTERM)."""
+    """Run the bench until ``stop_event`` is set (or SIGINT/SIGTERM/SIGHUP)."""
     cfg = cfg.model_copy(deep=True)
     cfg.sim.clock = "lockstep" if opts.clock == "lockstep" else "realtime"
-    bench = SimBench(cfg, opts.mode)
     stop_event = stop_event or asyncio.Event()
     loop = asyncio.get_running_loop()
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    for sig in (signal.SIGINT, signal.SIGTERM, getattr(signal, "SIGHUP", None)):
+        if sig is None:
+            continue
         try:
             loop.add_signal_handler(sig, stop_event.set)
         except (NotImplementedError, RuntimeError, ValueError):
@@ -136,29 +218,26 @@ async def serve(cfg: Config, opts: ServeOptions, ready: Callable[[dict[str, Any]
         server = SocketcandServer(opts.host, opts.can_port, opts.channel)
         bus: can.BusABC = BridgeBus(server, opts.channel)
         server.on_frame = bus.push  # type: ignore[attr-defined]
+        server.bench_check = lambda expected: bench_mismatch(cfg, opts.mode, expected)
         await server.start()
         can_url = f"socketcand://{opts.host}:{server.port}/{opts.channel}"
     else:
         bus = can.Bus(interface=opts.interface, channel=opts.channel)
         can_url = f"{opts.interface}:{opts.channel}"
-    # The PRMS frames are written by the bench's thread as the plant produces them.
-    device = TickedPrmsTcp(PrmsTcpDevice(bench.prms_source, port=opts.prms_port))
-    bench.prms_sink.on_bytes = device.push
+    device = TickedPrmsTcp(PrmsTcpDevice(SimBench(cfg, opts.mode).prms_source, port=opts.prms_port))
     device.start()
-    runner: Any
-    if opts.clock == "lockstep":
-        runner = LockstepServeRunner(bench, bus, opts.idle_tick_s or cfg.experiment.period_s)
-    else:
-        runner = RealtimeRunner(bus, core=bench.core)
-    runner.start()
+    served = ServedBench(cfg, opts, bus, device)
+    if server is not None:
+        server.on_session_end = served.reset
     info = {"can": can_url, "can_port": server.port if server else None, "prms_url": device.url,
-            "prms_port": device.port, "clock": opts.clock, "mode": Mode(opts.mode).value}
+            "prms_port": device.port, "clock": opts.clock, "mode": Mode(opts.mode).value,
+            "period_ms": cfg.experiment.period_ms, "start_angle_rad": cfg.bench.start_angle_rad}
     if ready:
         ready(info)
     try:
         await stop_event.wait()
     finally:
-        runner.stop()
+        served.stop()
         device.stop()
         if server is not None:
             await server.stop()

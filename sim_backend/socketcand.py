@@ -20,6 +20,18 @@ Only what a raw-mode client needs is implemented (see linux-can/socketcand
 - client to server: ``< send 123 2 1 f1 >`` (length decimal 0..8, one hex token per
   byte; an 8-digit id is extended) and ``< sendrtr 123 4 >``.
 
+One extension, for ``dmadrive sim serve`` (not socketcand's; a stock client never sends
+it, a stock server answers it with an error): before ``open``, a client may send
+``< dmadrive_bench mode=sda-sun period_ms=5 start_angle_rad=-0.3 >``, the bench it
+expects. The server answers ``< ok >`` if it simulates that bench, else
+``< error dmadrive_bench: <reason> >``, and closes the connection either way. A server
+without a bench check (``bench_check`` None) treats it as any unknown command.
+
+Sessions: a connection that has sent at least one frame *drove* the bus; when it closes,
+``on_session_end`` is called (``dmadrive sim serve`` resets its bench there, so the next
+host finds the link at its start, its controllers booted afresh). Listeners, which send
+nothing (``dmadrive bus scan``, a candump), end no session.
+
 Anything else is *malformed*: counted in :attr:`SocketcandStats.malformed`, answered with
 ``< error ... >``, and the connection is kept. CAN FD is not supported (python-can's
 client cannot parse ``< fdframe >``).
@@ -61,7 +73,9 @@ from typing import Union
 import can
 
 __all__ = [
+    "BENCH_QUERY_VERB",
     "DEFAULT_PORT",
+    "BenchQuery",
     "CommandSplitter",
     "SocketcandServer",
     "SocketcandSession",
@@ -222,7 +236,18 @@ class Close:
     reason: str
 
 
-Event = Union[Reply, FrameReceived, Malformed, ModeChanged, Close]
+@dataclass(frozen=True, slots=True)
+class BenchQuery:
+    """The client asked, with ``< dmadrive_bench key=value ... >``, whether this server
+    simulates the bench it expects; ``expected`` holds the pairs as text."""
+
+    expected: dict[str, str]
+
+
+Event = Union[Reply, FrameReceived, Malformed, ModeChanged, Close, BenchQuery]
+
+#: the verb of the bench check (see the module docstring)
+BENCH_QUERY_VERB = "dmadrive_bench"
 
 _OK = b"< ok >"
 _HI = b"< hi >"
@@ -271,6 +296,13 @@ class SocketcandSession:
             return
         verb, args = tokens[0], tokens[1:]
         if self.state == self.NO_BUS:
+            if verb == BENCH_QUERY_VERB:
+                pairs = [a.partition("=") for a in args]
+                if not args or any(not k or not sep or not v for k, sep, v in pairs):
+                    self._malformed(events, f"{BENCH_QUERY_VERB}: expected key=value pairs", text)
+                    return
+                events.append(BenchQuery({k: v for k, _, v in pairs}))
+                return
             if verb != "open":
                 self._malformed(events, "unknown command", text)
             elif len(args) == 1 and args[0] == self.channel:
@@ -300,6 +332,12 @@ class SocketcandSession:
                 events.append(ModeChanged(raw=new_state == self.RAW))
         else:
             self._malformed(events, "unknown command", text)
+
+
+def _ascii(text: str) -> str:
+    """``text`` fit for a socketcand message: ASCII, no ``<``/``>``, one line."""
+    clean = text.encode("ascii", "replace").decode("ascii")
+    return " ".join(clean.replace("<", "(").replace(">", ")").split())
 
 
 def _parse_send(args: list[str], *, remote: bool, timestamp_s: float, channel: str) -> can.Message:
@@ -366,6 +404,7 @@ class _Connection(asyncio.Protocol):
         self._session = SocketcandSession(server.channel)
         self.transport: asyncio.Transport | None = None
         self.receiving = False  # raw mode and past the handshake guard
+        self.drove = False  # sent at least one frame: its end ends a session
         self._armed = False  # raw mode, waiting for proof the client read "< ok >"
         self._grace: asyncio.TimerHandle | None = None
 
@@ -388,7 +427,19 @@ class _Connection(asyncio.Protocol):
             if isinstance(event, Reply):
                 self.transport.write(event.data)
             elif isinstance(event, FrameReceived):
+                self.drove = True
                 self._server._frame_from_client(event.frame, self)
+            elif isinstance(event, BenchQuery):
+                if self._server.bench_check is None:
+                    self._server._stats.malformed += 1
+                    self.transport.write(b"< error unknown command >")
+                    continue
+                reason = self._server.bench_check(event.expected)
+                self.transport.write(_OK if reason is None else f"< error {BENCH_QUERY_VERB}: {_ascii(reason)} >".encode("ascii"))
+                if reason is not None:
+                    log.warning("socketcand: refused a host: %s", reason)
+                self.transport.close()
+                return
             elif isinstance(event, Malformed):
                 self._server._stats.malformed += 1
                 log.debug("socketcand: %s: %r", event.reason, event.text)
@@ -427,7 +478,10 @@ class SocketcandServer:
     """A socketcand server for one CAN channel, in raw mode, on the running event loop.
 
     ``on_frame`` receives every frame a client sends (on the loop's thread; an exception
-    it raises is logged and the connection kept). ``clock`` stamps those frames and frames
+    it raises is logged and the connection kept). ``on_session_end`` is called (on the
+    loop's thread) when a connection that sent frames closes; ``bench_check(expected)``
+    answers a ``dmadrive_bench`` query: None if this server simulates the expected bench,
+    else the reason it does not (see the module docstring). ``clock`` stamps those frames and frames
     broadcast with timestamp 0 (seconds; default ``time.time``, a lockstep bench may pass
     its virtual clock). ``port=0`` binds a free port; read :attr:`port` after start.
     """
@@ -452,6 +506,8 @@ class SocketcandServer:
         self.host = host
         self.channel = channel
         self.on_frame = on_frame
+        self.on_session_end: Callable[[], None] | None = None
+        self.bench_check: Callable[[dict[str, str]], str | None] | None = None
         self.rawmode_grace_s = rawmode_grace_s
         self.max_buffered_bytes = max_buffered_bytes
         self._clock = clock
@@ -626,6 +682,11 @@ class SocketcandServer:
     def _connection_lost(self, conn: _Connection) -> None:
         self._connections.discard(conn)
         self._receivers_changed()
+        if conn.drove and self.on_session_end is not None and not self._stopping:
+            try:
+                self.on_session_end()
+            except Exception:
+                log.exception("socketcand: on_session_end raised")
 
     def _receivers_changed(self) -> None:
         # A list, rebuilt on change, so the per-frame loop iterates without set overhead.

@@ -81,7 +81,10 @@ def test_scan_on_a_named_interface(capsys: pytest.CaptureFixture[str]) -> None:
 def test_scan_on_an_empty_bus_finds_nothing(capsys: pytest.CaptureFixture[str]) -> None:
     channel = f"scan-empty-{uuid.uuid4().hex[:8]}"
     code, out, _ = run_cli(capsys, "bus", "scan", "--interface", "virtual", "--channel", channel, "--listen", "0.05", "--json")
-    assert code == 0 and json.loads(out)["controllers"] == []
+    # Exit 1 (README, exit codes): a scan that does not hear sun and ring failed.
+    data = json.loads(out)
+    assert code == 1 and data["controllers"] == [] and data["ok"] is False
+    assert "sun and ring" in data["verdict"]
 
 
 def test_scan_refuses_an_interface_that_does_not_exist(capsys: pytest.CaptureFixture[str]) -> None:
@@ -93,8 +96,10 @@ def test_scan_refuses_an_interface_that_does_not_exist(capsys: pytest.CaptureFix
 @pytest.mark.parametrize("bench", ["process", "thread"])
 def test_timing_reports_every_key(capsys: pytest.CaptureFixture[str], bench: str) -> None:
     code, out, _ = run_cli(capsys, "timing", "--rate", "500", "--duration", "0.3", "--bench", bench, "--json")
-    assert code == 0
     data = json.loads(out)
+    # Exit 0 only when the loop kept time (no missed cycle, no fault), else 1; which of
+    # the two this loaded machine gives is not this test's business, only that they agree.
+    assert code == (0 if data["ok"] else 1) and data["ok"] == (data["missed"] == 0 and data["verdict"].startswith("OK"))
     assert TIMING_KEYS <= set(data)
     assert data["bench"] == bench
     # The bench's own log came back (from the child process, for "process"): commands

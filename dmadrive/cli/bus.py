@@ -53,7 +53,8 @@ from ..config import Config
 from ..errors import UserError
 from ..rt import fifo_scheduling, gc_paused
 from . import app
-from .common import CONFIG_OPTION, command, JSON_OPTION, echo_json, get_config
+from .common import CONFIG_OPTION, JSON_OPTION, CommandFailed, command, echo_json, get_config
+from .verdicts import explain_events, scan_verdict, timing_verdict
 
 bus_app = typer.Typer(help="The CAN bus: find the motor controllers.", no_args_is_help=True)
 app.add_typer(bus_app, name="bus")
@@ -198,15 +199,22 @@ def scan_cmd(
             controllers = asyncio.run(run(bus))
         finally:
             bus.shutdown()
+    verdict = scan_verdict(controllers)
     if json_out:
-        echo_json({"controllers": controllers, **where, "listened_s": listen_s})
-        return
-    typer.echo(f"{where['interface']}" + (f" {where['channel']}" if where["channel"] else "") + f": listened {listen_s:g} s")
-    if not controllers:
-        typer.echo("no controller heard (no HEARTBEAT frames)")
-    for c in controllers:
-        faults = f"  faults {'|'.join(c['faults'])}" if c["faults"] else ""
-        typer.echo(f"  node {c['node_id']:2d}  {c['role']:<7s} {c['state']:<8s} protocol v{c['protocol_version']}{faults}")
+        echo_json({"controllers": controllers, **where, "listened_s": listen_s, "ok": verdict.ok,
+                   "verdict": verdict.text})
+    else:
+        typer.echo(f"{where['interface']}" + (f" {where['channel']}" if where["channel"] else "")
+                   + f": listened {listen_s:g} s")
+        if not controllers:
+            typer.echo("no controller heard (no HEARTBEAT frames)")
+        for c in controllers:
+            faults = f"  faults {'|'.join(c['faults'])}" if c["faults"] else ""
+            typer.echo(f"  node {c['node_id']:2d}  {c['role']:<7s} {c['state']:<8s} "
+                       f"protocol v{c['protocol_version']}{faults}")
+        typer.echo(verdict.text)
+    if not verdict.ok:
+        raise CommandFailed()
 
 
 # --------------------------------------------------------------------------- timing
@@ -573,8 +581,11 @@ def timing_cmd(
     if not json_out:
         typer.echo(f"cycle loop at {rate:g} Hz for {duration:g} s, then the baselines ...", err=True)
     report = measure_timing(rate, duration, cfg=cfg, fifo=fifo, gc_pause=gc_pause, bench=bench)
+    verdict = timing_verdict(report.cycles, report.missed, report.baseline_late_ticks, report.events)
     if json_out:
-        echo_json(report.as_dict())
+        echo_json({**report.as_dict(), "ok": verdict.ok, "verdict": verdict.text})
+        if not verdict.ok:
+            raise CommandFailed()
         return
     us = 1e6
     typer.echo(f"cycles            {report.cycles} in {report.duration_s:.2f} s ({report.rate_hz:.1f} Hz)")
@@ -586,5 +597,8 @@ def timing_cmd(
     typer.echo(f"baseline echo     p50 {report.baseline_latency_p50_s * us:.0f} µs  p99 {report.baseline_latency_p99_s * us:.0f} µs")
     typer.echo(f"bus load          {report.bus_load * 100:.1f} % of {cfg.can.bitrate / 1e6:g} Mbit/s")
     typer.echo(f"scheduling        {report.scheduling}; gc {'paused' if report.gc_paused else 'running'} in the loop")
-    if report.events:
-        typer.echo("events            " + ", ".join(f"{k} {v}" for k, v in sorted(report.events.items())))
+    for i, line in enumerate(explain_events(report.events)):
+        typer.echo(("events            " if i == 0 else " " * 18) + line)
+    typer.echo(f"verdict           {verdict.text}")
+    if not verdict.ok:
+        raise CommandFailed()

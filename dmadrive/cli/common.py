@@ -25,6 +25,7 @@ import functools
 import json
 import math
 import os
+import signal
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -96,7 +97,10 @@ def run_cli(app: Any, argv: Sequence[str] | None = None) -> int:
             echo_json({"error": what, "field": None, "signal": stop_signals.exit_code() - 128,
                        "run_dir": str(exc.run_dir) if exc.run_dir else None})
         else:
-            typer.echo(f"{what}, run folder: {exc.run_dir}" if exc.run_dir else what, err=True)
+            # "interrupted" first whatever stopped it, so one pattern finds the line in a log.
+            sig = stop_signals.received()
+            head = "interrupted" if sig is None else f"interrupted ({signal.Signals(sig).name}: {what})"
+            typer.echo(f"{head}, run folder: {exc.run_dir}" if exc.run_dir else head, err=True)
         return stop_signals.exit_code()
     except KeyboardInterrupt:  # outside a command (start-up, completion)
         typer.echo("interrupted", err=True)

@@ -28,7 +28,7 @@ from ..safety import (
     simulated_permissible_speed_m_s,
 )
 from . import app
-from .common import CONFIG_OPTION, command, JSON_OPTION, echo_json, get_config, parse_float_list, require_positive
+from .common import CONFIG_OPTION, JSON_OPTION, command, echo_json, get_config, parse_float_list, require_positive
 
 # The study's falling-mass target (issue 2 §4); a --config file's [target] replaces them.
 DEFAULT_TARGET = TargetParams(k_h=50_000.0, m_h=0.46, k_d=330_000.0, c_d=34.0)

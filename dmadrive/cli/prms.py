@@ -19,7 +19,7 @@ import typer
 from ..config import Config
 from ..prms import PrmsEvent, PrmsReader, PrmsSample, reader_from_config
 from . import app
-from .common import CONFIG_OPTION, command, JSON_OPTION, echo_json, get_config, require_positive
+from .common import CONFIG_OPTION, JSON_OPTION, CommandFailed, command, echo_json, get_config, require_positive
 
 prms_app = typer.Typer(help="The PRMS force stream (serial, 2 kHz).", no_args_is_help=True)
 app.add_typer(prms_app, name="prms")
@@ -67,6 +67,8 @@ def stream(
     report = asyncio.run(_stream(cfg, port, duration, live))
     if json_out:
         echo_json(report)
+        if not report["samples"]:
+            raise CommandFailed()
         return
     typer.echo(
         f"{report['samples']} samples in {report['duration_s']:.2f} s at {report['rate_hz']:.1f} Hz "
@@ -78,6 +80,8 @@ def stream(
     )
     if report["samples"]:
         typer.echo(f"force {report['force_min_n']:.2f} .. {report['force_max_n']:.2f} N")
+    else:
+        raise CommandFailed(f"no PRMS sample arrived from {report['url']} in {report['duration_s']:.2f} s")
 
 
 async def _stream(cfg: Config, port: str | None, duration_s: float, live: bool) -> dict[str, Any]:

@@ -28,6 +28,7 @@ from ..control import Controller, MotorMeasurement, mode_gamma
 from ..model.params import Mode
 from ..observer import CollisionObserver, detection_report
 from ..record import RunFolder
+from ..served_bench import check_served_bench
 from .analysis import ForceTrace, first_contact_s, model_peak_force_n, peak_after
 
 #: a controller whose FEEDBACK is missing this many cycles in a row is lost: abort
@@ -128,6 +129,8 @@ async def run_trial(
     cfg.experiment.gamma = spec.gamma
     cfg.experiment.period_ms = spec.period_s * 1e3
     cfg.sim.seed = cfg.sim.seed + spec.repeat
+    if backend_factory is None and (backend_kind or cfg.backend.kind) == "hardware":
+        check_served_bench(cfg)  # a `sim serve` of another mode/period/start angle refuses here
     run = RunFolder.create(out_dir, spec.name)
     run.write_config(config_to_dict(cfg))
     gamma = mode_gamma(cfg, spec.mode, spec.gamma)
