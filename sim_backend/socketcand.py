@@ -435,7 +435,8 @@ class _Connection(asyncio.Protocol):
                     self.transport.write(b"< error unknown command >")
                     continue
                 reason = self._server.bench_check(event.expected)
-                self.transport.write(_OK if reason is None else f"< error {BENCH_QUERY_VERB}: {_ascii(reason)} >".encode("ascii"))
+                refusal = f"< error {BENCH_QUERY_VERB}: {_ascii(reason)} >" if reason is not None else ""
+                self.transport.write(refusal.encode("ascii") if reason is not None else _OK)
                 if reason is not None:
                     log.warning("socketcand: refused a host: %s", reason)
                 self.transport.close()

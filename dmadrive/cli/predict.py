@@ -182,11 +182,14 @@ def predict(
     payload: float = PAYLOAD,
     gamma: float = GAMMA,
     friction: bool = FRICTION,
-    k_h: float = typer.Option(None, "--k-h", help="PRMS spring stiffness k_h, N/m (default 50000, the falling-mass study's; `run` uses the bench's 10000)."),
+    k_h: float = typer.Option(
+        None, "--k-h",
+        help="PRMS spring stiffness k_h, N/m (default 50000, the falling-mass study's; `run` uses the bench's 10000)."),
     m_h: float = M_H,
     k_d: float = K_D,
     c_d: float = C_D,
-    speed: float = typer.Option(0.5, "--speed", help="speed at contact, m/s (0.5, the falling-mass study's; `run` uses 0.4)."),
+    speed: float = typer.Option(
+        0.5, "--speed", help="speed at contact, m/s (0.5, the falling-mass study's; `run` uses 0.4)."),
     padding: float = PADDING,
     padding_damping: float = PADDING_DAMPING,
     gravity: bool = GRAVITY,

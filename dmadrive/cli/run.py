@@ -78,13 +78,20 @@ def bus_named_but_unused(config: Path | None, backend_opt: str | None, kind: str
 @command
 def run(
     kind: Kind = typer.Argument(..., help="sda-sun, sda-ring, dma, sampling-rate, or all (the campaign)"),
-    backend: str = typer.Option(None, "--backend", help="sim or hardware (default: the config's [backend] kind, else sim)"),
+    backend: str = typer.Option(
+        None, "--backend", help="sim or hardware (default: the config's [backend] kind, else sim)"),
     config: Path = CONFIG_OPTION,
-    speed: float = typer.Option(None, "--speed", help="tip speed at contact, m/s (default 0.4, the bench's; `predict` defaults to 0.5, the falling-mass study's)"),
-    gamma: list[str] = typer.Option(None, "--gamma", help="γ for dma; repeat or give a list: --gamma 0,0.2,0.5 (default γ_opt)"),
+    speed: float = typer.Option(
+        None, "--speed",
+        help="tip speed at contact, m/s (default 0.4, the bench's; `predict` defaults to 0.5, "
+        "the falling-mass study's)"),
+    gamma: list[str] = typer.Option(
+        None, "--gamma", help="γ for dma; repeat or give a list: --gamma 0,0.2,0.5 (default γ_opt)"),
     period_ms: float = typer.Option(None, "--period-ms", help="control period, ms: 1, 2, 5 (default 1)"),
-    k_h: float = typer.Option(None, "--k-h", help="PRMS spring stiffness, N/m (default 10 000, the bench's; `predict` defaults to 50 000)"),
-    repeats: int = typer.Option(1, "--repeats", min=1, help="trials per setting; repeat r runs with seed [sim] seed + r"),
+    k_h: float = typer.Option(
+        None, "--k-h", help="PRMS spring stiffness, N/m (default 10 000, the bench's; `predict` defaults to 50 000)"),
+    repeats: int = typer.Option(
+        1, "--repeats", min=1, help="trials per setting; repeat r runs with seed [sim] seed + r"),
     clock: str = typer.Option(None, "--clock", help="sim: lockstep (default) or realtime"),
     out: Path = typer.Option(None, "--out", help="parent folder of the run folders (default ./runs)"),
     yes: bool = typer.Option(False, "--yes", help="hardware: do not ask for confirmation"),

@@ -31,4 +31,5 @@ async def run_campaign(
     progress: Progress | None = None, on_folder: OnFolder | None = None,
 ) -> ExperimentResult:
     specs = repeat_specs(campaign_specs(), repeats)
-    return await run_trials(cfg, "campaign", specs, out_dir, backend_kind=backend_kind, progress=progress, on_folder=on_folder)
+    return await run_trials(cfg, "campaign", specs, out_dir, backend_kind=backend_kind, progress=progress,
+                            on_folder=on_folder)

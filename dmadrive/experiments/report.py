@@ -30,7 +30,8 @@ def trials_table(trials: Sequence[TrialResult]) -> str:
             math.isfinite(t.model_peak_force_n) and t.model_peak_force_n > 0 and math.isfinite(t.peak_force_n)) else math.nan
         rows.append((
             t.mode, "—" if t.gamma is None else f"{t.gamma:g}", f"{t.period_s * 1e3:g}",
-            *((str(t.repeat),) if repeated else ()), _f(t.contact_speed_m_s, fmt="{:.3f}"), _f(t.peak_force_n), _f(t.time_to_peak_s, 1e3),
+            *((str(t.repeat),) if repeated else ()), _f(t.contact_speed_m_s, fmt="{:.3f}"), _f(t.peak_force_n),
+            _f(t.time_to_peak_s, 1e3),
             _f(t.model_peak_force_n), _f(dev, fmt="{:+.1f}"), _f(t.detection_delay_s, 1e3),
             _f(t.force_at_detection_n), _f(t.share_of_peak_at_detection, 100, "{:.0f} %"),
             t.status if t.reason is None else f"{t.status}: {t.reason}",

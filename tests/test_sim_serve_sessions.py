@@ -1,0 +1,192 @@
+"""The README's ``sim serve`` workflow as a lab runs it: the server in one process, the
+host in another over python-can's stock socketcand client and a pyserial ``socket://``
+URL, default thresholds; two trials in a row on one server (it resets its bench between
+hosts), a host that expects another bench refused with the reason, and SIGTERM mid-trial
+seen on the wire by a third client: zero torque, then DISABLE to both controllers.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import can
+import pytest
+
+from dmadrive import protocol
+from dmadrive.config import Config
+from dmadrive.model import Mode
+from sim_backend.serve import bench_mismatch
+from sim_backend.socketcand import BenchQuery, Malformed, Reply, SocketcandSession
+
+START_ANGLE_RAD = -0.3  # a shorter approach than the default, as in test_backends
+PERIOD_MS = 5  # real time on a shared two-core machine; 1 ms is reported, not asserted
+
+
+# --------------------------------------------------------------------------- sans-IO
+
+
+def test_the_session_passes_a_bench_query_on_before_open() -> None:
+    s = SocketcandSession("can0")
+    events = s.receive(b"< dmadrive_bench mode=dma period_ms=1.0 start_angle_rad=-0.6 >", 0.0)
+    assert events == [BenchQuery({"mode": "dma", "period_ms": "1.0", "start_angle_rad": "-0.6"})]
+    bad = SocketcandSession("can0").receive(b"< dmadrive_bench mode >", 0.0)
+    assert isinstance(bad[0], Malformed) and isinstance(bad[1], Reply)
+
+
+def test_bench_mismatch_names_each_difference() -> None:
+    cfg = Config()
+    cfg.experiment.period_ms = 5.0
+    assert bench_mismatch(cfg, Mode.SDA_SUN, {"mode": "sda-sun", "period_ms": "5.0", "start_angle_rad": "-0.6"}) is None
+    why = bench_mismatch(cfg, Mode.SDA_SUN, {"mode": "dma", "period_ms": "1", "start_angle_rad": "-0.3"})
+    assert why is not None
+    assert "mode dma (served: sda-sun)" in why and "period_ms 1 ms (served: 5 ms)" in why
+    assert "start_angle_rad -0.3 rad (served: -0.6 rad)" in why
+
+
+# --------------------------------------------------------------------------- processes
+
+
+class Listener:
+    """A third client on the served bus that records every frame with its arrival time."""
+
+    def __init__(self, port: int) -> None:
+        self.bus = can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="can0")
+        self.frames: list[tuple[float, can.Message]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            m = self.bus.recv(0.1)
+            if m is not None:
+                self.frames.append((time.monotonic(), m))
+
+    def decoded_since(self, t0: float) -> list[object]:
+        out = []
+        for t, m in list(self.frames):
+            if t < t0:
+                continue
+            try:
+                out.append(protocol.decode(m))
+            except protocol.DecodeError:
+                pass
+        return out
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2)
+        self.bus.shutdown()
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, object]]:
+    d = tmp_path_factory.mktemp("serve")
+    (d / "bench.toml").write_text(f"[bench]\nstart_angle_rad = {START_ANGLE_RAD}\n")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "dmadrive", "sim", "serve", "--can-port", "0", "--prms-port", "0", "--json",
+         "--mode", "sda-sun", "--period-ms", str(PERIOD_MS), "--config", str(d / "bench.toml")],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    line = proc.stdout.readline() if proc.stdout else ""
+    if not line:
+        proc.kill()
+        pytest.fail(f"sim serve did not start: {proc.stderr.read() if proc.stderr else ''}")
+    info = json.loads(line)
+    # The host's config, as the README writes it: the served bus and PRMS port, hardware.
+    (d / "host.toml").write_text(
+        f"[bench]\nstart_angle_rad = {START_ANGLE_RAD}\n[backend]\nkind = \"hardware\"\n"
+        f"[can]\ninterface = \"socketcand\"\nchannel = \"can0\"\n"
+        f"options = {{host = \"127.0.0.1\", port = {info['can_port']}}}\n"
+        f"[prms]\nurl = \"{info['prms_url']}\"\n"
+    )
+    listener = Listener(int(info["can_port"]))
+    try:
+        yield {**info, "host_toml": d / "host.toml", "dir": d, "listener": listener}
+    finally:
+        listener.close()
+        proc.send_signal(signal.SIGTERM)
+        rc = proc.wait(15)
+        assert rc == 0, proc.stderr.read() if proc.stderr else rc
+
+
+def host_run(served: dict[str, object], *argv: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "dmadrive", "run", *argv, "--config", str(served["host_toml"]), "--yes",
+         "--out", str(Path(str(served["dir"])) / "runs"), "--no-plots", "--json"],
+        capture_output=True, text=True, timeout=120,
+    )
+
+
+def test_a_host_that_expects_another_bench_is_refused_with_the_reason(served: dict[str, object]) -> None:
+    out = host_run(served, "dma", "--period-ms", str(PERIOD_MS))
+    assert out.returncode == 2, out.stderr
+    err = json.loads(out.stdout)
+    assert "refuses this trial" in err["error"] and "mode dma (served: sda-sun)" in err["error"]
+    out = host_run(served, "sda-sun", "--period-ms", "1")
+    assert out.returncode == 2 and "period_ms 1 ms (served: 5 ms)" in json.loads(out.stdout)["error"]
+
+
+def test_two_trials_in_a_row_on_one_server_both_complete(served: dict[str, object]) -> None:
+    results = []
+    for _ in range(2):
+        out = host_run(served, "sda-sun", "--period-ms", str(PERIOD_MS))
+        data = json.loads(out.stdout)
+        assert out.returncode == (0 if data.get("status") == "completed" else 1), out.stderr
+        results.append(data["trials"][0])
+    for r in results:
+        # The second trial starts from the start angle again (the server reset its plant):
+        # it approaches at the planned 0.4 m/s and its peak matches the passive model.
+        # shown when the test fails: a stalled machine shows as missed cycles
+        print(f"trial {r['status']}: v_c {r['contact_speed_m_s']:.3f} m/s, peak {r['peak_force_n']:.1f} N, "
+              f"model {r['model_peak_force_n']:.1f} N, missed {r['missed_cycles']} of {r['cycles']} cycles")
+        assert r["status"] == "completed", r["reason"]
+        assert 0.3 < r["contact_speed_m_s"] <= 0.43
+        assert abs(r["peak_force_n"] - r["model_peak_force_n"]) <= 0.10 * r["model_peak_force_n"]
+
+
+def test_sigterm_mid_trial_sends_zero_torque_then_disable_on_the_wire(served: dict[str, object]) -> None:
+    listener = served["listener"]
+    assert isinstance(listener, Listener)
+    out_dir = Path(str(served["dir"])) / "sigterm"
+    t0 = time.monotonic()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "dmadrive", "run", "sda-sun", "--period-ms", str(PERIOD_MS), "--config",
+         str(served["host_toml"]), "--yes", "--out", str(out_dir), "--no-plots"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        # Wait for the approach: COMMANDs with torque on the wire.
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            moving = [c for c in listener.decoded_since(t0) if isinstance(c, protocol.Command) and c.tau_sun_nm != 0]
+            if len(moving) > 20:
+                break
+            time.sleep(0.02)
+        else:
+            pytest.fail("the trial never started its approach")
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 143, err
+    time.sleep(0.3)  # the listener's last frames
+    seen = listener.decoded_since(t0)
+    commands = [i for i, m in enumerate(seen) if isinstance(m, protocol.Command)]
+    last = seen[commands[-1]]
+    assert isinstance(last, protocol.Command) and (last.tau_sun_nm, last.tau_ring_nm) == (0.0, 0.0)
+    disabled = {m.node_id for m in seen[commands[-1]:]
+                if isinstance(m, protocol.StateRequest) and m.request is protocol.StateRequestKind.DISABLE}
+    assert {1, 2} <= disabled
+    (trial,) = out_dir.glob("*/*/status.json")
+    status = json.loads(trial.read_text())
+    assert (status["status"], status["reason"]) == ("aborted", "terminated")
+    assert f"run folder: {trial.parent.parent}" in err
