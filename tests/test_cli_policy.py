@@ -9,7 +9,9 @@ so each case costs no interpreter start-up; the signal paths are in test_cli_sig
 from __future__ import annotations
 
 import json
+import socket
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 import typer.main
@@ -174,3 +176,40 @@ def test_help_is_plain_text_without_bool_types(capsys: pytest.CaptureFixture[str
     assert "<bool>" not in out
     if argv == ["bus", "scan"]:
         assert "default from the config's [can]" in out
+
+
+def test_force_traces_one_colour_per_mode_one_line_style_per_period() -> None:
+    import matplotlib
+
+    from dmadrive.experiments import campaign_specs
+    from dmadrive.experiments.report import trace_styles
+
+    trials = [SimpleNamespace(mode=s.mode.value, gamma=s.gamma, period_s=s.period_s) for s in campaign_specs()]
+    colours = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
+    colour_of, style_of = trace_styles(trials, colours)  # type: ignore[arg-type]
+    looks = {(colour_of[(t.mode, t.gamma)], style_of[t.period_s]) for t in trials}
+    assert len(looks) == len(trials) == 13  # no two traces look alike
+    assert len(set(colour_of.values())) == len(colour_of) == 7  # sda-sun, sda-ring, dma at 5 γ
+    assert len(set(style_of.values())) == 3
+
+
+def test_prms_stream_with_no_sample_is_exit_1(capsys: pytest.CaptureFixture[str]) -> None:
+    # A port that accepts and then says nothing: the stream opened, nothing came.
+    with socket.socket() as srv:
+        srv.bind(("127.0.0.1", 0))
+        srv.listen(1)
+        port = srv.getsockname()[1]
+        code, out, _ = cli(capsys, "prms", "stream", "--port", f"socket://127.0.0.1:{port}", "--duration", "0.3",
+                           "--json")
+    assert code == 1 and json.loads(out)["samples"] == 0
+
+
+def test_bus_scan_and_prms_stream_use_the_bus_a_config_names(capsys: pytest.CaptureFixture[str],
+                                                              tmp_path: Path) -> None:
+    f = tmp_path / "bench.toml"
+    f.write_text('[can]\ninterface = "virtual"\nchannel = "nobody-here"\n[prms]\nurl = "/dev/no-such-prms"\n')
+    code, out, _ = cli(capsys, "bus", "scan", "--config", str(f), "--listen", "0.05", "--json")
+    data = json.loads(out)
+    assert code == 1 and (data["interface"], data["channel"]) == ("virtual", "nobody-here")
+    code, out, _ = cli(capsys, "prms", "stream", "--config", str(f), "--duration", "0.2", "--json")
+    assert code == 2 and "/dev/no-such-prms" in json_error(out)["error"]

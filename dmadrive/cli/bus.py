@@ -53,7 +53,7 @@ from ..config import Config
 from ..errors import UserError
 from ..rt import fifo_scheduling, gc_paused
 from . import app
-from .common import CONFIG_OPTION, JSON_OPTION, CommandFailed, command, echo_json, get_config
+from .common import CONFIG_OPTION, JSON_OPTION, CommandFailed, command, echo_json, file_names, get_config
 from .verdicts import explain_events, scan_verdict, timing_verdict
 
 bus_app = typer.Typer(help="The CAN bus: find the motor controllers.", no_args_is_help=True)
@@ -168,7 +168,10 @@ async def scan_link(link: CanLink, cfg: Config, listen_s: float) -> list[dict[st
 @bus_app.command("scan")
 @command
 def scan_cmd(
-    interface: str = typer.Option(None, "--interface", help="python-can interface (socketcan, pcan, socketcand, ...); default: the simulated controllers"),
+    interface: str = typer.Option(
+        None, "--interface",
+        help="python-can interface (socketcan, pcan, socketcand, ...); default: the config's [can] if the file "
+        "has one, else the simulated controllers"),
     channel: str = typer.Option(None, "--channel", help="python-can channel (default from the config's [can])"),
     bitrate: int = typer.Option(None, "--bitrate", help="bit rate, bit/s (interfaces that set it)"),
     host: str = typer.Option(None, "--host", help="host of a network interface (socketcand)"),
@@ -188,6 +191,8 @@ def scan_cmd(
         async with CanLink(bus, bitrate_bit_s=bitrate_bit_s) as link:
             return await scan_link(link, cfg, listen_s)
 
+    if interface is None and file_names(config, "can"):
+        interface = cfg.can.interface  # the config names the bench's bus: scan that one
     if interface is None:
         where = {"interface": "virtual (simulated controllers)", "channel": None}
         with simulated_bus(cfg, cfg.experiment.period_s) as (bus, _):

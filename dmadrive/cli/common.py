@@ -27,6 +27,7 @@ import math
 import os
 import signal
 import sys
+import tomllib
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
@@ -161,6 +162,16 @@ def echo_json(obj: Any) -> None:
 
 def get_config(path: Path | None, overrides: dict[str, Any] | None = None) -> Config:
     return load_config(path, overrides)
+
+
+def file_names(config: Path | None, section: str, key: str | None = None) -> bool:
+    """Whether the config file itself (not the defaults) sets ``[section]`` (or its ``key``):
+    a file that names the bench's bus or serial port means that bus, not the simulated one."""
+    if config is None:
+        return False
+    data = tomllib.loads(config.read_text(encoding="utf-8"))  # already validated by load_config
+    part = data.get(section)
+    return isinstance(part, dict) and (key is None or key in part)
 
 
 def parse_float_list(text: str, name: str) -> list[float]:

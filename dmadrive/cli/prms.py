@@ -19,7 +19,16 @@ import typer
 from ..config import Config
 from ..prms import PrmsEvent, PrmsReader, PrmsSample, reader_from_config
 from . import app
-from .common import CONFIG_OPTION, JSON_OPTION, CommandFailed, command, echo_json, get_config, require_positive
+from .common import (
+    CONFIG_OPTION,
+    JSON_OPTION,
+    CommandFailed,
+    command,
+    echo_json,
+    file_names,
+    get_config,
+    require_positive,
+)
 
 prms_app = typer.Typer(help="The PRMS force stream (serial, 2 kHz).", no_args_is_help=True)
 app.add_typer(prms_app, name="prms")
@@ -55,7 +64,10 @@ class _Summary:
 @prms_app.command("stream")
 @command
 def stream(
-    port: str = typer.Option(None, "--port", help="pyserial URL (/dev/ttyUSB0, socket://host:port, rfc2217://...). Default: the simulated device."),
+    port: str = typer.Option(
+        None, "--port",
+        help="pyserial URL (/dev/ttyUSB0, socket://host:port, rfc2217://...). Default: the config's [prms] url if "
+        "the file has one, else the simulated device."),
     duration: float = typer.Option(5.0, "--duration", help="How long to read, s."),
     config: Path = CONFIG_OPTION,
     json_out: bool = JSON_OPTION,
@@ -63,6 +75,8 @@ def stream(
     """Read the stream for a while; report samples, rate, losses, errors and force range."""
     require_positive(duration, "--duration")
     cfg = get_config(config)
+    if port is None and file_names(config, "prms", "url"):
+        port = cfg.prms.url  # the config names the bench's PRMS port: read that one
     live = not json_out and sys.stderr.isatty()
     report = asyncio.run(_stream(cfg, port, duration, live))
     if json_out:

@@ -11,7 +11,6 @@ from __future__ import annotations
 import asyncio
 import sys
 import time
-import tomllib
 from enum import Enum
 from pathlib import Path
 from typing import Any
@@ -28,6 +27,7 @@ from .common import (
     Interrupted,
     command,
     echo_json,
+    file_names,
     get_config,
     parse_float_list,
     writable_dir,
@@ -61,13 +61,10 @@ def bus_named_but_unused(config: Path | None, backend_opt: str | None, kind: str
     ``dmadrive sim serve``); running it on the in-process bench instead would report
     results of a bench the user did not point at. So with such a file the backend must be
     chosen: ``[backend] kind`` in the file or ``--backend``."""
-    if config is None or backend_opt is not None or kind != "sim":
+    if config is None or backend_opt is not None or kind != "sim" or file_names(config, "backend", "kind"):
         return None
-    data = tomllib.loads(config.read_text(encoding="utf-8"))  # load_config has parsed it already
-    if "kind" in data.get("backend", {}):
-        return None
-    named = [name for name, present in (("[can]", "can" in data), ("[prms] url", "url" in data.get("prms", {})))
-             if present]
+    named = [name for name, present in (("[can]", file_names(config, "can")),
+                                        ("[prms] url", file_names(config, "prms", "url"))) if present]
     if not named:
         return None
     return (f"{config} names a bus ({' and '.join(named)}) but no backend: add [backend] kind = \"hardware\" "

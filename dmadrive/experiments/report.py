@@ -84,6 +84,21 @@ def _plt():  # type: ignore[no-untyped-def]
     return plt
 
 
+LINE_STYLES = ("-", "--", ":", "-.")
+
+
+def trace_styles(
+    trials: Sequence[TrialResult], colours: Sequence[str]
+) -> tuple[dict[tuple[str, float | None], str], dict[float, str]]:
+    """A colour per (mode, γ) and a line style per period, for the force traces: one look
+    per setting (the campaign's 13 traces are 7 settings at 3 periods)."""
+    settings = sorted({(t.mode, t.gamma) for t in trials}, key=lambda mg: (mg[0], -1.0 if mg[1] is None else mg[1]))
+    colour_of = {mg: colours[i % len(colours)] for i, mg in enumerate(settings)}
+    periods = sorted({t.period_s for t in trials})
+    style_of = {p: LINE_STYLES[i % len(LINE_STYLES)] for i, p in enumerate(periods)}
+    return colour_of, style_of
+
+
 def plot_experiment(trials: Sequence[TrialResult], folder: Path) -> list[Path]:
     """Force against time per trial (detection marked), peak by mode, peak against γ,
     detection delay by period. Returns the PNG paths written."""
@@ -96,11 +111,7 @@ def plot_experiment(trials: Sequence[TrialResult], folder: Path) -> list[Path]:
     # Force traces, aligned at first contact: one colour per mode (and γ), one line style
     # per period, so that 13 traces stay tellable apart.
     fig, ax = plt.subplots(figsize=(8, 4.5))
-    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    settings = sorted({(t.mode, t.gamma) for t in ok}, key=lambda mg: (mg[0], -1.0 if mg[1] is None else mg[1]))
-    colour_of = {mg: colours[i % len(colours)] for i, mg in enumerate(settings)}
-    styles = ("-", "--", ":", "-.")
-    style_of = {p: styles[i % len(styles)] for i, p in enumerate(sorted({t.period_s for t in ok}))}
+    colour_of, style_of = trace_styles(ok, plt.rcParams["axes.prop_cycle"].by_key()["color"])
     for t in ok:
         run = load_run(t.run_dir)
         force = run.get("force") or {}
