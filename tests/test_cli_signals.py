@@ -34,12 +34,14 @@ def wait_for_rows(out: Path, rows: int, timeout_s: float) -> Path:
     pytest.fail(f"no trial under way in {out} after {timeout_s} s")
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP], ids=["SIGTERM", "SIGHUP"])
-def test_a_stop_signal_mid_trial_stops_it_safely_and_says_so(tmp_path: Path, sig: signal.Signals) -> None:
+@pytest.mark.parametrize(("sig", "json_out"), [(signal.SIGTERM, False), (signal.SIGHUP, True)],
+                         ids=["SIGTERM", "SIGHUP-json"])
+def test_a_stop_signal_mid_trial_stops_it_safely_and_says_so(tmp_path: Path, sig: signal.Signals,
+                                                             json_out: bool) -> None:
     # Real time at 5 ms, so that the trial is still in its approach when the signal comes.
     proc = subprocess.Popen(
         [sys.executable, "-m", "dmadrive", "run", "sda-sun", "--clock", "realtime", "--period-ms", "5",
-         "--out", str(tmp_path), "--no-plots"],
+         "--out", str(tmp_path), "--no-plots", *(["--json"] if json_out else [])],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     try:
@@ -54,8 +56,11 @@ def test_a_stop_signal_mid_trial_stops_it_safely_and_says_so(tmp_path: Path, sig
     assert (status["status"], status["reason"]) == ("aborted", "terminated"), status
     experiment = trial.parent
     assert json.loads((experiment / "status.json").read_text())["reason"] == "terminated"
-    lines = [line for line in err.splitlines() if line.startswith("interrupted")]
-    assert lines == [f"interrupted ({sig.name}: terminated), run folder: {experiment}"], err
+    if json_out:  # the error is JSON on stdout, the exit code the same
+        assert json.loads(out) == {"error": "terminated", "field": None, "signal": int(sig), "run_dir": str(experiment)}
+    else:
+        lines = [line for line in err.splitlines() if line.startswith("interrupted")]
+        assert lines == [f"interrupted ({sig.name}: terminated), run folder: {experiment}"], err
     assert "Traceback" not in err
     events = [json.loads(line) for line in (trial / "events.jsonl").read_text().splitlines()]
     assert {"kind": "aborted", "reason": "terminated"} in events
