@@ -190,3 +190,30 @@ def test_sigterm_mid_trial_sends_zero_torque_then_disable_on_the_wire(served: di
     status = json.loads(trial.read_text())
     assert (status["status"], status["reason"]) == ("aborted", "terminated")
     assert f"run folder: {trial.parent.parent}" in err
+
+
+def test_the_bench_is_fresh_after_the_host_that_drove_it_leaves(served: dict[str, object]) -> None:
+    # A host enables the sun controller and sends no COMMAND: its firmware watchdog faults
+    # it. Left as it was, the next host would find it in FAULT (and the link wherever the
+    # last trial left it); the server resets its bench when that host leaves instead.
+    listener = served["listener"]
+    assert isinstance(listener, Listener)
+
+    def sun_beats(since: float) -> list[protocol.Heartbeat]:
+        return [m for m in listener.decoded_since(since) if isinstance(m, protocol.Heartbeat) and m.node_id == 1]
+
+    host = can.Bus(interface="socketcand", host="127.0.0.1", port=int(served["can_port"]), channel="can0")
+    try:
+        t0 = time.monotonic()
+        while time.monotonic() < t0 + 10 and not any(b.faults & protocol.Fault.WATCHDOG for b in sun_beats(t0)):
+            host.send(protocol.encode(protocol.StateRequest(1, protocol.StateRequestKind.ENABLE)))
+            time.sleep(0.25)
+        assert any(b.faults & protocol.Fault.WATCHDOG for b in sun_beats(t0)), "the watchdog never tripped"
+    finally:
+        host.shutdown()
+    t_left = time.monotonic()
+    time.sleep(1.0)
+    beats = sun_beats(t_left + 0.3)
+    assert beats, "no heartbeat after the host left"
+    assert {b.state for b in beats} <= {protocol.ControllerState.BOOT, protocol.ControllerState.IDLE}
+    assert not any(b.faults for b in beats)
