@@ -91,6 +91,11 @@ def test_bad_input_is_one_line_and_exit_2(capsys: pytest.CaptureFixture[str], ar
     assert "Traceback" not in err
 
 
+def test_no_command_prints_the_help_whole(capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, err = cli(capsys)
+    assert code == 2 and "Usage: dmadrive" in err and "run " in err and not err.startswith("error:")
+
+
 def test_out_naming_a_file_is_refused(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     f = tmp_path / "a-file"
     f.write_text("")

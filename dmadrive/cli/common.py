@@ -110,6 +110,9 @@ def run_cli(app: Any, argv: Sequence[str] | None = None) -> int:
         report_error(str(exc), error_field(exc), json_mode)
         return EXIT_USAGE
     except typer.TyperException as exc:  # click's usage errors: unknown option, bad value
+        if type(exc).__name__ == "NoArgsIsHelpError":  # `dmadrive` alone: the help, as it is
+            typer.echo(exc.format_message(), err=True)
+            return EXIT_USAGE
         report_error(exc.format_message(), _param_of(exc), json_mode)
         return EXIT_USAGE if getattr(exc, "exit_code", 2) == 2 else EXIT_FAILED
     except typer.Abort:  # a confirmation answered no
