@@ -13,7 +13,7 @@ import sys
 import typer
 
 from .. import __version__
-from .common import run_cli
+from .common import apply_policy, run_cli
 
 app = typer.Typer(
     name="dmadrive",
@@ -48,6 +48,10 @@ for _name in ("predict", "bus", "prms", "sim", "run"):
     except ModuleNotFoundError as _exc:  # a group not built yet
         if _exc.name != f"{__name__}.{_name}":
             raise
+
+
+# Every command, whichever module registered it, under the one exit-code policy.
+apply_policy(app)
 
 
 def main(argv: list[str] | None = None) -> None:

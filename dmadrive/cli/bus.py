@@ -53,7 +53,7 @@ from ..config import Config
 from ..errors import UserError
 from ..rt import fifo_scheduling, gc_paused
 from . import app
-from .common import CONFIG_OPTION, JSON_OPTION, CommandFailed, command, echo_json, file_names, get_config
+from .common import CONFIG_OPTION, JSON_OPTION, CommandFailed, echo_json, file_names, get_config
 from .verdicts import explain_events, scan_verdict, timing_verdict
 
 bus_app = typer.Typer(help="The CAN bus: find the motor controllers.", no_args_is_help=True)
@@ -166,7 +166,6 @@ async def scan_link(link: CanLink, cfg: Config, listen_s: float) -> list[dict[st
 
 
 @bus_app.command("scan")
-@command
 def scan_cmd(
     interface: str = typer.Option(
         None, "--interface",
@@ -570,7 +569,6 @@ def measure_timing(
 
 
 @app.command("timing")
-@command
 def timing_cmd(
     rate: float = typer.Option(1000.0, "--rate", help="cycle rate, Hz"),
     duration: float = typer.Option(10.0, "--duration", help="how long to run the loop, s (each baseline takes about as long again)"),

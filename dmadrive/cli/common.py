@@ -67,7 +67,8 @@ class Interrupted(Exception):
 
 def command(fn: F) -> F:
     """Wrap a command: SIGTERM and SIGHUP are handled like Ctrl-C while it runs, and a
-    Ctrl-C reaches :func:`run_cli` as :class:`Interrupted`. Put it under ``@app.command``."""
+    Ctrl-C reaches :func:`run_cli` as :class:`Interrupted`. :func:`apply_policy` puts it
+    on every registered command."""
 
     @functools.wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
@@ -79,6 +80,18 @@ def command(fn: F) -> F:
 
     wrapper.dmadrive_policy = True  # type: ignore[attr-defined]  # checked by the tests
     return wrapper  # type: ignore[return-value]
+
+
+def apply_policy(app: typer.Typer) -> None:
+    """Wrap every command registered on ``app`` and its groups with :func:`command`
+    (those already wrapped are left alone), so that a command module added later follows
+    the policy without having to remember the decorator."""
+    for info in app.registered_commands:
+        if info.callback is not None and not getattr(info.callback, "dmadrive_policy", False):
+            info.callback = command(info.callback)
+    for group in app.registered_groups:
+        if group.typer_instance is not None:
+            apply_policy(group.typer_instance)
 
 
 def run_cli(app: Any, argv: Sequence[str] | None = None) -> int:

@@ -15,7 +15,7 @@ import typer
 
 from ..config import Config, config_to_dict
 from . import app
-from .common import CONFIG_OPTION, JSON_OPTION, command, echo_json, get_config
+from .common import CONFIG_OPTION, JSON_OPTION, echo_json, get_config
 
 config_app = typer.Typer(help="Show the resolved configuration.", no_args_is_help=True)
 app.add_typer(config_app, name="config")
@@ -32,7 +32,6 @@ def config_toml(cfg: Config) -> str:
 
 
 @config_app.command("show")
-@command
 def show(config: Path = CONFIG_OPTION, json_out: bool = JSON_OPTION) -> None:
     """Print every section with defaults filled in, as TOML (or --json)."""
     cfg = get_config(config)

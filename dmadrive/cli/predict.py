@@ -28,7 +28,7 @@ from ..safety import (
     simulated_permissible_speed_m_s,
 )
 from . import app
-from .common import CONFIG_OPTION, JSON_OPTION, command, echo_json, get_config, parse_float_list, require_positive
+from .common import CONFIG_OPTION, JSON_OPTION, echo_json, get_config, parse_float_list, require_positive
 
 # The study's falling-mass target (issue 2 §4); a --config file's [target] replaces them.
 DEFAULT_TARGET = TargetParams(k_h=50_000.0, m_h=0.46, k_d=330_000.0, c_d=34.0)
@@ -175,7 +175,6 @@ def _padding_json(p: PaddingParams | None) -> dict[str, float | None] | None:
 
 
 @app.command("predict")
-@command
 def predict(
     mass: float = typer.Option(None, "--mass", help="a falling mass of this effective mass, kg (not with --mode)."),
     mode: str = _mode_option(),
@@ -317,7 +316,6 @@ def _ms(t_s: float) -> str:
 
 
 @app.command("sweep")
-@command
 def sweep(
     mass: str = typer.Option(None, "--mass", help="comma list of falling masses, kg (default 5,12,20 without --mode)."),
     mode: str = _mode_option(),
@@ -566,7 +564,6 @@ def _plot(path: Path, rows: list[dict[str, Any]], gravity: bool) -> None:
 
 
 @app.command("safe-speed")
-@command
 def safe_speed(
     mass: float = typer.Option(..., "--mass", help="effective robot mass m_R at the contact point, kg."),
     region: str = typer.Option(..., "--body-region", help="ISO/TS 15066 body region (e.g. hand, chest, skull)."),

@@ -23,7 +23,6 @@ from .common import (
     CONFIG_OPTION,
     JSON_OPTION,
     CommandFailed,
-    command,
     echo_json,
     file_names,
     get_config,
@@ -62,7 +61,6 @@ class _Summary:
 
 
 @prms_app.command("stream")
-@command
 def stream(
     port: str = typer.Option(
         None, "--port",

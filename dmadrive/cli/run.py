@@ -25,7 +25,6 @@ from .common import (
     JSON_OPTION,
     CommandFailed,
     Interrupted,
-    command,
     echo_json,
     file_names,
     get_config,
@@ -72,7 +71,6 @@ def bus_named_but_unused(config: Path | None, backend_opt: str | None, kind: str
 
 
 @app.command("run")
-@command
 def run(
     kind: Kind = typer.Argument(..., help="sda-sun, sda-ring, dma, sampling-rate, or all (the campaign)"),
     backend: str = typer.Option(

@@ -11,14 +11,13 @@ import typer
 from ..errors import UserError
 from ..model.params import Mode
 from . import app
-from .common import CONFIG_OPTION, command, get_config
+from .common import CONFIG_OPTION, get_config
 
 sim_app = typer.Typer(help="The simulated bench.", no_args_is_help=True)
 app.add_typer(sim_app, name="sim")
 
 
 @sim_app.command("serve")
-@command
 def serve_cmd(
     host: str = typer.Option("127.0.0.1", "--host", help="address the socketcand server binds to"),
     can_port: int = typer.Option(29536, "--can-port", help="socketcand TCP port (0 = any free port)"),
