@@ -65,7 +65,7 @@ async def run_trials(
     :func:`experiment_status`)."""
     folder = experiment_dir(out_dir, kind)
     started_at = datetime.now(timezone.utc)
-    _write_status(folder, started_at, "running", None, [], len(specs))
+    write_experiment_status(folder, started_at, "running", None, [], len(specs))
     if on_folder:
         on_folder(folder)
     write_json(folder / "config.json", config_to_dict(cfg))
@@ -79,14 +79,15 @@ async def run_trials(
             if progress:
                 progress(i + 1, len(specs), spec, trial)
     except (KeyboardInterrupt, asyncio.CancelledError):
-        _write_status(folder, started_at, "aborted", stop_signals.stop_reason(), result.trials, len(specs))
+        write_experiment_status(folder, started_at, "aborted", stop_signals.stop_reason(), result.trials, len(specs))
         raise
     except BaseException as exc:
-        _write_status(folder, started_at, "failed", f"{type(exc).__name__}: {exc}", result.trials, len(specs))
+        write_experiment_status(folder, started_at, "failed", f"{type(exc).__name__}: {exc}", result.trials,
+                                len(specs))
         raise
     finally:
         write_json(folder / "summary.json", result.as_dict())
-    _write_status(folder, started_at, *experiment_status(result.trials), result.trials, len(specs))
+    write_experiment_status(folder, started_at, *experiment_status(result.trials), result.trials, len(specs))
     return result
 
 
@@ -100,8 +101,11 @@ def experiment_status(trials: Sequence[TrialResult]) -> tuple[str, str | None]:
     return "aborted", f"{len(bad)} of {len(trials)} trials not completed ({names})"
 
 
-def _write_status(folder: Path, started_at: datetime, status: str, reason: str | None,
-                  trials: Sequence[TrialResult], planned: int) -> None:
+def write_experiment_status(folder: Path, started_at: datetime, status: str, reason: str | None,
+                            trials: Sequence[TrialResult], planned: int) -> None:
+    """The experiment folder's own ``status.json``: status ("running", "completed",
+    "aborted", "failed"), why, and how many of the ``planned`` trials ran, by status.
+    Any way of running an experiment's trials (one after another, or in parallel) writes it."""
     counts: dict[str, int] = {}
     for t in trials:
         counts[t.status] = counts.get(t.status, 0) + 1
