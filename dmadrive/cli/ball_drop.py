@@ -15,7 +15,7 @@ import typer
 
 from ..errors import UserError
 from ..model.identify import drop_speed_m_s
-from .common import echo_json, get_config
+from .common import CommandFailed, echo_json, get_config
 
 
 def ball_drop_command(
@@ -60,6 +60,8 @@ def ball_drop_command(
     plots = [] if no_plots or result.samples == 0 else [plot_drop(result, Path(result.run_dir) / "force.png")]
     if json_out:
         echo_json({**result.as_dict(), "plots": [str(p) for p in plots]})
+        if result.status != "completed":  # the exit-code policy: a drop not recorded is a failed trial
+            raise CommandFailed()
         return
     typer.echo(f"drop: {mass:g} kg at {v0:.4g} m/s (height {spec.height_m * 100:.2f} cm) onto k_h = "
                f"{result.k_h_n_per_m:g} N/m: {result.status}" + (f" ({result.reason})" if result.reason else ""))
@@ -71,3 +73,5 @@ def ball_drop_command(
     typer.echo(f"trace: {result.trace_csv}   (fit it: dmadrive identify {result.run_dir})")
     for p in plots:
         typer.echo(f"plot: {p}")
+    if result.status != "completed":
+        raise CommandFailed(f"ball drop {result.status}" + (f": {result.reason}" if result.reason else ""))
