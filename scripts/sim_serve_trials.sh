@@ -1,0 +1,45 @@
+#!/usr/bin/env bash
+# The README's `sim serve` workflow, N trials in a row against one server, as a lab runs it:
+# the server in one process, each trial a `dmadrive run` in another (stock socketcand client,
+# pyserial socket://), default thresholds. Prints one line per trial and the tally.
+#
+#   scripts/sim_serve_trials.sh PERIOD_MS N [CLOCK]     e.g. scripts/sim_serve_trials.sh 5 5
+set -euo pipefail
+P=${1:?period in ms}; N=${2:?number of trials}; CLOCK=${3:-realtime}
+PY=${PYTHON:-python3}
+D=$(mktemp -d)
+printf '[bench]\nstart_angle_rad = -0.3\n' > "$D/bench.toml"
+$PY -m dmadrive sim serve --can-port 0 --prms-port 0 --json --mode sda-sun --period-ms "$P" --clock "$CLOCK" \
+    --config "$D/bench.toml" > "$D/serve.out" 2> "$D/serve.err" &
+SERVE=$!
+trap 'kill -TERM $SERVE 2>/dev/null || true' EXIT
+while [ ! -s "$D/serve.out" ]; do sleep 0.2; done
+$PY - "$D" <<'PYEOF'
+import json, sys
+d = sys.argv[1]
+info = json.loads(open(f"{d}/serve.out").readline())
+open(f"{d}/host.toml", "w").write(
+    '[bench]\nstart_angle_rad = -0.3\n[backend]\nkind = "hardware"\n'
+    f'[can]\ninterface = "socketcand"\nchannel = "can0"\noptions = {{host = "127.0.0.1", port = {info["can_port"]}}}\n'
+    f'[prms]\nurl = "{info["prms_url"]}"\n')
+PYEOF
+completed=0
+for i in $(seq 1 "$N"); do
+  rc=0
+  $PY -m dmadrive run sda-sun --config "$D/host.toml" --period-ms "$P" --yes --out "$D/runs" --no-plots --json \
+      > "$D/r$i.json" 2>/dev/null || rc=$?
+  [ "$rc" = 0 ] && completed=$((completed + 1))
+  $PY - "$D/r$i.json" "$i" "$rc" <<'PYEOF'
+import json, sys
+d = json.load(open(sys.argv[1]))
+t = d["trials"][0] if d.get("trials") else None
+if t is None:
+    print(f"trial {sys.argv[2]}: exit {sys.argv[3]}: {d.get('error')}")
+else:
+    f = lambda x, s: "—" if x is None else s.format(x)
+    print(f"trial {sys.argv[2]}: exit {sys.argv[3]} {t['status']}{': ' + t['reason'] if t['reason'] else ''}; "
+          f"v_c {f(t['contact_speed_m_s'], '{:.3f}')} m/s, peak {f(t['peak_force_n'], '{:.1f}')} N, "
+          f"model {f(t['model_peak_force_n'], '{:.1f}')} N, missed {t['missed_cycles']} of {t['cycles']} cycles")
+PYEOF
+done
+echo "T = $P ms ($CLOCK): $completed of $N trials completed (load average: $(cut -d' ' -f1-3 /proc/loadavg))"
