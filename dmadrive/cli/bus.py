@@ -53,7 +53,8 @@ from ..config import Config
 from ..errors import UserError
 from ..rt import fifo_scheduling, gc_paused
 from . import app
-from .common import CONFIG_OPTION, JSON_OPTION, echo_json, get_config
+from .common import CONFIG_OPTION, JSON_OPTION, CommandFailed, echo_json, file_names, get_config
+from .verdicts import explain_events, scan_verdict, timing_verdict
 
 bus_app = typer.Typer(help="The CAN bus: find the motor controllers.", no_args_is_help=True)
 app.add_typer(bus_app, name="bus")
@@ -166,7 +167,10 @@ async def scan_link(link: CanLink, cfg: Config, listen_s: float) -> list[dict[st
 
 @bus_app.command("scan")
 def scan_cmd(
-    interface: str = typer.Option(None, "--interface", help="python-can interface (socketcan, pcan, socketcand, ...); default: the simulated controllers"),
+    interface: str = typer.Option(
+        None, "--interface",
+        help="python-can interface (socketcan, pcan, socketcand, ...); default: the config's [can] if the file "
+        "has one, else the simulated controllers"),
     channel: str = typer.Option(None, "--channel", help="python-can channel (default from the config's [can])"),
     bitrate: int = typer.Option(None, "--bitrate", help="bit rate, bit/s (interfaces that set it)"),
     host: str = typer.Option(None, "--host", help="host of a network interface (socketcand)"),
@@ -186,6 +190,8 @@ def scan_cmd(
         async with CanLink(bus, bitrate_bit_s=bitrate_bit_s) as link:
             return await scan_link(link, cfg, listen_s)
 
+    if interface is None and file_names(config, "can"):
+        interface = cfg.can.interface  # the config names the bench's bus: scan that one
     if interface is None:
         where = {"interface": "virtual (simulated controllers)", "channel": None}
         with simulated_bus(cfg, cfg.experiment.period_s) as (bus, _):
@@ -197,15 +203,22 @@ def scan_cmd(
             controllers = asyncio.run(run(bus))
         finally:
             bus.shutdown()
+    verdict = scan_verdict(controllers)
     if json_out:
-        echo_json({"controllers": controllers, **where, "listened_s": listen_s})
-        return
-    typer.echo(f"{where['interface']}" + (f" {where['channel']}" if where["channel"] else "") + f": listened {listen_s:g} s")
-    if not controllers:
-        typer.echo("no controller heard (no HEARTBEAT frames)")
-    for c in controllers:
-        faults = f"  faults {'|'.join(c['faults'])}" if c["faults"] else ""
-        typer.echo(f"  node {c['node_id']:2d}  {c['role']:<7s} {c['state']:<8s} protocol v{c['protocol_version']}{faults}")
+        echo_json({"controllers": controllers, **where, "listened_s": listen_s, "ok": verdict.ok,
+                   "verdict": verdict.text})
+    else:
+        typer.echo(f"{where['interface']}" + (f" {where['channel']}" if where["channel"] else "")
+                   + f": listened {listen_s:g} s")
+        if not controllers:
+            typer.echo("no controller heard (no HEARTBEAT frames)")
+        for c in controllers:
+            faults = f"  faults {'|'.join(c['faults'])}" if c["faults"] else ""
+            typer.echo(f"  node {c['node_id']:2d}  {c['role']:<7s} {c['state']:<8s} "
+                       f"protocol v{c['protocol_version']}{faults}")
+        typer.echo(verdict.text)
+    if not verdict.ok:
+        raise CommandFailed()
 
 
 # --------------------------------------------------------------------------- timing
@@ -571,8 +584,11 @@ def timing_cmd(
     if not json_out:
         typer.echo(f"cycle loop at {rate:g} Hz for {duration:g} s, then the baselines ...", err=True)
     report = measure_timing(rate, duration, cfg=cfg, fifo=fifo, gc_pause=gc_pause, bench=bench)
+    verdict = timing_verdict(report.cycles, report.missed, report.baseline_late_ticks, report.events)
     if json_out:
-        echo_json(report.as_dict())
+        echo_json({**report.as_dict(), "ok": verdict.ok, "verdict": verdict.text})
+        if not verdict.ok:
+            raise CommandFailed()
         return
     us = 1e6
     typer.echo(f"cycles            {report.cycles} in {report.duration_s:.2f} s ({report.rate_hz:.1f} Hz)")
@@ -584,5 +600,8 @@ def timing_cmd(
     typer.echo(f"baseline echo     p50 {report.baseline_latency_p50_s * us:.0f} µs  p99 {report.baseline_latency_p99_s * us:.0f} µs")
     typer.echo(f"bus load          {report.bus_load * 100:.1f} % of {cfg.can.bitrate / 1e6:g} Mbit/s")
     typer.echo(f"scheduling        {report.scheduling}; gc {'paused' if report.gc_paused else 'running'} in the loop")
-    if report.events:
-        typer.echo("events            " + ", ".join(f"{k} {v}" for k, v in sorted(report.events.items())))
+    for i, line in enumerate(explain_events(report.events)):
+        typer.echo(("events            " if i == 0 else " " * 18) + line)
+    typer.echo(f"verdict           {verdict.text}")
+    if not verdict.ok:
+        raise CommandFailed()

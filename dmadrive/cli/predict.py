@@ -181,11 +181,14 @@ def predict(
     payload: float = PAYLOAD,
     gamma: float = GAMMA,
     friction: bool = FRICTION,
-    k_h: float = typer.Option(None, "--k-h", help="PRMS spring stiffness k_h, N/m (default 50000)."),
+    k_h: float = typer.Option(
+        None, "--k-h",
+        help="PRMS spring stiffness k_h, N/m (default 50000, the falling-mass study's; `run` uses the bench's 10000)."),
     m_h: float = M_H,
     k_d: float = K_D,
     c_d: float = C_D,
-    speed: float = typer.Option(0.5, "--speed", help="speed at contact, m/s."),
+    speed: float = typer.Option(
+        0.5, "--speed", help="speed at contact, m/s (0.5, the falling-mass study's; `run` uses 0.4)."),
     padding: float = PADDING,
     padding_damping: float = PADDING_DAMPING,
     gravity: bool = GRAVITY,
@@ -524,7 +527,6 @@ def _plot(path: Path, rows: list[dict[str, Any]], gravity: bool) -> None:
     import matplotlib.pyplot as plt
 
     masses = sorted({r["robot_mass_kg"] for r in rows})
-    stiffness = sorted({r["k_h_n_per_m"] for r in rows})
     speeds = sorted({r["speed_m_s"] for r in rows})
     by_mass = len(masses) > 1
     x_key, x_label = ("robot_mass_kg", "robot mass m_r (kg)") if by_mass else ("k_h_n_per_m", "PRMS stiffness k_h (kN/m)")

@@ -24,13 +24,15 @@ import os
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
+from datetime import datetime, timezone
 from pathlib import Path
 
 from ..config import Config, Reaction, config_to_dict
 from ..errors import UserError
 from ..model.params import Mode
 from ..record import write_json
-from .common import ExperimentResult, Progress, experiment_dir, repeat_specs, run_trials
+from .common import (ExperimentResult, OnFolder, Progress, experiment_dir, experiment_status, repeat_specs,
+                     run_trials, write_experiment_status)
 from .dma import CAMPAIGN_GAMMAS
 from .reaction import reaction_for
 from .sampling_rate import DEFAULT_REACTION, DMA_GAMMA, PERIODS_S
@@ -72,6 +74,7 @@ def serial_reason(cfg: Config, backend_kind: str | None = None) -> str | None:
 async def run_campaign(
     cfg: Config, out_dir: Path, *, repeats: int = 1, backend_kind: str | None = None,
     progress: Progress | None = None, jobs: int = 1, specs: Sequence[TrialSpec] | None = None,
+    on_folder: OnFolder | None = None,
 ) -> ExperimentResult:
     """Run the campaign (or ``specs``) into one new folder, ``jobs`` lockstep trials at a time.
 
@@ -97,7 +100,9 @@ async def run_campaign(
         raise UserError("campaign: two trials with the same name would share a run folder")
     if jobs == 1:
         return await run_trials(cfg, "campaign", specs, out_dir, backend_kind=backend_kind,
-                                progress=progress, folder=folder)
+                                progress=progress, folder=folder, on_folder=on_folder)
+    if on_folder:
+        on_folder(folder)
     return await _run_parallel(cfg, specs, folder, backend_kind, progress, min(jobs, len(specs)))
 
 
@@ -138,7 +143,10 @@ async def _run_parallel(
     progress: Progress | None, jobs: int,
 ) -> ExperimentResult:
     write_json(folder / "config.json", config_to_dict(cfg))
+    started_at = datetime.now(timezone.utc)
+    write_experiment_status(folder, started_at, "running", None, [], len(specs))
     results: list[TrialResult | None] = [None] * len(specs)
+    status: tuple[str, str | None] = ("failed", "the campaign stopped before its end")
     if progress:
         progress(0, len(specs), specs[0], None)
     pool = ProcessPoolExecutor(max_workers=jobs, mp_context=_worker_context())
@@ -154,6 +162,10 @@ async def _run_parallel(
                 done_count += 1
                 if progress:
                     progress(done_count, len(specs), specs[i], results[i])
+        status = experiment_status([r for r in results if r is not None])
+    except (KeyboardInterrupt, asyncio.CancelledError):
+        status = ("aborted", "interrupted")
+        raise
     finally:
         # Stopping (Ctrl-C, a failed trial): no new trial starts, the running ones end (an
         # interrupted one aborts, motors safe), and every trial that completed is in the summary.
@@ -165,4 +177,5 @@ async def _run_parallel(
                 results[i] = f.result()
         trials = [r for r in results if r is not None]
         write_json(folder / "summary.json", ExperimentResult("campaign", trials, folder).as_dict())
+        write_experiment_status(folder, started_at, status[0], status[1], trials, len(specs))
     return ExperimentResult("campaign", trials, folder)

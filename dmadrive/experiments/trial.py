@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import stop_signals
 from ..backend import Backend, open_backend
 from ..candump import CandumpWriter
 from ..config import Config, Reaction, config_to_dict
@@ -29,6 +30,7 @@ from ..control import Controller, MotorMeasurement, mode_gamma
 from ..model.params import Mode
 from ..observer import CollisionObserver, detection_report
 from ..record import RunFolder
+from ..served_bench import check_served_bench
 from .analysis import ForceTrace, first_contact_s, model_peak_force_n, peak_after
 from .reaction import ReactionLatch, ZeroCommandWatch, reaction_report
 
@@ -147,6 +149,8 @@ async def run_trial(
     cfg.experiment.period_ms = spec.period_s * 1e3
     cfg.sim.seed = cfg.sim.seed + spec.repeat
     cfg.experiment.reaction = spec.reaction
+    if backend_factory is None and (backend_kind or cfg.backend.kind) == "hardware":
+        check_served_bench(cfg)  # a `sim serve` of another mode/period/start angle refuses here
     run = RunFolder.create(out_dir, spec.name, stamp=spec.run_stamp)
     run.write_config(config_to_dict(cfg))
     gamma = mode_gamma(cfg, spec.mode, spec.gamma)
@@ -243,8 +247,9 @@ async def run_trial(
         status, reason = "aborted", str(exc)
         run.event("aborted", reason=reason)
     except (KeyboardInterrupt, asyncio.CancelledError):
-        run.event("aborted", reason="interrupted")
-        _finish(run, "aborted", "interrupted", None)
+        why = stop_signals.stop_reason()  # "terminated" after SIGTERM/SIGHUP, else "interrupted"
+        run.event("aborted", reason=why)
+        _finish(run, "aborted", why, None)
         raise
     except BaseException as exc:
         _finish(run, "failed", f"{type(exc).__name__}: {exc}", None)
