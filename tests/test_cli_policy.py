@@ -189,13 +189,14 @@ def test_force_traces_one_colour_per_mode_one_line_style_per_period() -> None:
     from dmadrive.experiments import campaign_specs
     from dmadrive.experiments.report import trace_styles
 
-    trials = [SimpleNamespace(mode=s.mode.value, gamma=s.gamma, period_s=s.period_s) for s in campaign_specs()]
+    trials = [SimpleNamespace(mode=s.mode.value, gamma=s.gamma, period_s=s.period_s, reaction=s.reaction)
+              for s in campaign_specs()]
     colours = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
     colour_of, style_of = trace_styles(trials, colours)  # type: ignore[arg-type]
-    looks = {(colour_of[(t.mode, t.gamma)], style_of[t.period_s]) for t in trials}
-    assert len(looks) == len(trials) == 13  # no two traces look alike
+    looks = {(colour_of[(t.mode, t.gamma)], style_of[(t.period_s, t.reaction)]) for t in trials}
+    assert len(looks) == len(trials) == 16  # no two traces look alike
     assert len(set(colour_of.values())) == len(colour_of) == 7  # sda-sun, sda-ring, dma at 5 γ
-    assert len(set(style_of.values())) == 3
+    assert len(set(style_of.values())) == 4  # 1 ms cut-off; 1, 2, 5 ms on detection
 
 
 def test_prms_stream_with_no_sample_is_exit_1(capsys: pytest.CaptureFixture[str]) -> None:

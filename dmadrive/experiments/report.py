@@ -92,12 +92,13 @@ LINE_STYLES = ("-", "--", ":", "-.")
 
 def trace_styles(
     trials: Sequence[TrialResult], colours: Sequence[str]
-) -> tuple[dict[tuple[str, float | None], str], dict[float, str]]:
-    """A colour per (mode, γ) and a line style per period, for the force traces: one look
-    per setting (the campaign's 13 traces are 7 settings at 3 periods)."""
+) -> tuple[dict[tuple[str, float | None], str], dict[tuple[float, str], str]]:
+    """A colour per (mode, γ) and a line style per (period, reaction), for the force traces:
+    one look per setting (the campaign's 16 traces are 7 settings at 1 ms with the cut-off,
+    and 3 settings at 1, 2 and 5 ms reacting on detection)."""
     settings = sorted({(t.mode, t.gamma) for t in trials}, key=lambda mg: (mg[0], -1.0 if mg[1] is None else mg[1]))
     colour_of = {mg: colours[i % len(colours)] for i, mg in enumerate(settings)}
-    periods = sorted({t.period_s for t in trials})
+    periods = sorted({(t.period_s, t.reaction) for t in trials})
     style_of = {p: LINE_STYLES[i % len(LINE_STYLES)] for i, p in enumerate(periods)}
     return colour_of, style_of
 
@@ -124,9 +125,11 @@ def plot_experiment(trials: Sequence[TrialResult], folder: Path) -> list[Path]:
         t0 = ev["contact"]["t_s"]
         rel = force["t_s"] - t0
         sel = (rel > -0.01) & (rel < 0.15)
-        label = f"{t.mode}{'' if t.gamma is None else f' γ={t.gamma:g}'} T={t.period_s * 1e3:g} ms"
+        label = (f"{t.mode}{'' if t.gamma is None else f' γ={t.gamma:g}'} T={t.period_s * 1e3:g} ms"
+                 f"{' (on detection)' if t.reaction == 'on-detection' else ''}")
         colour = colour_of[(t.mode, t.gamma)]
-        ax.plot(rel[sel] * 1e3, force["force_n"][sel], lw=1.2, color=colour, ls=style_of[t.period_s], label=label)
+        ax.plot(rel[sel] * 1e3, force["force_n"][sel], lw=1.2, color=colour, ls=style_of[(t.period_s, t.reaction)],
+                label=label)
         if "detection" in ev:
             td = ev["detection"]["t_s"] - t0
             ax.plot([td * 1e3], [np.interp(td, rel, force["force_n"])], "o", color=colour, ms=5)
