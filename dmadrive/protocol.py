@@ -31,6 +31,8 @@ import firmware_proto
 from .errors import UserError
 
 __all__ = [
+    "Arm",
+    "ArmReply",
     "BROADCAST_NODE_ID",
     "CYCLE_MODULUS",
     "Command",
@@ -126,6 +128,8 @@ class FunctionCode(IntEnum):
     PARAM_SET = _DB.get_message_by_name("PARAM_SET").frame_id >> _NODE_ID_BITS
     PARAM_GET = _DB.get_message_by_name("PARAM_GET").frame_id >> _NODE_ID_BITS
     PARAM_REPLY = _DB.get_message_by_name("PARAM_REPLY").frame_id >> _NODE_ID_BITS
+    ARM = _DB.get_message_by_name("ARM").frame_id >> _NODE_ID_BITS
+    ARM_REPLY = _DB.get_message_by_name("ARM_REPLY").frame_id >> _NODE_ID_BITS
 
 
 class _Field:
@@ -229,7 +233,11 @@ _HEARTBEAT = _Layout("HEARTBEAT")
 _PARAM_SET = _Layout("PARAM_SET")
 _PARAM_GET = _Layout("PARAM_GET")
 _PARAM_REPLY = _Layout("PARAM_REPLY")
-_LAYOUTS: Final = (_SYNC, _COMMAND, _FEEDBACK, _STATE_REQUEST, _HEARTBEAT, _PARAM_SET, _PARAM_GET, _PARAM_REPLY)
+_ARM = _Layout("ARM")
+_ARM_REPLY = _Layout("ARM_REPLY")
+_LAYOUTS: Final = (
+    _SYNC, _COMMAND, _FEEDBACK, _STATE_REQUEST, _HEARTBEAT, _PARAM_SET, _PARAM_GET, _PARAM_REPLY, _ARM, _ARM_REPLY,
+)
 if {m.name for m in _DB.messages} != {lay.name for lay in _LAYOUTS}:
     raise RuntimeError("dmadrive.dbc and dmadrive.protocol disagree on the set of messages")
 
@@ -270,6 +278,10 @@ class Param(IntEnum):
     TORQUE_CONSTANT_NM_PER_A = 3
     VELOCITY_LIMIT_RAD_S = 4
     HEARTBEAT_PERIOD_MS = 5
+    #: the torque lease: SYNCs a COMMAND's torque holds for (PROTOCOL.md, "Envelope")
+    HOLD_CYCLES = 6
+    #: the per-trial speed envelope; above it the torque is zeroed and SPEED_ENVELOPE latches
+    TRIAL_SPEED_LIMIT_RAD_S = 7
 
 
 class Fault(IntFlag):
@@ -286,6 +298,8 @@ class Fault(IntFlag):
     VELOCITY_LIMIT = 1 << 5
     COMMAND_INVALID = 1 << 6
     SYNC_LOST = 1 << 7
+    #: motor speed above TRIAL_SPEED_LIMIT_RAD_S while the torque was live (protocol 2)
+    SPEED_ENVELOPE = 1 << 8
 
 
 class FeedbackStatus(IntFlag):
@@ -335,6 +349,8 @@ _PARAM_SIGNAL: Final = {
     Param.TORQUE_CONSTANT_NM_PER_A: "TorqueConstant",
     Param.VELOCITY_LIMIT_RAD_S: "VelocityLimit",
     Param.HEARTBEAT_PERIOD_MS: "HeartbeatPeriod",
+    Param.HOLD_CYCLES: "HoldCycles",
+    Param.TRIAL_SPEED_LIMIT_RAD_S: "TrialSpeedLimit",
 }
 for _lay in (_PARAM_SET, _PARAM_REPLY):
     for _p, _sig in _PARAM_SIGNAL.items():
@@ -427,7 +443,31 @@ class ParamReply:
     ok: bool
 
 
-Message = Union[Sync, Command, Feedback, Heartbeat, StateRequest, ParamSet, ParamGet, ParamReply]
+@dataclass(frozen=True, slots=True)
+class Arm:
+    """Arm the cut-off of controller ``node_id``: from SYNC ``cycle + cutoff_after`` (on the
+    unwrapped counter, so the cut-off may lie several counter wraps ahead) it applies zero
+    torque whatever the COMMANDs say. ``cycle`` is the reference, normally the latest SYNC
+    the host saw; ``cutoff_after`` 0 disarms. See PROTOCOL.md, "Armed cut-off"."""
+
+    node_id: int
+    cycle: int
+    cutoff_after: int
+
+
+@dataclass(frozen=True, slots=True)
+class ArmReply:
+    """The arm the controller holds after an :class:`Arm` (read-back); ``ok`` False = refused
+    (then ``cycle``/``cutoff_after`` echo the request); ``armed`` whether an arm is held."""
+
+    node_id: int
+    cycle: int
+    cutoff_after: int
+    ok: bool
+    armed: bool
+
+
+Message = Union[Sync, Command, Feedback, Heartbeat, StateRequest, ParamSet, ParamGet, ParamReply, Arm, ArmReply]
 
 
 # --------------------------------------------------------------------------- encode
@@ -514,6 +554,21 @@ def _enc_param_reply(m: ParamReply) -> can.Message:
     return _frame(_PARAM_REPLY.base_id | _node(m.node_id), word, _PARAM_REPLY.length)
 
 
+def _enc_arm(m: Arm) -> can.Message:
+    word = _ARM["Cycle"].pack(m.cycle) | _ARM["CutoffAfter"].pack(m.cutoff_after)
+    return _frame(_ARM.base_id | _node(m.node_id), word, _ARM.length)
+
+
+def _enc_arm_reply(m: ArmReply) -> can.Message:
+    word = (
+        _ARM_REPLY["Cycle"].pack(m.cycle)
+        | _ARM_REPLY["CutoffAfter"].pack(m.cutoff_after)
+        | _ARM_REPLY["Ok"].pack(1 if m.ok else 0)
+        | _ARM_REPLY["Armed"].pack(1 if m.armed else 0)
+    )
+    return _frame(_ARM_REPLY.base_id | _node(m.node_id), word, _ARM_REPLY.length)
+
+
 _ENCODERS: Final[dict[type, Callable[..., can.Message]]] = {
     Sync: _enc_sync,
     Command: _enc_command,
@@ -523,6 +578,8 @@ _ENCODERS: Final[dict[type, Callable[..., can.Message]]] = {
     ParamSet: _enc_param_set,
     ParamGet: _enc_param_get,
     ParamReply: _enc_param_reply,
+    Arm: _enc_arm,
+    ArmReply: _enc_arm_reply,
 }
 
 
@@ -664,6 +721,17 @@ def _dec_param_reply(frame: can.Message, node_id: int) -> ParamReply:
     return ParamReply(node_id, param, _PARAM_REPLY.by_mux[param.value].value(w), bool(_PARAM_REPLY["Ok"].raw(w)))
 
 
+def _dec_arm(frame: can.Message, node_id: int) -> Arm:
+    w = _word(frame, _ARM)
+    return Arm(node_id, _ARM["Cycle"].raw(w), _ARM["CutoffAfter"].raw(w))
+
+
+def _dec_arm_reply(frame: can.Message, node_id: int) -> ArmReply:
+    w = _word(frame, _ARM_REPLY)
+    f = _ARM_REPLY.fields
+    return ArmReply(node_id, f["Cycle"].raw(w), f["CutoffAfter"].raw(w), bool(f["Ok"].raw(w)), bool(f["Armed"].raw(w)))
+
+
 _DECODERS_BY_LAYOUT: Final = {
     _SYNC.name: _dec_sync,
     _COMMAND.name: _dec_command,
@@ -673,6 +741,8 @@ _DECODERS_BY_LAYOUT: Final = {
     _PARAM_SET.name: _dec_param_set,
     _PARAM_GET.name: _dec_param_get,
     _PARAM_REPLY.name: _dec_param_reply,
+    _ARM.name: _dec_arm,
+    _ARM_REPLY.name: _dec_arm_reply,
 }
 
 

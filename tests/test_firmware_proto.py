@@ -43,6 +43,10 @@ def to_message(vec: dict[str, Any]) -> P.Message:
         return P.Heartbeat(NODE_ID, P.ControllerState(s["State"]), faults, s["ProtocolVersion"])
     if name == "STATE_REQUEST":
         return P.StateRequest(NODE_ID, P.StateRequestKind(s["Request"]))
+    if name == "ARM":
+        return P.Arm(NODE_ID, s["Cycle"], s["CutoffAfter"])
+    if name == "ARM_REPLY":
+        return P.ArmReply(NODE_ID, s["Cycle"], s["CutoffAfter"], bool(s["Ok"]), bool(s["Armed"]))
     param = P.Param(s["Param"])
     value = next((v for k, v in s.items() if k not in ("Param", "Ok", "ReplyReserved")), None)
     if name == "PARAM_SET":

@@ -127,6 +127,8 @@ PARAM_SIGNAL = {
     P.Param.TORQUE_CONSTANT_NM_PER_A: "TorqueConstant",
     P.Param.VELOCITY_LIMIT_RAD_S: "VelocityLimit",
     P.Param.HEARTBEAT_PERIOD_MS: "HeartbeatPeriod",
+    P.Param.HOLD_CYCLES: "HoldCycles",
+    P.Param.TRIAL_SPEED_LIMIT_RAD_S: "TrialSpeedLimit",
 }
 
 
@@ -158,6 +160,25 @@ def test_param_messages_round_trip_and_cantools(node: int, pv: tuple[P.Param, fl
     reply = P.decode(frame)
     assert isinstance(reply, P.ParamReply) and (reply.param, reply.ok) == (param, ok)
     assert reply.value == pytest.approx(value, abs=1e-9)
+
+
+@EXAMPLES
+@given(nodes, cycles, st.integers(0, 65535), st.booleans(), st.booleans())
+def test_arm_and_arm_reply_round_trip_and_cantools(node: int, cycle: int, after: int, ok: bool, armed: bool) -> None:
+    frame = P.encode(P.Arm(node, cycle, after))
+    assert frame.arbitration_id == 0x090 | node and frame.dlc == 4
+    assert bytes(frame.data) == cantools_bytes("ARM", {"Cycle": cycle, "CutoffAfter": after, "ArmReserved": 0})
+    assert P.decode(frame) == P.Arm(node, cycle, after)
+    frame = P.encode(P.ArmReply(node, cycle, after, ok, armed))
+    assert frame.arbitration_id == 0x0A0 | node
+    expected = {"Cycle": cycle, "CutoffAfter": after, "Ok": int(ok), "Armed": int(armed), "ArmReplyReserved": 0}
+    assert bytes(frame.data) == cantools_bytes("ARM_REPLY", expected)
+    assert P.decode(frame) == P.ArmReply(node, cycle, after, ok, armed)
+
+
+def test_arm_refuses_a_cut_off_beyond_its_16_bits() -> None:
+    with pytest.raises(P.OutOfRange, match="ARM.CutoffAfter"):
+        P.encode(P.Arm(1, 0, 65536))
 
 
 def test_param_range_comes_from_the_dbc() -> None:

@@ -636,7 +636,8 @@ int dmadrive_can_heartbeat_pack(
     dst_p[1] |= pack_left_shift_u8(src_p->fault_velocity_limit, 5u, 0x20u);
     dst_p[1] |= pack_left_shift_u8(src_p->fault_command_invalid, 6u, 0x40u);
     dst_p[1] |= pack_left_shift_u8(src_p->fault_sync_lost, 7u, 0x80u);
-    dst_p[2] |= pack_left_shift_u8(src_p->fault_reserved, 0u, 0xffu);
+    dst_p[2] |= pack_left_shift_u8(src_p->fault_speed_envelope, 0u, 0x01u);
+    dst_p[2] |= pack_left_shift_u8(src_p->fault_reserved, 1u, 0xfeu);
     dst_p[3] |= pack_left_shift_u8(src_p->protocol_version, 0u, 0xffu);
 
     return (4);
@@ -660,7 +661,8 @@ int dmadrive_can_heartbeat_unpack(
     dst_p->fault_velocity_limit = unpack_right_shift_u8(src_p[1], 5u, 0x20u);
     dst_p->fault_command_invalid = unpack_right_shift_u8(src_p[1], 6u, 0x40u);
     dst_p->fault_sync_lost = unpack_right_shift_u8(src_p[1], 7u, 0x80u);
-    dst_p->fault_reserved = unpack_right_shift_u8(src_p[2], 0u, 0xffu);
+    dst_p->fault_speed_envelope = unpack_right_shift_u8(src_p[2], 0u, 0x01u);
+    dst_p->fault_reserved = unpack_right_shift_u8(src_p[2], 1u, 0xfeu);
     dst_p->protocol_version = unpack_right_shift_u8(src_p[3], 0u, 0xffu);
 
     return (0);
@@ -855,6 +857,26 @@ bool dmadrive_can_heartbeat_fault_sync_lost_is_in_phys_range(double value)
     return ((value >= 0.0) && (value <= 1.0));
 }
 
+uint8_t dmadrive_can_heartbeat_fault_speed_envelope_encode(double value)
+{
+    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double dmadrive_can_heartbeat_fault_speed_envelope_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool dmadrive_can_heartbeat_fault_speed_envelope_is_in_range(uint8_t value)
+{
+    return (value <= 1u);
+}
+
+bool dmadrive_can_heartbeat_fault_speed_envelope_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 1.0));
+}
+
 uint8_t dmadrive_can_heartbeat_fault_reserved_encode(double value)
 {
     return (uint8_t)(cantools_unsigned_from_double(round(value)));
@@ -867,9 +889,7 @@ double dmadrive_can_heartbeat_fault_reserved_decode(uint8_t value)
 
 bool dmadrive_can_heartbeat_fault_reserved_is_in_range(uint8_t value)
 {
-    (void)value;
-
-    return (true);
+    return (value <= 127u);
 }
 
 bool dmadrive_can_heartbeat_fault_reserved_is_in_phys_range(double value)
@@ -941,6 +961,16 @@ int dmadrive_can_param_set_pack(
         dst_p[2] |= pack_right_shift_u16(src_p->heartbeat_period, 8u, 0xffu);
         break;
 
+    case 6:
+        dst_p[1] |= pack_left_shift_u16(src_p->hold_cycles, 0u, 0xffu);
+        dst_p[2] |= pack_right_shift_u16(src_p->hold_cycles, 8u, 0xffu);
+        break;
+
+    case 7:
+        dst_p[1] |= pack_left_shift_u16(src_p->trial_speed_limit, 0u, 0xffu);
+        dst_p[2] |= pack_right_shift_u16(src_p->trial_speed_limit, 8u, 0xffu);
+        break;
+
     default:
         break;
     }
@@ -986,6 +1016,16 @@ int dmadrive_can_param_set_unpack(
         dst_p->heartbeat_period |= unpack_left_shift_u16(src_p[2], 8u, 0xffu);
         break;
 
+    case 6:
+        dst_p->hold_cycles = unpack_right_shift_u16(src_p[1], 0u, 0xffu);
+        dst_p->hold_cycles |= unpack_left_shift_u16(src_p[2], 8u, 0xffu);
+        break;
+
+    case 7:
+        dst_p->trial_speed_limit = unpack_right_shift_u16(src_p[1], 0u, 0xffu);
+        dst_p->trial_speed_limit |= unpack_left_shift_u16(src_p[2], 8u, 0xffu);
+        break;
+
     default:
         break;
     }
@@ -1014,12 +1054,12 @@ double dmadrive_can_param_set_param_decode(uint8_t value)
 
 bool dmadrive_can_param_set_param_is_in_range(uint8_t value)
 {
-    return ((value >= 1u) && (value <= 5u));
+    return ((value >= 1u) && (value <= 7u));
 }
 
 bool dmadrive_can_param_set_param_is_in_phys_range(double value)
 {
-    return ((value >= 1.0) && (value <= 5.0));
+    return ((value >= 1.0) && (value <= 7.0));
 }
 
 uint16_t dmadrive_can_param_set_watchdog_cycles_encode(double value)
@@ -1122,6 +1162,46 @@ bool dmadrive_can_param_set_heartbeat_period_is_in_phys_range(double value)
     return ((value >= 10.0) && (value <= 10000.0));
 }
 
+uint16_t dmadrive_can_param_set_hold_cycles_encode(double value)
+{
+    return (uint16_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double dmadrive_can_param_set_hold_cycles_decode(uint16_t value)
+{
+    return ((double)value);
+}
+
+bool dmadrive_can_param_set_hold_cycles_is_in_range(uint16_t value)
+{
+    return ((value >= 1u) && (value <= 254u));
+}
+
+bool dmadrive_can_param_set_hold_cycles_is_in_phys_range(double value)
+{
+    return ((value >= 1.0) && (value <= 254.0));
+}
+
+uint16_t dmadrive_can_param_set_trial_speed_limit_encode(double value)
+{
+    return (uint16_t)(cantools_unsigned_from_double(round(value / 0.1)));
+}
+
+double dmadrive_can_param_set_trial_speed_limit_decode(uint16_t value)
+{
+    return ((double)value * 0.1);
+}
+
+bool dmadrive_can_param_set_trial_speed_limit_is_in_range(uint16_t value)
+{
+    return ((value >= 10u) && (value <= 13000u));
+}
+
+bool dmadrive_can_param_set_trial_speed_limit_is_in_phys_range(double value)
+{
+    return ((value >= 1.0) && (value <= 1300.0));
+}
+
 int dmadrive_can_param_get_pack(
     uint8_t *dst_p,
     const struct dmadrive_can_param_get_t *src_p,
@@ -1173,12 +1253,12 @@ double dmadrive_can_param_get_param_decode(uint8_t value)
 
 bool dmadrive_can_param_get_param_is_in_range(uint8_t value)
 {
-    return ((value >= 1u) && (value <= 5u));
+    return ((value >= 1u) && (value <= 7u));
 }
 
 bool dmadrive_can_param_get_param_is_in_phys_range(double value)
 {
-    return ((value >= 1.0) && (value <= 5.0));
+    return ((value >= 1.0) && (value <= 7.0));
 }
 
 int dmadrive_can_param_reply_pack(
@@ -1221,6 +1301,16 @@ int dmadrive_can_param_reply_pack(
     case 5:
         dst_p[2] |= pack_left_shift_u16(src_p->heartbeat_period, 0u, 0xffu);
         dst_p[3] |= pack_right_shift_u16(src_p->heartbeat_period, 8u, 0xffu);
+        break;
+
+    case 6:
+        dst_p[2] |= pack_left_shift_u16(src_p->hold_cycles, 0u, 0xffu);
+        dst_p[3] |= pack_right_shift_u16(src_p->hold_cycles, 8u, 0xffu);
+        break;
+
+    case 7:
+        dst_p[2] |= pack_left_shift_u16(src_p->trial_speed_limit, 0u, 0xffu);
+        dst_p[3] |= pack_right_shift_u16(src_p->trial_speed_limit, 8u, 0xffu);
         break;
 
     default:
@@ -1270,6 +1360,16 @@ int dmadrive_can_param_reply_unpack(
         dst_p->heartbeat_period |= unpack_left_shift_u16(src_p[3], 8u, 0xffu);
         break;
 
+    case 6:
+        dst_p->hold_cycles = unpack_right_shift_u16(src_p[2], 0u, 0xffu);
+        dst_p->hold_cycles |= unpack_left_shift_u16(src_p[3], 8u, 0xffu);
+        break;
+
+    case 7:
+        dst_p->trial_speed_limit = unpack_right_shift_u16(src_p[2], 0u, 0xffu);
+        dst_p->trial_speed_limit |= unpack_left_shift_u16(src_p[3], 8u, 0xffu);
+        break;
+
     default:
         break;
     }
@@ -1298,12 +1398,12 @@ double dmadrive_can_param_reply_param_decode(uint8_t value)
 
 bool dmadrive_can_param_reply_param_is_in_range(uint8_t value)
 {
-    return ((value >= 1u) && (value <= 5u));
+    return ((value >= 1u) && (value <= 7u));
 }
 
 bool dmadrive_can_param_reply_param_is_in_phys_range(double value)
 {
-    return ((value >= 1.0) && (value <= 5.0));
+    return ((value >= 1.0) && (value <= 7.0));
 }
 
 uint8_t dmadrive_can_param_reply_ok_encode(double value)
@@ -1446,4 +1546,312 @@ bool dmadrive_can_param_reply_heartbeat_period_is_in_range(uint16_t value)
 bool dmadrive_can_param_reply_heartbeat_period_is_in_phys_range(double value)
 {
     return ((value >= 10.0) && (value <= 10000.0));
+}
+
+uint16_t dmadrive_can_param_reply_hold_cycles_encode(double value)
+{
+    return (uint16_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double dmadrive_can_param_reply_hold_cycles_decode(uint16_t value)
+{
+    return ((double)value);
+}
+
+bool dmadrive_can_param_reply_hold_cycles_is_in_range(uint16_t value)
+{
+    return ((value >= 1u) && (value <= 254u));
+}
+
+bool dmadrive_can_param_reply_hold_cycles_is_in_phys_range(double value)
+{
+    return ((value >= 1.0) && (value <= 254.0));
+}
+
+uint16_t dmadrive_can_param_reply_trial_speed_limit_encode(double value)
+{
+    return (uint16_t)(cantools_unsigned_from_double(round(value / 0.1)));
+}
+
+double dmadrive_can_param_reply_trial_speed_limit_decode(uint16_t value)
+{
+    return ((double)value * 0.1);
+}
+
+bool dmadrive_can_param_reply_trial_speed_limit_is_in_range(uint16_t value)
+{
+    return ((value >= 10u) && (value <= 13000u));
+}
+
+bool dmadrive_can_param_reply_trial_speed_limit_is_in_phys_range(double value)
+{
+    return ((value >= 1.0) && (value <= 1300.0));
+}
+
+int dmadrive_can_arm_pack(
+    uint8_t *dst_p,
+    const struct dmadrive_can_arm_t *src_p,
+    size_t size)
+{
+    if (size < 4u) {
+        return (-EINVAL);
+    }
+
+    memset(&dst_p[0], 0, 4);
+
+    dst_p[0] |= pack_left_shift_u8(src_p->cycle, 0u, 0xffu);
+    dst_p[1] |= pack_left_shift_u16(src_p->cutoff_after, 0u, 0xffu);
+    dst_p[2] |= pack_right_shift_u16(src_p->cutoff_after, 8u, 0xffu);
+    dst_p[3] |= pack_left_shift_u8(src_p->arm_reserved, 0u, 0xffu);
+
+    return (4);
+}
+
+int dmadrive_can_arm_unpack(
+    struct dmadrive_can_arm_t *dst_p,
+    const uint8_t *src_p,
+    size_t size)
+{
+    if (size < 4u) {
+        return (-EINVAL);
+    }
+
+    dst_p->cycle = unpack_right_shift_u8(src_p[0], 0u, 0xffu);
+    dst_p->cutoff_after = unpack_right_shift_u16(src_p[1], 0u, 0xffu);
+    dst_p->cutoff_after |= unpack_left_shift_u16(src_p[2], 8u, 0xffu);
+    dst_p->arm_reserved = unpack_right_shift_u8(src_p[3], 0u, 0xffu);
+
+    return (0);
+}
+
+int dmadrive_can_arm_init(struct dmadrive_can_arm_t *msg_p)
+{
+    if (msg_p == NULL) return -1;
+
+    memset(msg_p, 0, sizeof(struct dmadrive_can_arm_t));
+
+    return 0;
+}
+
+uint8_t dmadrive_can_arm_cycle_encode(double value)
+{
+    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double dmadrive_can_arm_cycle_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool dmadrive_can_arm_cycle_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool dmadrive_can_arm_cycle_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 255.0));
+}
+
+uint16_t dmadrive_can_arm_cutoff_after_encode(double value)
+{
+    return (uint16_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double dmadrive_can_arm_cutoff_after_decode(uint16_t value)
+{
+    return ((double)value);
+}
+
+bool dmadrive_can_arm_cutoff_after_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool dmadrive_can_arm_cutoff_after_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 65535.0));
+}
+
+uint8_t dmadrive_can_arm_arm_reserved_encode(double value)
+{
+    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double dmadrive_can_arm_arm_reserved_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool dmadrive_can_arm_arm_reserved_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool dmadrive_can_arm_arm_reserved_is_in_phys_range(double value)
+{
+    (void)value;
+
+    return (true);
+}
+
+int dmadrive_can_arm_reply_pack(
+    uint8_t *dst_p,
+    const struct dmadrive_can_arm_reply_t *src_p,
+    size_t size)
+{
+    if (size < 4u) {
+        return (-EINVAL);
+    }
+
+    memset(&dst_p[0], 0, 4);
+
+    dst_p[0] |= pack_left_shift_u8(src_p->cycle, 0u, 0xffu);
+    dst_p[1] |= pack_left_shift_u16(src_p->cutoff_after, 0u, 0xffu);
+    dst_p[2] |= pack_right_shift_u16(src_p->cutoff_after, 8u, 0xffu);
+    dst_p[3] |= pack_left_shift_u8(src_p->ok, 0u, 0x01u);
+    dst_p[3] |= pack_left_shift_u8(src_p->armed, 1u, 0x02u);
+    dst_p[3] |= pack_left_shift_u8(src_p->arm_reply_reserved, 2u, 0xfcu);
+
+    return (4);
+}
+
+int dmadrive_can_arm_reply_unpack(
+    struct dmadrive_can_arm_reply_t *dst_p,
+    const uint8_t *src_p,
+    size_t size)
+{
+    if (size < 4u) {
+        return (-EINVAL);
+    }
+
+    dst_p->cycle = unpack_right_shift_u8(src_p[0], 0u, 0xffu);
+    dst_p->cutoff_after = unpack_right_shift_u16(src_p[1], 0u, 0xffu);
+    dst_p->cutoff_after |= unpack_left_shift_u16(src_p[2], 8u, 0xffu);
+    dst_p->ok = unpack_right_shift_u8(src_p[3], 0u, 0x01u);
+    dst_p->armed = unpack_right_shift_u8(src_p[3], 1u, 0x02u);
+    dst_p->arm_reply_reserved = unpack_right_shift_u8(src_p[3], 2u, 0xfcu);
+
+    return (0);
+}
+
+int dmadrive_can_arm_reply_init(struct dmadrive_can_arm_reply_t *msg_p)
+{
+    if (msg_p == NULL) return -1;
+
+    memset(msg_p, 0, sizeof(struct dmadrive_can_arm_reply_t));
+
+    return 0;
+}
+
+uint8_t dmadrive_can_arm_reply_cycle_encode(double value)
+{
+    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double dmadrive_can_arm_reply_cycle_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool dmadrive_can_arm_reply_cycle_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool dmadrive_can_arm_reply_cycle_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 255.0));
+}
+
+uint16_t dmadrive_can_arm_reply_cutoff_after_encode(double value)
+{
+    return (uint16_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double dmadrive_can_arm_reply_cutoff_after_decode(uint16_t value)
+{
+    return ((double)value);
+}
+
+bool dmadrive_can_arm_reply_cutoff_after_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool dmadrive_can_arm_reply_cutoff_after_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 65535.0));
+}
+
+uint8_t dmadrive_can_arm_reply_ok_encode(double value)
+{
+    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double dmadrive_can_arm_reply_ok_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool dmadrive_can_arm_reply_ok_is_in_range(uint8_t value)
+{
+    return (value <= 1u);
+}
+
+bool dmadrive_can_arm_reply_ok_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 1.0));
+}
+
+uint8_t dmadrive_can_arm_reply_armed_encode(double value)
+{
+    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double dmadrive_can_arm_reply_armed_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool dmadrive_can_arm_reply_armed_is_in_range(uint8_t value)
+{
+    return (value <= 1u);
+}
+
+bool dmadrive_can_arm_reply_armed_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 1.0));
+}
+
+uint8_t dmadrive_can_arm_reply_arm_reply_reserved_encode(double value)
+{
+    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double dmadrive_can_arm_reply_arm_reply_reserved_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool dmadrive_can_arm_reply_arm_reply_reserved_is_in_range(uint8_t value)
+{
+    return (value <= 63u);
+}
+
+bool dmadrive_can_arm_reply_arm_reply_reserved_is_in_phys_range(double value)
+{
+    (void)value;
+
+    return (true);
 }

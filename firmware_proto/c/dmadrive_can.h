@@ -53,6 +53,8 @@ extern "C" {
 #define DMADRIVE_CAN_PARAM_SET_FRAME_ID (0x60u)
 #define DMADRIVE_CAN_PARAM_GET_FRAME_ID (0x70u)
 #define DMADRIVE_CAN_PARAM_REPLY_FRAME_ID (0x80u)
+#define DMADRIVE_CAN_ARM_FRAME_ID (0x90u)
+#define DMADRIVE_CAN_ARM_REPLY_FRAME_ID (0xa0u)
 
 /* Frame lengths in bytes. */
 #define DMADRIVE_CAN_SYNC_LENGTH (1u)
@@ -63,6 +65,8 @@ extern "C" {
 #define DMADRIVE_CAN_PARAM_SET_LENGTH (4u)
 #define DMADRIVE_CAN_PARAM_GET_LENGTH (1u)
 #define DMADRIVE_CAN_PARAM_REPLY_LENGTH (4u)
+#define DMADRIVE_CAN_ARM_LENGTH (4u)
+#define DMADRIVE_CAN_ARM_REPLY_LENGTH (4u)
 
 /* Extended or standard frame types. */
 #define DMADRIVE_CAN_SYNC_IS_EXTENDED (0)
@@ -73,6 +77,8 @@ extern "C" {
 #define DMADRIVE_CAN_PARAM_SET_IS_EXTENDED (0)
 #define DMADRIVE_CAN_PARAM_GET_IS_EXTENDED (0)
 #define DMADRIVE_CAN_PARAM_REPLY_IS_EXTENDED (0)
+#define DMADRIVE_CAN_ARM_IS_EXTENDED (0)
+#define DMADRIVE_CAN_ARM_REPLY_IS_EXTENDED (0)
 
 /* Frame cycle times in milliseconds. */
 #define DMADRIVE_CAN_SYNC_CYCLE_TIME_MS (1u)
@@ -93,21 +99,30 @@ extern "C" {
 #define DMADRIVE_CAN_PARAM_SET_PARAM_TORQUE_CONSTANT_NM_PER_A_CHOICE (3u)
 #define DMADRIVE_CAN_PARAM_SET_PARAM_VELOCITY_LIMIT_RAD_S_CHOICE (4u)
 #define DMADRIVE_CAN_PARAM_SET_PARAM_HEARTBEAT_PERIOD_MS_CHOICE (5u)
+#define DMADRIVE_CAN_PARAM_SET_PARAM_HOLD_CYCLES_CHOICE (6u)
+#define DMADRIVE_CAN_PARAM_SET_PARAM_TRIAL_SPEED_LIMIT_RAD_S_CHOICE (7u)
 
 #define DMADRIVE_CAN_PARAM_GET_PARAM_WATCHDOG_CYCLES_CHOICE (1u)
 #define DMADRIVE_CAN_PARAM_GET_PARAM_CURRENT_LIMIT_A_CHOICE (2u)
 #define DMADRIVE_CAN_PARAM_GET_PARAM_TORQUE_CONSTANT_NM_PER_A_CHOICE (3u)
 #define DMADRIVE_CAN_PARAM_GET_PARAM_VELOCITY_LIMIT_RAD_S_CHOICE (4u)
 #define DMADRIVE_CAN_PARAM_GET_PARAM_HEARTBEAT_PERIOD_MS_CHOICE (5u)
+#define DMADRIVE_CAN_PARAM_GET_PARAM_HOLD_CYCLES_CHOICE (6u)
+#define DMADRIVE_CAN_PARAM_GET_PARAM_TRIAL_SPEED_LIMIT_RAD_S_CHOICE (7u)
 
 #define DMADRIVE_CAN_PARAM_REPLY_PARAM_WATCHDOG_CYCLES_CHOICE (1u)
 #define DMADRIVE_CAN_PARAM_REPLY_PARAM_CURRENT_LIMIT_A_CHOICE (2u)
 #define DMADRIVE_CAN_PARAM_REPLY_PARAM_TORQUE_CONSTANT_NM_PER_A_CHOICE (3u)
 #define DMADRIVE_CAN_PARAM_REPLY_PARAM_VELOCITY_LIMIT_RAD_S_CHOICE (4u)
 #define DMADRIVE_CAN_PARAM_REPLY_PARAM_HEARTBEAT_PERIOD_MS_CHOICE (5u)
+#define DMADRIVE_CAN_PARAM_REPLY_PARAM_HOLD_CYCLES_CHOICE (6u)
+#define DMADRIVE_CAN_PARAM_REPLY_PARAM_TRIAL_SPEED_LIMIT_RAD_S_CHOICE (7u)
 
 #define DMADRIVE_CAN_PARAM_REPLY_OK_ERROR_CHOICE (0u)
 #define DMADRIVE_CAN_PARAM_REPLY_OK_OK_CHOICE (1u)
+
+#define DMADRIVE_CAN_ARM_REPLY_OK_ERROR_CHOICE (0u)
+#define DMADRIVE_CAN_ARM_REPLY_OK_OK_CHOICE (1u)
 
 /* Frame Names. */
 #define DMADRIVE_CAN_SYNC_NAME "SYNC"
@@ -118,6 +133,8 @@ extern "C" {
 #define DMADRIVE_CAN_PARAM_SET_NAME "PARAM_SET"
 #define DMADRIVE_CAN_PARAM_GET_NAME "PARAM_GET"
 #define DMADRIVE_CAN_PARAM_REPLY_NAME "PARAM_REPLY"
+#define DMADRIVE_CAN_ARM_NAME "ARM"
+#define DMADRIVE_CAN_ARM_REPLY_NAME "ARM_REPLY"
 
 /* Signal Names. */
 #define DMADRIVE_CAN_SYNC_CYCLE_NAME "Cycle"
@@ -142,6 +159,7 @@ extern "C" {
 #define DMADRIVE_CAN_HEARTBEAT_FAULT_VELOCITY_LIMIT_NAME "FaultVelocityLimit"
 #define DMADRIVE_CAN_HEARTBEAT_FAULT_COMMAND_INVALID_NAME "FaultCommandInvalid"
 #define DMADRIVE_CAN_HEARTBEAT_FAULT_SYNC_LOST_NAME "FaultSyncLost"
+#define DMADRIVE_CAN_HEARTBEAT_FAULT_SPEED_ENVELOPE_NAME "FaultSpeedEnvelope"
 #define DMADRIVE_CAN_HEARTBEAT_FAULT_RESERVED_NAME "FaultReserved"
 #define DMADRIVE_CAN_HEARTBEAT_PROTOCOL_VERSION_NAME "ProtocolVersion"
 #define DMADRIVE_CAN_PARAM_SET_PARAM_NAME "Param"
@@ -150,6 +168,8 @@ extern "C" {
 #define DMADRIVE_CAN_PARAM_SET_TORQUE_CONSTANT_NAME "TorqueConstant"
 #define DMADRIVE_CAN_PARAM_SET_VELOCITY_LIMIT_NAME "VelocityLimit"
 #define DMADRIVE_CAN_PARAM_SET_HEARTBEAT_PERIOD_NAME "HeartbeatPeriod"
+#define DMADRIVE_CAN_PARAM_SET_HOLD_CYCLES_NAME "HoldCycles"
+#define DMADRIVE_CAN_PARAM_SET_TRIAL_SPEED_LIMIT_NAME "TrialSpeedLimit"
 #define DMADRIVE_CAN_PARAM_GET_PARAM_NAME "Param"
 #define DMADRIVE_CAN_PARAM_REPLY_PARAM_NAME "Param"
 #define DMADRIVE_CAN_PARAM_REPLY_OK_NAME "Ok"
@@ -159,6 +179,16 @@ extern "C" {
 #define DMADRIVE_CAN_PARAM_REPLY_TORQUE_CONSTANT_NAME "TorqueConstant"
 #define DMADRIVE_CAN_PARAM_REPLY_VELOCITY_LIMIT_NAME "VelocityLimit"
 #define DMADRIVE_CAN_PARAM_REPLY_HEARTBEAT_PERIOD_NAME "HeartbeatPeriod"
+#define DMADRIVE_CAN_PARAM_REPLY_HOLD_CYCLES_NAME "HoldCycles"
+#define DMADRIVE_CAN_PARAM_REPLY_TRIAL_SPEED_LIMIT_NAME "TrialSpeedLimit"
+#define DMADRIVE_CAN_ARM_CYCLE_NAME "Cycle"
+#define DMADRIVE_CAN_ARM_CUTOFF_AFTER_NAME "CutoffAfter"
+#define DMADRIVE_CAN_ARM_ARM_RESERVED_NAME "ArmReserved"
+#define DMADRIVE_CAN_ARM_REPLY_CYCLE_NAME "Cycle"
+#define DMADRIVE_CAN_ARM_REPLY_CUTOFF_AFTER_NAME "CutoffAfter"
+#define DMADRIVE_CAN_ARM_REPLY_OK_NAME "Ok"
+#define DMADRIVE_CAN_ARM_REPLY_ARMED_NAME "Armed"
+#define DMADRIVE_CAN_ARM_REPLY_ARM_REPLY_RESERVED_NAME "ArmReplyReserved"
 
 /**
  * Signals in message SYNC.
@@ -403,6 +433,15 @@ struct dmadrive_can_heartbeat_t {
     uint8_t fault_sync_lost;
 
     /**
+     * Motor speed above TrialSpeedLimit while ENABLED and before the armed cut-off: torque zeroed, latched.
+     *
+     * Range: 0..1 (0..1 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t fault_speed_envelope;
+
+    /**
      * Reserved fault bits, sent as 0.
      *
      * Range: -
@@ -430,9 +469,9 @@ struct dmadrive_can_heartbeat_t {
  */
 struct dmadrive_can_param_set_t {
     /**
-     * 1 WATCHDOG_CYCLES, 2 CURRENT_LIMIT_A, 3 TORQUE_CONSTANT_NM_PER_A, 4 VELOCITY_LIMIT_RAD_S, 5 HEARTBEAT_PERIOD_MS.
+     * 1 WATCHDOG_CYCLES, 2 CURRENT_LIMIT_A, 3 TORQUE_CONSTANT_NM_PER_A, 4 VELOCITY_LIMIT_RAD_S, 5 HEARTBEAT_PERIOD_MS, 6 HOLD_CYCLES, 7 TRIAL_SPEED_LIMIT_RAD_S.
      *
-     * Range: 1..5 (1..5 -)
+     * Range: 1..7 (1..7 -)
      * Scale: 1
      * Offset: 0
      */
@@ -472,6 +511,24 @@ struct dmadrive_can_param_set_t {
      * Offset: 0
      */
     uint16_t heartbeat_period;
+
+    /**
+     * Torque lease: a COMMAND's torque is applied for at most this many SYNCs; must stay below WatchdogCycles.
+     *
+     * Range: 1..254 (1..254 cycles)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint16_t hold_cycles;
+
+    /**
+     * Per-trial speed envelope, rad/s: above it while ENABLED (before the armed cut-off) the torque goes to zero and FaultSpeedEnvelope latches.
+     *
+     * Range: 10..13000 (1..1300 rad/s)
+     * Scale: 0.1
+     * Offset: 0
+     */
+    uint16_t trial_speed_limit;
 };
 
 /**
@@ -483,7 +540,7 @@ struct dmadrive_can_param_set_t {
  */
 struct dmadrive_can_param_get_t {
     /**
-     * Range: 1..5 (1..5 -)
+     * Range: 1..7 (1..7 -)
      * Scale: 1
      * Offset: 0
      */
@@ -499,7 +556,7 @@ struct dmadrive_can_param_get_t {
  */
 struct dmadrive_can_param_reply_t {
     /**
-     * Range: 1..5 (1..5 -)
+     * Range: 1..7 (1..7 -)
      * Scale: 1
      * Offset: 0
      */
@@ -557,6 +614,110 @@ struct dmadrive_can_param_reply_t {
      * Offset: 0
      */
     uint16_t heartbeat_period;
+
+    /**
+     * Range: 1..254 (1..254 cycles)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint16_t hold_cycles;
+
+    /**
+     * Range: 10..13000 (1..1300 rad/s)
+     * Scale: 0.1
+     * Offset: 0
+     */
+    uint16_t trial_speed_limit;
+};
+
+/**
+ * Signals in message ARM.
+ *
+ * ARM, id 0x090 + node: arm the cut-off. From SYNC (Cycle + CutoffAfter), counted on the unwrapped cycle counter, the controller applies zero torque whatever the COMMANDs say, until re-armed, disarmed (CutoffAfter = 0) or no longer ENABLED. Answered by ARM_REPLY.
+ *
+ * All signal values are as on the CAN bus.
+ */
+struct dmadrive_can_arm_t {
+    /**
+     * Reference SYNC counter: the latest SYNC the host saw (at most 127 cycles old at the controller).
+     *
+     * Range: 0..255 (0..255 cycle)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t cycle;
+
+    /**
+     * SYNCs after Cycle at which the torque goes to zero; 0 disarms.
+     *
+     * Range: 0..65535 (0..65535 cycles)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint16_t cutoff_after;
+
+    /**
+     * Reserved, sent as 0.
+     *
+     * Range: -
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t arm_reserved;
+};
+
+/**
+ * Signals in message ARM_REPLY.
+ *
+ * ARM_REPLY, id 0x0A0 + node: the arm the controller now holds (read-back); Ok = 0 when refused (not ENABLED, reference too old), then Cycle and CutoffAfter echo the request.
+ *
+ * All signal values are as on the CAN bus.
+ */
+struct dmadrive_can_arm_reply_t {
+    /**
+     * Reference SYNC counter of the arm held (or of the refused request).
+     *
+     * Range: 0..255 (0..255 cycle)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t cycle;
+
+    /**
+     * SYNCs after Cycle at which the torque goes to zero (0: not armed).
+     *
+     * Range: 0..65535 (0..65535 cycles)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint16_t cutoff_after;
+
+    /**
+     * 1 = ARM done, 0 = refused.
+     *
+     * Range: 0..1 (0..1 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t ok;
+
+    /**
+     * 1 while an arm is held (before or after its cut-off cycle).
+     *
+     * Range: 0..1 (0..1 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t armed;
+
+    /**
+     * Reserved, sent as 0.
+     *
+     * Range: -
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t arm_reply_reserved;
 };
 
 /**
@@ -1631,6 +1792,46 @@ bool dmadrive_can_heartbeat_fault_sync_lost_is_in_phys_range(double value);
  *
  * @return Encoded signal.
  */
+uint8_t dmadrive_can_heartbeat_fault_speed_envelope_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double dmadrive_can_heartbeat_fault_speed_envelope_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool dmadrive_can_heartbeat_fault_speed_envelope_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool dmadrive_can_heartbeat_fault_speed_envelope_is_in_phys_range(double value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
 uint8_t dmadrive_can_heartbeat_fault_reserved_encode(double value);
 
 /**
@@ -1980,6 +2181,86 @@ bool dmadrive_can_param_set_heartbeat_period_is_in_range(uint16_t value);
  * @return true if in range, false otherwise.
  */
 bool dmadrive_can_param_set_heartbeat_period_is_in_phys_range(double value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint16_t dmadrive_can_param_set_hold_cycles_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double dmadrive_can_param_set_hold_cycles_decode(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool dmadrive_can_param_set_hold_cycles_is_in_range(uint16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool dmadrive_can_param_set_hold_cycles_is_in_phys_range(double value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint16_t dmadrive_can_param_set_trial_speed_limit_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double dmadrive_can_param_set_trial_speed_limit_decode(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool dmadrive_can_param_set_trial_speed_limit_is_in_range(uint16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool dmadrive_can_param_set_trial_speed_limit_is_in_phys_range(double value);
 
 /**
  * Pack message PARAM_GET.
@@ -2414,6 +2695,480 @@ bool dmadrive_can_param_reply_heartbeat_period_is_in_range(uint16_t value);
  * @return true if in range, false otherwise.
  */
 bool dmadrive_can_param_reply_heartbeat_period_is_in_phys_range(double value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint16_t dmadrive_can_param_reply_hold_cycles_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double dmadrive_can_param_reply_hold_cycles_decode(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool dmadrive_can_param_reply_hold_cycles_is_in_range(uint16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool dmadrive_can_param_reply_hold_cycles_is_in_phys_range(double value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint16_t dmadrive_can_param_reply_trial_speed_limit_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double dmadrive_can_param_reply_trial_speed_limit_decode(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool dmadrive_can_param_reply_trial_speed_limit_is_in_range(uint16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool dmadrive_can_param_reply_trial_speed_limit_is_in_phys_range(double value);
+
+/**
+ * Pack message ARM.
+ *
+ * @param[out] dst_p Buffer to pack the message into.
+ * @param[in] src_p Data to pack.
+ * @param[in] size Size of dst_p.
+ *
+ * @return Size of packed data, or negative error code.
+ */
+int dmadrive_can_arm_pack(
+    uint8_t *dst_p,
+    const struct dmadrive_can_arm_t *src_p,
+    size_t size);
+
+/**
+ * Unpack message ARM.
+ *
+ * @param[out] dst_p Object to unpack the message into.
+ * @param[in] src_p Message to unpack.
+ * @param[in] size Size of src_p.
+ *
+ * @return zero(0) or negative error code.
+ */
+int dmadrive_can_arm_unpack(
+    struct dmadrive_can_arm_t *dst_p,
+    const uint8_t *src_p,
+    size_t size);
+
+/**
+ * Init message fields to default values from ARM.
+ *
+ * @param[in] msg_p Message to init.
+ *
+ * @return zero(0) on success or (-1) in case of nullptr argument.
+ */
+int dmadrive_can_arm_init(struct dmadrive_can_arm_t *msg_p);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint8_t dmadrive_can_arm_cycle_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double dmadrive_can_arm_cycle_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool dmadrive_can_arm_cycle_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool dmadrive_can_arm_cycle_is_in_phys_range(double value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint16_t dmadrive_can_arm_cutoff_after_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double dmadrive_can_arm_cutoff_after_decode(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool dmadrive_can_arm_cutoff_after_is_in_range(uint16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool dmadrive_can_arm_cutoff_after_is_in_phys_range(double value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint8_t dmadrive_can_arm_arm_reserved_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double dmadrive_can_arm_arm_reserved_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool dmadrive_can_arm_arm_reserved_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool dmadrive_can_arm_arm_reserved_is_in_phys_range(double value);
+
+/**
+ * Pack message ARM_REPLY.
+ *
+ * @param[out] dst_p Buffer to pack the message into.
+ * @param[in] src_p Data to pack.
+ * @param[in] size Size of dst_p.
+ *
+ * @return Size of packed data, or negative error code.
+ */
+int dmadrive_can_arm_reply_pack(
+    uint8_t *dst_p,
+    const struct dmadrive_can_arm_reply_t *src_p,
+    size_t size);
+
+/**
+ * Unpack message ARM_REPLY.
+ *
+ * @param[out] dst_p Object to unpack the message into.
+ * @param[in] src_p Message to unpack.
+ * @param[in] size Size of src_p.
+ *
+ * @return zero(0) or negative error code.
+ */
+int dmadrive_can_arm_reply_unpack(
+    struct dmadrive_can_arm_reply_t *dst_p,
+    const uint8_t *src_p,
+    size_t size);
+
+/**
+ * Init message fields to default values from ARM_REPLY.
+ *
+ * @param[in] msg_p Message to init.
+ *
+ * @return zero(0) on success or (-1) in case of nullptr argument.
+ */
+int dmadrive_can_arm_reply_init(struct dmadrive_can_arm_reply_t *msg_p);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint8_t dmadrive_can_arm_reply_cycle_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double dmadrive_can_arm_reply_cycle_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool dmadrive_can_arm_reply_cycle_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool dmadrive_can_arm_reply_cycle_is_in_phys_range(double value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint16_t dmadrive_can_arm_reply_cutoff_after_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double dmadrive_can_arm_reply_cutoff_after_decode(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool dmadrive_can_arm_reply_cutoff_after_is_in_range(uint16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool dmadrive_can_arm_reply_cutoff_after_is_in_phys_range(double value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint8_t dmadrive_can_arm_reply_ok_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double dmadrive_can_arm_reply_ok_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool dmadrive_can_arm_reply_ok_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool dmadrive_can_arm_reply_ok_is_in_phys_range(double value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint8_t dmadrive_can_arm_reply_armed_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double dmadrive_can_arm_reply_armed_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool dmadrive_can_arm_reply_armed_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool dmadrive_can_arm_reply_armed_is_in_phys_range(double value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint8_t dmadrive_can_arm_reply_arm_reply_reserved_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double dmadrive_can_arm_reply_arm_reply_reserved_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool dmadrive_can_arm_reply_arm_reply_reserved_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool dmadrive_can_arm_reply_arm_reply_reserved_is_in_phys_range(double value);
 
 
 #ifdef __cplusplus

@@ -418,7 +418,7 @@ static int check_12(void)
 /* heartbeat_idle */
 static int check_13(void)
 {
-    static const uint8_t expected[4] = {0x01u, 0x00u, 0x00u, 0x01u};
+    static const uint8_t expected[4] = {0x01u, 0x00u, 0x00u, 0x02u};
     uint8_t packed[8];
     struct dmadrive_can_heartbeat_t msg;
     struct dmadrive_can_heartbeat_t back;
@@ -434,8 +434,9 @@ static int check_13(void)
     msg.fault_velocity_limit = 0;
     msg.fault_command_invalid = 0;
     msg.fault_sync_lost = 0;
+    msg.fault_speed_envelope = 0;
     msg.fault_reserved = 0;
-    msg.protocol_version = 1;
+    msg.protocol_version = 2;
     CHECK(dmadrive_can_heartbeat_state_encode(1) == msg.state, "heartbeat_idle: State encode");
     CHECK(dmadrive_can_heartbeat_fault_watchdog_encode(0) == msg.fault_watchdog, "heartbeat_idle: FaultWatchdog encode");
     CHECK(dmadrive_can_heartbeat_fault_over_current_encode(0) == msg.fault_over_current, "heartbeat_idle: FaultOverCurrent encode");
@@ -445,8 +446,9 @@ static int check_13(void)
     CHECK(dmadrive_can_heartbeat_fault_velocity_limit_encode(0) == msg.fault_velocity_limit, "heartbeat_idle: FaultVelocityLimit encode");
     CHECK(dmadrive_can_heartbeat_fault_command_invalid_encode(0) == msg.fault_command_invalid, "heartbeat_idle: FaultCommandInvalid encode");
     CHECK(dmadrive_can_heartbeat_fault_sync_lost_encode(0) == msg.fault_sync_lost, "heartbeat_idle: FaultSyncLost encode");
+    CHECK(dmadrive_can_heartbeat_fault_speed_envelope_encode(0) == msg.fault_speed_envelope, "heartbeat_idle: FaultSpeedEnvelope encode");
     CHECK(dmadrive_can_heartbeat_fault_reserved_encode(0) == msg.fault_reserved, "heartbeat_idle: FaultReserved encode");
-    CHECK(dmadrive_can_heartbeat_protocol_version_encode(1) == msg.protocol_version, "heartbeat_idle: ProtocolVersion encode");
+    CHECK(dmadrive_can_heartbeat_protocol_version_encode(2) == msg.protocol_version, "heartbeat_idle: ProtocolVersion encode");
     memset(packed, 0xAA, sizeof(packed));
     size = dmadrive_can_heartbeat_pack(packed, &msg, sizeof(packed));
     CHECK(size == 4, "heartbeat_idle: packed size");
@@ -462,6 +464,7 @@ static int check_13(void)
     CHECK(back.fault_velocity_limit == msg.fault_velocity_limit, "heartbeat_idle: FaultVelocityLimit unpack");
     CHECK(back.fault_command_invalid == msg.fault_command_invalid, "heartbeat_idle: FaultCommandInvalid unpack");
     CHECK(back.fault_sync_lost == msg.fault_sync_lost, "heartbeat_idle: FaultSyncLost unpack");
+    CHECK(back.fault_speed_envelope == msg.fault_speed_envelope, "heartbeat_idle: FaultSpeedEnvelope unpack");
     CHECK(back.fault_reserved == msg.fault_reserved, "heartbeat_idle: FaultReserved unpack");
     CHECK(back.protocol_version == msg.protocol_version, "heartbeat_idle: ProtocolVersion unpack");
     return failures;
@@ -470,7 +473,7 @@ static int check_13(void)
 /* heartbeat_fault_watchdog_sync_lost */
 static int check_14(void)
 {
-    static const uint8_t expected[4] = {0x03u, 0x81u, 0x00u, 0x01u};
+    static const uint8_t expected[4] = {0x03u, 0x81u, 0x01u, 0x02u};
     uint8_t packed[8];
     struct dmadrive_can_heartbeat_t msg;
     struct dmadrive_can_heartbeat_t back;
@@ -486,8 +489,9 @@ static int check_14(void)
     msg.fault_velocity_limit = 0;
     msg.fault_command_invalid = 0;
     msg.fault_sync_lost = 1;
+    msg.fault_speed_envelope = 1;
     msg.fault_reserved = 0;
-    msg.protocol_version = 1;
+    msg.protocol_version = 2;
     CHECK(dmadrive_can_heartbeat_state_encode(3) == msg.state, "heartbeat_fault_watchdog_sync_lost: State encode");
     CHECK(dmadrive_can_heartbeat_fault_watchdog_encode(1) == msg.fault_watchdog, "heartbeat_fault_watchdog_sync_lost: FaultWatchdog encode");
     CHECK(dmadrive_can_heartbeat_fault_over_current_encode(0) == msg.fault_over_current, "heartbeat_fault_watchdog_sync_lost: FaultOverCurrent encode");
@@ -497,8 +501,9 @@ static int check_14(void)
     CHECK(dmadrive_can_heartbeat_fault_velocity_limit_encode(0) == msg.fault_velocity_limit, "heartbeat_fault_watchdog_sync_lost: FaultVelocityLimit encode");
     CHECK(dmadrive_can_heartbeat_fault_command_invalid_encode(0) == msg.fault_command_invalid, "heartbeat_fault_watchdog_sync_lost: FaultCommandInvalid encode");
     CHECK(dmadrive_can_heartbeat_fault_sync_lost_encode(1) == msg.fault_sync_lost, "heartbeat_fault_watchdog_sync_lost: FaultSyncLost encode");
+    CHECK(dmadrive_can_heartbeat_fault_speed_envelope_encode(1) == msg.fault_speed_envelope, "heartbeat_fault_watchdog_sync_lost: FaultSpeedEnvelope encode");
     CHECK(dmadrive_can_heartbeat_fault_reserved_encode(0) == msg.fault_reserved, "heartbeat_fault_watchdog_sync_lost: FaultReserved encode");
-    CHECK(dmadrive_can_heartbeat_protocol_version_encode(1) == msg.protocol_version, "heartbeat_fault_watchdog_sync_lost: ProtocolVersion encode");
+    CHECK(dmadrive_can_heartbeat_protocol_version_encode(2) == msg.protocol_version, "heartbeat_fault_watchdog_sync_lost: ProtocolVersion encode");
     memset(packed, 0xAA, sizeof(packed));
     size = dmadrive_can_heartbeat_pack(packed, &msg, sizeof(packed));
     CHECK(size == 4, "heartbeat_fault_watchdog_sync_lost: packed size");
@@ -514,6 +519,7 @@ static int check_14(void)
     CHECK(back.fault_velocity_limit == msg.fault_velocity_limit, "heartbeat_fault_watchdog_sync_lost: FaultVelocityLimit unpack");
     CHECK(back.fault_command_invalid == msg.fault_command_invalid, "heartbeat_fault_watchdog_sync_lost: FaultCommandInvalid unpack");
     CHECK(back.fault_sync_lost == msg.fault_sync_lost, "heartbeat_fault_watchdog_sync_lost: FaultSyncLost unpack");
+    CHECK(back.fault_speed_envelope == msg.fault_speed_envelope, "heartbeat_fault_watchdog_sync_lost: FaultSpeedEnvelope unpack");
     CHECK(back.fault_reserved == msg.fault_reserved, "heartbeat_fault_watchdog_sync_lost: FaultReserved unpack");
     CHECK(back.protocol_version == msg.protocol_version, "heartbeat_fault_watchdog_sync_lost: ProtocolVersion unpack");
     return failures;
@@ -522,7 +528,7 @@ static int check_14(void)
 /* heartbeat_all_faults */
 static int check_15(void)
 {
-    static const uint8_t expected[4] = {0x03u, 0xFFu, 0x00u, 0x01u};
+    static const uint8_t expected[4] = {0x03u, 0xFFu, 0x01u, 0x02u};
     uint8_t packed[8];
     struct dmadrive_can_heartbeat_t msg;
     struct dmadrive_can_heartbeat_t back;
@@ -538,8 +544,9 @@ static int check_15(void)
     msg.fault_velocity_limit = 1;
     msg.fault_command_invalid = 1;
     msg.fault_sync_lost = 1;
+    msg.fault_speed_envelope = 1;
     msg.fault_reserved = 0;
-    msg.protocol_version = 1;
+    msg.protocol_version = 2;
     CHECK(dmadrive_can_heartbeat_state_encode(3) == msg.state, "heartbeat_all_faults: State encode");
     CHECK(dmadrive_can_heartbeat_fault_watchdog_encode(1) == msg.fault_watchdog, "heartbeat_all_faults: FaultWatchdog encode");
     CHECK(dmadrive_can_heartbeat_fault_over_current_encode(1) == msg.fault_over_current, "heartbeat_all_faults: FaultOverCurrent encode");
@@ -549,8 +556,9 @@ static int check_15(void)
     CHECK(dmadrive_can_heartbeat_fault_velocity_limit_encode(1) == msg.fault_velocity_limit, "heartbeat_all_faults: FaultVelocityLimit encode");
     CHECK(dmadrive_can_heartbeat_fault_command_invalid_encode(1) == msg.fault_command_invalid, "heartbeat_all_faults: FaultCommandInvalid encode");
     CHECK(dmadrive_can_heartbeat_fault_sync_lost_encode(1) == msg.fault_sync_lost, "heartbeat_all_faults: FaultSyncLost encode");
+    CHECK(dmadrive_can_heartbeat_fault_speed_envelope_encode(1) == msg.fault_speed_envelope, "heartbeat_all_faults: FaultSpeedEnvelope encode");
     CHECK(dmadrive_can_heartbeat_fault_reserved_encode(0) == msg.fault_reserved, "heartbeat_all_faults: FaultReserved encode");
-    CHECK(dmadrive_can_heartbeat_protocol_version_encode(1) == msg.protocol_version, "heartbeat_all_faults: ProtocolVersion encode");
+    CHECK(dmadrive_can_heartbeat_protocol_version_encode(2) == msg.protocol_version, "heartbeat_all_faults: ProtocolVersion encode");
     memset(packed, 0xAA, sizeof(packed));
     size = dmadrive_can_heartbeat_pack(packed, &msg, sizeof(packed));
     CHECK(size == 4, "heartbeat_all_faults: packed size");
@@ -566,6 +574,7 @@ static int check_15(void)
     CHECK(back.fault_velocity_limit == msg.fault_velocity_limit, "heartbeat_all_faults: FaultVelocityLimit unpack");
     CHECK(back.fault_command_invalid == msg.fault_command_invalid, "heartbeat_all_faults: FaultCommandInvalid unpack");
     CHECK(back.fault_sync_lost == msg.fault_sync_lost, "heartbeat_all_faults: FaultSyncLost unpack");
+    CHECK(back.fault_speed_envelope == msg.fault_speed_envelope, "heartbeat_all_faults: FaultSpeedEnvelope unpack");
     CHECK(back.fault_reserved == msg.fault_reserved, "heartbeat_all_faults: FaultReserved unpack");
     CHECK(back.protocol_version == msg.protocol_version, "heartbeat_all_faults: ProtocolVersion unpack");
     return failures;
@@ -833,10 +842,296 @@ static int check_25(void)
     return failures;
 }
 
+/* param_set_hold_cycles */
+static int check_26(void)
+{
+    static const uint8_t expected[4] = {0x06u, 0x02u, 0x00u, 0x00u};
+    uint8_t packed[8];
+    struct dmadrive_can_param_set_t msg;
+    struct dmadrive_can_param_set_t back;
+    int failures = 0;
+    int size;
+    dmadrive_can_param_set_init(&msg);
+    msg.param = 6;
+    msg.hold_cycles = 2;
+    CHECK(dmadrive_can_param_set_param_encode(6) == msg.param, "param_set_hold_cycles: Param encode");
+    CHECK(dmadrive_can_param_set_hold_cycles_encode(2) == msg.hold_cycles, "param_set_hold_cycles: HoldCycles encode");
+    memset(packed, 0xAA, sizeof(packed));
+    size = dmadrive_can_param_set_pack(packed, &msg, sizeof(packed));
+    CHECK(size == 4, "param_set_hold_cycles: packed size");
+    CHECK(size < 0 || memcmp(packed, expected, (size_t)size) == 0, "param_set_hold_cycles: packed bytes");
+    print_frame("param_set_hold_cycles", packed, size);
+    CHECK(dmadrive_can_param_set_unpack(&back, expected, sizeof(expected)) == 0, "param_set_hold_cycles: unpack");
+    CHECK(back.param == msg.param, "param_set_hold_cycles: Param unpack");
+    CHECK(back.hold_cycles == msg.hold_cycles, "param_set_hold_cycles: HoldCycles unpack");
+    return failures;
+}
+
+/* param_set_trial_speed_limit */
+static int check_27(void)
+{
+    static const uint8_t expected[4] = {0x07u, 0x5Du, 0x10u, 0x00u};
+    uint8_t packed[8];
+    struct dmadrive_can_param_set_t msg;
+    struct dmadrive_can_param_set_t back;
+    int failures = 0;
+    int size;
+    dmadrive_can_param_set_init(&msg);
+    msg.param = 7;
+    msg.trial_speed_limit = 4189;
+    CHECK(dmadrive_can_param_set_param_encode(7) == msg.param, "param_set_trial_speed_limit: Param encode");
+    CHECK(dmadrive_can_param_set_trial_speed_limit_encode(418.9) == msg.trial_speed_limit, "param_set_trial_speed_limit: TrialSpeedLimit encode");
+    memset(packed, 0xAA, sizeof(packed));
+    size = dmadrive_can_param_set_pack(packed, &msg, sizeof(packed));
+    CHECK(size == 4, "param_set_trial_speed_limit: packed size");
+    CHECK(size < 0 || memcmp(packed, expected, (size_t)size) == 0, "param_set_trial_speed_limit: packed bytes");
+    print_frame("param_set_trial_speed_limit", packed, size);
+    CHECK(dmadrive_can_param_set_unpack(&back, expected, sizeof(expected)) == 0, "param_set_trial_speed_limit: unpack");
+    CHECK(back.param == msg.param, "param_set_trial_speed_limit: Param unpack");
+    CHECK(back.trial_speed_limit == msg.trial_speed_limit, "param_set_trial_speed_limit: TrialSpeedLimit unpack");
+    return failures;
+}
+
+/* param_get_trial_speed_limit */
+static int check_28(void)
+{
+    static const uint8_t expected[1] = {0x07u};
+    uint8_t packed[8];
+    struct dmadrive_can_param_get_t msg;
+    struct dmadrive_can_param_get_t back;
+    int failures = 0;
+    int size;
+    dmadrive_can_param_get_init(&msg);
+    msg.param = 7;
+    CHECK(dmadrive_can_param_get_param_encode(7) == msg.param, "param_get_trial_speed_limit: Param encode");
+    memset(packed, 0xAA, sizeof(packed));
+    size = dmadrive_can_param_get_pack(packed, &msg, sizeof(packed));
+    CHECK(size == 1, "param_get_trial_speed_limit: packed size");
+    CHECK(size < 0 || memcmp(packed, expected, (size_t)size) == 0, "param_get_trial_speed_limit: packed bytes");
+    print_frame("param_get_trial_speed_limit", packed, size);
+    CHECK(dmadrive_can_param_get_unpack(&back, expected, sizeof(expected)) == 0, "param_get_trial_speed_limit: unpack");
+    CHECK(back.param == msg.param, "param_get_trial_speed_limit: Param unpack");
+    return failures;
+}
+
+/* param_reply_hold_cycles_max */
+static int check_29(void)
+{
+    static const uint8_t expected[4] = {0x06u, 0x01u, 0xFEu, 0x00u};
+    uint8_t packed[8];
+    struct dmadrive_can_param_reply_t msg;
+    struct dmadrive_can_param_reply_t back;
+    int failures = 0;
+    int size;
+    dmadrive_can_param_reply_init(&msg);
+    msg.param = 6;
+    msg.ok = 1;
+    msg.reply_reserved = 0;
+    msg.hold_cycles = 254;
+    CHECK(dmadrive_can_param_reply_param_encode(6) == msg.param, "param_reply_hold_cycles_max: Param encode");
+    CHECK(dmadrive_can_param_reply_ok_encode(1) == msg.ok, "param_reply_hold_cycles_max: Ok encode");
+    CHECK(dmadrive_can_param_reply_reply_reserved_encode(0) == msg.reply_reserved, "param_reply_hold_cycles_max: ReplyReserved encode");
+    CHECK(dmadrive_can_param_reply_hold_cycles_encode(254) == msg.hold_cycles, "param_reply_hold_cycles_max: HoldCycles encode");
+    memset(packed, 0xAA, sizeof(packed));
+    size = dmadrive_can_param_reply_pack(packed, &msg, sizeof(packed));
+    CHECK(size == 4, "param_reply_hold_cycles_max: packed size");
+    CHECK(size < 0 || memcmp(packed, expected, (size_t)size) == 0, "param_reply_hold_cycles_max: packed bytes");
+    print_frame("param_reply_hold_cycles_max", packed, size);
+    CHECK(dmadrive_can_param_reply_unpack(&back, expected, sizeof(expected)) == 0, "param_reply_hold_cycles_max: unpack");
+    CHECK(back.param == msg.param, "param_reply_hold_cycles_max: Param unpack");
+    CHECK(back.ok == msg.ok, "param_reply_hold_cycles_max: Ok unpack");
+    CHECK(back.reply_reserved == msg.reply_reserved, "param_reply_hold_cycles_max: ReplyReserved unpack");
+    CHECK(back.hold_cycles == msg.hold_cycles, "param_reply_hold_cycles_max: HoldCycles unpack");
+    return failures;
+}
+
+/* param_reply_trial_speed_limit_error */
+static int check_30(void)
+{
+    static const uint8_t expected[4] = {0x07u, 0x00u, 0xC8u, 0x32u};
+    uint8_t packed[8];
+    struct dmadrive_can_param_reply_t msg;
+    struct dmadrive_can_param_reply_t back;
+    int failures = 0;
+    int size;
+    dmadrive_can_param_reply_init(&msg);
+    msg.param = 7;
+    msg.ok = 0;
+    msg.reply_reserved = 0;
+    msg.trial_speed_limit = 13000;
+    CHECK(dmadrive_can_param_reply_param_encode(7) == msg.param, "param_reply_trial_speed_limit_error: Param encode");
+    CHECK(dmadrive_can_param_reply_ok_encode(0) == msg.ok, "param_reply_trial_speed_limit_error: Ok encode");
+    CHECK(dmadrive_can_param_reply_reply_reserved_encode(0) == msg.reply_reserved, "param_reply_trial_speed_limit_error: ReplyReserved encode");
+    CHECK(dmadrive_can_param_reply_trial_speed_limit_encode(1300.0) == msg.trial_speed_limit, "param_reply_trial_speed_limit_error: TrialSpeedLimit encode");
+    memset(packed, 0xAA, sizeof(packed));
+    size = dmadrive_can_param_reply_pack(packed, &msg, sizeof(packed));
+    CHECK(size == 4, "param_reply_trial_speed_limit_error: packed size");
+    CHECK(size < 0 || memcmp(packed, expected, (size_t)size) == 0, "param_reply_trial_speed_limit_error: packed bytes");
+    print_frame("param_reply_trial_speed_limit_error", packed, size);
+    CHECK(dmadrive_can_param_reply_unpack(&back, expected, sizeof(expected)) == 0, "param_reply_trial_speed_limit_error: unpack");
+    CHECK(back.param == msg.param, "param_reply_trial_speed_limit_error: Param unpack");
+    CHECK(back.ok == msg.ok, "param_reply_trial_speed_limit_error: Ok unpack");
+    CHECK(back.reply_reserved == msg.reply_reserved, "param_reply_trial_speed_limit_error: ReplyReserved unpack");
+    CHECK(back.trial_speed_limit == msg.trial_speed_limit, "param_reply_trial_speed_limit_error: TrialSpeedLimit unpack");
+    return failures;
+}
+
+/* arm_typical */
+static int check_31(void)
+{
+    static const uint8_t expected[4] = {0xC8u, 0x7Du, 0x03u, 0x00u};
+    uint8_t packed[8];
+    struct dmadrive_can_arm_t msg;
+    struct dmadrive_can_arm_t back;
+    int failures = 0;
+    int size;
+    dmadrive_can_arm_init(&msg);
+    msg.cycle = 200;
+    msg.cutoff_after = 893;
+    msg.arm_reserved = 0;
+    CHECK(dmadrive_can_arm_cycle_encode(200) == msg.cycle, "arm_typical: Cycle encode");
+    CHECK(dmadrive_can_arm_cutoff_after_encode(893) == msg.cutoff_after, "arm_typical: CutoffAfter encode");
+    CHECK(dmadrive_can_arm_arm_reserved_encode(0) == msg.arm_reserved, "arm_typical: ArmReserved encode");
+    memset(packed, 0xAA, sizeof(packed));
+    size = dmadrive_can_arm_pack(packed, &msg, sizeof(packed));
+    CHECK(size == 4, "arm_typical: packed size");
+    CHECK(size < 0 || memcmp(packed, expected, (size_t)size) == 0, "arm_typical: packed bytes");
+    print_frame("arm_typical", packed, size);
+    CHECK(dmadrive_can_arm_unpack(&back, expected, sizeof(expected)) == 0, "arm_typical: unpack");
+    CHECK(back.cycle == msg.cycle, "arm_typical: Cycle unpack");
+    CHECK(back.cutoff_after == msg.cutoff_after, "arm_typical: CutoffAfter unpack");
+    CHECK(back.arm_reserved == msg.arm_reserved, "arm_typical: ArmReserved unpack");
+    return failures;
+}
+
+/* arm_disarm */
+static int check_32(void)
+{
+    static const uint8_t expected[4] = {0x00u, 0x00u, 0x00u, 0x00u};
+    uint8_t packed[8];
+    struct dmadrive_can_arm_t msg;
+    struct dmadrive_can_arm_t back;
+    int failures = 0;
+    int size;
+    dmadrive_can_arm_init(&msg);
+    msg.cycle = 0;
+    msg.cutoff_after = 0;
+    msg.arm_reserved = 0;
+    CHECK(dmadrive_can_arm_cycle_encode(0) == msg.cycle, "arm_disarm: Cycle encode");
+    CHECK(dmadrive_can_arm_cutoff_after_encode(0) == msg.cutoff_after, "arm_disarm: CutoffAfter encode");
+    CHECK(dmadrive_can_arm_arm_reserved_encode(0) == msg.arm_reserved, "arm_disarm: ArmReserved encode");
+    memset(packed, 0xAA, sizeof(packed));
+    size = dmadrive_can_arm_pack(packed, &msg, sizeof(packed));
+    CHECK(size == 4, "arm_disarm: packed size");
+    CHECK(size < 0 || memcmp(packed, expected, (size_t)size) == 0, "arm_disarm: packed bytes");
+    print_frame("arm_disarm", packed, size);
+    CHECK(dmadrive_can_arm_unpack(&back, expected, sizeof(expected)) == 0, "arm_disarm: unpack");
+    CHECK(back.cycle == msg.cycle, "arm_disarm: Cycle unpack");
+    CHECK(back.cutoff_after == msg.cutoff_after, "arm_disarm: CutoffAfter unpack");
+    CHECK(back.arm_reserved == msg.arm_reserved, "arm_disarm: ArmReserved unpack");
+    return failures;
+}
+
+/* arm_max */
+static int check_33(void)
+{
+    static const uint8_t expected[4] = {0xFFu, 0xFFu, 0xFFu, 0x00u};
+    uint8_t packed[8];
+    struct dmadrive_can_arm_t msg;
+    struct dmadrive_can_arm_t back;
+    int failures = 0;
+    int size;
+    dmadrive_can_arm_init(&msg);
+    msg.cycle = 255;
+    msg.cutoff_after = 65535;
+    msg.arm_reserved = 0;
+    CHECK(dmadrive_can_arm_cycle_encode(255) == msg.cycle, "arm_max: Cycle encode");
+    CHECK(dmadrive_can_arm_cutoff_after_encode(65535) == msg.cutoff_after, "arm_max: CutoffAfter encode");
+    CHECK(dmadrive_can_arm_arm_reserved_encode(0) == msg.arm_reserved, "arm_max: ArmReserved encode");
+    memset(packed, 0xAA, sizeof(packed));
+    size = dmadrive_can_arm_pack(packed, &msg, sizeof(packed));
+    CHECK(size == 4, "arm_max: packed size");
+    CHECK(size < 0 || memcmp(packed, expected, (size_t)size) == 0, "arm_max: packed bytes");
+    print_frame("arm_max", packed, size);
+    CHECK(dmadrive_can_arm_unpack(&back, expected, sizeof(expected)) == 0, "arm_max: unpack");
+    CHECK(back.cycle == msg.cycle, "arm_max: Cycle unpack");
+    CHECK(back.cutoff_after == msg.cutoff_after, "arm_max: CutoffAfter unpack");
+    CHECK(back.arm_reserved == msg.arm_reserved, "arm_max: ArmReserved unpack");
+    return failures;
+}
+
+/* arm_reply_ok */
+static int check_34(void)
+{
+    static const uint8_t expected[4] = {0xC8u, 0x7Du, 0x03u, 0x03u};
+    uint8_t packed[8];
+    struct dmadrive_can_arm_reply_t msg;
+    struct dmadrive_can_arm_reply_t back;
+    int failures = 0;
+    int size;
+    dmadrive_can_arm_reply_init(&msg);
+    msg.cycle = 200;
+    msg.cutoff_after = 893;
+    msg.ok = 1;
+    msg.armed = 1;
+    msg.arm_reply_reserved = 0;
+    CHECK(dmadrive_can_arm_reply_cycle_encode(200) == msg.cycle, "arm_reply_ok: Cycle encode");
+    CHECK(dmadrive_can_arm_reply_cutoff_after_encode(893) == msg.cutoff_after, "arm_reply_ok: CutoffAfter encode");
+    CHECK(dmadrive_can_arm_reply_ok_encode(1) == msg.ok, "arm_reply_ok: Ok encode");
+    CHECK(dmadrive_can_arm_reply_armed_encode(1) == msg.armed, "arm_reply_ok: Armed encode");
+    CHECK(dmadrive_can_arm_reply_arm_reply_reserved_encode(0) == msg.arm_reply_reserved, "arm_reply_ok: ArmReplyReserved encode");
+    memset(packed, 0xAA, sizeof(packed));
+    size = dmadrive_can_arm_reply_pack(packed, &msg, sizeof(packed));
+    CHECK(size == 4, "arm_reply_ok: packed size");
+    CHECK(size < 0 || memcmp(packed, expected, (size_t)size) == 0, "arm_reply_ok: packed bytes");
+    print_frame("arm_reply_ok", packed, size);
+    CHECK(dmadrive_can_arm_reply_unpack(&back, expected, sizeof(expected)) == 0, "arm_reply_ok: unpack");
+    CHECK(back.cycle == msg.cycle, "arm_reply_ok: Cycle unpack");
+    CHECK(back.cutoff_after == msg.cutoff_after, "arm_reply_ok: CutoffAfter unpack");
+    CHECK(back.ok == msg.ok, "arm_reply_ok: Ok unpack");
+    CHECK(back.armed == msg.armed, "arm_reply_ok: Armed unpack");
+    CHECK(back.arm_reply_reserved == msg.arm_reply_reserved, "arm_reply_ok: ArmReplyReserved unpack");
+    return failures;
+}
+
+/* arm_reply_refused */
+static int check_35(void)
+{
+    static const uint8_t expected[4] = {0x11u, 0x28u, 0x00u, 0x00u};
+    uint8_t packed[8];
+    struct dmadrive_can_arm_reply_t msg;
+    struct dmadrive_can_arm_reply_t back;
+    int failures = 0;
+    int size;
+    dmadrive_can_arm_reply_init(&msg);
+    msg.cycle = 17;
+    msg.cutoff_after = 40;
+    msg.ok = 0;
+    msg.armed = 0;
+    msg.arm_reply_reserved = 0;
+    CHECK(dmadrive_can_arm_reply_cycle_encode(17) == msg.cycle, "arm_reply_refused: Cycle encode");
+    CHECK(dmadrive_can_arm_reply_cutoff_after_encode(40) == msg.cutoff_after, "arm_reply_refused: CutoffAfter encode");
+    CHECK(dmadrive_can_arm_reply_ok_encode(0) == msg.ok, "arm_reply_refused: Ok encode");
+    CHECK(dmadrive_can_arm_reply_armed_encode(0) == msg.armed, "arm_reply_refused: Armed encode");
+    CHECK(dmadrive_can_arm_reply_arm_reply_reserved_encode(0) == msg.arm_reply_reserved, "arm_reply_refused: ArmReplyReserved encode");
+    memset(packed, 0xAA, sizeof(packed));
+    size = dmadrive_can_arm_reply_pack(packed, &msg, sizeof(packed));
+    CHECK(size == 4, "arm_reply_refused: packed size");
+    CHECK(size < 0 || memcmp(packed, expected, (size_t)size) == 0, "arm_reply_refused: packed bytes");
+    print_frame("arm_reply_refused", packed, size);
+    CHECK(dmadrive_can_arm_reply_unpack(&back, expected, sizeof(expected)) == 0, "arm_reply_refused: unpack");
+    CHECK(back.cycle == msg.cycle, "arm_reply_refused: Cycle unpack");
+    CHECK(back.cutoff_after == msg.cutoff_after, "arm_reply_refused: CutoffAfter unpack");
+    CHECK(back.ok == msg.ok, "arm_reply_refused: Ok unpack");
+    CHECK(back.armed == msg.armed, "arm_reply_refused: Armed unpack");
+    CHECK(back.arm_reply_reserved == msg.arm_reply_reserved, "arm_reply_refused: ArmReplyReserved unpack");
+    return failures;
+}
+
 int main(void)
 {
     int failures = 0;
-    if (DMADRIVE_PROTOCOL_VERSION != 1u) {
+    if (DMADRIVE_PROTOCOL_VERSION != 2u) {
         fprintf(stderr, "FAIL protocol version\n");
         failures++;
     }
@@ -866,6 +1161,16 @@ int main(void)
     failures += check_23();
     failures += check_24();
     failures += check_25();
+    failures += check_26();
+    failures += check_27();
+    failures += check_28();
+    failures += check_29();
+    failures += check_30();
+    failures += check_31();
+    failures += check_32();
+    failures += check_33();
+    failures += check_34();
+    failures += check_35();
     printf("%d failures\n", failures);
     return failures;
 }
