@@ -11,6 +11,12 @@ controller, the sun included.
 The first call that passes a time powers the controller on at that time (a BOOT heartbeat,
 then IDLE after ``boot_time_s``). Behind the controller sits a :class:`MotorAxis`: the
 current loop and the plant.
+
+The safety envelope of protocol 2 (PROTOCOL.md, "Envelope") lives here too: the torque
+lease (``hold_cycles``), the per-trial speed envelope and the armed cut-off. Each of them
+only ever sets the current to zero. ``ControllerParams.envelope = False`` builds the
+firmware without them (torque held until the watchdog, ARM answered but not enforced):
+only so that tests can show what the envelope prevents.
 """
 
 from __future__ import annotations
@@ -38,6 +44,9 @@ OVER_CURRENT_RATIO = 1.25
 FALLBACK_SYNC_PERIOD_S = 0.020
 #: Faults whose cause is an event, gone as soon as it happened: CLEAR_FAULTS always clears them.
 EVENT_FAULTS = Fault.WATCHDOG | Fault.COMMAND_INVALID | Fault.SYNC_LOST
+#: An ARM's reference cycle may be at most this many SYNCs old (PROTOCOL.md, "Armed cut-off"):
+#: beyond half the counter's period an 8-bit cycle cannot be placed.
+ARM_MAX_AGE_CYCLES = proto.CYCLE_MODULUS // 2 - 1
 
 Role = Literal["sun", "ring"]
 
@@ -63,8 +72,15 @@ class ControllerParams:
     torque_constant_nm_per_a: float = 0.0302
     velocity_limit_rad_s: float = 1200.0
     heartbeat_period_s: float = 0.1
+    #: the torque lease: SYNCs a COMMAND's torque holds for, below watchdog_cycles
+    hold_cycles: int = 2
+    #: per-trial speed envelope, rad/s; the default (the wire maximum) is off until the host writes it
+    trial_speed_limit_rad_s: float = 1300.0
     #: time from power-on to IDLE, s (not a wire parameter)
     boot_time_s: float = 0.05
+    #: build option, not a wire parameter: False = protocol-1 behaviour (no lease, no speed
+    #: envelope, ARM stored but not enforced), for tests that show what the envelope prevents
+    envelope: bool = True
 
     def __post_init__(self) -> None:
         for param in Param:
@@ -76,6 +92,18 @@ class ControllerParams:
                 raise UserError(f"{name}: must be in [{lo:g}, {hi:g}] {unit} on the wire, got {shown!r}")
         if not self.boot_time_s >= 0:
             raise UserError(f"boot_time_s: must be >= 0, got {self.boot_time_s!r}")
+        if self.hold_cycles >= self.watchdog_cycles:
+            raise UserError(
+                f"hold_cycles: must be below watchdog_cycles ({self.watchdog_cycles}), got {self.hold_cycles!r}"
+            )
+
+    def allows(self, param: Param, wire_value: float) -> bool:
+        """Whether ``wire_value`` (in range) keeps the lease shorter than the watchdog."""
+        if param is Param.HOLD_CYCLES:
+            return wire_value < self.watchdog_cycles
+        if param is Param.WATCHDOG_CYCLES:
+            return wire_value > self.hold_cycles
+        return True
 
     def get(self, param: Param) -> float:
         """The parameter in its wire unit (heartbeat period in ms)."""
@@ -88,6 +116,8 @@ class ControllerParams:
             self.heartbeat_period_s = wire_value / 1000.0
         elif param is Param.WATCHDOG_CYCLES:
             self.watchdog_cycles = int(wire_value)
+        elif param is Param.HOLD_CYCLES:
+            self.hold_cycles = int(wire_value)
         else:
             setattr(self, _PARAM_FIELD[param], wire_value)
 
@@ -98,6 +128,8 @@ _PARAM_FIELD = {
     Param.TORQUE_CONSTANT_NM_PER_A: "torque_constant_nm_per_a",
     Param.VELOCITY_LIMIT_RAD_S: "velocity_limit_rad_s",
     Param.HEARTBEAT_PERIOD_MS: "heartbeat_period_s",
+    Param.HOLD_CYCLES: "hold_cycles",
+    Param.TRIAL_SPEED_LIMIT_RAD_S: "trial_speed_limit_rad_s",
 }
 
 
@@ -130,6 +162,15 @@ class ControllerStats:
     param_sets: int = 0
     param_refused: int = 0
     param_gets: int = 0
+    #: torque leases that ended (a non-zero torque zeroed for want of a fresh COMMAND)
+    lease_expiries: int = 0
+    #: armed cut-offs that took effect
+    cutoffs: int = 0
+    #: valid COMMANDs applied as zero because the armed cut-off had passed
+    commands_cut: int = 0
+    arms: int = 0
+    arms_refused: int = 0
+    speed_envelope_trips: int = 0
 
 
 class SimController:
@@ -160,6 +201,21 @@ class SimController:
     def cycle(self) -> int | None:
         """Counter of the latest SYNC seen, None before the first."""
         return self._cycle
+
+    @property
+    def cut_off(self) -> bool:
+        """True from the armed cut-off SYNC on (torque zero whatever the COMMANDs say)."""
+        return self._cut
+
+    @property
+    def armed_at_cycle(self) -> int | None:
+        """Unwrapped cycle of the armed cut-off, None when not armed."""
+        return self._arm_at
+
+    @property
+    def unwrapped_cycle(self) -> int | None:
+        """The latest SYNC's counter without the 8-bit wrap (None before the first SYNC)."""
+        return self._unwrapped
 
     @property
     def silent_cycles(self) -> int:
@@ -225,6 +281,8 @@ class SimController:
         elif kind is proto.ParamGet and msg.node_id == self.node_id:  # type: ignore[union-attr]
             self.stats.param_gets += 1
             out.append(self._param_reply(msg.param, ok=True))  # type: ignore[union-attr]
+        elif kind is proto.Arm and msg.node_id == self.node_id:  # type: ignore[union-attr]
+            out.append(self._on_arm(msg))  # type: ignore[arg-type]
         # FEEDBACK, HEARTBEAT, PARAM_REPLY of other controllers and frames for other nodes: not ours.
         return self._emit(out)
 
@@ -243,6 +301,10 @@ class SimController:
             period = self._sync_period_s or FALLBACK_SYNC_PERIOD_S
             if now_s - reference > self.params.watchdog_cycles * period:
                 out += self._fault(Fault.SYNC_LOST)
+            elif (self.current_a != 0.0 and self.params.envelope
+                  and now_s - reference > self.params.hold_cycles * period):
+                # the lease in time: no SYNC to count it by (the sun's timer stopped)
+                self._end_lease()
         if now_s >= self._next_heartbeat_s:
             out.append(self._heartbeat(now_s))
         return self._emit(out)
@@ -269,6 +331,13 @@ class SimController:
         self._last_sync_s: float | None = None
         self._sync_period_s: float | None = None
         self._enabled_s = -math.inf
+        # the envelope: SYNCs since the last applied COMMAND, the unwrapped counter, the arm
+        self._lease_syncs = 0
+        self._unwrapped: int | None = None
+        self._arm_at: int | None = None
+        self._arm_ref = 0
+        self._arm_after = 0
+        self._cut = False
 
     def _wake(self, now_s: float) -> list[can.Message]:
         """Power on at the first call, finish booting when due; returns queued frames."""
@@ -299,7 +368,20 @@ class SimController:
         self.state = state
         if state is not ControllerState.ENABLED:
             self._apply_current(0.0)
+        # entering or leaving ENABLED: no lease held, no arm (an ENABLE starts unarmed)
+        self._lease_syncs = 0
+        self._disarm()
         return [self._heartbeat(self._now_s)]
+
+    def _disarm(self) -> None:
+        self._arm_at = None
+        self._arm_ref = self._arm_after = 0
+        self._cut = False
+
+    def _end_lease(self) -> None:
+        if self.current_a != 0.0:
+            self.stats.lease_expiries += 1
+        self._apply_current(0.0)
 
     def _fault(self, fault: Fault) -> list[can.Message]:
         """Latch ``fault``: torque zero, state FAULT, an immediate heartbeat if anything changed."""
@@ -322,8 +404,11 @@ class SimController:
         self.torque_nm = current_a * self.params.torque_constant_nm_per_a
         self.axis.command_current(current_a)
 
-    def _causes(self, sample: tuple[float, float, float], check_velocity: bool) -> Fault:
-        """Faults whose cause is present in this sample (and the held injected ones)."""
+    def _causes(self, sample: tuple[float, float, float], check_velocity: bool,
+                check_envelope: bool = False) -> Fault:
+        """Faults whose cause is present in this sample (and the held injected ones).
+
+        ``check_envelope``: also the per-trial speed envelope (while the torque is live)."""
         position, velocity, current = sample
         causes = self._held_causes
         isfinite = math.isfinite  # spelt out, not all(<genexpr>): this runs every SYNC
@@ -333,6 +418,8 @@ class SimController:
             causes |= Fault.OVER_CURRENT
         if check_velocity and abs(velocity) > self.params.velocity_limit_rad_s:
             causes |= Fault.VELOCITY_LIMIT
+        if check_envelope and abs(velocity) > self.params.trial_speed_limit_rad_s:
+            causes |= Fault.SPEED_ENVELOPE
         return causes
 
     def _sync(self, cycle: int, now_s: float) -> list[can.Message]:
@@ -345,19 +432,73 @@ class SimController:
         missed = not self._command_this_cycle
         if missed:
             self.stats.cycles_without_command += 1
-        if self.state is ControllerState.ENABLED:
+        self._count_cycle(cycle)
+        enabled = self.state is ControllerState.ENABLED
+        envelope = enabled and self.params.envelope
+        if envelope:
+            self._envelope_on_sync()
+        if enabled:
             self._silent_cycles = self._silent_cycles + 1 if missed else 0
             if self._silent_cycles >= self.params.watchdog_cycles:
                 out += self._fault(Fault.WATCHDOG)
         if self.state is not ControllerState.BOOT:
-            # the speed limit guards what the drive does; an idle shaft may be spun from outside
-            causes = self._causes(sample, check_velocity=self.state is ControllerState.ENABLED)
+            # the speed limit guards what the drive does; an idle shaft may be spun from outside.
+            # The trial's envelope only while the torque is live: after the armed cut-off the
+            # passive impact may spin a motor past its planned share.
+            enabled = self.state is ControllerState.ENABLED
+            causes = self._causes(sample, check_velocity=enabled, check_envelope=envelope and enabled and not self._cut)
             if causes and causes & ~self.faults:  # usually no cause: skip the Flag arithmetic
+                if causes & Fault.SPEED_ENVELOPE and not self.faults & Fault.SPEED_ENVELOPE:
+                    self.stats.speed_envelope_trips += 1
                 out += self._fault(causes)
         self._cycle = cycle
         self._command_this_cycle = False
         out.insert(0, self._feedback(cycle, sample, missed))
         return out
+
+    def _count_cycle(self, cycle: int) -> None:
+        """Advance the unwrapped counter by the step from the previous SYNC's counter.
+
+        A repeated or older counter (duplicated, out of order) does not move it back, and
+        the next step is taken from it: an error can only bring the cut-off earlier."""
+        last = self._cycle
+        if self._unwrapped is None or last is None:
+            self._unwrapped = cycle
+            return
+        step = proto.cycle_delta(cycle, last)
+        if step > 0:
+            self._unwrapped += step
+
+    def _envelope_on_sync(self) -> None:
+        """ENABLED, on a SYNC: the lease counts, the armed cut-off falls due."""
+        self._lease_syncs += 1
+        if self._lease_syncs >= self.params.hold_cycles and self.current_a != 0.0:
+            self._end_lease()
+        if self._arm_at is not None and not self._cut and self._unwrapped is not None and self._unwrapped >= self._arm_at:
+            self._cut = True
+            self.stats.cutoffs += 1
+            self._apply_current(0.0)
+
+    def _on_arm(self, msg: proto.Arm) -> can.Message:
+        self.stats.arms += 1
+        age = None if self._cycle is None else proto.cycle_delta(self._cycle, msg.cycle)
+        if self.state is not ControllerState.ENABLED or age is None or not 0 <= age <= ARM_MAX_AGE_CYCLES:
+            self.stats.arms_refused += 1
+            return proto.encode(proto.ArmReply(self.node_id, msg.cycle, msg.cutoff_after, False, self._arm_at is not None))
+        if msg.cutoff_after == 0:
+            self._disarm()
+        else:
+            assert self._unwrapped is not None
+            self._arm_at = self._unwrapped - age + msg.cutoff_after
+            self._arm_ref, self._arm_after = msg.cycle, msg.cutoff_after
+            # a re-arm replaces the previous arm, a cut-off already due applies at once
+            self._cut = False
+            if self.params.envelope and self._unwrapped >= self._arm_at:
+                self._cut = True
+                self.stats.cutoffs += 1
+                self._apply_current(0.0)
+        armed = self._arm_at is not None
+        return proto.encode(proto.ArmReply(self.node_id, self._arm_ref, self._arm_after, True, armed))
 
     def _feedback(self, cycle: int, sample: tuple[float, float, float], missed: bool) -> can.Message:
         self.stats.feedbacks += 1
@@ -404,6 +545,11 @@ class SimController:
             self.stats.commands_ignored += 1
             return []
         self.stats.commands_applied += 1
+        self._lease_syncs = 0
+        if self._cut and self.params.envelope:
+            self.stats.commands_cut += 1
+            self._apply_current(0.0)
+            return []
         tau = tau_sun if self.role == "sun" else tau_ring
         self._apply_current(tau / self.params.torque_constant_nm_per_a)
         return []
@@ -427,7 +573,8 @@ class SimController:
                 out = self._set_state(ControllerState.IDLE)
         elif request is StateRequestKind.CLEAR_FAULTS:
             if state is ControllerState.FAULT:
-                remaining = self.faults & self._causes(self.axis.measure(), check_velocity=True) & ~EVENT_FAULTS
+                causes = self._causes(self.axis.measure(), check_velocity=True, check_envelope=True)
+                remaining = self.faults & causes & ~EVENT_FAULTS
                 self.faults = remaining
                 if remaining:
                     self.stats.requests_refused += 1
@@ -442,6 +589,9 @@ class SimController:
         except proto.EncodeError:
             self.stats.param_refused += 1
             return [self._param_reply(msg.param, ok=False)]
+        if not self.params.allows(msg.param, msg.value):
+            self.stats.param_refused += 1
+            return [self._param_reply(msg.param, ok=False)]
         self.params.set(msg.param, msg.value)
         if msg.param is Param.HEARTBEAT_PERIOD_MS and self._next_heartbeat_s != math.inf:
             self._next_heartbeat_s = min(self._next_heartbeat_s, now_s + self.params.heartbeat_period_s)
@@ -452,6 +602,7 @@ class SimController:
 
 
 __all__ = [
+    "ARM_MAX_AGE_CYCLES",
     "ControllerParams",
     "ControllerStats",
     "EVENT_FAULTS",

@@ -283,14 +283,18 @@ def test_malformed_and_foreign_frames_are_counted_never_raised() -> None:
     assert (b.ctl.stats.decode_errors, b.ctl.stats.unknown_ids) == (1, 1)
 
 
-def run_silent(watchdog_cycles: int) -> tuple[int, list[P.Message]]:
-    """Enable, then SYNCs without COMMAND; returns the SYNC count at the fault and its frames."""
-    b = Bench(watchdog_cycles=watchdog_cycles)
+def run_silent(watchdog_cycles: int, envelope: bool = True) -> tuple[int, list[P.Message]]:
+    """Enable, then SYNCs without COMMAND; returns the SYNC count at the fault and its frames.
+
+    With the envelope the torque's lease (2 SYNCs) ended before the first silent SYNC's
+    count could reach the watchdog; without it (protocol 1) the torque holds until then."""
+    b = Bench(watchdog_cycles=watchdog_cycles, envelope=envelope)
     b.enable()
     for _ in range(5):
         b.step(0.05)
-    b.sync()  # closes the last commanded cycle: not silent
+    b.sync()  # closes the last commanded cycle: not silent; the first SYNC of the lease
     assert b.ctl.state is S.ENABLED and b.ctl.silent_cycles == 0
+    assert b.ctl.torque_nm == pytest.approx(0.05)
     silent = 0
     while True:
         msgs = b.sync()
@@ -298,7 +302,10 @@ def run_silent(watchdog_cycles: int) -> tuple[int, list[P.Message]]:
         if b.ctl.state is not S.ENABLED:
             assert b.ctl.torque_nm == 0.0 and b.axis.current_a == 0.0
             return silent, msgs
-        assert b.ctl.torque_nm == pytest.approx(0.05)  # holds the last torque until then
+        if envelope:
+            assert b.ctl.torque_nm == 0.0  # the second SYNC after the COMMAND ended its lease
+        else:
+            assert b.ctl.torque_nm == pytest.approx(0.05)  # protocol 1: held until the watchdog
         assert silent < 300
 
 
@@ -309,6 +316,10 @@ def test_watchdog_fires_after_exactly_n_silent_cycles(n: int) -> None:
     hb = [m for m in msgs if isinstance(m, P.Heartbeat)]
     assert hb == [P.Heartbeat(1, S.FAULT, Fault.WATCHDOG, P.PROTOCOL_VERSION)]
     assert isinstance(msgs[0], P.Feedback) and msgs[0].status & FeedbackStatus.FAULT
+
+
+def test_without_the_envelope_the_torque_holds_until_the_watchdog() -> None:
+    assert run_silent(20, envelope=False)[0] == 20
 
 
 def test_watchdog_default_is_twenty_cycles() -> None:
@@ -465,3 +476,262 @@ def test_free_axis_friction_sticks_and_viscous_decays() -> None:
     axis.step(1.0, substeps=1000)
     assert axis.velocity_rad_s == 0.0  # friction stopped it, no chattering
     assert axis.position_rad > 0
+
+
+# --------------------------------------------------------------------------- the envelope (protocol 2)
+
+
+def arm(b: Bench, cutoff_after: int, reference: int | None = None) -> P.ArmReply:
+    msgs = b.send(P.Arm(b.node, b.cycle if reference is None else reference, cutoff_after))
+    replies = [m for m in msgs if isinstance(m, P.ArmReply)]
+    assert len(replies) == 1
+    return replies[0]
+
+
+def test_lease_ends_after_two_syncs_without_a_command_and_a_new_command_applies_again() -> None:
+    b = Bench()
+    b.enable()
+    b.step(0.05)  # COMMAND(k)
+    assert b.ctl.torque_nm == pytest.approx(0.05)
+    b.sync()  # SYNC(k+1), no COMMAND for it: the first SYNC of the lease, still held
+    assert b.ctl.torque_nm == pytest.approx(0.05)
+    b.sync()  # SYNC(k+2): the lease has ended
+    assert b.ctl.torque_nm == 0.0 and b.axis.current_a == 0.0
+    assert b.ctl.state is S.ENABLED and b.ctl.stats.lease_expiries == 1  # not a fault by itself
+    b.send(P.Command(b.cycle, 0.03, 0.0))  # the stream resumes
+    assert b.ctl.torque_nm == pytest.approx(0.03)
+    for _ in range(50):  # a command every cycle: the lease never ends
+        b.step(0.03)
+        assert b.ctl.torque_nm == pytest.approx(0.03)
+    assert b.ctl.stats.lease_expiries == 1
+
+
+@pytest.mark.parametrize("hold", [1, 2, 5])
+def test_lease_length_is_the_hold_cycles_parameter(hold: int) -> None:
+    b = Bench()
+    b.enable()
+    reply = [m for m in b.send(P.ParamSet(1, Param.HOLD_CYCLES, hold)) if isinstance(m, P.ParamReply)][0]
+    assert reply.ok and reply.value == hold
+    b.step(0.05)
+    held = 0
+    while True:
+        b.sync()
+        if b.ctl.torque_nm == 0.0:
+            break
+        held += 1
+    assert held == hold - 1  # zero at the hold-th SYNC after the COMMAND
+
+
+def test_hold_cycles_must_stay_below_the_watchdog() -> None:
+    b = Bench(watchdog_cycles=5)
+    b.boot()
+    for param, value in ((Param.HOLD_CYCLES, 5), (Param.HOLD_CYCLES, 9)):
+        reply = [m for m in b.send(P.ParamSet(1, param, value)) if isinstance(m, P.ParamReply)][0]
+        assert not reply.ok and reply.value == 2
+    reply = [m for m in b.send(P.ParamSet(1, Param.HOLD_CYCLES, 4)) if isinstance(m, P.ParamReply)]
+    assert reply[0].ok
+    reply = [m for m in b.send(P.ParamSet(1, Param.WATCHDOG_CYCLES, 4)) if isinstance(m, P.ParamReply)]
+    assert not reply[0].ok and b.ctl.params.watchdog_cycles == 5
+    with pytest.raises(UserError, match="hold_cycles"):
+        ControllerParams(watchdog_cycles=3, hold_cycles=3)
+
+
+def test_watchdog_faults_after_the_lease_ended() -> None:
+    b = Bench(watchdog_cycles=20)
+    b.enable()
+    b.step(0.05)
+    torques = []
+    for _ in range(25):
+        b.sync()
+        torques.append(b.ctl.torque_nm)
+        if b.ctl.state is S.FAULT:
+            break
+    assert torques[0] == pytest.approx(0.05) and set(torques[1:]) == {0.0}
+    assert b.ctl.state is S.FAULT and b.ctl.faults == Fault.WATCHDOG
+    assert len(torques) == 21  # the first SYNC closed the commanded cycle, then 20 silent ones
+
+
+def spin_up(b: Bench, limit_rad_s: float) -> tuple[list[float], list[P.Message]]:
+    """Write the trial speed limit, then drive the free shaft up with a constant torque."""
+    reply = [m for m in b.send(P.ParamSet(1, Param.TRIAL_SPEED_LIMIT_RAD_S, limit_rad_s)) if isinstance(m, P.ParamReply)]
+    assert reply[0].ok and reply[0].value == pytest.approx(limit_rad_s)
+    speeds: list[float] = []
+    msgs: list[P.Message] = []
+    for _ in range(400):
+        msgs = b.step(0.02)
+        speeds.append(feedback_of(msgs).velocity_rad_s)
+        if b.ctl.state is not S.ENABLED:
+            break
+    return speeds, msgs
+
+
+def test_speed_envelope_zeroes_the_torque_and_latches_a_fault() -> None:
+    b = Bench()
+    b.enable()
+    speeds, msgs = spin_up(b, 50.0)
+    assert b.ctl.state is S.FAULT and b.ctl.faults & Fault.SPEED_ENVELOPE
+    assert b.ctl.torque_nm == 0.0 and b.axis.current_a == 0.0
+    assert speeds[-1] > 50.0 and max(speeds[:-1]) <= 50.0  # at the first sample above the limit
+    assert b.heartbeats(msgs)[-1] == P.Heartbeat(1, S.FAULT, Fault.SPEED_ENVELOPE, P.PROTOCOL_VERSION)
+    assert b.ctl.stats.speed_envelope_trips == 1
+    # latched: the COMMANDs that follow do nothing, and CLEAR_FAULTS waits for the speed to drop
+    b.step(0.02)
+    assert b.ctl.torque_nm == 0.0
+    b.send(P.StateRequest(1, StateRequestKind.CLEAR_FAULTS))
+    assert b.ctl.state is S.FAULT  # the free shaft still spins above the limit
+    b.send(P.ParamSet(1, Param.TRIAL_SPEED_LIMIT_RAD_S, 1300))
+    b.send(P.StateRequest(1, StateRequestKind.CLEAR_FAULTS))
+    assert b.ctl.state is S.IDLE
+
+
+def test_speed_envelope_is_off_until_written_and_without_the_envelope() -> None:
+    b = Bench()
+    b.enable()
+    for _ in range(100):
+        b.step(0.02)
+    assert b.ctl.state is S.ENABLED  # default 1300 rad/s: far away
+    nb = Bench(envelope=False)
+    nb.enable()
+    speeds, _ = spin_up(nb, 50.0)
+    assert nb.ctl.state is S.ENABLED and max(speeds) > 50.0
+
+
+def test_armed_cut_off_at_the_exact_cycle_whatever_the_commands_say() -> None:
+    b = Bench()
+    b.enable()
+    b.step(0.04)
+    ref = b.cycle
+    reply = arm(b, 5)
+    assert reply == P.ArmReply(1, ref, 5, True, True)
+    applied = []
+    for _ in range(30):
+        b.step(0.04)
+        applied.append((protocol_delta(b.cycle, ref), b.ctl.torque_nm))
+    assert [d for d, tau in applied if tau != 0.0] == [1, 2, 3, 4]
+    assert all(tau == 0.0 for d, tau in applied if d >= 5)
+    # the zeroed COMMANDs still feed the watchdog: no fault however long it lasts
+    assert b.ctl.state is S.ENABLED and b.ctl.cut_off and b.ctl.stats.cutoffs == 1
+    assert b.ctl.stats.commands_cut == 26
+
+
+def protocol_delta(newer: int, older: int) -> int:
+    return (newer - older) % P.CYCLE_MODULUS
+
+
+def test_armed_cut_off_across_the_counter_wrap() -> None:
+    b = Bench()
+    b.enable()
+    while b.cycle != 200:
+        b.step(0.0)
+    reply = arm(b, 600)  # cycle 200 + 600 = 800 = three wraps later, counter 32
+    assert reply.ok and reply.cutoff_after == 600
+    for i in range(1, 600):
+        b.step(0.004)  # small: the free shaft must stay below the drive's speed limit
+        assert b.ctl.torque_nm == pytest.approx(0.004), i  # counter 32 passes twice before
+    b.step(0.004)
+    assert b.cycle == (200 + 600) % 256 and b.ctl.torque_nm == 0.0 and b.ctl.cut_off
+
+
+def test_a_lost_sync_still_counts_toward_the_cut_off() -> None:
+    b = Bench()
+    b.enable()
+    b.step(0.04)
+    arm(b, 4)
+    b.step(0.04)  # ref + 1
+    b.cycle = (b.cycle + 1) % P.CYCLE_MODULUS  # SYNC(ref + 2) lost on the way to this controller
+    b.step(0.04)  # ref + 3
+    assert b.ctl.torque_nm == pytest.approx(0.04)
+    b.step(0.04)  # ref + 4
+    assert b.ctl.torque_nm == 0.0
+
+
+def test_re_arm_replaces_the_arm_and_disarm_lifts_it() -> None:
+    b = Bench()
+    b.enable()
+    b.step(0.04)
+    arm(b, 1)
+    b.step(0.04)
+    assert b.ctl.cut_off and b.ctl.torque_nm == 0.0
+    reply = arm(b, 3)  # a later cut-off: torque goes through again until then
+    assert reply.ok and reply.armed and not b.ctl.cut_off
+    b.step(0.04)
+    assert b.ctl.torque_nm == pytest.approx(0.04)
+    b.step(0.04)
+    b.step(0.04)
+    assert b.ctl.torque_nm == 0.0 and b.ctl.cut_off
+    reply = arm(b, 0)
+    assert reply == P.ArmReply(1, 0, 0, True, False)
+    b.step(0.04)
+    assert b.ctl.torque_nm == pytest.approx(0.04)
+
+
+def test_an_arm_already_due_cuts_at_once() -> None:
+    b = Bench()
+    b.enable()
+    for _ in range(10):
+        b.step(0.04)
+    reply = arm(b, 3, reference=(b.cycle - 5) % P.CYCLE_MODULUS)
+    assert reply.ok and b.ctl.cut_off and b.ctl.torque_nm == 0.0
+
+
+def test_disable_clears_the_arm() -> None:
+    b = Bench()
+    b.enable()
+    b.step(0.04)
+    arm(b, 2)
+    b.send(P.StateRequest(1, StateRequestKind.DISABLE))
+    assert b.ctl.armed_at_cycle is None
+    b.step(0.0)
+    b.send(P.StateRequest(1, StateRequestKind.ENABLE))
+    for _ in range(10):  # well past the old cut-off: not armed any more
+        b.step(0.04)
+        assert b.ctl.torque_nm == pytest.approx(0.04)
+
+
+def test_a_fault_clears_the_arm() -> None:
+    b = Bench()
+    b.enable()
+    b.step(0.04)
+    arm(b, 50)
+    b.ctl.inject_fault(Fault.OVER_TEMPERATURE)
+    assert b.ctl.armed_at_cycle is None
+
+
+def test_arm_refused_outside_enabled_and_for_a_reference_it_cannot_place() -> None:
+    b = Bench()
+    b.boot()
+    b.step()
+    assert arm(b, 10) == P.ArmReply(1, b.cycle, 10, False, False)  # IDLE
+    b.send(P.StateRequest(1, StateRequestKind.ENABLE))
+    future = (b.cycle + 1) % P.CYCLE_MODULUS
+    assert not arm(b, 10, reference=future).ok  # a SYNC it has not seen
+    too_old = (b.cycle - 128) % P.CYCLE_MODULUS
+    assert not arm(b, 10, reference=too_old).ok
+    assert arm(b, 10, reference=(b.cycle - 127) % P.CYCLE_MODULUS).ok
+    assert b.ctl.stats.arms_refused == 3
+
+
+def test_speed_envelope_is_not_checked_after_the_cut_off() -> None:
+    b = Bench()
+    b.enable()
+    b.send(P.ParamSet(1, Param.TRIAL_SPEED_LIMIT_RAD_S, 50.0))
+    speed = 0.0
+    while speed < 45.0:
+        speed = feedback_of(b.step(0.02)).velocity_rad_s
+    arm(b, 1)
+    b.step(0.02)
+    assert b.ctl.cut_off
+    b.axis.velocity_rad_s = 80.0  # the passive impact spins the shaft past the envelope
+    for _ in range(5):
+        b.step(0.02)
+    assert b.ctl.state is S.ENABLED and not b.ctl.faults
+
+
+def test_without_the_envelope_arm_is_answered_but_not_enforced() -> None:
+    b = Bench(envelope=False)
+    b.enable()
+    b.step(0.04)
+    assert arm(b, 2).ok
+    for _ in range(10):
+        b.step(0.04)
+    assert b.ctl.torque_nm == pytest.approx(0.04)
