@@ -46,6 +46,7 @@ from . import protocol
 from .canbus import BusStateEvent, CanLink, ErrorFrameEvent, ReceiveFailed, SendFailed
 from .config import Config, MotorConfig
 from .errors import DmadriveError, UserError
+from .envelope import watchdog_cycles_for
 from .motor import ControllerFaulted, HeartbeatLost, MotorController, MotorError, MotorEvent, StateChanged
 from .protocol import ControllerState, FeedbackStatus, FunctionCode, Param, StateRequestKind
 
@@ -368,6 +369,7 @@ class Actuator:
         period_s: float,
         *,
         watchdog_cycles: int = 20,
+        hold_cycles: int = 2,
         heartbeat_period_ms: int = 100,
         feedback_timeout_s: float | None = None,
         sync_timeout_s: float | None = None,
@@ -392,6 +394,7 @@ class Actuator:
         self.startup_timeout_s = startup_timeout_s
         self.param_timeout_s = param_timeout_s
         self.watchdog_cycles = int(watchdog_cycles)
+        self.hold_cycles = int(hold_cycles)  # the firmware's torque lease (PROTOCOL.md, "Envelope")
         self.heartbeat_period_ms = int(heartbeat_period_ms)
         self._check_against_protocol()
         self.stats = ActuatorStats()
@@ -427,6 +430,10 @@ class Actuator:
         (node ids, limits, watchdog and heartbeat settings; period from the experiment
         section unless ``period_s`` is given)."""
         c = cfg.controller
+        period = cfg.experiment.period_s if period_s is None else period_s
+        # the watchdog is configured in ms, the same time at every period; the wire counts cycles
+        watchdog = c.watchdog_cycles if c.watchdog_cycles is not None else watchdog_cycles_for(
+            c.watchdog_ms, period, c.hold_cycles)
         sun = MotorController(link, cfg.actuator.sun.node_id, "sun", heartbeat_timeout_s=c.heartbeat_timeout_s)
         ring = MotorController(link, cfg.actuator.ring.node_id, "ring", heartbeat_timeout_s=c.heartbeat_timeout_s)
         limits = ActuatorLimits(MotorLimits.from_config(cfg.actuator.sun), MotorLimits.from_config(cfg.actuator.ring))
@@ -436,7 +443,8 @@ class Actuator:
             ring,
             limits,
             cfg.experiment.period_s if period_s is None else period_s,
-            watchdog_cycles=c.watchdog_cycles,
+            watchdog_cycles=watchdog,
+            hold_cycles=c.hold_cycles,
             heartbeat_period_ms=round(c.heartbeat_period_s * 1e3),
             **kwargs,  # type: ignore[arg-type]
         )
@@ -459,6 +467,10 @@ class Actuator:
             ):
                 self._check_param(param, value, f"actuator.{role}.{name}")
         self._check_param(Param.WATCHDOG_CYCLES, self.watchdog_cycles, "controller.watchdog_cycles")
+        self._check_param(Param.HOLD_CYCLES, self.hold_cycles, "controller.hold_cycles")
+        if self.hold_cycles >= self.watchdog_cycles:
+            raise UserError(f"controller.hold_cycles: must be below the watchdog's {self.watchdog_cycles} cycles, "
+                            f"got {self.hold_cycles}")
         self._check_param(Param.HEARTBEAT_PERIOD_MS, self.heartbeat_period_ms, "controller.heartbeat_period_s (in ms)")
 
     @staticmethod
@@ -869,6 +881,7 @@ class Actuator:
                 await self._request(motor, StateRequestKind.CLEAR_FAULTS, ControllerState.IDLE, deadline)
             for param, value in (
                 (Param.WATCHDOG_CYCLES, self.watchdog_cycles),
+                (Param.HOLD_CYCLES, self.hold_cycles),  # after the watchdog: the lease must stay shorter
                 (Param.HEARTBEAT_PERIOD_MS, self.heartbeat_period_ms),
                 (Param.TORQUE_CONSTANT_NM_PER_A, lim.torque_constant_nm_per_a),
                 (Param.CURRENT_LIMIT_A, lim.current_a),

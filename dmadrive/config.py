@@ -110,7 +110,16 @@ class TargetConfig(_Section):
 class ControllerConfig(_Section):
     """Parameters the host writes to both motor controllers at start."""
 
-    watchdog_cycles: int = Field(20, ge=3, le=255, description="cycles without a valid COMMAND before the firmware zeroes torque and faults")
+    watchdog_cycles: int | None = Field(
+        None, ge=3, le=255,
+        description="cycles without a valid COMMAND before the firmware faults; None = from watchdog_ms (the default)")
+    watchdog_ms: float = Field(
+        20.0, gt=0, allow_inf_nan=False,
+        description="firmware watchdog, ms; written as ceil(watchdog_ms / T) cycles, at least hold_cycles + 1")
+    hold_cycles: int = Field(2, ge=1, le=254, description="torque lease: SYNCs a COMMAND's torque holds for in the firmware")
+    speed_envelope_ratio: float = Field(
+        1.2, gt=1, allow_inf_nan=False,
+        description="per-trial firmware speed limit = this x the planned peak motor speed")
     heartbeat_period_s: float = Field(0.1, gt=0, description="controller heartbeat period, s")
     heartbeat_timeout_s: float = Field(0.5, gt=0, description="host declares a controller lost after this silence, s")
 
@@ -161,6 +170,15 @@ class SimFaultsConfig(_Section):
     prms_stall_s: float = Field(0.05, gt=0, description="for this long, s")
     prms_disconnect_at_s: float | None = Field(None, ge=0, description="the PRMS port disappears at this time, s")
     prms_disconnect_s: float = Field(0.5, gt=0, description="for this long, s")
+    host_stall_ms: float = Field(
+        0.0, ge=0, allow_inf_nan=False,
+        description="the host's trial loop sleeps this long once during the approach, ms (0 = never); "
+        "in lockstep the bench's virtual time runs on meanwhile")
+    host_stall_at_s: float | None = Field(
+        None, ge=0, allow_inf_nan=False, description="when: seconds after the start of the approach")
+    host_stall_phase: float | None = Field(
+        None, ge=0, le=1, allow_inf_nan=False,
+        description="when, instead: this fraction of the planned time from the start to the cut-off")
 
 
 class SimConfig(_Section):

@@ -48,6 +48,10 @@ class ParamRejected(MotorError):
     """The controller answered ``ok = 0``: it refused the value and kept its own."""
 
 
+class ArmRejected(MotorError):
+    """The controller refused an ARM, or its read-back is not the arm that was sent."""
+
+
 # --------------------------------------------------------------------------- events
 
 
@@ -127,6 +131,8 @@ class MotorController:
         self._created_s = link.clock.now()
         self._heartbeat_id = protocol.frame_id(FunctionCode.HEARTBEAT, node_id)
         self._reply_id = protocol.frame_id(FunctionCode.PARAM_REPLY, node_id)
+        self._arm_reply_id = protocol.frame_id(FunctionCode.ARM_REPLY, node_id)
+        self._arm_pending: asyncio.Future[protocol.ArmReply] | None = None
         self._pending: dict[Param, asyncio.Future[protocol.ParamReply]] = {}
         self._state_waiters: list[tuple[frozenset[ControllerState], asyncio.Future[ControllerState]]] = []
         self._events: deque[MotorEvent] = deque(maxlen=256)
@@ -155,7 +161,7 @@ class MotorController:
 
     def _on_frame(self, frame: can.Message) -> None:
         aid = frame.arbitration_id
-        if aid != self._heartbeat_id and aid != self._reply_id:
+        if aid != self._heartbeat_id and aid != self._reply_id and aid != self._arm_reply_id:
             return
         try:
             msg = protocol.decode(frame)
@@ -168,6 +174,10 @@ class MotorController:
             fut = self._pending.get(msg.param)
             if fut is not None and not fut.done():
                 fut.set_result(msg)
+        elif isinstance(msg, protocol.ArmReply):
+            arm = self._arm_pending
+            if arm is not None and not arm.done():
+                arm.set_result(msg)
 
     def _on_heartbeat(self, hb: protocol.Heartbeat, t: float) -> None:
         previous = self.state
@@ -290,6 +300,54 @@ class MotorController:
         if not reply.ok:
             raise ParamRejected(f"{self.name}: refused {param.name} = {value!r}; it keeps {reply.value!r}")
         return reply.value
+
+    async def set_trial_speed_limit(self, speed_rad_s: float, timeout_s: float | None = None,
+                                    retries: int = DEFAULT_RETRIES) -> float:
+        """Write this trial's speed envelope (|motor speed|, rad/s; PROTOCOL.md, "Envelope")
+        and return the value the controller read back, which must not exceed what was asked
+        (the DBC's 0.1 rad/s grid rounds; anything above would widen the envelope)."""
+        held = await self.set_param(Param.TRIAL_SPEED_LIMIT_RAD_S, speed_rad_s, timeout_s, retries)
+        if held > speed_rad_s + 0.05:  # half the wire resolution
+            raise ArmRejected(f"{self.name}: trial speed limit read back as {held:g} rad/s, asked {speed_rad_s:g}")
+        return held
+
+    async def arm_cutoff(self, reference_cycle: int, cutoff_after: int, timeout_s: float | None = None,
+                         retries: int = DEFAULT_RETRIES) -> protocol.ArmReply:
+        """Arm the cut-off at SYNC ``reference_cycle + cutoff_after`` (``cutoff_after`` SYNCs
+        after the reference, which must be a SYNC the controller has seen, at most 127
+        cycles old; 0 disarms) and wait for its ARM_REPLY. Raises :class:`ArmRejected` if
+        the controller refused it or read back another arm (a disarm reads back as
+        0 + 0, not armed), :class:`ParamTimeout` if no
+        reply came (sent again ``retries`` times: the same ARM is idempotent)."""
+        msg = protocol.Arm(self.node_id, reference_cycle, cutoff_after)
+        frame = protocol.encode(msg)  # a cut-off beyond 16 bits raises OutOfRange before sending
+        if self._lock is None:
+            self._lock = asyncio.Lock()
+        timeout = self.param_timeout_s if timeout_s is None else timeout_s
+        async with self._lock:
+            fut: asyncio.Future[protocol.ArmReply] = asyncio.get_running_loop().create_future()
+            self._arm_pending = fut
+            try:
+                for _ in range(retries + 1):
+                    if not self.link.send(frame):
+                        raise MotorError(f"{self.name}: could not send ARM: the bus refused the frame")
+                    if await self.link.wait(fut, timeout):
+                        break
+                else:
+                    raise ParamTimeout(f"{self.name}: no ARM_REPLY within {_ms(timeout)} ({retries + 1} attempts)")
+            finally:
+                self._arm_pending = None
+                if not fut.done():
+                    fut.cancel()
+        reply = fut.result()
+        if not reply.ok:
+            raise ArmRejected(f"{self.name}: refused ARM at cycle {reference_cycle} + {cutoff_after} "
+                              f"(state {self.state.name if self.state is not None else 'unknown'})")
+        held = (reply.cycle, reply.cutoff_after, reply.armed)
+        if held != ((reference_cycle, cutoff_after, True) if cutoff_after else (0, 0, False)):
+            raise ArmRejected(f"{self.name}: ARM read back as cycle {reply.cycle} + {reply.cutoff_after} "
+                              f"(armed {reply.armed}), sent {reference_cycle} + {cutoff_after}")
+        return reply
 
     async def _transact(
         self, param: Param, msg: protocol.Message, what: str, timeout_s: float | None, retries: int

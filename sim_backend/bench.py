@@ -47,7 +47,8 @@ def locked_for_mode(mode: Mode | str) -> Locked:
 def controller_params(cfg: Config, role: str) -> ControllerParams:
     m = getattr(cfg.actuator, role)
     return ControllerParams(
-        watchdog_cycles=cfg.controller.watchdog_cycles,
+        # None: the host derives it from watchdog_ms and writes it at start; until then the factory value
+        watchdog_cycles=cfg.controller.watchdog_cycles or ControllerParams.watchdog_cycles,
         current_limit_a=m.current_limit_a,
         torque_constant_nm_per_a=m.torque_constant_nm_per_a,
         velocity_limit_rad_s=m.velocity_limit_rad_s,

@@ -8,8 +8,9 @@ import asyncio
 import pytest
 
 from dmadrive import protocol
-from dmadrive.motor import ControllerFaulted, MotorController, MotorError, ParamTimeout, StateChanged
+from dmadrive.motor import ArmRejected, ControllerFaulted, MotorController, MotorError, ParamTimeout, StateChanged
 from dmadrive.protocol import ControllerState, Param
+from sim_backend.controller import ControllerParams
 
 from .test_canbus_benches import bus_kind, open_bench
 
@@ -50,7 +51,7 @@ async def test_parameters_round_trip(kind: str) -> None:
         held = await sun.set_param(Param.CURRENT_LIMIT_A, 5.0004)
         assert held == pytest.approx(5.0, abs=1e-9)  # quantised by the DBC's 1 mA scaling
         await bench.eventually(lambda: bench.sun.params.watchdog_cycles == 7, "the firmware holds 7")
-        assert bench.ring.params.watchdog_cycles == bench.cfg.controller.watchdog_cycles  # not the ring's
+        assert bench.ring.params.watchdog_cycles == ControllerParams().watchdog_cycles  # the ring's is untouched
 
 
 async def test_param_timeout_names_node_parameter_and_request() -> None:
@@ -154,3 +155,32 @@ def test_bad_node_id_is_refused() -> None:
 
     with pytest.raises(ValueError, match=r"node_id: must be an integer in \[1, 15\], got 0"):
         MotorController(Link(), 0, "sun")  # type: ignore[arg-type]
+
+
+async def test_trial_speed_limit_is_written_and_read_back() -> None:
+    async with open_bench("lockstep") as bench:
+        sun = MotorController(bench.link, 1, "sun", param_timeout_s=1.0)
+        await sun.wait_state(IDLE, timeout_s=2.0)
+        assert await sun.set_trial_speed_limit(419.3) == pytest.approx(419.3)
+        assert bench.sun.params.trial_speed_limit_rad_s == pytest.approx(419.3)
+        assert bench.ring.params.trial_speed_limit_rad_s == 1300.0  # not the ring's
+
+
+async def test_arm_cutoff_is_refused_outside_enabled_and_confirmed_by_its_read_back() -> None:
+    async with open_bench("lockstep") as bench:
+        sun = MotorController(bench.link, 1, "sun", param_timeout_s=1.0)
+        await sun.wait_state(IDLE, timeout_s=2.0)
+        with pytest.raises(ArmRejected, match=r"node 1 \(sun\): refused ARM"):
+            await sun.arm_cutoff(bench.sun.cycle, 10)
+        sun.enable()
+        await sun.wait_state(ENABLED, timeout_s=1.0)
+        ref = bench.sun.cycle
+        unwrapped = bench.sun.unwrapped_cycle
+        reply = await sun.arm_cutoff(ref, 500)
+        assert (reply.cycle, reply.cutoff_after, reply.ok, reply.armed) == (ref, 500, True, True)
+        assert bench.sun.armed_at_cycle == unwrapped + 500
+        assert bench.ring.armed_at_cycle is None  # addressed to the sun only
+        reply = await sun.arm_cutoff(bench.sun.cycle, 0)
+        assert not reply.armed and bench.sun.armed_at_cycle is None
+        with pytest.raises(protocol.OutOfRange, match="ARM.CutoffAfter"):
+            await sun.arm_cutoff(0, 70_000)

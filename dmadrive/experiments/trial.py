@@ -24,10 +24,13 @@ from ..backend import Backend, open_backend
 from ..candump import CandumpWriter
 from ..config import Config, config_to_dict
 from ..control import Controller, MotorMeasurement, mode_gamma
+from ..envelope import plan_envelope
 from ..model.params import Mode
 from ..observer import CollisionObserver, detection_report
 from ..record import RunFolder
 from .analysis import ForceTrace, first_contact_s, model_peak_force_n, peak_after
+from .arming import ArmingFailed, arm_envelope
+from .host_stall import HostStall
 
 #: a controller whose FEEDBACK is missing this many cycles in a row is lost: abort
 LOST_CONTROLLER_CYCLES = 10
@@ -140,6 +143,10 @@ async def run_trial(
     controller = Controller(cfg, spec.mode, spec.gamma, spec.period_s)
     e = cfg.experiment
     backend = backend_factory(cfg, spec.mode) if backend_factory else open_backend(cfg, backend_kind, mode=spec.mode)
+    # the firmware's own envelope (speed limits, armed cut-off), from the planned approach
+    envelope = plan_envelope(controller.trajectory, controller.allocator, spec.period_s,
+                             speed_ratio=cfg.controller.speed_envelope_ratio)
+    stall = HostStall.from_config(cfg.sim.faults, controller.trajectory) if backend.kind == "sim" else None
     cycle_t: list[float] = []
     link_speed: list[float] = []
     force_task: asyncio.Task[None] | None = None
@@ -156,6 +163,10 @@ async def run_trial(
                     if res.sun is not None and res.ring is not None:
                         break
                     res = await act.cycle(0.0, 0.0)
+                try:  # after ENABLE, before the approach; the approach starts at the returned cycle
+                    res = await arm_envelope(act, envelope, res)
+                except ArmingFailed as exc:
+                    raise TrialAborted(str(exc)) from None
                 t_end: float | None = None
                 t_start = res.timing.sync_s
                 sun = ring = None
@@ -206,6 +217,8 @@ async def run_trial(
                     # sets when the record window ends) and keeps the loop's overhead down.
                     if n_cycles % YIELD_EVERY_CYCLES == 0:
                         await asyncio.sleep(0)
+                    if stall is not None and stall.due(t - t_start):
+                        await stall.stall(backend.link)  # an injected fault: no COMMAND meanwhile
                     res = await act.cycle(*tau)
             await _drain_force(trace, cycle_t[-1] if cycle_t else 0.0)
             if len(trace):
