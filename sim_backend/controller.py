@@ -338,6 +338,8 @@ class SimController:
         self._arm_ref = 0
         self._arm_after = 0
         self._cut = False
+        #: the SYNC counter at which the latest armed cut-off took effect (None: none yet)
+        self.last_cutoff_cycle: int | None = None
 
     def _wake(self, now_s: float) -> list[can.Message]:
         """Power on at the first call, finish booting when due; returns queued frames."""
@@ -436,7 +438,7 @@ class SimController:
         enabled = self.state is ControllerState.ENABLED
         envelope = enabled and self.params.envelope
         if envelope:
-            self._envelope_on_sync()
+            self._envelope_on_sync(cycle)
         if enabled:
             self._silent_cycles = self._silent_cycles + 1 if missed else 0
             if self._silent_cycles >= self.params.watchdog_cycles:
@@ -469,7 +471,7 @@ class SimController:
         if step > 0:
             self._unwrapped += step
 
-    def _envelope_on_sync(self) -> None:
+    def _envelope_on_sync(self, cycle: int) -> None:
         """ENABLED, on a SYNC: the lease counts, the armed cut-off falls due."""
         self._lease_syncs += 1
         if self._lease_syncs >= self.params.hold_cycles and self.current_a != 0.0:
@@ -477,6 +479,7 @@ class SimController:
         if self._arm_at is not None and not self._cut and self._unwrapped is not None and self._unwrapped >= self._arm_at:
             self._cut = True
             self.stats.cutoffs += 1
+            self.last_cutoff_cycle = cycle
             self._apply_current(0.0)
 
     def _on_arm(self, msg: proto.Arm) -> can.Message:
@@ -496,6 +499,7 @@ class SimController:
             if self.params.envelope and self._unwrapped >= self._arm_at:
                 self._cut = True
                 self.stats.cutoffs += 1
+                self.last_cutoff_cycle = self._cycle
                 self._apply_current(0.0)
         armed = self._arm_at is not None
         return proto.encode(proto.ArmReply(self.node_id, self._arm_ref, self._arm_after, True, armed))

@@ -40,6 +40,16 @@ async def _arm_one(motor: MotorController, env: TrialEnvelope, reference: int, c
     await motor.arm_cutoff(reference, cutoff_after)
 
 
+async def _zero_cycle(act: Actuator, res: CycleResult) -> tuple[CycleResult, int]:
+    """One zero-torque cycle; the next result and how many SYNCs it moved on."""
+    new = await act.cycle(0.0, 0.0)
+    for ev in new.events:
+        if isinstance(ev, (ControllerFaulted, BusOff)):
+            raise ArmingFailed(f"while arming the envelope: {type(ev).__name__}: {ev}")
+    # counted cycle by cycle: a slow confirmation may take longer than the counter's wrap
+    return new, (new.cycle - res.cycle) % CYCLE_MODULUS
+
+
 async def arm_envelope(act: Actuator, env: TrialEnvelope, res: CycleResult, *, attempts: int = 3) -> CycleResult:
     """Write both speed limits, arm both cut-offs and return the result of the cycle at which
     the approach starts (cycle 0 of ``env.cutoff_after_cycles``), streaming zero torque
@@ -54,18 +64,9 @@ async def arm_envelope(act: Actuator, env: TrialEnvelope, res: CycleResult, *, a
     for _ in range(attempts):
         reference, elapsed = res.cycle, 0
         setup = asyncio.gather(*(_arm_one(m, env, reference, cutoff_after) for m in (act.sun, act.ring)))
-
-        async def step(res: CycleResult) -> tuple[CycleResult, int]:
-            new = await act.cycle(0.0, 0.0)
-            for ev in new.events:
-                if isinstance(ev, (ControllerFaulted, BusOff)):
-                    raise ArmingFailed(f"while arming the envelope: {type(ev).__name__}: {ev}")
-            # counted cycle by cycle: a slow confirmation may take more than the counter's wrap
-            return new, (new.cycle - res.cycle) % CYCLE_MODULUS
-
         try:
             while not setup.done():
-                res, n = await step(res)
+                res, n = await _zero_cycle(act, res)
                 elapsed += n
             setup.result()
         except MotorError as exc:
@@ -77,7 +78,7 @@ async def arm_envelope(act: Actuator, env: TrialEnvelope, res: CycleResult, *, a
         # Cycle on (zeros) up to the planned start. Confirmed too late (past it)? Arm again:
         # started late, the armed cut-off would fall early on the trajectory.
         while elapsed < lead:
-            res, n = await step(res)
+            res, n = await _zero_cycle(act, res)
             elapsed += n
         if elapsed == lead:
             return res
