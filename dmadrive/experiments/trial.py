@@ -4,7 +4,9 @@ The trial opens a backend (simulated or hardware; it cannot tell which), enables
 actuator, and cycles at the period T: each cycle's feedback goes to the collision observer
 and to the approach controller, whose torques go out in the next COMMAND. The controller
 cuts the torques to zero just before contact, so the impact is passive. The PRMS force
-stream is read alongside. The trial ends a fixed time after first contact, or aborts on a
+stream is read alongside. Before the approach both controllers get the trial's firmware
+envelope (speed limits, armed cut-off: :mod:`dmadrive.envelope`), so that a stalled host
+cannot make the impact harder. The trial ends a fixed time after first contact, or aborts on a
 soft limit (link angle or speed), a fault, or Ctrl-C — the actuator then commands zero
 torque and disables both motors, and the run folder says why.
 """
