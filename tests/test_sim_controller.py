@@ -735,3 +735,19 @@ def test_without_the_envelope_arm_is_answered_but_not_enforced() -> None:
     for _ in range(10):
         b.step(0.04)
     assert b.ctl.torque_nm == pytest.approx(0.04)
+
+
+def test_lease_ends_in_time_when_the_syncs_stop() -> None:
+    b = Bench()
+    b.enable()
+    for _ in range(3):
+        b.step(0.05)  # SYNC period measured: 1 ms
+    b.now += 1.5 * PERIOD_S
+    b.poll()
+    assert b.ctl.torque_nm == pytest.approx(0.05)  # one late SYNC is not yet a lost timer
+    b.now += 1.0 * PERIOD_S  # 2.5 periods without a SYNC: past the 2-cycle lease
+    b.poll()
+    assert b.ctl.torque_nm == 0.0 and b.ctl.state is S.ENABLED and b.ctl.stats.lease_expiries == 1
+    b.now += 20 * PERIOD_S
+    b.poll()
+    assert b.ctl.state is S.FAULT and b.ctl.faults == Fault.SYNC_LOST
