@@ -83,3 +83,17 @@ async def test_without_the_envelope_the_same_check_fails(tmp_path: Path) -> None
     assert not without.safe and without.force_ratio > PEAK_FORCE_RATIO
     with_envelope = await run_stall_trial(cfg, Mode.SDA_SUN, None, 5e-3, 50, at_s, tmp_path, envelope=True)
     assert with_envelope.safe and with_envelope.peak_force_n < without.peak_force_n / 1.15
+
+
+def test_host_stall_config_when_and_how_long() -> None:
+    from dmadrive.config import SimFaultsConfig
+    from dmadrive.errors import UserError
+    from dmadrive.experiments.host_stall import HostStall
+
+    traj = Controller(Config(), Mode.SDA_SUN, None, 1e-3).trajectory
+    assert HostStall.from_config(SimFaultsConfig(), traj) is None
+    stall = HostStall.from_config(SimFaultsConfig(host_stall_ms=50, host_stall_phase=0.5), traj)
+    assert stall is not None and stall.duration_s == 0.05 and stall.at_s == 0.5 * traj.t_cutoff_s
+    assert not stall.due(0.1) and stall.due(0.5 * traj.t_cutoff_s) and not stall.due(0.6)  # once
+    with pytest.raises(UserError, match="give one, not both"):
+        HostStall.from_config(SimFaultsConfig(host_stall_ms=5, host_stall_at_s=0.1, host_stall_phase=0.5), traj)

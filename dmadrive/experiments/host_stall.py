@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from ..canbus import CanLink
 from ..config import SimFaultsConfig
 from ..control import ApproachTrajectory
+from ..errors import UserError
 
 __all__ = ["HostStall"]
 
@@ -34,6 +35,8 @@ class HostStall:
         is a fraction of the planned time from the start of the approach to the cut-off."""
         if faults.host_stall_ms <= 0:
             return None
+        if faults.host_stall_at_s is not None and faults.host_stall_phase is not None:
+            raise UserError("sim.faults.host_stall_at_s and sim.faults.host_stall_phase: give one, not both")
         if faults.host_stall_at_s is not None:
             at_s = faults.host_stall_at_s
         elif faults.host_stall_phase is not None:
