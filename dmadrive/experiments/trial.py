@@ -6,7 +6,9 @@ and to the approach controller, whose torques go out in the next COMMAND. With t
 ``cutoff`` reaction the controller cuts the torques to zero just before contact, so the
 impact is passive; with ``on-detection`` it tracks through contact and the torques go to zero
 from the cycle the observer detects the collision (:mod:`.reaction`). The PRMS force
-stream is read alongside. The trial ends a fixed time after first contact, or aborts on a
+stream is read alongside. Before the approach both controllers get the trial's firmware
+envelope (speed limits, armed cut-off: :mod:`dmadrive.envelope`), so that a stalled host
+cannot make the impact harder. The trial ends a fixed time after first contact, or aborts on a
 soft limit (link angle or speed), a fault, or Ctrl-C — the actuator then commands zero
 torque and disables both motors, and the run folder says why.
 """
@@ -27,12 +29,15 @@ from ..backend import Backend, open_backend
 from ..candump import CandumpWriter
 from ..config import Config, Reaction, config_to_dict
 from ..control import Controller, MotorMeasurement, mode_gamma
+from ..envelope import plan_envelope
 from ..model.params import Mode
 from ..observer import CollisionObserver, detection_report
 from ..record import RunFolder
 from ..served_bench import check_served_bench
 from .analysis import ForceTrace, first_contact_s, model_peak_force_n, peak_after
 from .reaction import ReactionLatch, ZeroCommandWatch, reaction_report
+from .arming import ArmingFailed, arm_envelope
+from .host_stall import HostStall
 
 #: a controller whose FEEDBACK is missing this many cycles in a row is lost: abort
 LOST_CONTROLLER_CYCLES = 10
@@ -168,6 +173,12 @@ async def run_trial(
     zero_watch = ZeroCommandWatch()
     e = cfg.experiment
     backend = backend_factory(cfg, spec.mode) if backend_factory else open_backend(cfg, backend_kind, mode=spec.mode)
+    # the firmware's own envelope (speed limits, armed cut-off), from the planned approach
+    # (on detection: tracking through contact, so the firmware cuts at the reaction's backstop)
+    cutoff_at_s = controller.trajectory.t_contact_s + cfg.experiment.reaction_backstop_s if on_detection else None
+    envelope = plan_envelope(controller.trajectory, controller.allocator, spec.period_s,
+                             speed_ratio=cfg.controller.speed_envelope_ratio, cutoff_at_s=cutoff_at_s)
+    stall = HostStall.from_config(cfg.sim.faults, controller.trajectory) if backend.kind == "sim" else None
     cycle_t: list[float] = []
     link_speed: list[float] = []
     force_task: asyncio.Task[None] | None = None
@@ -184,6 +195,10 @@ async def run_trial(
                     if res.sun is not None and res.ring is not None:
                         break
                     res = await act.cycle(0.0, 0.0)
+                try:  # after ENABLE, before the approach; the approach starts at the returned cycle
+                    res = await arm_envelope(act, envelope, res)
+                except ArmingFailed as exc:
+                    raise TrialAborted(str(exc)) from None
                 t_end: float | None = None
                 t_start = res.timing.sync_s
                 sun = ring = None
@@ -237,6 +252,8 @@ async def run_trial(
                     # sets when the record window ends) and keeps the loop's overhead down.
                     if n_cycles % YIELD_EVERY_CYCLES == 0:
                         await asyncio.sleep(0)
+                    if stall is not None and stall.due(t - t_start):
+                        await stall.stall(backend.link)  # an injected fault: no COMMAND meanwhile
                     res = await act.cycle(*tau)
                     zero_watch.observe(res.command)
             await _drain_force(trace, cycle_t[-1] if cycle_t else 0.0)
