@@ -39,8 +39,11 @@ __all__ = [
     "Controller",
     "MotorMeasurement",
     "PdGains",
+    "SoftLimits",
     "TorqueAllocator",
     "TorqueCutoff",
+    "clamp_or_zero",
+    "cycle_data_complete",
     "friction_torque_nm",
     "gains_for_period",
     "gravity_torque_nm",
@@ -68,6 +71,28 @@ class MotorMeasurement:
     position_rad: float
     velocity_rad_s: float
     current_a: float
+
+
+def clamp_or_zero(value: float, limit: float) -> float:
+    """``value`` clamped to [-limit, limit]; 0.0 when it is not a finite number.
+
+    ``min(L, max(-L, nan))`` is −L: a NaN from upstream would command a full reverse torque.
+    A value that is not a number says nothing about which way to push, so it gets none.
+    """
+    if value * 0.0 != 0.0:  # NaN or ±inf (cheaper than a math.isfinite call in the cycle)
+        return 0.0
+    return min(limit, max(-limit, value))
+
+
+def cycle_data_complete(t_s: float, sun_meas: MotorMeasurement | None, ring_meas: MotorMeasurement | None) -> bool:
+    """True when a cycle has everything the control needs: both measurements, and all
+    seven numbers (the time and each motor's position, velocity, current) finite."""
+    if sun_meas is None or ring_meas is None:
+        return False
+    # One test for all seven: NaN and ±inf propagate through the sum (a sum that overflows
+    # from finite values is refused too, on the safe side).
+    return (t_s + sun_meas.position_rad + sun_meas.velocity_rad_s + sun_meas.current_a
+            + ring_meas.position_rad + ring_meas.velocity_rad_s + ring_meas.current_a) * 0.0 == 0.0
 
 
 def smooth_sign(v: float, eps: float = SIGN_SMOOTHING_RAD_S) -> float:
@@ -304,7 +329,14 @@ class TorqueAllocator:
     def allocate(self, link_accel_rad_s2: float, internal_accel_rad_s2: float,
                  link_speed_rad_s: float, theta_l_rad: float) -> tuple[float, float]:
         """(τ_sun, τ_ring) N·m, clipped, for desired θ̈_L and φ̈, the desired θ̇_L (friction
-        feedforward) and the link angle (gravity compensation)."""
+        feedforward) and the link angle (gravity compensation).
+
+        (0.0, 0.0) when any input, or either torque computed from them, is not a finite
+        number: both motors get nothing rather than one a limit (or one a torque the other
+        does not balance).
+        """
+        if (link_accel_rad_s2 + internal_accel_rad_s2 + link_speed_rad_s + theta_l_rad) * 0.0 != 0.0:
+            return 0.0, 0.0
         g = self.gamma
         tau_g = gravity_torque_nm(self.cfg, theta_l_rad)
         ws, wr = self.motor_speeds_rad_s(link_speed_rad_s)
@@ -320,11 +352,11 @@ class TorqueAllocator:
             tau_r = self.m_rr * link_accel_rad_s2 / self.r_r
         if self.drives_sun:
             tau_s += friction_torque_nm(self.sun.coulomb_nm, self.sun.viscous_nms, ws) - self.r_s * tau_g
-            tau_s = min(self.limit_sun_nm, max(-self.limit_sun_nm, tau_s))
         if self.drives_ring:
             tau_r += friction_torque_nm(self.ring.coulomb_nm, self.ring.viscous_nms, wr) - self.r_r * tau_g
-            tau_r = min(self.limit_ring_nm, max(-self.limit_ring_nm, tau_r))
-        return tau_s, tau_r
+        if (tau_s + tau_r) * 0.0 != 0.0:  # an overflow on the way: inf or NaN in either
+            return 0.0, 0.0
+        return clamp_or_zero(tau_s, self.limit_sun_nm), clamp_or_zero(tau_r, self.limit_ring_nm)
 
 
 class Controller:
@@ -383,8 +415,21 @@ class Controller:
         """Planned contact time on the caller's clock (None before the first update)."""
         return None if self._t0_s is None else self._t0_s + self.trajectory.t_contact_s
 
-    def update(self, t_s: float, sun_meas: MotorMeasurement, ring_meas: MotorMeasurement) -> tuple[float, float]:
-        """One cycle: measurements in, (τ_sun, τ_ring) N·m out."""
+    def update(self, t_s: float, sun_meas: MotorMeasurement | None,
+               ring_meas: MotorMeasurement | None) -> tuple[float, float]:
+        """One cycle: measurements in, (τ_sun, τ_ring) N·m out.
+
+        A cycle whose data is incomplete gets exactly (0.0, 0.0) and changes nothing else
+        (the start, the cut-off latch, the last link angle and speed stay as they were): a
+        missing measurement (``None``, a lost FEEDBACK) or any field that is not a finite
+        number, the time included (a lost SYNC gives NaN). Holding the previous cycle's
+        measurement instead would drive the link on stale data, and a NaN reaching the clamp
+        would command a limit; zero torque for one period costs a little tracking.
+        """
+        if not cycle_data_complete(t_s, sun_meas, ring_meas):
+            self.tau_sun_nm = self.tau_ring_nm = 0.0
+            return 0.0, 0.0
+        assert sun_meas is not None and ring_meas is not None  # for the type checker
         r_s, r_r = self.allocator.r_s, self.allocator.r_r
         if self._t0_s is None:
             self._t0_s = t_s

@@ -119,6 +119,14 @@ class CollisionObserver:
         self.residual_sun_nm = self.residual_ring_nm = 0.0
         self.estimate_n = 0.0
         self.detected_at_s: float | None = None
+        self._resume = False
+
+    def gap(self) -> None:
+        """This cycle's data is missing (a lost FEEDBACK or SYNC, a skipped cycle): the next
+        update only starts a new interval from its sample and keeps the estimate. Feeding a
+        held measurement, or a momentum change over two periods as if it were one, would
+        read the commanded torque as a collision (a false detection before contact)."""
+        self._resume = True
 
     @property
     def detected(self) -> bool:
@@ -158,7 +166,8 @@ class CollisionObserver:
         self._cmd_prev = (tau_sun_nm, tau_ring_nm)
         prev = self._prev
         self._prev = (p_s, p_r, ws, wr, tau_g, t_s)
-        if first:
+        if first or self._resume:
+            self._resume = False
             return self.estimate_n
         a = self.pole
         g_mid = 0.5 * (prev[4] + tau_g)

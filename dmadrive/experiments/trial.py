@@ -23,9 +23,10 @@ import numpy as np
 from ..backend import Backend, open_backend
 from ..candump import CandumpWriter
 from ..config import Config, config_to_dict
-from ..control import Controller, MotorMeasurement, mode_gamma
+from ..control import Controller, MotorMeasurement, cycle_data_complete, mode_gamma
 from ..model.params import Mode
 from ..observer import CollisionObserver, detection_report
+from ..protocol import CYCLE_MODULUS
 from ..record import RunFolder
 from .analysis import ForceTrace, first_contact_s, model_peak_force_n, peak_after
 
@@ -95,14 +96,21 @@ class TrialResult:
         return asdict(self)
 
 
-def _meas(fb: Any, previous: MotorMeasurement | None) -> MotorMeasurement:
-    """A feedback as the controller's measurement; a missing one holds the previous value
-    (the cycle reports it as an event)."""
+#: the cycles.csv fields of a motor whose FEEDBACK is missing this cycle
+_NO_FEEDBACK = (math.nan, math.nan, math.nan)
+
+
+def _meas(fb: Any) -> MotorMeasurement | None:
+    """A feedback as the controller's measurement; None when it is missing (the cycle
+    reports that as an event). Never the previous cycle's value: the controller commands
+    zero torque for a cycle without fresh data, and the observer skips it."""
     if fb is None:
-        if previous is None:
-            raise TrialAborted("no feedback from a controller at start")
-        return previous
+        return None
     return MotorMeasurement(fb.position_rad, fb.velocity_rad_s, fb.current_a)
+
+
+def _fields(m: MotorMeasurement | None) -> tuple[float, float, float]:
+    return _NO_FEEDBACK if m is None else (m.position_rad, m.velocity_rad_s, m.current_a)
 
 
 async def _read_force(backend: Backend, trace: ForceTrace, stream: Any) -> None:
@@ -153,21 +161,32 @@ async def run_trial(
             async with backend.actuator() as act:
                 res = act.last
                 for _ in range(50):  # a real-time start may lose the first feedbacks
-                    if res.sun is not None and res.ring is not None:
+                    if cycle_data_complete(res.timing.sync_s, _meas(res.sun), _meas(res.ring)):
                         break
                     res = await act.cycle(0.0, 0.0)
+                else:
+                    raise TrialAborted("no complete cycle (SYNC and both FEEDBACKs) in the first 50 at start")
                 t_end: float | None = None
-                t_start = res.timing.sync_s
-                sun = ring = None
+                t_start = t_clock = res.timing.sync_s
+                prev_cycle = (res.cycle - 1) % CYCLE_MODULUS
                 # Give up if contact never comes: planned contact time plus a margin.
                 t_give_up = t_start + controller.trajectory.t_contact_s + 1.0
                 tau = (0.0, 0.0)
                 missing_in_a_row = {"sun": 0, "ring": 0}
                 while True:
-                    sun, ring = _meas(res.sun, sun), _meas(res.ring, ring)
+                    sun, ring = _meas(res.sun), _meas(res.ring)
                     t = res.timing.sync_s
-                    est = observer.update(t, sun, ring, *tau)
-                    tau = controller.update(t, sun, ring)
+                    complete = cycle_data_complete(t, sun, ring)
+                    # The trial's own clock goes on through a lost SYNC (NaN time), so the
+                    # record window and the give-up time still end the loop.
+                    t_clock = t if complete else t_clock + spec.period_s
+                    if complete and sun and ring and res.cycle == (prev_cycle + 1) % CYCLE_MODULUS:
+                        est = observer.update(t, sun, ring, *tau)
+                    else:
+                        observer.gap()
+                        est = observer.estimate_n
+                    prev_cycle = res.cycle
+                    tau = controller.update(t, sun, ring)  # (0, 0) for an incomplete cycle
                     n_cycles += 1
                     for ev in res.events:
                         name = type(ev).__name__
@@ -182,11 +201,11 @@ async def run_trial(
                             raise TrialAborted(f"{role} controller lost: no FEEDBACK for "
                                                f"{LOST_CONTROLLER_CYCLES} cycles in a row")
                     theta, omega = controller.link_angle_rad, controller.link_speed_rad_s
-                    cycle_t.append(t)
-                    link_speed.append(omega)
+                    if complete:  # figures (contact speed) come only from cycles with data
+                        cycle_t.append(t)
+                        link_speed.append(omega)
                     cycles_csv.write((
-                        f"{t:.6f}", res.cycle, sun.position_rad, sun.velocity_rad_s, sun.current_a,
-                        ring.position_rad, ring.velocity_rad_s, ring.current_a,
+                        f"{t:.6f}", res.cycle, *_fields(sun), *_fields(ring),
                         tau[0], tau[1], theta, omega, f"{est:.3f}", len(res.events),
                     ))
                     if not (e.min_link_angle_rad <= theta <= e.max_link_angle_rad):
@@ -195,10 +214,10 @@ async def run_trial(
                     if abs(omega) > e.max_link_speed_rad_s:
                         raise TrialAborted(f"soft limit: link speed {omega:.2f} rad/s above {e.max_link_speed_rad_s}")
                     if t_end is None and trace.last_force_n() > CONTACT_THRESHOLD_N:
-                        t_end = t + e.record_after_contact_s
-                    if t_end is not None and t >= t_end:
+                        t_end = t_clock + e.record_after_contact_s
+                    if t_end is not None and t_clock >= t_end:
                         break
-                    if t_end is None and t > t_give_up:
+                    if t_end is None and t_clock > t_give_up:
                         raise TrialAborted("no contact: the force never rose above "
                                            f"{CONTACT_THRESHOLD_N} N within 1 s of the planned contact")
                     # Let the force reader (and any subscriber task) run: in lockstep the
