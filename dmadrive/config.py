@@ -24,7 +24,10 @@ from .model.params import ActuatorParams, LinkParams, Mode, MotorParams, TargetP
 
 class _Section(BaseModel):
     # Unknown keys are typos in a lab config: refuse them rather than silently ignore.
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    # No float field of any section takes NaN or ±inf (TOML writes them as nan and inf):
+    # a NaN passes every `gt`/`le` bound unnoticed and turns up later as a NaN torque or
+    # force, an inf as a limit that never binds.
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
 
 
 class BenchConfig(_Section):
@@ -219,11 +222,17 @@ class Config(_Section):
 
     @model_validator(mode="after")
     def _angles(self) -> "Config":
+        # Two checks, so the message blames the field that is out of place.
         e, b = self.experiment, self.bench
-        if not (e.min_link_angle_rad < b.start_angle_rad < b.contact_angle_rad):
+        if not b.contact_angle_rad > b.start_angle_rad:
             raise ValueError(
-                "bench.start_angle_rad must lie between experiment.min_link_angle_rad and "
-                f"bench.contact_angle_rad, got {b.start_angle_rad}"
+                f"bench.contact_angle_rad: must be > bench.start_angle_rad ({b.start_angle_rad:g}, "
+                f"the approach runs in +θ_L), got {b.contact_angle_rad!r}"
+            )
+        if not e.min_link_angle_rad < b.start_angle_rad:
+            raise ValueError(
+                f"bench.start_angle_rad: must be > experiment.min_link_angle_rad ({e.min_link_angle_rad:g}), "
+                f"got {b.start_angle_rad!r}"
             )
         return self
 
@@ -234,6 +243,7 @@ _RULES = {
     "less_than": "must be < {lt}",
     "less_than_equal": "must be <= {le}",
     "extra_forbidden": "unknown field",
+    "finite_number": "must be a finite number",
     "missing": "is required",
 }
 
@@ -271,8 +281,14 @@ def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None
             data = tomllib.loads(p.read_text(encoding="utf-8"))
         except FileNotFoundError:
             raise UserError(f"config file not found: {p}") from None
+        except IsADirectoryError:
+            raise UserError(f"config file {p} is a directory, not a TOML file") from None
+        except UnicodeDecodeError as exc:
+            raise UserError(f"{p}: not a text file (not UTF-8 at byte {exc.start}), not a TOML config") from None
         except tomllib.TOMLDecodeError as exc:
             raise UserError(f"{p}: not valid TOML: {exc}") from None
+        except OSError as exc:  # permission denied, a device, ...
+            raise UserError(f"config file {p}: cannot read: {exc.strerror or exc}") from None
     if overrides:
         data = _merge(data, overrides)
     # Overlay on the defaults so that a partial section ([actuator.sun] reduction = 300)

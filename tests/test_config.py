@@ -50,3 +50,105 @@ def test_invalid_file_names_the_field(tmp_path: Path, toml: str, message: str) -
 def test_missing_file_is_a_user_error(tmp_path: Path) -> None:
     with pytest.raises(UserError, match="not found"):
         load_config(tmp_path / "nope.toml")
+
+
+# ------------------------------------------------- issue 10 §0.4: files and numbers that crashed
+
+from pydantic import BaseModel  # noqa: E402
+
+from dmadrive.cli import main  # noqa: E402
+
+
+def _write(tmp_path: Path, toml: str) -> Path:
+    f = tmp_path / "bad.toml"
+    f.write_text(toml)
+    return f
+
+
+@pytest.mark.parametrize(
+    ("toml", "message"),
+    [
+        ("[prms]\ngain_n_per_count = nan\n", "prms.gain_n_per_count: must be a finite number, got nan"),
+        ("[bench]\npayload_kg = inf\n", "bench.payload_kg: must be a finite number, got inf"),
+        ("[sim.faults]\nfeedback_delay_s = inf\n", "sim.faults.feedback_delay_s: must be a finite number, got inf"),
+        ("[bench]\ncontact_angle_rad = nan\n", "bench.contact_angle_rad: must be a finite number, got nan"),
+        ("[bench]\ncontact_angle_rad = -0.7\n", "bench.contact_angle_rad: must be > bench.start_angle_rad"),
+        ("[experiment]\nmin_link_angle_rad = -0.5\n", "bench.start_angle_rad: must be > experiment.min_link_angle_rad"),
+        ("[sim.faults]\nbus_off_at_s = -inf\n", "sim.faults.bus_off_at_s: must be a finite number, got -inf"),
+    ],
+)
+def test_non_finite_and_misplaced_numbers_name_their_field(tmp_path: Path, toml: str, message: str) -> None:
+    with pytest.raises(UserError) as info:
+        load_config(_write(tmp_path, toml))
+    assert message in str(info.value)
+    assert "\n" not in str(info.value)
+    if "contact_angle_rad" in message:
+        assert "start_angle_rad:" not in str(info.value)  # it blames the field that is wrong
+
+
+def _float_fields(model: type[BaseModel], prefix: str = "") -> list[str]:
+    """Every float field of the config tree, dotted (``sim.faults.bus_off_at_s``)."""
+    out = []
+    for name, info in model.model_fields.items():
+        ann = info.annotation
+        if isinstance(ann, type) and issubclass(ann, BaseModel):
+            out += _float_fields(ann, f"{prefix}{name}.")
+        elif ann is float or (float in getattr(ann, "__args__", ()) and ann is not None):
+            out.append(prefix + name)
+    return out
+
+
+FLOAT_FIELDS = _float_fields(Config)
+
+
+def test_the_config_tree_has_its_float_fields() -> None:
+    assert len(FLOAT_FIELDS) > 50
+    assert "actuator.sun.torque_limit_nm" in FLOAT_FIELDS and "experiment.gamma" in FLOAT_FIELDS
+
+
+@pytest.mark.parametrize("field", FLOAT_FIELDS)
+@pytest.mark.parametrize("value", ["nan", "inf", "-inf"])
+def test_every_float_field_refuses_nan_and_infinity(field: str, value: str) -> None:
+    *sections, key = field.split(".")
+    over: dict = {key: float(value)}
+    for s in reversed(sections):
+        over = {s: over}
+    with pytest.raises(UserError) as info:
+        load_config(None, over)
+    assert str(info.value).startswith(f"{field}: must be a finite number")
+
+
+def test_a_directory_is_not_a_config(tmp_path: Path) -> None:
+    with pytest.raises(UserError, match="is a directory"):
+        load_config(tmp_path)
+
+
+def test_a_binary_file_is_not_a_config(tmp_path: Path) -> None:
+    f = tmp_path / "blob.toml"
+    f.write_bytes(b"\xff\xfe\x00\x01binary\x80")
+    with pytest.raises(UserError, match="not a text file"):
+        load_config(f)
+
+
+def test_a_utf8_file_with_nul_bytes_is_not_toml(tmp_path: Path) -> None:
+    f = tmp_path / "blob.toml"
+    f.write_bytes(b"\x00\x01\x02")
+    with pytest.raises(UserError, match="not valid TOML"):
+        load_config(f)
+
+
+@pytest.mark.parametrize("content", [b"\xff\xfe\x00binary", b"[prms]\ngain_n_per_count = nan\n",
+                                     b"[bench]\npayload_kg = inf\n", None])
+def test_the_cli_prints_one_line_and_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                             content: bytes | None) -> None:
+    if content is None:
+        path = tmp_path  # a directory
+    else:
+        path = tmp_path / "c.toml"
+        path.write_bytes(content)
+    with pytest.raises(SystemExit) as info:
+        main(["config", "show", "--config", str(path)])
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1, err
+    assert "Traceback" not in err
