@@ -327,7 +327,15 @@ class PrmsParser:
             # frame cut short, completed by accident, or the real frame that follows it):
             # look there before moving on, so no valid frame is ever jumped over.
             inner = find(SYNC, pos + 1, pos + FRAME_LEN + 1)
-            pos = inner if inner >= 0 else pos + FRAME_LEN
+            if inner >= 0:
+                pos = inner
+            else:
+                pos += FRAME_LEN
+                if pos == n and buf[pos - 1] == _S0:
+                    # The frame's last byte may be the first of a frame that shares it, and
+                    # the byte that decides it has not come yet: keep it (it is covered, so
+                    # never counted as skipped), or a cut right here would lose that frame.
+                    pos -= 1
         self._last_seq = last
         stats.samples += count
         if pos:

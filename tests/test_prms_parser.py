@@ -98,6 +98,74 @@ def test_every_valid_frame_exactly_once_through_garbage_and_cuts(
     assert parser.stats.bytes_read == len(stream)
 
 
+def frame_ending_in_sync_byte(seq: int, ts_us: int) -> bytes:
+    """A valid frame whose last byte (the CRC's high byte) is 0xA5, the first sync byte:
+    the next frame can start on that very byte (two valid frames sharing it)."""
+    return next(f for r in range(1000, 200_000) if (f := encode_frame(seq, ts_us, r, 0))[-1] == SYNC[0])
+
+
+def shared_byte_stream(seq: int = 12) -> bytes:
+    """Frame ``seq``'s tail overlapping the start of frame ``seq + 1`` by one byte."""
+    return frame_ending_in_sync_byte(seq, seq * PERIOD_US) + encode_frame(seq + 1, (seq + 1) * PERIOD_US, 1000, 0)[1:]
+
+
+def test_two_frames_sharing_a_byte_come_out_wherever_the_stream_is_cut() -> None:
+    """Issue 10 §0.5: fed whole it gave frames 12 and 13, cut after byte 15 only 12 (the
+    shared byte was dropped with frame 12 before the byte that completes frame 13's sync)."""
+    stream = shared_byte_stream(12)
+    whole = PrmsParser().feed(stream)
+    assert [s.seq for s in samples(whole)] == [12, 13]
+    for cut in range(1, len(stream)):
+        parser = PrmsParser()
+        assert parser.feed(stream[:cut]) + parser.feed(stream[cut:]) == whole, cut
+        assert parser.pending_bytes == 0
+    parser = PrmsParser()
+    assert [e for i in range(len(stream)) for e in parser.feed(stream[i : i + 1])] == whole
+
+
+def test_a_frame_ending_in_a_sync_byte_then_a_normal_frame_is_clean_when_cut_there() -> None:
+    """The byte held back at a frame's end is not a skip, a resync or a pending byte."""
+    first = frame_ending_in_sync_byte(40, 40 * PERIOD_US)
+    nxt = encode_frame(41, 41 * PERIOD_US, 1000, 0)
+    parser = PrmsParser()
+    events = parser.feed(first) + parser.feed(nxt)
+    assert [type(e) for e in events] == [PrmsSample, PrmsSample]
+    assert parser.pending_bytes == 0
+    assert parser.stats.skipped_bytes == 0 and parser.stats.resyncs == 0 and parser.stats.crc_errors == 0
+
+
+@settings(max_examples=300, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    start=st.integers(0, 65000),
+    shared=st.lists(st.booleans(), min_size=2, max_size=10),
+    gaps=st.lists(garbage, min_size=10, max_size=10),
+    cuts=st.lists(st.integers(0, 600), max_size=30),
+    end_cuts=st.lists(st.integers(0, 9), max_size=10),
+)
+def test_frames_sharing_bytes_through_garbage_and_cuts(start: int, shared: list[bool], gaps: list[bytes],
+                                                       cuts: list[int], end_cuts: list[int]) -> None:
+    """The promise holds when valid frames share a byte: the frames of the brute-force
+    oracle, however the stream is cut. ``shared[k]``: frame k ends in 0xA5 and frame k + 1
+    starts on that byte (no garbage between them). ``end_cuts``: cuts right at the end of
+    those frames, where the loss was (random cuts alone rarely land there)."""
+    pieces: list[bytes] = []
+    ends: list[int] = []
+    length = 0
+    for k, share in enumerate(shared):
+        seq, ts = start + k, (start + k) * PERIOD_US
+        f = frame_ending_in_sync_byte(seq, ts) if share else encode_frame(seq, ts, 1000 + k, 0)
+        piece = f[1:] if k and shared[k - 1] else gaps[k] + f  # f[1:]: on the previous frame's last byte
+        pieces.append(piece)
+        length += len(piece)
+        ends.append(length)
+    stream = b"".join(pieces)
+    parser = PrmsParser()
+    got = [key(s) for s in samples(feed_all(parser, stream, cuts + [ends[k % len(ends)] for k in end_cuts]))]
+    assert got == valid_frames_by_brute_force(stream)
+    real = [k for k in got if k[2] != DECOY_RAW]
+    assert [k[0] for k in real] == [start + k for k in range(len(shared))]
+
+
 def test_false_sync_overlapping_a_real_frame_does_not_hide_it() -> None:
     real = frames(10, 2)
     # A sync word followed by a few bytes, then the real frame inside the 15-byte window.
