@@ -1,8 +1,14 @@
-"""Analysis of a trial's force trace, and the model's prediction for the same case (pure)."""
+"""Analysis of a trial's force trace, and the model's prediction for the same case (pure).
+
+A figure is only computed from data that can support it: :func:`force_gaps` finds where the
+PRMS stream lost samples (from its sequence counter and its own timestamps), and
+:func:`validity_flags` names, per figure, the gap or the event that makes it unsupported.
+"""
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
@@ -19,15 +25,30 @@ class ForceTrace:
         self._t: list[float] = []
         self._f: list[float] = []
         self._device: list[float] = []
+        self._seq: list[int] = []
+        self._status: list[int] = []
 
-    def append(self, t_s: float, force_n: float, device_s: float | None = None) -> None:
+    def append(self, t_s: float, force_n: float, device_s: float | None = None, seq: int | None = None,
+               status: int = 0) -> None:
+        """One sample: trial-clock time s, force N, device timestamp s, the PRMS frame's
+        sequence counter and status bits (``seq`` None: counted on from the previous one)."""
         self._t.append(t_s)
         self._f.append(force_n)
         self._device.append(t_s if device_s is None else device_s)
+        self._seq.append((self._seq[-1] + 1 if self._seq else 0) & 0xFFFF if seq is None else seq)
+        self._status.append(status)
 
     def device_times(self) -> np.ndarray:
         """The samples' own timestamps (device clock), s."""
         return np.asarray(self._device, dtype=float)
+
+    def seqs(self) -> np.ndarray:
+        """The samples' 16-bit sequence counters."""
+        return np.asarray(self._seq, dtype=np.int64)
+
+    def statuses(self) -> np.ndarray:
+        """The samples' PRMS status bits (:class:`dmadrive.prms.PrmsStatus`)."""
+        return np.asarray(self._status, dtype=np.int64)
 
     def remap(self, t_s: np.ndarray) -> None:
         """Replace the times (the backend's final clock mapping)."""
@@ -102,3 +123,140 @@ def _predict(act_json: str, bench_json: str, target_json: str, mode: str, gamma:
         gamma0=gamma if mode == Mode.DMA.value else None, gravity=False,
     )
     return float(res.peak_force_n), float(res.time_to_peak_s)
+
+
+# ------------------------------------------------------------------- validity of the figures
+
+#: PRMS status bits that make a sample's force untrustworthy (OVERLOAD: clipped at the ADC's
+#: range; SENSOR_FAULT: bridge or wiring fault). Values of firmware_proto.prms_format.PrmsStatus.
+UNTRUSTED_STATUS = 0x01 | 0x02
+
+#: a sample with a (device) time step this many nominal periods past the previous one is a gap
+#: even when the counter says nothing was lost (a stalled or restarted device)
+GAP_PERIODS = 1.5
+
+
+@dataclass(frozen=True, slots=True)
+class ForceGap:
+    """Samples missing from the force trace between two received samples.
+
+    ``start_s``, ``end_s``: trial-clock times of the last sample before and the first after
+    (``end_s`` is inf for a trace that stops early: see :func:`force_gaps`); ``missing``:
+    samples lost, from the counter or the device clock, whichever says more.
+    """
+
+    start_s: float
+    end_s: float
+    missing: int
+
+    def describe(self) -> str:
+        if math.isinf(self.end_s):
+            return f"the force stream ended at t = {self.start_s:.4f} s, before the trial did"
+        return (f"force stream gap of {(self.end_s - self.start_s) * 1e3:.1f} ms "
+                f"({self.missing} samples lost, t = {self.start_s:.4f} to {self.end_s:.4f} s)")
+
+
+def force_gaps(t_s: np.ndarray, device_s: np.ndarray, seq: np.ndarray, *, until_s: float | None = None,
+               period_s: float | None = None) -> list[ForceGap]:
+    """Where the force trace lost samples, in time order.
+
+    Between consecutive samples, the counter's step (mod 2**16) minus one is the number
+    lost; the device clock's step over the nominal period tells too (a counter that wraps
+    all the way round, a device restart). The nominal period is ``period_s`` or the median
+    device step. ``until_s``: the trial's last cycle; a trace that stops more than a few
+    periods before it ends in a gap to infinity (a disconnect that lasted to the end).
+    An empty trace is one gap from -inf.
+    """
+    n = len(t_s)
+    if n == 0:
+        return [ForceGap(-math.inf, math.inf, 0)]
+    gaps: list[ForceGap] = []
+    steps = np.diff(device_s)
+    if period_s is None:
+        period_s = float(np.median(steps)) if steps.size else 0.0
+    if n > 1:
+        lost_seq = (np.diff(seq) - 1) % 65536
+        lost_clock = np.zeros_like(lost_seq)
+        if period_s > 0:
+            lost_clock = np.where(steps > GAP_PERIODS * period_s, np.rint(steps / period_s) - 1, 0).astype(np.int64)
+        lost = np.maximum(lost_seq, lost_clock)
+        for i in np.flatnonzero(lost > 0):
+            gaps.append(ForceGap(float(t_s[i]), float(t_s[i + 1]), int(lost[i])))
+    if until_s is not None and period_s > 0 and until_s - float(t_s[-1]) > 10 * period_s:
+        gaps.append(ForceGap(float(t_s[-1]), math.inf, int((until_s - float(t_s[-1])) / period_s)))
+    return gaps
+
+
+@dataclass(frozen=True, slots=True)
+class TrialFigures:
+    """The instants the figures of a trial rest on (trial clock, s; None where absent)."""
+
+    contact_s: float | None
+    rise_s: float | None  # the first sample above the contact threshold
+    peak_s: float | None
+    detected_s: float | None
+    speed_sample_s: float | None  # the complete control cycle the contact speed is read at
+    period_s: float  # the control period, s
+
+
+def validity_flags(fig: TrialFigures, gaps: list[ForceGap], untrusted_s: list[float]) -> dict[str, str]:
+    """Per figure of :class:`~dmadrive.experiments.trial.TrialResult`, why the data cannot
+    support it (a sentence); figures not named are supported.
+
+    - ``contact``: a gap between the resting level before the rise and the first sample
+      above the threshold (the contact may have begun in it); then every figure measured
+      from the contact instant is flagged too.
+    - ``peak_force_n``: a gap after contact of more than one sample, any gap next to the
+      peak sample (the force may have gone on rising in it), a trace that stops early, or
+      an overloaded/faulty sample after contact.
+    - ``detection_delay_s``: a detection before contact is a false detection, not a
+      negative delay. ``force_at_detection_n``: a gap over the detection instant.
+    - ``contact_speed_m_s``: no complete control cycle within three periods before contact.
+    """
+    flags: dict[str, str] = {}
+    t_c, t_pk = fig.contact_s, fig.peak_s
+    if t_c is None:
+        return flags
+    rise = fig.rise_s if fig.rise_s is not None else t_c
+    for g in gaps:
+        if g.end_s >= t_c - 0.002 and g.start_s <= rise:
+            flags["contact"] = f"first contact not measured: {g.describe()} over the rise of the force"
+            break
+    for g in gaps:
+        after_contact = g.end_s > t_c
+        next_to_peak = t_pk is not None and (g.start_s == t_pk or g.end_s == t_pk)
+        if after_contact and (g.missing > 1 or math.isinf(g.end_s) or next_to_peak):
+            flags["peak_force_n"] = f"peak not measured: {g.describe()} after contact"
+            break
+    else:
+        bad = [t for t in untrusted_s if t >= t_c]
+        if bad:
+            flags["peak_force_n"] = (f"peak not measured: {len(bad)} force samples after contact flagged "
+                                     f"overload or sensor fault by the PRMS (first at t = {bad[0]:.4f} s)")
+    if "contact" in flags:
+        flags.setdefault("peak_force_n", flags["contact"])
+    if "contact" in flags or "peak_force_n" in flags:
+        flags["time_to_peak_s"] = flags.get("contact", flags.get("peak_force_n", ""))
+    if fig.detected_s is not None:
+        if fig.detected_s < t_c and "contact" not in flags:
+            flags["detection_delay_s"] = (f"false detection: the observer fired {(t_c - fig.detected_s) * 1e3:.1f} ms "
+                                          f"before contact (t = {fig.detected_s:.4f} s)")
+            flags["force_at_detection_n"] = flags["detection_delay_s"]
+        elif "contact" in flags:
+            flags["detection_delay_s"] = flags["force_at_detection_n"] = flags["contact"]
+        else:
+            for g in gaps:
+                if g.start_s < fig.detected_s < g.end_s:
+                    flags["force_at_detection_n"] = f"force at detection not measured: {g.describe()}"
+                    break
+    if "force_at_detection_n" in flags or "peak_force_n" in flags:
+        flags["share_of_peak_at_detection"] = flags.get("force_at_detection_n", flags.get("peak_force_n", ""))
+    if "contact" in flags:
+        flags["contact_speed_m_s"] = flags["contact"]
+    elif fig.speed_sample_s is None or t_c - fig.speed_sample_s > 3 * fig.period_s:
+        at = "none" if fig.speed_sample_s is None else f"the last at t = {fig.speed_sample_s:.4f} s"
+        flags["contact_speed_m_s"] = (f"contact speed not measured: no complete control cycle within "
+                                      f"{3 * fig.period_s * 1e3:g} ms before contact ({at})")
+    if "contact_speed_m_s" in flags:
+        flags["model_peak_force_n"] = flags["model_time_to_peak_s"] = flags["contact_speed_m_s"]
+    return flags

@@ -28,7 +28,16 @@ from ..model.params import Mode
 from ..observer import CollisionObserver, detection_report
 from ..protocol import CYCLE_MODULUS
 from ..record import RunFolder
-from .analysis import ForceTrace, first_contact_s, model_peak_force_n, peak_after
+from .analysis import (
+    UNTRUSTED_STATUS,
+    ForceTrace,
+    TrialFigures,
+    first_contact_s,
+    force_gaps,
+    model_peak_force_n,
+    peak_after,
+    validity_flags,
+)
 
 #: a controller whose FEEDBACK is missing this many cycles in a row is lost: abort
 LOST_CONTROLLER_CYCLES = 10
@@ -70,7 +79,12 @@ class TrialSpec:
 
 @dataclass
 class TrialResult:
-    """The figures of one trial (SI units; NaN where not measured)."""
+    """The figures of one trial (SI units; NaN where not measured).
+
+    ``status``: ``completed``; ``invalid`` when the data cannot support the trial's
+    contact or peak (``reason`` says why); ``aborted`` (soft limit, fault, no contact,
+    interrupted). ``flags`` names each figure the data cannot support and why.
+    """
 
     mode: str
     gamma: float | None
@@ -91,6 +105,8 @@ class TrialResult:
     run_dir: str
     events: dict[str, int] = field(default_factory=dict)
     prms: dict[str, int] = field(default_factory=dict)
+    #: figure name (or "contact") -> why the data cannot support it; that figure is NaN
+    flags: dict[str, str] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -117,7 +133,7 @@ async def _read_force(backend: Backend, trace: ForceTrace, stream: Any) -> None:
     assert backend.force is not None
     async for s in backend.force.samples():
         t = backend.force_time_s(s)
-        trace.append(t, s.force_n, s.timestamp_us * 1e-6)
+        trace.append(t, s.force_n, s.timestamp_us * 1e-6, s.seq, s.status)
         stream.write((f"{t:.6f}", f"{s.timestamp_us * 1e-6:.6f}", f"{s.force_n:.4f}", s.seq))
 
 
@@ -248,11 +264,16 @@ async def run_trial(
             remove_tap()
             can_log.close()
 
-    result = _analyse(cfg, spec, gamma, trace, observer, np.array(cycle_t), np.array(link_speed), run,
-                      status, reason, n_cycles, missed, event_counts)
-    if backend.force is not None:
-        result.prms = backend.force.stats.as_dict()
-    _finish(run, status, reason, result.as_dict())
+    try:
+        result = _analyse(cfg, spec, gamma, trace, observer, np.array(cycle_t), np.array(link_speed), run,
+                          status, reason, n_cycles, missed, event_counts)
+        if backend.force is not None:
+            result.prms = backend.force.stats.as_dict()
+    except BaseException as exc:
+        # The motors are safe by now; the folder must still end in a final status.
+        _finish(run, "failed", f"analysis failed: {type(exc).__name__}: {exc}", None)
+        raise
+    _finish(run, result.status, result.reason, result.as_dict())
     return result
 
 
@@ -274,32 +295,66 @@ def _analyse(
     cycle_t: np.ndarray, link_speed: np.ndarray, run: RunFolder, status: str, reason: str | None,
     n_cycles: int, missed: int, event_counts: dict[str, int],
 ) -> TrialResult:
+    """The trial's figures, each only where the data supports it.
+
+    ``cycle_t``/``link_speed`` hold the complete control cycles only. A figure that a gap in
+    the force stream (or a false detection, or missing cycles) leaves unsupported is NaN and
+    named in ``flags`` with the reason; a trial whose contact or peak was not measured is
+    ``invalid``, never ``completed``.
+    """
     t, f = trace.arrays()
     nan = math.nan
     peak = ttp = delay = f_det = share = v_c = m_peak = m_ttp = nan
     t_c = first_contact_s(t, f, CONTACT_THRESHOLD_N)
+    gaps = force_gaps(t, trace.device_times(), trace.seqs(),
+                      until_s=float(cycle_t[-1]) if len(cycle_t) else None)
+    flags: dict[str, str] = {}
     if t_c is not None:
         peak, t_peak = peak_after(t, f, t_c)
         ttp = t_peak - t_c
-        # Contact speed: the tip speed at the last cycle before first contact.
+        # Contact speed: the tip speed at the last (complete) cycle before first contact.
         i = int(np.searchsorted(cycle_t, t_c, side="right")) - 1
         if i >= 0:
             v_c = float(link_speed[i] * cfg.bench.link_length_m)
-        rep = detection_report(observer.detected_at_s, t_c, t, f)
+        rep = detection_report(observer.detected_at_s, t_c, t, f)  # type: ignore[arg-type]
         delay, f_det = rep.delay_s, rep.force_at_detection_n
         if math.isfinite(f_det) and peak > 0:
             share = f_det / peak
         if math.isfinite(v_c) and v_c > 0:
             m_peak, m_ttp = model_peak_force_n(cfg, spec.mode, gamma, v_c)
+        above = np.flatnonzero(f > CONTACT_THRESHOLD_N)
+        untrusted = t[(trace.statuses() & UNTRUSTED_STATUS) != 0]
+        flags = validity_flags(
+            TrialFigures(t_c, float(t[above[0]]), t_peak, observer.detected_at_s,
+                         float(cycle_t[i]) if i >= 0 else None, spec.period_s),
+            gaps, [float(x) for x in untrusted],
+        )
         run.event("contact", t_s=t_c, contact_speed_m_s=v_c)
-        if observer.detected_at_s is not None:
+        if "detection_delay_s" in flags and observer.detected_at_s is not None and observer.detected_at_s < t_c:
+            run.event("false_detection", t_s=observer.detected_at_s, before_contact_s=t_c - observer.detected_at_s)
+        elif observer.detected_at_s is not None:
             run.event("detection", t_s=observer.detected_at_s, delay_s=delay, force_n=f_det)
+        # No figure from a gap: what a flag names is not reported.
+        figures = {"peak_force_n": peak, "time_to_peak_s": ttp, "detection_delay_s": delay,
+                   "force_at_detection_n": f_det, "share_of_peak_at_detection": share,
+                   "contact_speed_m_s": v_c, "model_peak_force_n": m_peak, "model_time_to_peak_s": m_ttp}
+        for name in flags:
+            if name in figures:
+                figures[name] = nan
+        peak, ttp, delay, f_det, share, v_c, m_peak, m_ttp = figures.values()
+        if status == "completed" and ("contact" in flags or "peak_force_n" in flags):
+            status, reason = "invalid", flags.get("contact", flags.get("peak_force_n"))
+        for name, why in flags.items():
+            run.event("figure_flagged", figure=name, reason=why)
     elif status == "completed":
-        status, reason = "aborted", "no contact seen on the PRMS"
+        if gaps:
+            status, reason = "invalid", f"no contact seen on the PRMS, and {gaps[0].describe()}"
+        else:
+            status, reason = "aborted", "no contact seen on the PRMS"
     return TrialResult(
         mode=spec.mode.value, gamma=gamma if spec.mode is Mode.DMA else None, period_s=spec.period_s,
         repeat=spec.repeat, status=status, reason=reason, peak_force_n=peak, time_to_peak_s=ttp,
         detection_delay_s=delay, force_at_detection_n=f_det, share_of_peak_at_detection=share,
         contact_speed_m_s=v_c, model_peak_force_n=m_peak, model_time_to_peak_s=m_ttp,
-        cycles=n_cycles, missed_cycles=missed, run_dir=str(run.path), events=event_counts,
+        cycles=n_cycles, missed_cycles=missed, run_dir=str(run.path), events=event_counts, flags=flags,
     )
