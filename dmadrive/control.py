@@ -26,12 +26,13 @@ regulated at any γ, including 0 and 1.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
 from .config import Config
 from .errors import UserError
-from .model.inertia import gamma_opt, mass_matrix, output_inertia_kgm2
+from .model.inertia import gamma_opt, mass_matrix, output_inertia_kgm2, reflected_inertia_kgm2
 from .model.params import STANDARD_GRAVITY_M_S2, Mode
 
 __all__ = [
@@ -460,3 +461,124 @@ class Controller:
         tau = self.allocator.allocate(link_accel, internal_accel, speed_ff, theta_l)
         self.tau_sun_nm, self.tau_ring_nm = tau
         return tau
+
+
+class SoftLimits:
+    """The host's soft limits of one trial, derived from its plan: crossing one aborts the
+    trial (the caller raises, so the motors get zero torque and are disabled), it is never
+    a one-cycle clip.
+
+    - Speed envelope around the planned approach: moving toward the target the link may
+      go at most ``speed_factor`` × the planned speed *at its angle* plus ``speed_margin_m_s``
+      (at the tip); the planned speed is read ``lag_m`` further along the approach, which
+      allows the tracking lag during the acceleration (the planned speed only rises). Away
+      from the target (a rebound), ``speed_factor`` × the planned contact speed + margin.
+    - Angle limits: from ``start_margin_m`` behind the start angle to just past the target's
+      maximum compression at the envelope's contact speed: the energy bound
+      x = v √(m_r / k_eff) (all kinetic energy into the PRMS springs, no damping or friction,
+      so larger than the real compression), × ``compression_factor`` + ``compression_margin_m``.
+    - Never wider than the configured ``experiment`` limits (min/max_link_angle_rad,
+      max_link_speed_rad_s).
+
+    Angles rad, speeds rad/s on the link (θ_L, θ̇_L, positive toward the target); the
+    margins are tip distances/speeds, m and m/s. :meth:`check` is cheap (a bisection on a
+    table built here), for every cycle.
+    """
+
+    def __init__(self, min_angle_rad: float, max_angle_rad: float, angles_rad: list[float],
+                 speeds_rad_s: list[float], speed_factor: float, speed_margin_rad_s: float,
+                 lead_rad: float, reverse_speed_rad_s: float, max_speed_rad_s: float,
+                 why_max_angle: str, why_max_speed: str) -> None:
+        self.min_angle_rad = min_angle_rad
+        self.max_angle_rad = max_angle_rad
+        self._angles = angles_rad
+        self._speeds = speeds_rad_s
+        self.speed_factor = speed_factor
+        self.speed_margin_rad_s = speed_margin_rad_s
+        self.lead_rad = lead_rad
+        self.reverse_speed_rad_s = reverse_speed_rad_s
+        self.max_speed_rad_s = max_speed_rad_s
+        self._why_max_angle = why_max_angle
+        self._why_max_speed = why_max_speed
+
+    @classmethod
+    def from_plan(cls, cfg: Config, trajectory: ApproachTrajectory, mode: Mode | str, *,
+                  speed_factor: float = 1.2, speed_margin_m_s: float = 0.05, lag_m: float = 0.01,
+                  start_margin_m: float = 0.02, compression_factor: float = 1.5,
+                  compression_margin_m: float = 0.005, table_points: int = 400) -> "SoftLimits":
+        """The limits for ``trajectory`` (the trial's plan) in ``mode``, on this bench."""
+        e, tg = cfg.experiment, cfg.target
+        length = trajectory.link_length_m
+        # The planned speed as a function of the angle (monotonic: the speed never falls).
+        ts = [trajectory.t_contact_s * k / (table_points - 1) for k in range(table_points)]
+        angles: list[float] = []
+        speeds: list[float] = []
+        for t in ts:
+            theta, speed, _ = trajectory.sample(t)
+            if not angles or theta > angles[-1]:
+                angles.append(theta)
+                speeds.append(speed)
+        v_env_m_s = speed_factor * trajectory.speed_m_s + speed_margin_m_s
+        j_ref = reflected_inertia_kgm2(cfg.actuator.params(), parse_mode(mode))
+        m_r_kg = (loaded_output_inertia_kgm2(cfg) + j_ref) / length**2
+        k_eff = tg.k_d_n_per_m * tg.k_h_n_per_m / (tg.k_d_n_per_m + tg.k_h_n_per_m)
+        compression_m = compression_factor * v_env_m_s * math.sqrt(m_r_kg / k_eff) + compression_margin_m
+        plan_max_rad = trajectory.contact_angle_rad + compression_m / length
+        plan_min_rad = trajectory.start_angle_rad - start_margin_m / length
+        if plan_max_rad < e.max_link_angle_rad:
+            max_angle, why_angle = plan_max_rad, (
+                f"the target's maximum compression at {v_env_m_s:.2f} m/s, {compression_m * 1e3:.0f} mm past contact")
+        else:
+            max_angle, why_angle = e.max_link_angle_rad, "experiment.max_link_angle_rad"
+        if e.max_link_speed_rad_s < v_env_m_s / length:
+            why_speed = "experiment.max_link_speed_rad_s"
+        else:
+            why_speed = "the trial's speed envelope"
+        return cls(
+            min_angle_rad=max(plan_min_rad, e.min_link_angle_rad), max_angle_rad=max_angle,
+            angles_rad=angles, speeds_rad_s=speeds, speed_factor=speed_factor,
+            speed_margin_rad_s=speed_margin_m_s / length, lead_rad=lag_m / length,
+            reverse_speed_rad_s=min(v_env_m_s / length, e.max_link_speed_rad_s),
+            max_speed_rad_s=e.max_link_speed_rad_s, why_max_angle=why_angle, why_max_speed=why_speed,
+        )
+
+    def planned_speed_rad_s(self, theta_l_rad: float) -> float:
+        """The plan's link speed at this angle (0 before the start, the cruise speed past it)."""
+        angles = self._angles
+        i = bisect.bisect_right(angles, theta_l_rad)
+        if i == 0:
+            return self._speeds[0]
+        if i == len(angles):
+            return self._speeds[-1]
+        a0, a1 = angles[i - 1], angles[i]
+        v0, v1 = self._speeds[i - 1], self._speeds[i]
+        return v0 + (v1 - v0) * (theta_l_rad - a0) / (a1 - a0)
+
+    def speed_limit_rad_s(self, theta_l_rad: float) -> float:
+        """The highest link speed toward the target allowed at this angle, rad/s."""
+        envelope = self.speed_factor * self.planned_speed_rad_s(theta_l_rad + self.lead_rad) + self.speed_margin_rad_s
+        return min(envelope, self.max_speed_rad_s)
+
+    def check(self, theta_l_rad: float, theta_l_dot_rad_s: float) -> str | None:
+        """None within the limits; otherwise a sentence naming the limit and the value
+        (a NaN is outside every limit)."""
+        if not (self.min_angle_rad <= theta_l_rad <= self.max_angle_rad):
+            which = self._why_max_angle if theta_l_rad > self.min_angle_rad else "behind the start of the approach"
+            return (f"soft limit: link angle {theta_l_rad:.3f} rad outside [{self.min_angle_rad:.3f}, "
+                    f"{self.max_angle_rad:.3f}] rad ({which})")
+        if theta_l_dot_rad_s >= 0.0:
+            limit = self.speed_limit_rad_s(theta_l_rad)
+            if theta_l_dot_rad_s <= limit:
+                return None
+            planned = self.planned_speed_rad_s(theta_l_rad + self.lead_rad)
+            why = (self._why_max_speed if limit == self.max_speed_rad_s else
+                   f"the trial's speed envelope: {self.speed_factor:g} × planned {planned:.2f} + "
+                   f"{self.speed_margin_rad_s:.2f} rad/s at this angle")
+            return (f"soft limit: link speed {theta_l_dot_rad_s:.2f} rad/s above {limit:.2f} rad/s at "
+                    f"{theta_l_rad:.3f} rad ({why})")
+        if -theta_l_dot_rad_s <= self.reverse_speed_rad_s:
+            return None
+        if theta_l_dot_rad_s != theta_l_dot_rad_s:
+            return f"soft limit: link speed {theta_l_dot_rad_s} is not a number"
+        return (f"soft limit: link speed {theta_l_dot_rad_s:.2f} rad/s away from the target, beyond "
+                f"{self.reverse_speed_rad_s:.2f} rad/s")

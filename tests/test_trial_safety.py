@@ -9,12 +9,17 @@ import math
 from pathlib import Path
 from typing import Any
 
+import can
+import numpy as np
 import pytest
 
+from dmadrive import protocol
 from dmadrive.actuator import Actuator, CycleResult
 from dmadrive.backend import SimBackend
 from dmadrive.config import Config
+from dmadrive.control import Controller, PdGains, SoftLimits
 from dmadrive.experiments import TrialSpec, run_trial
+from dmadrive.experiments import trial as trial_module
 from dmadrive.experiments.trial import TrialResult
 from dmadrive.model import Mode
 from dmadrive.record import load_run
@@ -28,12 +33,32 @@ def fast_config() -> Config:
 
 
 class TappedSim(SimBackend):
-    """The lockstep bench, with every CycleResult of the actuator kept: each one's
-    ``command`` is the COMMAND that call put on the wire, answering the previous result."""
+    """The lockstep bench, with every CycleResult of the actuator kept (each one's
+    ``command`` is the COMMAND that call put on the wire, answering the previous result),
+    and every COMMAND frame the host sent, decoded, with its link-clock time (``sent``:
+    also those of the safe stop, which bypass the cycle)."""
 
     def __init__(self, cfg: Config, mode: Mode | str | None = None) -> None:
         super().__init__(cfg, mode)
         self.results: list[CycleResult] = []
+        self.sent: list[tuple[float, protocol.Command]] = []
+
+    async def open(self) -> None:
+        await super().open()
+        assert self.link is not None
+        link, send = self.link, self.link.send
+
+        def tapped(frame: can.Message) -> bool:
+            ok = send(frame)
+            try:
+                msg = protocol.decode(frame)
+            except protocol.DecodeError:
+                return ok
+            if isinstance(msg, protocol.Command):
+                self.sent.append((link.clock.now(), msg))
+            return ok
+
+        link.send = tapped  # type: ignore[method-assign]
 
     def actuator(self, **kwargs: Any) -> Actuator:
         act = super().actuator(**kwargs)
@@ -109,3 +134,75 @@ def test_a_silent_sun_gets_zero_torque_until_the_abort(tmp_path: Path) -> None:
     assert all((c.tau_sun_nm, c.tau_ring_nm) == (0.0, 0.0) for c in after)
     # ...and before the silence the approach was being driven.
     assert any(r.command is not None and r.command.tau_sun_nm != 0.0 for r in backend.results[:first_silent])
+
+
+# -------------------------------------------------- issue 10 §2: soft limits from the trial's plan
+
+
+class DampingSignError(Controller):
+    """A gain error: the speed feedback with the wrong sign (kd < 0). The link runs away
+    from the trajectory, faster and faster, during the approach."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.gains = PdGains(self.gains.kp_per_s2, -self.gains.kd_per_s)
+
+
+def test_a_gain_error_that_drives_the_link_too_fast_aborts_before_contact_with_zero_torque(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    cfg = fast_config()
+    monkeypatch.setattr(trial_module, "Controller", DampingSignError)
+    res, backend = run_tapped(cfg, TrialSpec(Mode.SDA_SUN, None, 0.001), tmp_path)
+    assert res.status == "aborted"
+    assert (res.reason or "").startswith("soft limit: link speed") and "speed envelope" in (res.reason or "")
+    run = load_run(res.run_dir)
+    assert not any(e["kind"] == "contact" for e in run["events"])
+    assert float(np.max(run["force"]["force_n"])) < 2.0  # the target was never touched
+    cyc = run["cycles"]
+    assert cyc["link_angle_rad"][-1] < cfg.bench.contact_angle_rad - 0.1  # well before the target
+    # Still within the configured 4 rad/s: the envelope from the plan caught it first.
+    assert abs(cyc["link_speed_rad_s"][-1]) < cfg.experiment.max_link_speed_rad_s
+    # The approach had been driven; from the aborting cycle on, only zero torque went out.
+    t_abort = float(cyc["t_s"][-1])
+    before = [c for t, c in backend.sent if t < t_abort]
+    after = [c for t, c in backend.sent if t >= t_abort]
+    assert any(c.tau_sun_nm != 0.0 for c in before)
+    assert after and all((c.tau_sun_nm, c.tau_ring_nm) == (0.0, 0.0) for c in after)
+
+
+def test_soft_limits_from_the_plan() -> None:
+    cfg = fast_config()
+    ctl = Controller(cfg, "sda-sun", None, 1e-3)
+    traj = ctl.trajectory
+    lim = SoftLimits.from_plan(cfg, traj, "sda-sun")
+    v = traj.link_speed_rad_s
+    # On the plan, within; at 1.2 x the plan plus the margin, out.
+    for t in np.linspace(0.0, traj.t_contact_s, 50):
+        theta, speed, _ = traj.sample(float(t))
+        assert lim.check(theta, speed) is None
+        assert lim.check(theta, 1.2 * traj.sample(float(t) + 0.2)[1] + 0.2) is not None
+    # The envelope follows the plan: near the start only the margin, at the cruise 1.2 V + margin.
+    assert lim.speed_limit_rad_s(traj.start_angle_rad - 0.05) < 0.25 * v
+    assert lim.speed_limit_rad_s(traj.contact_angle_rad) == pytest.approx(1.2 * v + 0.05 / 0.34)
+    # The angle limit: past the contact by more than the real compression (~12 mm), well
+    # inside the configured 0.3 rad.
+    past_m = (lim.max_angle_rad - traj.contact_angle_rad) * 0.34
+    assert 0.015 < past_m < 0.06
+    msg = lim.check(lim.max_angle_rad + 0.01, 0.0)
+    assert msg is not None and "link angle" in msg and "maximum compression" in msg
+    assert lim.check(traj.start_angle_rad - 0.2, 0.0) is not None
+    # A rebound is allowed up to the envelope's contact speed, not beyond.
+    assert lim.check(0.0, -1.0 * v) is None
+    assert "away from the target" in (lim.check(0.0, -2.0 * v) or "")
+    assert lim.check(math.nan, 0.0) is not None and lim.check(-0.1, math.nan) is not None
+
+
+def test_soft_limits_never_wider_than_the_configured_ones() -> None:
+    cfg = fast_config()
+    cfg.experiment.max_link_speed_rad_s = 0.5
+    cfg.experiment.max_link_angle_rad = 0.01
+    traj = Controller(cfg, "sda-sun", None, 1e-3).trajectory
+    lim = SoftLimits.from_plan(cfg, traj, "sda-sun")
+    assert lim.speed_limit_rad_s(0.0) == 0.5
+    assert "experiment.max_link_speed_rad_s" in (lim.check(-0.01, 0.6) or "")
+    assert lim.max_angle_rad == 0.01 and "experiment.max_link_angle_rad" in (lim.check(0.02, 0.0) or "")

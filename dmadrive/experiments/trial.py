@@ -5,7 +5,8 @@ actuator, and cycles at the period T: each cycle's feedback goes to the collisio
 and to the approach controller, whose torques go out in the next COMMAND. The controller
 cuts the torques to zero just before contact, so the impact is passive. The PRMS force
 stream is read alongside. The trial ends a fixed time after first contact, or aborts on a
-soft limit (link angle or speed), a fault, or Ctrl-C — the actuator then commands zero
+soft limit (link angle or speed, derived from the trial's plan: :class:`~dmadrive.control.SoftLimits`),
+a fault, or Ctrl-C — the actuator then commands zero
 torque and disables both motors, and the run folder says why.
 """
 
@@ -23,7 +24,7 @@ import numpy as np
 from ..backend import Backend, open_backend
 from ..candump import CandumpWriter
 from ..config import Config, config_to_dict
-from ..control import Controller, MotorMeasurement, cycle_data_complete, mode_gamma
+from ..control import Controller, MotorMeasurement, SoftLimits, cycle_data_complete, mode_gamma
 from ..model.params import Mode
 from ..observer import CollisionObserver, detection_report
 from ..protocol import CYCLE_MODULUS
@@ -162,6 +163,7 @@ async def run_trial(
     event_counts: dict[str, int] = {}
     observer = CollisionObserver(cfg, spec.mode, spec.period_s)
     controller = Controller(cfg, spec.mode, spec.gamma, spec.period_s)
+    limits = SoftLimits.from_plan(cfg, controller.trajectory, spec.mode)
     e = cfg.experiment
     backend = backend_factory(cfg, spec.mode) if backend_factory else open_backend(cfg, backend_kind, mode=spec.mode)
     cycle_t: list[float] = []
@@ -224,11 +226,9 @@ async def run_trial(
                         f"{t:.6f}", res.cycle, *_fields(sun), *_fields(ring),
                         tau[0], tau[1], theta, omega, f"{est:.3f}", len(res.events),
                     ))
-                    if not (e.min_link_angle_rad <= theta <= e.max_link_angle_rad):
-                        raise TrialAborted(f"soft limit: link angle {theta:.3f} rad outside "
-                                           f"[{e.min_link_angle_rad}, {e.max_link_angle_rad}]")
-                    if abs(omega) > e.max_link_speed_rad_s:
-                        raise TrialAborted(f"soft limit: link speed {omega:.2f} rad/s above {e.max_link_speed_rad_s}")
+                    crossed = limits.check(theta, omega)
+                    if crossed is not None:
+                        raise TrialAborted(crossed)
                     if t_end is None and trace.last_force_n() > CONTACT_THRESHOLD_N:
                         t_end = t_clock + e.record_after_contact_s
                     if t_end is not None and t_clock >= t_end:
