@@ -94,10 +94,13 @@ def test_a_gap_over_the_peak_flags_the_peak_and_what_depends_on_it() -> None:
     assert "force stream gap of 100.0 ms" in flags["peak_force_n"]
 
 
-def test_one_lost_sample_flags_the_peak_only_next_to_it() -> None:
-    assert validity_flags(_fig(), [ForceGap(1.02, 1.021, 1)], []) == {}
-    assert "peak_force_n" in validity_flags(_fig(), [ForceGap(1.05, 1.051, 1)], [])
-    assert "peak_force_n" in validity_flags(_fig(), [ForceGap(1.049, 1.05, 1)], [])
+def test_one_lost_sample_is_tolerated_anywhere_two_are_not() -> None:
+    """One sample (0.5 ms) is the stream's resolution: a 2 % corrupt stream still measures."""
+    for g in (ForceGap(1.02, 1.021, 1), ForceGap(1.05, 1.051, 1), ForceGap(1.0015, 1.0025, 1),
+              ForceGap(1.0095, 1.0105, 1)):
+        assert validity_flags(_fig(detected_s=1.01), [g], []) == {}, g
+    assert "peak_force_n" in validity_flags(_fig(), [ForceGap(1.05, 1.0515, 2)], [])
+    assert "contact" in validity_flags(_fig(), [ForceGap(1.0015, 1.003, 2)], [])
 
 
 def test_a_gap_over_the_rise_flags_the_contact_and_every_figure_measured_from_it() -> None:
@@ -114,8 +117,10 @@ def test_a_detection_before_contact_is_a_false_detection_not_a_negative_delay() 
 
 
 def test_a_gap_over_the_detection_instant_flags_the_force_at_detection() -> None:
-    flags = validity_flags(_fig(detected_s=1.01), [ForceGap(1.0095, 1.0105, 1)], [])
-    assert set(flags) == {"force_at_detection_n", "share_of_peak_at_detection"}
+    flags = validity_flags(_fig(detected_s=1.01), [ForceGap(1.0095, 1.011, 2)], [])
+    assert flags["force_at_detection_n"].startswith("force at detection not measured: force stream gap")
+    assert "share_of_peak_at_detection" in flags
+    assert "detection_delay_s" not in flags  # the detection instant itself is the observer's
 
 
 def test_no_complete_cycle_just_before_contact_flags_the_contact_speed() -> None:

@@ -135,6 +135,11 @@ UNTRUSTED_STATUS = 0x01 | 0x02
 #: even when the counter says nothing was lost (a stalled or restarted device)
 GAP_PERIODS = 1.5
 
+#: a gap of this many lost samples is tolerated: it is the stream's own resolution (0.5 ms at
+#: 2 kHz; a peak read next to it is off by ~0.01 N on the bench's 57 ms rise, a contact
+#: instant by less than a sample). Every longer gap makes the figures it touches unsupported.
+TOLERATED_LOST_SAMPLES = 1
+
 
 @dataclass(frozen=True, slots=True)
 class ForceGap:
@@ -154,6 +159,11 @@ class ForceGap:
             return f"the force stream ended at t = {self.start_s:.4f} s, before the trial did"
         return (f"force stream gap of {(self.end_s - self.start_s) * 1e3:.1f} ms "
                 f"({self.missing} samples lost, t = {self.start_s:.4f} to {self.end_s:.4f} s)")
+
+    @property
+    def significant(self) -> bool:
+        """More than :data:`TOLERATED_LOST_SAMPLES` lost, or a stream that never came back."""
+        return self.missing > TOLERATED_LOST_SAMPLES or math.isinf(self.end_s)
 
 
 def force_gaps(t_s: np.ndarray, device_s: np.ndarray, seq: np.ndarray, *, until_s: float | None = None,
@@ -203,29 +213,30 @@ def validity_flags(fig: TrialFigures, gaps: list[ForceGap], untrusted_s: list[fl
     """Per figure of :class:`~dmadrive.experiments.trial.TrialResult`, why the data cannot
     support it (a sentence); figures not named are supported.
 
+    Only significant gaps count (:attr:`ForceGap.significant`: more than one lost sample).
+
     - ``contact``: a gap between the resting level before the rise and the first sample
       above the threshold (the contact may have begun in it); then every figure measured
       from the contact instant is flagged too.
-    - ``peak_force_n``: a gap after contact of more than one sample, any gap next to the
-      peak sample (the force may have gone on rising in it), a trace that stops early, or
-      an overloaded/faulty sample after contact.
+    - ``peak_force_n``: a gap after contact (the peak may have been in it), a trace that
+      stops early (a later bounce can peak higher), or an overloaded/faulty sample after
+      contact.
     - ``detection_delay_s``: a detection before contact is a false detection, not a
       negative delay. ``force_at_detection_n``: a gap over the detection instant.
     - ``contact_speed_m_s``: no complete control cycle within three periods before contact.
     """
     flags: dict[str, str] = {}
-    t_c, t_pk = fig.contact_s, fig.peak_s
+    t_c = fig.contact_s
     if t_c is None:
         return flags
+    gaps = [g for g in gaps if g.significant]
     rise = fig.rise_s if fig.rise_s is not None else t_c
     for g in gaps:
         if g.end_s >= t_c - 0.002 and g.start_s <= rise:
             flags["contact"] = f"first contact not measured: {g.describe()} over the rise of the force"
             break
     for g in gaps:
-        after_contact = g.end_s > t_c
-        next_to_peak = t_pk is not None and (g.start_s == t_pk or g.end_s == t_pk)
-        if after_contact and (g.missing > 1 or math.isinf(g.end_s) or next_to_peak):
+        if g.end_s > t_c:
             flags["peak_force_n"] = f"peak not measured: {g.describe()} after contact"
             break
     else:

@@ -347,8 +347,9 @@ def _analyse(
         for name, why in flags.items():
             run.event("figure_flagged", figure=name, reason=why)
     elif status == "completed":
-        if gaps:
-            status, reason = "invalid", f"no contact seen on the PRMS, and {gaps[0].describe()}"
+        lost = [g for g in gaps if g.significant]
+        if lost:
+            status, reason = "invalid", f"no contact seen on the PRMS, and {lost[0].describe()}"
         else:
             status, reason = "aborted", "no contact seen on the PRMS"
     return TrialResult(
