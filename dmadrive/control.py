@@ -357,7 +357,9 @@ class TorqueAllocator:
             tau_r += friction_torque_nm(self.ring.coulomb_nm, self.ring.viscous_nms, wr) - self.r_r * tau_g
         if (tau_s + tau_r) * 0.0 != 0.0:  # an overflow on the way: inf or NaN in either
             return 0.0, 0.0
-        return clamp_or_zero(tau_s, self.limit_sun_nm), clamp_or_zero(tau_r, self.limit_ring_nm)
+        # Both finite here (a sum with an inf or NaN in it is not), so the plain clamp is safe.
+        ls, lr = self.limit_sun_nm, self.limit_ring_nm
+        return min(ls, max(-ls, tau_s)), min(lr, max(-lr, tau_r))
 
 
 class Controller:
@@ -427,10 +429,12 @@ class Controller:
         measurement instead would drive the link on stale data, and a NaN reaching the clamp
         would command a limit; zero torque for one period costs a little tracking.
         """
-        if not cycle_data_complete(t_s, sun_meas, ring_meas):
+        # cycle_data_complete(), inlined: this runs every cycle.
+        if (sun_meas is None or ring_meas is None
+                or (t_s + sun_meas.position_rad + sun_meas.velocity_rad_s + sun_meas.current_a
+                    + ring_meas.position_rad + ring_meas.velocity_rad_s + ring_meas.current_a) * 0.0 != 0.0):
             self.tau_sun_nm = self.tau_ring_nm = 0.0
             return 0.0, 0.0
-        assert sun_meas is not None and ring_meas is not None  # for the type checker
         r_s, r_r = self.allocator.r_s, self.allocator.r_r
         if self._t0_s is None:
             self._t0_s = t_s
