@@ -92,18 +92,21 @@ def commands_answering_incomplete_cycles(results: list[CycleResult]) -> list[tup
     return out
 
 
-@pytest.mark.parametrize("drop_rate,min_incomplete", [(0.01, 5), (0.10, 100)])
+@pytest.mark.parametrize("drop_rate,min_incomplete,mode,gamma", [
+    (0.01, 5, Mode.SDA_SUN, None), (0.10, 100, Mode.SDA_SUN, None), (0.10, 100, Mode.DMA, 0.5)])
 def test_frame_loss_never_commands_torque_on_a_cycle_without_data(tmp_path: Path, drop_rate: float,
-                                                                   min_incomplete: int) -> None:
+                                                                   min_incomplete: int, mode: Mode,
+                                                                   gamma: float | None) -> None:
     cfg = fast_config()
     cfg.sim.faults.can_drop_rate = drop_rate
-    res, backend = run_tapped(cfg, TrialSpec(Mode.SDA_SUN, None, 0.001), tmp_path)
+    res, backend = run_tapped(cfg, TrialSpec(mode, gamma, 0.001), tmp_path)
     answered = commands_answering_incomplete_cycles(backend.results)
     assert len(answered) >= min_incomplete  # the fault really hit the approach
     assert all(tau == (0.0, 0.0) for tau in answered), [t for t in answered if t != (0.0, 0.0)][:5]
     # The approach still drove (through the complete cycles) and reached the target.
     driven = [r.command for r in backend.results if r.command is not None and r.command.tau_sun_nm != 0.0]
     assert len(driven) > 100
+    assert res.contact_speed_m_s > 0.3 or "contact_speed_m_s" in res.flags
     assert res.status in ("completed", "invalid"), res.reason
     # cycles.csv says which cycles had no data: NaN time or NaN fields, and zero torque there.
     cyc = load_run(res.run_dir)["cycles"]
