@@ -567,6 +567,8 @@ class SoftLimits:
         """None within the limits; otherwise a sentence naming the limit and the value
         (a NaN is outside every limit)."""
         if not (self.min_angle_rad <= theta_l_rad <= self.max_angle_rad):
+            if theta_l_rad != theta_l_rad:
+                return "soft limit: link angle nan is not a number"
             which = self._why_max_angle if theta_l_rad > self.min_angle_rad else "behind the start of the approach"
             return (f"soft limit: link angle {theta_l_rad:.3f} rad outside [{self.min_angle_rad:.3f}, "
                     f"{self.max_angle_rad:.3f}] rad ({which})")

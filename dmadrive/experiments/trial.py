@@ -329,11 +329,6 @@ def _analyse(
                          float(cycle_t[i]) if i >= 0 else None, spec.period_s),
             gaps, [float(x) for x in untrusted],
         )
-        run.event("contact", t_s=t_c, contact_speed_m_s=v_c)
-        if "detection_delay_s" in flags and observer.detected_at_s is not None and observer.detected_at_s < t_c:
-            run.event("false_detection", t_s=observer.detected_at_s, before_contact_s=t_c - observer.detected_at_s)
-        elif observer.detected_at_s is not None:
-            run.event("detection", t_s=observer.detected_at_s, delay_s=delay, force_n=f_det)
         # No figure from a gap: what a flag names is not reported.
         figures = {"peak_force_n": peak, "time_to_peak_s": ttp, "detection_delay_s": delay,
                    "force_at_detection_n": f_det, "share_of_peak_at_detection": share,
@@ -342,6 +337,12 @@ def _analyse(
             if name in figures:
                 figures[name] = nan
         peak, ttp, delay, f_det, share, v_c, m_peak, m_ttp = figures.values()
+        run.event("contact", t_s=t_c, contact_speed_m_s=v_c)
+        det = observer.detected_at_s
+        if det is not None and det < t_c and "contact" not in flags:
+            run.event("false_detection", t_s=det, before_contact_s=t_c - det)
+        elif det is not None:
+            run.event("detection", t_s=det, delay_s=delay, force_n=f_det)
         if status == "completed" and ("contact" in flags or "peak_force_n" in flags):
             status, reason = "invalid", flags.get("contact", flags.get("peak_force_n"))
         for name, why in flags.items():
