@@ -197,3 +197,22 @@ def test_status_is_final_when_the_analysis_raises(tmp_path: Path, monkeypatch: p
     (status_file,) = tmp_path.glob("*/status.json")
     status = json.loads(status_file.read_text())
     assert status["status"] == "failed" and status["reason"] == "analysis failed: RuntimeError: model broke"
+
+
+def test_a_false_detection_on_the_stack_is_reported_as_such(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """An observer whose band is inside its free-motion noise fires during the approach: the
+    trial reports a false detection (event, flag), not a negative delay."""
+    from dmadrive.observer import CollisionObserver
+
+    class Jumpy(CollisionObserver):
+        def __init__(self, *args: object, **kwargs: object) -> None:
+            super().__init__(*args, band_n=0.01, **kwargs)  # type: ignore[misc, arg-type]
+
+    monkeypatch.setattr(trial_module, "CollisionObserver", Jumpy)
+    res = asyncio.run(run_trial(fast_config(), SPEC, tmp_path))
+    assert res.status == "completed"  # the measured figures stand
+    assert res.peak_force_n > 50
+    assert math.isnan(res.detection_delay_s) and math.isnan(res.force_at_detection_n)
+    assert res.flags["detection_delay_s"].startswith("false detection: the observer fired")
+    kinds = [e["kind"] for e in load_run(res.run_dir)["events"]]
+    assert "false_detection" in kinds and "detection" not in kinds
