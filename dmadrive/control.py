@@ -26,6 +26,7 @@ regulated at any γ, including 0 and 1.
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -33,7 +34,7 @@ from typing import NamedTuple
 
 from .config import Config
 from .errors import UserError
-from .model.inertia import gamma_opt, mass_matrix, output_inertia_kgm2
+from .model.inertia import gamma_opt, mass_matrix, output_inertia_kgm2, reflected_inertia_kgm2
 from .model.params import STANDARD_GRAVITY_M_S2, Mode
 
 __all__ = [
@@ -41,8 +42,11 @@ __all__ = [
     "Controller",
     "MotorMeasurement",
     "PdGains",
+    "SoftLimits",
     "TorqueAllocator",
     "TorqueCutoff",
+    "clamp_or_zero",
+    "cycle_data_complete",
     "friction_torque_nm",
     "gains_for_period",
     "gravity_torque_fn",
@@ -72,6 +76,28 @@ class MotorMeasurement(NamedTuple):
     position_rad: float
     velocity_rad_s: float
     current_a: float
+
+
+def clamp_or_zero(value: float, limit: float) -> float:
+    """``value`` clamped to [-limit, limit]; 0.0 when it is not a finite number.
+
+    ``min(L, max(-L, nan))`` is −L: a NaN from upstream would command a full reverse torque.
+    A value that is not a number says nothing about which way to push, so it gets none.
+    """
+    if value * 0.0 != 0.0:  # NaN or ±inf (cheaper than a math.isfinite call in the cycle)
+        return 0.0
+    return min(limit, max(-limit, value))
+
+
+def cycle_data_complete(t_s: float, sun_meas: MotorMeasurement | None, ring_meas: MotorMeasurement | None) -> bool:
+    """True when a cycle has everything the control needs: both measurements, and all
+    seven numbers (the time and each motor's position, velocity, current) finite."""
+    if sun_meas is None or ring_meas is None:
+        return False
+    # One test for all seven: NaN and ±inf propagate through the sum (a sum that overflows
+    # from finite values is refused too, on the safe side).
+    return (t_s + sun_meas.position_rad + sun_meas.velocity_rad_s + sun_meas.current_a
+            + ring_meas.position_rad + ring_meas.velocity_rad_s + ring_meas.current_a) * 0.0 == 0.0
 
 
 def smooth_sign(v: float, eps: float = SIGN_SMOOTHING_RAD_S) -> float:
@@ -322,7 +348,14 @@ class TorqueAllocator:
     def allocate(self, link_accel_rad_s2: float, internal_accel_rad_s2: float,
                  link_speed_rad_s: float, theta_l_rad: float) -> tuple[float, float]:
         """(τ_sun, τ_ring) N·m, clipped, for desired θ̈_L and φ̈, the desired θ̇_L (friction
-        feedforward) and the link angle (gravity compensation)."""
+        feedforward) and the link angle (gravity compensation).
+
+        (0.0, 0.0) when any input, or either torque computed from them, is not a finite
+        number: both motors get nothing rather than one a limit (or one a torque the other
+        does not balance).
+        """
+        if (link_accel_rad_s2 + internal_accel_rad_s2 + link_speed_rad_s + theta_l_rad) * 0.0 != 0.0:
+            return 0.0, 0.0
         g = self.gamma
         tau_g = self._gravity_nm(theta_l_rad)
         ws, wr = self.motor_speeds_rad_s(link_speed_rad_s)
@@ -338,11 +371,13 @@ class TorqueAllocator:
             tau_r = self.m_rr * link_accel_rad_s2 / self.r_r
         if self.drives_sun:
             tau_s += friction_torque_nm(self.sun.coulomb_nm, self.sun.viscous_nms, ws) - self.r_s * tau_g
-            tau_s = min(self.limit_sun_nm, max(-self.limit_sun_nm, tau_s))
         if self.drives_ring:
             tau_r += friction_torque_nm(self.ring.coulomb_nm, self.ring.viscous_nms, wr) - self.r_r * tau_g
-            tau_r = min(self.limit_ring_nm, max(-self.limit_ring_nm, tau_r))
-        return tau_s, tau_r
+        if (tau_s + tau_r) * 0.0 != 0.0:  # an overflow on the way: inf or NaN in either
+            return 0.0, 0.0
+        # Both finite here (a sum with an inf or NaN in it is not), so the plain clamp is safe.
+        ls, lr = self.limit_sun_nm, self.limit_ring_nm
+        return min(ls, max(-ls, tau_s)), min(lr, max(-lr, tau_r))
 
 
 class Controller:
@@ -407,8 +442,23 @@ class Controller:
         """Planned contact time on the caller's clock (None before the first update)."""
         return None if self._t0_s is None else self._t0_s + self.trajectory.t_contact_s
 
-    def update(self, t_s: float, sun_meas: MotorMeasurement, ring_meas: MotorMeasurement) -> tuple[float, float]:
-        """One cycle: measurements in, (τ_sun, τ_ring) N·m out."""
+    def update(self, t_s: float, sun_meas: MotorMeasurement | None,
+               ring_meas: MotorMeasurement | None) -> tuple[float, float]:
+        """One cycle: measurements in, (τ_sun, τ_ring) N·m out.
+
+        A cycle whose data is incomplete gets exactly (0.0, 0.0) and changes nothing else
+        (the start, the cut-off latch, the last link angle and speed stay as they were): a
+        missing measurement (``None``, a lost FEEDBACK) or any field that is not a finite
+        number, the time included (a lost SYNC gives NaN). Holding the previous cycle's
+        measurement instead would drive the link on stale data, and a NaN reaching the clamp
+        would command a limit; zero torque for one period costs a little tracking.
+        """
+        # cycle_data_complete(), inlined: this runs every cycle.
+        if (sun_meas is None or ring_meas is None
+                or (t_s + sun_meas.position_rad + sun_meas.velocity_rad_s + sun_meas.current_a
+                    + ring_meas.position_rad + ring_meas.velocity_rad_s + ring_meas.current_a) * 0.0 != 0.0):
+            self.tau_sun_nm = self.tau_ring_nm = 0.0
+            return 0.0, 0.0
         r_s, r_r = self.allocator.r_s, self.allocator.r_r
         if self._t0_s is None:
             self._t0_s = t_s
@@ -439,3 +489,126 @@ class Controller:
         tau = self.allocator.allocate(link_accel, internal_accel, speed_ff, theta_l)
         self.tau_sun_nm, self.tau_ring_nm = tau
         return tau
+
+
+class SoftLimits:
+    """The host's soft limits of one trial, derived from its plan: crossing one aborts the
+    trial (the caller raises, so the motors get zero torque and are disabled), it is never
+    a one-cycle clip.
+
+    - Speed envelope around the planned approach: moving toward the target the link may
+      go at most ``speed_factor`` × the planned speed *at its angle* plus ``speed_margin_m_s``
+      (at the tip); the planned speed is read ``lag_m`` further along the approach, which
+      allows the tracking lag during the acceleration (the planned speed only rises). Away
+      from the target (a rebound), ``speed_factor`` × the planned contact speed + margin.
+    - Angle limits: from ``start_margin_m`` behind the start angle to just past the target's
+      maximum compression at the envelope's contact speed: the energy bound
+      x = v √(m_r / k_eff) (all kinetic energy into the PRMS springs, no damping or friction,
+      so larger than the real compression), × ``compression_factor`` + ``compression_margin_m``.
+    - Never wider than the configured ``experiment`` limits (min/max_link_angle_rad,
+      max_link_speed_rad_s).
+
+    Angles rad, speeds rad/s on the link (θ_L, θ̇_L, positive toward the target); the
+    margins are tip distances/speeds, m and m/s. :meth:`check` is cheap (a bisection on a
+    table built here), for every cycle.
+    """
+
+    def __init__(self, min_angle_rad: float, max_angle_rad: float, angles_rad: list[float],
+                 speeds_rad_s: list[float], speed_factor: float, speed_margin_rad_s: float,
+                 lead_rad: float, reverse_speed_rad_s: float, max_speed_rad_s: float,
+                 why_max_angle: str, why_max_speed: str) -> None:
+        self.min_angle_rad = min_angle_rad
+        self.max_angle_rad = max_angle_rad
+        self._angles = angles_rad
+        self._speeds = speeds_rad_s
+        self.speed_factor = speed_factor
+        self.speed_margin_rad_s = speed_margin_rad_s
+        self.lead_rad = lead_rad
+        self.reverse_speed_rad_s = reverse_speed_rad_s
+        self.max_speed_rad_s = max_speed_rad_s
+        self._why_max_angle = why_max_angle
+        self._why_max_speed = why_max_speed
+
+    @classmethod
+    def from_plan(cls, cfg: Config, trajectory: ApproachTrajectory, mode: Mode | str, *,
+                  speed_factor: float = 1.2, speed_margin_m_s: float = 0.05, lag_m: float = 0.01,
+                  start_margin_m: float = 0.02, compression_factor: float = 1.5,
+                  compression_margin_m: float = 0.005, table_points: int = 400) -> "SoftLimits":
+        """The limits for ``trajectory`` (the trial's plan) in ``mode``, on this bench."""
+        e, tg = cfg.experiment, cfg.target
+        length = trajectory.link_length_m
+        # The planned speed as a function of the angle (monotonic: the speed never falls).
+        ts = [trajectory.t_contact_s * k / (table_points - 1) for k in range(table_points)]
+        angles: list[float] = []
+        speeds: list[float] = []
+        for t in ts:
+            theta, speed, _ = trajectory.sample(t)
+            if not angles or theta > angles[-1]:
+                angles.append(theta)
+                speeds.append(speed)
+        v_env_m_s = speed_factor * trajectory.speed_m_s + speed_margin_m_s
+        j_ref = reflected_inertia_kgm2(cfg.actuator.params(), parse_mode(mode))
+        m_r_kg = (loaded_output_inertia_kgm2(cfg) + j_ref) / length**2
+        k_eff = tg.k_d_n_per_m * tg.k_h_n_per_m / (tg.k_d_n_per_m + tg.k_h_n_per_m)
+        compression_m = compression_factor * v_env_m_s * math.sqrt(m_r_kg / k_eff) + compression_margin_m
+        plan_max_rad = trajectory.contact_angle_rad + compression_m / length
+        plan_min_rad = trajectory.start_angle_rad - start_margin_m / length
+        if plan_max_rad < e.max_link_angle_rad:
+            max_angle, why_angle = plan_max_rad, (
+                f"the target's maximum compression at {v_env_m_s:.2f} m/s, {compression_m * 1e3:.0f} mm past contact")
+        else:
+            max_angle, why_angle = e.max_link_angle_rad, "experiment.max_link_angle_rad"
+        if e.max_link_speed_rad_s < v_env_m_s / length:
+            why_speed = "experiment.max_link_speed_rad_s"
+        else:
+            why_speed = "the trial's speed envelope"
+        return cls(
+            min_angle_rad=max(plan_min_rad, e.min_link_angle_rad), max_angle_rad=max_angle,
+            angles_rad=angles, speeds_rad_s=speeds, speed_factor=speed_factor,
+            speed_margin_rad_s=speed_margin_m_s / length, lead_rad=lag_m / length,
+            reverse_speed_rad_s=min(v_env_m_s / length, e.max_link_speed_rad_s),
+            max_speed_rad_s=e.max_link_speed_rad_s, why_max_angle=why_angle, why_max_speed=why_speed,
+        )
+
+    def planned_speed_rad_s(self, theta_l_rad: float) -> float:
+        """The plan's link speed at this angle (0 before the start, the cruise speed past it)."""
+        angles = self._angles
+        i = bisect.bisect_right(angles, theta_l_rad)
+        if i == 0:
+            return self._speeds[0]
+        if i == len(angles):
+            return self._speeds[-1]
+        a0, a1 = angles[i - 1], angles[i]
+        v0, v1 = self._speeds[i - 1], self._speeds[i]
+        return v0 + (v1 - v0) * (theta_l_rad - a0) / (a1 - a0)
+
+    def speed_limit_rad_s(self, theta_l_rad: float) -> float:
+        """The highest link speed toward the target allowed at this angle, rad/s."""
+        envelope = self.speed_factor * self.planned_speed_rad_s(theta_l_rad + self.lead_rad) + self.speed_margin_rad_s
+        return min(envelope, self.max_speed_rad_s)
+
+    def check(self, theta_l_rad: float, theta_l_dot_rad_s: float) -> str | None:
+        """None within the limits; otherwise a sentence naming the limit and the value
+        (a NaN is outside every limit)."""
+        if not (self.min_angle_rad <= theta_l_rad <= self.max_angle_rad):
+            if theta_l_rad != theta_l_rad:
+                return "soft limit: link angle nan is not a number"
+            which = self._why_max_angle if theta_l_rad > self.min_angle_rad else "behind the start of the approach"
+            return (f"soft limit: link angle {theta_l_rad:.3f} rad outside [{self.min_angle_rad:.3f}, "
+                    f"{self.max_angle_rad:.3f}] rad ({which})")
+        if theta_l_dot_rad_s >= 0.0:
+            limit = self.speed_limit_rad_s(theta_l_rad)
+            if theta_l_dot_rad_s <= limit:
+                return None
+            planned = self.planned_speed_rad_s(theta_l_rad + self.lead_rad)
+            why = (self._why_max_speed if limit == self.max_speed_rad_s else
+                   f"the trial's speed envelope: {self.speed_factor:g} × planned {planned:.2f} + "
+                   f"{self.speed_margin_rad_s:.2f} rad/s at this angle")
+            return (f"soft limit: link speed {theta_l_dot_rad_s:.2f} rad/s above {limit:.2f} rad/s at "
+                    f"{theta_l_rad:.3f} rad ({why})")
+        if -theta_l_dot_rad_s <= self.reverse_speed_rad_s:
+            return None
+        if theta_l_dot_rad_s != theta_l_dot_rad_s:
+            return f"soft limit: link speed {theta_l_dot_rad_s} is not a number"
+        return (f"soft limit: link speed {theta_l_dot_rad_s:.2f} rad/s away from the target, beyond "
+                f"{self.reverse_speed_rad_s:.2f} rad/s")

@@ -9,7 +9,8 @@ from the cycle the observer detects the collision (:mod:`.reaction`). The PRMS f
 stream is read alongside. Before the approach both controllers get the trial's firmware
 envelope (speed limits, armed cut-off: :mod:`dmadrive.envelope`), so that a stalled host
 cannot make the impact harder. The trial ends a fixed time after first contact, or aborts on a
-soft limit (link angle or speed), a fault, or Ctrl-C — the actuator then commands zero
+soft limit (link angle or speed, derived from the trial's plan: :class:`~dmadrive.control.SoftLimits`),
+a fault, or Ctrl-C — the actuator then commands zero
 torque and disables both motors, and the run folder says why.
 """
 
@@ -28,16 +29,26 @@ from .. import stop_signals
 from ..backend import Backend, open_backend
 from ..candump import CandumpWriter
 from ..config import Config, Reaction, config_to_dict
-from ..control import Controller, MotorMeasurement, mode_gamma
+from ..control import Controller, MotorMeasurement, SoftLimits, cycle_data_complete, mode_gamma
 from ..envelope import plan_envelope
 from ..model.params import Mode
 from ..observer import CollisionObserver, detection_report
+from ..protocol import CYCLE_MODULUS
 from ..record import RunFolder
 from ..served_bench import check_served_bench
-from .analysis import ForceTrace, first_contact_s, model_peak_force_n, peak_after
-from .reaction import ReactionLatch, ZeroCommandWatch, reaction_report
+from .analysis import (
+    UNTRUSTED_STATUS,
+    ForceTrace,
+    TrialFigures,
+    first_contact_s,
+    force_gaps,
+    model_peak_force_n,
+    peak_after,
+    validity_flags,
+)
 from .arming import ArmingFailed, arm_envelope
 from .host_stall import HostStall
+from .reaction import ReactionLatch, ZeroCommandWatch, reaction_report
 
 #: a controller whose FEEDBACK is missing this many cycles in a row is lost: abort
 LOST_CONTROLLER_CYCLES = 10
@@ -87,7 +98,12 @@ class TrialSpec:
 
 @dataclass
 class TrialResult:
-    """The figures of one trial (SI units; NaN where not measured)."""
+    """The figures of one trial (SI units; NaN where not measured).
+
+    ``status``: ``completed``; ``invalid`` when the data cannot support the trial's
+    contact or peak (``reason`` says why); ``aborted`` (soft limit, fault, no contact,
+    interrupted). ``flags`` names each figure the data cannot support and why.
+    """
 
     mode: str
     gamma: float | None
@@ -116,26 +132,35 @@ class TrialResult:
     reaction_delay_s: float = math.nan
     force_at_reaction_n: float = math.nan
     share_of_peak_at_reaction: float = math.nan
+    #: figure name (or "contact") -> why the data cannot support it; that figure is NaN
+    flags: dict[str, str] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
 
 
-def _meas(fb: Any, previous: MotorMeasurement | None) -> MotorMeasurement:
-    """A feedback as the controller's measurement; a missing one holds the previous value
-    (the cycle reports it as an event)."""
+#: the cycles.csv fields of a motor whose FEEDBACK is missing this cycle
+_NO_FEEDBACK = (math.nan, math.nan, math.nan)
+
+
+def _meas(fb: Any) -> MotorMeasurement | None:
+    """A feedback as the controller's measurement; None when it is missing (the cycle
+    reports that as an event). Never the previous cycle's value: the controller commands
+    zero torque for a cycle without fresh data, and the observer skips it."""
     if fb is None:
-        if previous is None:
-            raise TrialAborted("no feedback from a controller at start")
-        return previous
+        return None
     return MotorMeasurement(fb.position_rad, fb.velocity_rad_s, fb.current_a)
+
+
+def _fields(m: MotorMeasurement | None) -> tuple[float, float, float]:
+    return _NO_FEEDBACK if m is None else (m.position_rad, m.velocity_rad_s, m.current_a)
 
 
 async def _read_force(backend: Backend, trace: ForceTrace, stream: Any) -> None:
     assert backend.force is not None
     async for s in backend.force.samples():
         t = backend.force_time_s(s)
-        trace.append(t, s.force_n, s.timestamp_us * 1e-6)
+        trace.append(t, s.force_n, s.timestamp_us * 1e-6, s.seq, s.status)
         stream.write((f"{t:.6f}", f"{s.timestamp_us * 1e-6:.6f}", f"{s.force_n:.4f}", s.seq))
 
 
@@ -171,6 +196,7 @@ async def run_trial(
     controller = Controller(cfg, spec.mode, spec.gamma, spec.period_s, track_through_contact=on_detection)
     latch = ReactionLatch(spec.reaction, cfg.experiment.reaction_backstop_s)
     zero_watch = ZeroCommandWatch()
+    limits = SoftLimits.from_plan(cfg, controller.trajectory, spec.mode)
     e = cfg.experiment
     backend = backend_factory(cfg, spec.mode) if backend_factory else open_backend(cfg, backend_kind, mode=spec.mode)
     # the firmware's own envelope (speed limits, armed cut-off), from the planned approach
@@ -192,27 +218,38 @@ async def run_trial(
             async with backend.actuator() as act:
                 res = act.last
                 for _ in range(50):  # a real-time start may lose the first feedbacks
-                    if res.sun is not None and res.ring is not None:
+                    if cycle_data_complete(res.timing.sync_s, _meas(res.sun), _meas(res.ring)):
                         break
                     res = await act.cycle(0.0, 0.0)
+                else:
+                    raise TrialAborted("no complete cycle (SYNC and both FEEDBACKs) in the first 50 at start")
                 try:  # after ENABLE, before the approach; the approach starts at the returned cycle
                     res = await arm_envelope(act, envelope, res)
                 except ArmingFailed as exc:
                     raise TrialAborted(str(exc)) from None
                 t_end: float | None = None
-                t_start = res.timing.sync_s
-                sun = ring = None
+                t_start = t_clock = res.timing.sync_s
+                prev_cycle = (res.cycle - 1) % CYCLE_MODULUS
                 # Give up if contact never comes: planned contact time plus a margin.
                 t_give_up = t_start + controller.trajectory.t_contact_s + 1.0
                 tau = (0.0, 0.0)
                 missing_in_a_row = {"sun": 0, "ring": 0}
                 while True:
-                    sun, ring = _meas(res.sun, sun), _meas(res.ring, ring)
+                    sun, ring = _meas(res.sun), _meas(res.ring)
                     t = res.timing.sync_s
-                    est = observer.update(t, sun, ring, *tau)
-                    tau = controller.update(t, sun, ring)
+                    complete = cycle_data_complete(t, sun, ring)
+                    # The trial's own clock goes on through a lost SYNC (NaN time), so the
+                    # record window and the give-up time still end the loop.
+                    t_clock = t if complete else t_clock + spec.period_s
+                    if complete and sun and ring and res.cycle == (prev_cycle + 1) % CYCLE_MODULUS:
+                        est = observer.update(t, sun, ring, *tau)
+                    else:
+                        observer.gap()
+                        est = observer.estimate_n
+                    prev_cycle = res.cycle
+                    tau = controller.update(t, sun, ring)  # (0, 0) for an incomplete cycle
                     # On-detection: zero torque from the cycle the observer first crossed its band.
-                    if latch.update(t, observer.detected, controller.t_contact_s):
+                    if latch.update(t_clock, observer.detected, controller.t_contact_s):
                         tau = (0.0, 0.0)
                     n_cycles += 1
                     for ev in res.events:
@@ -228,23 +265,21 @@ async def run_trial(
                             raise TrialAborted(f"{role} controller lost: no FEEDBACK for "
                                                f"{LOST_CONTROLLER_CYCLES} cycles in a row")
                     theta, omega = controller.link_angle_rad, controller.link_speed_rad_s
-                    cycle_t.append(t)
-                    link_speed.append(omega)
+                    if complete:  # figures (contact speed) come only from cycles with data
+                        cycle_t.append(t)
+                        link_speed.append(omega)
                     cycles_csv.write((
-                        f"{t:.6f}", res.cycle, sun.position_rad, sun.velocity_rad_s, sun.current_a,
-                        ring.position_rad, ring.velocity_rad_s, ring.current_a,
+                        f"{t:.6f}", res.cycle, *_fields(sun), *_fields(ring),
                         tau[0], tau[1], theta, omega, f"{est:.3f}", len(res.events),
                     ))
-                    if not (e.min_link_angle_rad <= theta <= e.max_link_angle_rad):
-                        raise TrialAborted(f"soft limit: link angle {theta:.3f} rad outside "
-                                           f"[{e.min_link_angle_rad}, {e.max_link_angle_rad}]")
-                    if abs(omega) > e.max_link_speed_rad_s:
-                        raise TrialAborted(f"soft limit: link speed {omega:.2f} rad/s above {e.max_link_speed_rad_s}")
+                    crossed = limits.check(theta, omega)
+                    if crossed is not None:
+                        raise TrialAborted(crossed)
                     if t_end is None and trace.last_force_n() > CONTACT_THRESHOLD_N:
-                        t_end = t + e.record_after_contact_s
-                    if t_end is not None and t >= t_end:
+                        t_end = t_clock + e.record_after_contact_s
+                    if t_end is not None and t_clock >= t_end:
                         break
-                    if t_end is None and t > t_give_up:
+                    if t_end is None and t_clock > t_give_up:
                         raise TrialAborted("no contact: the force never rose above "
                                            f"{CONTACT_THRESHOLD_N} N within 1 s of the planned contact")
                     # Let the force reader (and any subscriber task) run: in lockstep the
@@ -279,12 +314,17 @@ async def run_trial(
             remove_tap()
             can_log.close()
 
-    result = _analyse(cfg, spec, gamma, trace, observer, np.array(cycle_t), np.array(link_speed), run,
-                      status, reason, n_cycles, missed, event_counts)
-    if backend.force is not None:
-        result.prms = backend.force.stats.as_dict()
-    _add_reaction(result, spec, latch, zero_watch, trace, run)
-    _finish(run, status, reason, result.as_dict())
+    try:
+        result = _analyse(cfg, spec, gamma, trace, observer, np.array(cycle_t), np.array(link_speed), run,
+                          status, reason, n_cycles, missed, event_counts)
+        if backend.force is not None:
+            result.prms = backend.force.stats.as_dict()
+        _add_reaction(result, spec, latch, zero_watch, trace, run)
+    except BaseException as exc:
+        # The motors are safe by now; the folder must still end in a final status.
+        _finish(run, "failed", f"analysis failed: {type(exc).__name__}: {exc}", None)
+        raise
+    _finish(run, result.status, result.reason, result.as_dict())
     return result
 
 
@@ -321,32 +361,68 @@ def _analyse(
     cycle_t: np.ndarray, link_speed: np.ndarray, run: RunFolder, status: str, reason: str | None,
     n_cycles: int, missed: int, event_counts: dict[str, int],
 ) -> TrialResult:
+    """The trial's figures, each only where the data supports it.
+
+    ``cycle_t``/``link_speed`` hold the complete control cycles only. A figure that a gap in
+    the force stream (or a false detection, or missing cycles) leaves unsupported is NaN and
+    named in ``flags`` with the reason; a trial whose contact or peak was not measured is
+    ``invalid``, never ``completed``.
+    """
     t, f = trace.arrays()
     nan = math.nan
     peak = ttp = delay = f_det = share = v_c = m_peak = m_ttp = nan
     t_c = first_contact_s(t, f, CONTACT_THRESHOLD_N)
+    gaps = force_gaps(t, trace.device_times(), trace.seqs(),
+                      until_s=float(cycle_t[-1]) if len(cycle_t) else None)
+    flags: dict[str, str] = {}
     if t_c is not None:
         peak, t_peak = peak_after(t, f, t_c)
         ttp = t_peak - t_c
-        # Contact speed: the tip speed at the last cycle before first contact.
+        # Contact speed: the tip speed at the last (complete) cycle before first contact.
         i = int(np.searchsorted(cycle_t, t_c, side="right")) - 1
         if i >= 0:
             v_c = float(link_speed[i] * cfg.bench.link_length_m)
-        rep = detection_report(observer.detected_at_s, t_c, t, f)
+        rep = detection_report(observer.detected_at_s, t_c, t, f)  # type: ignore[arg-type]
         delay, f_det = rep.delay_s, rep.force_at_detection_n
         if math.isfinite(f_det) and peak > 0:
             share = f_det / peak
         if math.isfinite(v_c) and v_c > 0:
             m_peak, m_ttp = model_peak_force_n(cfg, spec.mode, gamma, v_c)
+        above = np.flatnonzero(f > CONTACT_THRESHOLD_N)
+        untrusted = t[(trace.statuses() & UNTRUSTED_STATUS) != 0]
+        flags = validity_flags(
+            TrialFigures(t_c, float(t[above[0]]), t_peak, observer.detected_at_s,
+                         float(cycle_t[i]) if i >= 0 else None, spec.period_s),
+            gaps, [float(x) for x in untrusted],
+        )
+        # No figure from a gap: what a flag names is not reported.
+        figures = {"peak_force_n": peak, "time_to_peak_s": ttp, "detection_delay_s": delay,
+                   "force_at_detection_n": f_det, "share_of_peak_at_detection": share,
+                   "contact_speed_m_s": v_c, "model_peak_force_n": m_peak, "model_time_to_peak_s": m_ttp}
+        for name in flags:
+            if name in figures:
+                figures[name] = nan
+        peak, ttp, delay, f_det, share, v_c, m_peak, m_ttp = figures.values()
         run.event("contact", t_s=t_c, contact_speed_m_s=v_c)
-        if observer.detected_at_s is not None:
-            run.event("detection", t_s=observer.detected_at_s, delay_s=delay, force_n=f_det)
+        det = observer.detected_at_s
+        if det is not None and det < t_c and "contact" not in flags:
+            run.event("false_detection", t_s=det, before_contact_s=t_c - det)
+        elif det is not None:
+            run.event("detection", t_s=det, delay_s=delay, force_n=f_det)
+        if status == "completed" and ("contact" in flags or "peak_force_n" in flags):
+            status, reason = "invalid", flags.get("contact", flags.get("peak_force_n"))
+        for name, why in flags.items():
+            run.event("figure_flagged", figure=name, reason=why)
     elif status == "completed":
-        status, reason = "aborted", "no contact seen on the PRMS"
+        lost = [g for g in gaps if g.significant]
+        if lost:
+            status, reason = "invalid", f"no contact seen on the PRMS, and {lost[0].describe()}"
+        else:
+            status, reason = "aborted", "no contact seen on the PRMS"
     return TrialResult(
         mode=spec.mode.value, gamma=gamma if spec.mode is Mode.DMA else None, period_s=spec.period_s,
         repeat=spec.repeat, status=status, reason=reason, peak_force_n=peak, time_to_peak_s=ttp,
         detection_delay_s=delay, force_at_detection_n=f_det, share_of_peak_at_detection=share,
         contact_speed_m_s=v_c, model_peak_force_n=m_peak, model_time_to_peak_s=m_ttp,
-        cycles=n_cycles, missed_cycles=missed, run_dir=str(run.path), events=event_counts,
+        cycles=n_cycles, missed_cycles=missed, run_dir=str(run.path), events=event_counts, flags=flags,
     )
