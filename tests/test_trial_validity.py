@@ -206,7 +206,7 @@ def test_a_false_detection_on_the_stack_is_reported_as_such(tmp_path: Path, monk
 
     class Jumpy(CollisionObserver):
         def __init__(self, *args: object, **kwargs: object) -> None:
-            super().__init__(*args, band_n=0.01, **kwargs)  # type: ignore[misc, arg-type]
+            super().__init__(*args, **{**kwargs, "band_n": 0.01})  # type: ignore[misc, arg-type]
 
     monkeypatch.setattr(trial_module, "CollisionObserver", Jumpy)
     res = asyncio.run(run_trial(fast_config(), SPEC, tmp_path))

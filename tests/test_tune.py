@@ -36,7 +36,10 @@ def test_a_free_motion_run_never_touches_and_covers_the_approach(sda_sun_1ms: li
     force = [float(x) for x in _column(Path(run.run_dir) / "force.csv", "force_n")]
     assert max(abs(f) for f in force) < 1.0, "the target was in reach"
     status = json.loads((Path(run.run_dir) / "status.json").read_text())
-    assert status["reason"].startswith("no contact")
+    # it ends with no contact, or on the soft angle limit just past where the target would be
+    # (the link coasts on after the cut-off): either way after the tuning window
+    assert status["reason"].startswith(("no contact", "soft limit: link angle"))
+    assert run.t_s[-1] > run.window_end_s
     # the window runs past the planned contact: the cruise at the impact speed is in it
     speeds = [s.velocity_rad_s for s, t in zip(run.sun, run.t_s, strict=True) if t <= run.window_end_s]
     assert max(speeds) * (1 / 297) * 0.34 == pytest.approx(0.4, rel=0.05)
