@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 import can
 
 from . import protocol
-from .canbus import BusStateEvent, CanLink, ErrorFrameEvent, ReceiveFailed, SendFailed
+from .canbus import BusStateEvent, CanLink, ErrorFrameEvent, ReceiveFailed, SendFailed, TxOverflow
 from .config import Config, MotorConfig
 from .errors import DmadriveError, UserError
 from .motor import ControllerFaulted, HeartbeatLost, MotorController, MotorError, MotorEvent, StateChanged
@@ -76,6 +76,7 @@ __all__ = [
     "MotorLimits",
     "NoSync",
     "StateChanged",
+    "TxOverflow",
     "VelocityLimitExceeded",
 ]
 
@@ -188,6 +189,7 @@ CycleEvent = (
     | LimitClipped
     | VelocityLimitExceeded
     | CurrentLimitExceeded
+    | TxOverflow
     | MotorEvent
 )
 
@@ -279,6 +281,7 @@ class ActuatorStats:
     velocity_limited: int = 0
     bus_errors: int = 0
     bus_off: int = 0
+    tx_overflows: int = 0
     foreign_frames: int = 0
     subscriber_errors: int = 0
 
@@ -745,6 +748,8 @@ class Actuator:
                 events.append(BusErrorEvent(ev.timestamp_s, f"send of 0x{ev.arbitration_id:03X} failed: {ev.error}"))
             elif isinstance(ev, ReceiveFailed):
                 events.append(BusErrorEvent(ev.timestamp_s, f"receive failed: {ev.error}"))
+            elif isinstance(ev, TxOverflow):
+                events.append(ev)
 
     def _count(self, events: list[CycleEvent]) -> None:
         s = self.stats
@@ -759,6 +764,8 @@ class Actuator:
                 s.bus_off += 1
             elif isinstance(e, BusErrorEvent):
                 s.bus_errors += 1
+            elif isinstance(e, TxOverflow):
+                s.tx_overflows += 1
 
     # ---------------------------------------------------------------- start and stop
 

@@ -32,6 +32,7 @@ bounded; when nobody reads, the oldest frames are dropped and counted.
 from __future__ import annotations
 
 import asyncio
+import errno
 import logging
 import math
 from collections import deque
@@ -111,6 +112,18 @@ class SendFailed:
 
 
 @dataclass(frozen=True, slots=True)
+class TxOverflow:
+    """The interface's transmit queue was full: the frame was dropped, not waited for.
+
+    A send never blocks the cycle (a blocking send inside the event loop, while the far
+    side is itself blocked sending to us, is a deadlock); the frame is lost and counted in
+    ``stats.tx_overflows``, and the cycle goes on to its deadline."""
+
+    timestamp_s: float
+    arbitration_id: int
+
+
+@dataclass(frozen=True, slots=True)
 class ReceiveFailed:
     """The receive side stopped with an exception; no more frames will arrive."""
 
@@ -118,7 +131,10 @@ class ReceiveFailed:
     error: str
 
 
-LinkEvent = ErrorFrameEvent | BusStateEvent | SendFailed | ReceiveFailed
+LinkEvent = ErrorFrameEvent | BusStateEvent | SendFailed | TxOverflow | ReceiveFailed
+
+# errno values with which interfaces report a full transmit queue (SocketCAN: ENOBUFS)
+_TX_FULL_ERRNOS = frozenset({errno.ENOBUFS, errno.EAGAIN, errno.EWOULDBLOCK})
 
 # SocketCAN error classes (linux/can/error.h), the layout python-can passes through.
 _CAN_ERR_TX_TIMEOUT = 0x001
@@ -180,6 +196,7 @@ class LinkStats:
         "error_frames",
         "decode_errors",
         "send_errors",
+        "tx_overflows",
         "dropped_frames",
         "listener_errors",
         "_bits_in",
@@ -202,6 +219,7 @@ class LinkStats:
         self.error_frames = 0
         self.decode_errors = 0
         self.send_errors = 0
+        self.tx_overflows = 0
         self.dropped_frames = 0
         self.listener_errors = 0
         self._bits_in = 0
@@ -285,6 +303,7 @@ class LinkStats:
             "error_frames": self.error_frames,
             "decode_errors": self.decode_errors,
             "send_errors": self.send_errors,
+            "tx_overflows": self.tx_overflows,
             "dropped_frames": self.dropped_frames,
             "listener_errors": self.listener_errors,
             "bus_load": self.bus_load(),
@@ -603,7 +622,11 @@ class CanLink:
     def send(self, frame: can.Message) -> bool:
         """Send one frame now; synchronous, so it works from a ``finally`` during
         cancellation. Returns ``False`` (and records a :class:`SendFailed` event, counted
-        in ``stats.send_errors``) instead of raising if python-can refuses it.
+        in ``stats.send_errors``) instead of raising if python-can refuses it; a full
+        transmit queue is a :class:`TxOverflow` (``stats.tx_overflows``) instead. It never
+        waits for room: ``bus.send`` is called with python-can's default timeout, which the
+        project's own buses (bench pipe, lockstep, sim-serve bridge) treat as "do not
+        block", and SocketCAN as "poll once".
         ``frame.timestamp`` is set to the link-clock time of sending.
         """
         t = self.clock.now()
@@ -613,6 +636,10 @@ class CanLink:
         try:
             self.bus.send(frame)
         except (can.CanError, OSError, ValueError) as exc:
+            if _tx_queue_full(exc):
+                self.stats.tx_overflows += 1
+                self._events.append(TxOverflow(t, frame.arbitration_id))
+                return False
             return self._send_failed(t, frame, f"{type(exc).__name__}: {exc}")
         self.stats.frames_out += 1
         self.stats._note(t, frame, True)
@@ -659,6 +686,16 @@ class CanLink:
         out = list(self._events)
         self._events.clear()
         return out
+
+
+def _tx_queue_full(exc: BaseException) -> bool:
+    """Whether a send failed only because the transmit queue was full (python-can raises
+    ``CanOperationError`` with the errno, or SocketCAN's "Transmit buffer full" after its
+    poll timed out)."""
+    code = getattr(exc, "error_code", None) if isinstance(exc, can.CanError) else getattr(exc, "errno", None)
+    if code in _TX_FULL_ERRNOS:
+        return True
+    return isinstance(exc, can.CanOperationError) and "buffer full" in str(exc).lower()
 
 
 def _resolve(fut: asyncio.Future[None]) -> None:

@@ -14,10 +14,12 @@ updated when the bench's clock slips) and stops it on exit.
 
 from __future__ import annotations
 
+import errno
 import multiprocessing as mp
 import select
 import socket
 import struct
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -29,11 +31,22 @@ _EXT, _ERR, _RTR = 1, 2, 4
 WARM_UP_TICKS = 100
 
 
+class TxQueueFull(can.CanOperationError):
+    """The pipe had no room for a frame within the send's timeout; the frame is dropped.
+
+    ``error_code`` is ``errno.ENOBUFS``, what SocketCAN reports for a full transmit queue,
+    so the driver's link classifies both the same way (a ``TxOverflow`` event)."""
+
+
 class PipeBus(can.BusABC):
     """A python-can bus over one end of a ``SOCK_SEQPACKET`` socket pair."""
 
     def __init__(self, sock: socket.socket, channel: str = "pipe", **kwargs: Any) -> None:
+        # Non-blocking: see send. Receives wait in select, never in recv.
+        sock.setblocking(False)
         self._sock = sock
+        #: frames refused because the pipe was full (the far side not reading)
+        self.tx_overflows = 0
         self.channel_info = f"dmadrive bench pipe ({channel})"
         super().__init__(channel=channel, **kwargs)
 
@@ -41,19 +54,44 @@ class PipeBus(can.BusABC):
         return self._sock.fileno()
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """Put one frame in the pipe, waiting at most ``timeout`` s for room.
+
+        ``timeout=None`` (python-can's "block") does not wait at all here: this bus is
+        written from an event loop and from the bench's clock thread, and a blocking send
+        while the other side is itself blocked sending is a deadlock. A full pipe raises
+        :class:`TxQueueFull`: the frame is lost, as a real adapter's full transmit queue
+        loses it; the caller counts it and goes on.
+        """
         flags = (_EXT if msg.is_extended_id else 0) | (_ERR if msg.is_error_frame else 0) | (
             _RTR if msg.is_remote_frame else 0)
         data = bytes(msg.data).ljust(8, b"\0")[:8]
+        packet = _RECORD.pack(msg.timestamp or 0.0, msg.arbitration_id, msg.dlc, flags, data)
+        sock = self._sock
         try:
-            self._sock.send(_RECORD.pack(msg.timestamp or 0.0, msg.arbitration_id, msg.dlc, flags, data))
+            sock.send(packet)
+            return
+        except BlockingIOError:
+            pass
         except OSError as exc:
             raise can.CanOperationError(f"bench pipe: {exc}") from exc
+        if timeout is not None and timeout > 0:
+            deadline = time.perf_counter() + timeout
+            while (remaining := deadline - time.perf_counter()) > 0:
+                select.select([], [sock], [], remaining)
+                try:
+                    sock.send(packet)
+                    return
+                except BlockingIOError:
+                    continue
+                except OSError as exc:
+                    raise can.CanOperationError(f"bench pipe: {exc}") from exc
+        self.tx_overflows += 1
+        raise TxQueueFull(f"bench pipe: transmit queue full, frame 0x{msg.arbitration_id:03X} dropped", errno.ENOBUFS)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        if timeout is not None:
-            ready, _, _ = select.select([self._sock], [], [], max(0.0, timeout))
-            if not ready:
-                return None, False
+        ready, _, _ = select.select([self._sock], [], [], None if timeout is None else max(0.0, timeout))
+        if not ready:
+            return None, False
         try:
             rec = self._sock.recv(_RECORD.size)
         except BlockingIOError:
@@ -121,6 +159,7 @@ def _child(cfg_json: str, mode: str, sock: socket.socket, ctrl: Any, epoch: Any)
     report = FinalReport(
         timing_log=list(bench.core.timing_log),
         overruns=runner.overruns,
+        tx_overflows=runner.tx_overflows,
         error=repr(runner.error) if runner.error is not None else None,
     )
     try:
@@ -137,6 +176,8 @@ class FinalReport:
     timing_log: list[Any] = field(default_factory=list)
     #: ticks at which the bench's clock slipped (the runner woke too late)
     overruns: int = 0
+    #: frames the bench could not send because the pipe was full (the host not reading)
+    tx_overflows: int = 0
     #: the runner's error, if it stopped on one
     error: str | None = None
 
@@ -191,7 +232,6 @@ class ProcessBench:
                     pass
             except BlockingIOError:
                 pass
-            host_sock.setblocking(True)
             self.host_bus = PipeBus(host_sock)
         return self
 

@@ -63,6 +63,8 @@ class RealtimeRunner:
         #: bench's clock slipped against it because of them, s
         self.overruns = 0
         self.slip_s = 0.0
+        #: frames the bus refused (transmit queue full): lost, never waited for
+        self.tx_overflows = 0
         self.error: BaseException | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -96,8 +98,9 @@ class RealtimeRunner:
             try:
                 self.bus.send(f)
             except can.CanError:
-                # A full TX queue on a real adapter: the frame is lost, like on hardware.
-                self.core.faults.dropped += 1
+                # A full TX queue (a real adapter's, or the bench pipe when the host does
+                # not read): the frame is lost, like on hardware, and the clock goes on.
+                self.tx_overflows += 1
 
     @property
     def plant_epoch_s(self) -> float:

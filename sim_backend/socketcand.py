@@ -349,7 +349,8 @@ def _parse_send(args: list[str], *, remote: bool, timestamp_s: float, channel: s
 @dataclass(slots=True)
 class SocketcandStats:
     """Counters since start. ``frames_out`` counts deliveries (one frame to two clients
-    is 2); ``dropped`` counts deliveries skipped because a client's send buffer was full."""
+    is 2); ``dropped`` counts deliveries skipped because a client's send buffer was full, and
+    frames broadcast from another thread while the loop's queue was full (a send never waits)."""
 
     frames_in: int = 0
     frames_out: int = 0
@@ -442,6 +443,7 @@ class SocketcandServer:
         clock: Callable[[], float] = time.time,
         rawmode_grace_s: float = 0.05,
         max_buffered_bytes: int = 256 * 1024,
+        max_pending_frames: int = 4096,
     ) -> None:
         if not channel or any(c.isspace() or c in "<>" for c in channel) or len(channel) > 16:
             raise ValueError(f"channel must be 1..16 characters without spaces or <>, got {channel!r}")
@@ -454,6 +456,8 @@ class SocketcandServer:
         self.on_frame = on_frame
         self.rawmode_grace_s = rawmode_grace_s
         self.max_buffered_bytes = max_buffered_bytes
+        #: frames broadcast from other threads that may wait for the loop; beyond, dropped
+        self.max_pending_frames = max_pending_frames
         self._clock = clock
         self._requested_port = port
         self._port: int | None = None
@@ -577,6 +581,11 @@ class SocketcandServer:
         # From another thread: queue, and wake the loop once per batch, not per frame
         # (each wake-up is a self-pipe write and a GIL hand-over, tens of µs).
         with self._pending_lock:
+            if len(self._pending) >= self.max_pending_frames:
+                # The loop is not writing (stalled, or stopping): the bench's clock thread
+                # must not wait for it, nor grow this queue without bound. Counted.
+                self._stats.dropped += 1
+                return
             self._pending.append(payload)
             if self._wakeup_pending:
                 return

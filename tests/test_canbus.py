@@ -24,6 +24,7 @@ from dmadrive.canbus import (
     LinkError,
     ReceiveFailed,
     SendFailed,
+    TxOverflow,
 )
 from sim_backend.faults import CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_PROT
 
@@ -40,6 +41,7 @@ class FakeBus(can.BusABC):
         self._state = can.BusState.ACTIVE
         self.sent: list[can.Message] = []
         self.refuse_sends = False
+        self.refusal = "Transmit buffer full"
         super().__init__(channel="fake", **kwargs)
 
     def push(self, item: can.Message | BaseException) -> None:
@@ -56,7 +58,7 @@ class FakeBus(can.BusABC):
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if self.refuse_sends:
-            raise can.CanOperationError("Transmit buffer full")
+            raise can.CanOperationError(self.refusal)
         self.sent.append(msg)
 
     @property
@@ -289,6 +291,7 @@ async def test_a_bus_without_state_is_not_asked_again() -> None:
 
 async def test_a_refused_send_is_an_event_not_an_exception() -> None:
     bus = FakeBus()
+    bus.refusal = "interface down"
     async with CanLink(bus, own_bus=True) as link:
         bus.refuse_sends = True
         assert link.send(sync(1)) is False
@@ -296,8 +299,19 @@ async def test_a_refused_send_is_an_event_not_an_exception() -> None:
         assert link.send(sync(2)) is True
         events = link.take_events()
     assert len(events) == 1 and isinstance(events[0], SendFailed)
-    assert events[0].arbitration_id == 0x010 and "Transmit buffer full" in events[0].error
+    assert events[0].arbitration_id == 0x010 and "interface down" in events[0].error
     assert link.stats.send_errors == 1 and link.stats.frames_out == 1
+
+
+async def test_a_full_transmit_queue_is_a_tx_overflow() -> None:
+    # SocketCAN's wording after its poll timed out; the errno form is in test_never_hang
+    bus = FakeBus()
+    async with CanLink(bus, own_bus=True) as link:
+        bus.refuse_sends = True
+        assert link.send(sync(1)) is False
+        events = link.take_events()
+    assert len(events) == 1 and isinstance(events[0], TxOverflow) and events[0].arbitration_id == 0x010
+    assert link.stats.tx_overflows == 1 and link.stats.send_errors == 0
 
 
 # python-can's reader thread re-raises after reporting; that thread's end is the point here.

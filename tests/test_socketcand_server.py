@@ -323,3 +323,20 @@ def test_python_can_client_in_another_process(server: SocketcandThread, received
         proc.kill()
         proc.wait()
     assert out.strip() == "654 01"
+
+
+def test_a_stalled_server_loop_drops_broadcasts_instead_of_queueing_them_forever() -> None:
+    handle = run_in_thread(port=0, max_pending_frames=10)
+    release = threading.Event()
+    try:
+        # Stall the server's loop: the bench's clock thread must not wait for it.
+        handle._loop.call_soon_threadsafe(release.wait, TIMEOUT_S)
+        time.sleep(0.05)
+        frame = can.Message(arbitration_id=0x123, data=bytes(8), is_extended_id=False)
+        for _ in range(100):
+            handle.broadcast(frame)
+        assert handle.stats.dropped >= 90
+        assert len(handle.server._pending) <= 10
+    finally:
+        release.set()
+        handle.stop()

@@ -391,7 +391,11 @@ class _Echo(can.Listener):
         self.done = threading.Event()
 
     def on_message_received(self, msg: can.Message) -> None:
-        self.bus.send(can.Message(arbitration_id=msg.arbitration_id + 1, data=msg.data, is_extended_id=False))
+        try:
+            self.bus.send(can.Message(arbitration_id=msg.arbitration_id + 1, data=msg.data, is_extended_id=False))
+        except can.CanOperationError as exc:
+            if exc.error_code is None:  # not a full pipe (which loses the echo, like a bus)
+                raise
 
     def on_error(self, exc: Exception) -> None:
         self.done.set()
@@ -429,7 +433,8 @@ def _echo_pair(bench: str) -> Iterator[can.BusABC]:
         probe = can.Message(arbitration_id=0x7E0, data=b"", is_extended_id=False)
         deadline = time.monotonic() + 30.0
         while time.monotonic() < deadline:
-            host.send(probe)
+            with contextlib.suppress(can.CanOperationError):  # a full pipe: try again
+                host.send(probe, timeout=0.2)
             if host.recv(timeout=0.2) is not None:
                 break
         while host.recv(timeout=0.05) is not None:  # late answers to the probes
@@ -453,7 +458,10 @@ def echo_round_trips(period_s: float, count: int, bench: str = "thread") -> list
         for _ in range(count):
             next_t += period_s
             t0 = time.perf_counter()
-            host.send(frame)
+            try:
+                host.send(frame, timeout=0.5)
+            except can.CanOperationError:
+                continue  # a full pipe: no round trip this period
             reply = host.recv(timeout=0.5)
             if reply is not None:
                 rtts.append(time.perf_counter() - t0)
