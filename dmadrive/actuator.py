@@ -24,9 +24,18 @@ Safety: entering streams zero-torque COMMANDs every cycle while it writes the
 parameters and enables both controllers (the stream feeds the firmware watchdog, so a
 state change never pauses it). On every exit path (return, exception, cancellation,
 KeyboardInterrupt) a zero-torque COMMAND and DISABLE to both controllers are sent
-synchronously, so no cancellation can skip them. Limits (torque, current, velocity) are
-enforced here as well as in the firmware: torques are clipped (and reported), and a
-motor above its velocity limit gets zero torque on both motors.
+synchronously, so no cancellation can skip them; then DISABLE is confirmed from the
+heartbeats, with retries, on every exit path, and what could not be confirmed is logged
+and kept in :attr:`Actuator.stop_unconfirmed`. Limits (torque, current, velocity) are
+enforced here as well as in the firmware: torques are clipped (and reported), a torque
+that is not finite (NaN, ±inf) is sent as zero, never as a limit, and a motor above its
+velocity limit gets zero torque on both motors.
+
+The pieces: ``events.py`` (the event and result types, all re-exported here),
+``limits.py`` (the limit step, shared with the control code), ``cycle.py`` (the sans-IO
+cycle assembler that decides which cycle the host is in, and the start-up period
+estimate); this module only moves frames between the link and the assembler, and runs
+start-up and stop.
 
 Units: torques N·m at the motor shafts, positions rad (unwrapped), velocities rad/s,
 currents A, times s on the link's clock.
@@ -38,15 +47,37 @@ import asyncio
 import logging
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
 
 import can
 
 from . import protocol
 from .canbus import BusStateEvent, CanLink, ErrorFrameEvent, ReceiveFailed, SendFailed, TxOverflow
-from .config import Config, MotorConfig
+from .config import Config
+from .cycle import Assembled, CycleAssembler, estimate_period_s
 from .errors import DmadriveError, UserError
-from .motor import ControllerFaulted, HeartbeatLost, MotorController, MotorError, MotorEvent, StateChanged
+from .events import (
+    ActuatorStats,
+    BusErrorEvent,
+    BusOff,
+    CommandRecord,
+    ControllerFaulted,
+    CurrentLimitExceeded,
+    CycleEvent,
+    CycleResult,
+    CycleTiming,
+    DeadlineMissed,
+    HeartbeatLost,
+    LateCommand,
+    LateFeedback,
+    LimitClipped,
+    MissingFeedback,
+    MotorFeedback,
+    NoSync,
+    StateChanged,
+    VelocityLimitExceeded,
+)
+from .limits import ActuatorLimits, MotorLimits, limit_torques
+from .motor import MotorController, MotorError
 from .protocol import ControllerState, FeedbackStatus, FunctionCode, Param, StateRequestKind
 
 _FB_FAULT = int(FeedbackStatus.FAULT)
@@ -75,6 +106,7 @@ __all__ = [
     "MotorFeedback",
     "MotorLimits",
     "NoSync",
+    "PeriodMismatch",
     "StateChanged",
     "TxOverflow",
     "VelocityLimitExceeded",
@@ -82,266 +114,19 @@ __all__ = [
 
 
 class ActuatorError(DmadriveError):
-    """The actuator could not start or stop as asked; raised only after making it safe."""
+    """The actuator could not start or stop as asked; raised only after making it safe.
+    Its message is one line naming the cause (the command line prints it, exit 2)."""
 
 
-# --------------------------------------------------------------------------- events
+class PeriodMismatch(ActuatorError):
+    """The SYNCs on the bus come at another period than the actuator was built for."""
 
-
-@dataclass(frozen=True, slots=True)
-class MissingFeedback:
-    """No FEEDBACK(cycle) from this controller by the cycle's feedback deadline."""
-
-    node_id: int
-    role: str
-    cycle: int
-
-
-@dataclass(frozen=True, slots=True)
-class LateFeedback:
-    """A FEEDBACK for an earlier cycle arrived after that cycle had returned."""
-
-    node_id: int
-    role: str
-    cycle: int
-
-
-@dataclass(frozen=True, slots=True)
-class LateCommand:
-    """The COMMAND for ``cycle`` left the host ``late_s`` after SYNC(cycle + 1) reached it,
-    so the controllers receive it after their next sample (and ignore it as stale)."""
-
-    cycle: int
-    late_s: float
-
-
-@dataclass(frozen=True, slots=True)
-class DeadlineMissed:
-    """The host fell behind: SYNCs between ``expected_cycle`` and ``cycle`` passed without a
-    COMMAND answering them (``skipped`` cycles); the result is the newest cycle."""
-
-    expected_cycle: int
-    cycle: int
-    skipped: int
-
-
-@dataclass(frozen=True, slots=True)
-class NoSync:
-    """No SYNC for ``expected_cycle`` by its deadline (the sun controller's timer, or the bus)."""
-
-    expected_cycle: int
-
-
-@dataclass(frozen=True, slots=True)
-class BusErrorEvent:
-    """Something on the bus went wrong: an error frame, error-passive state, a failed send
-    or a failed receiver; ``description`` says which."""
-
-    timestamp_s: float
-    description: str
-
-
-@dataclass(frozen=True, slots=True)
-class BusOff:
-    """The host's CAN controller reported bus-off: nothing gets through until it recovers."""
-
-    timestamp_s: float
-    description: str
-
-
-@dataclass(frozen=True, slots=True)
-class LimitClipped:
-    """A requested value was limited before it reached the bus (NaN is applied as 0)."""
-
-    signal: str
-    requested: float
-    applied: float
-
-
-@dataclass(frozen=True, slots=True)
-class VelocityLimitExceeded:
-    """A motor's measured speed exceeded its limit; both torques of this COMMAND are zero."""
-
-    node_id: int
-    role: str
-    velocity_rad_s: float
-    limit_rad_s: float
-
-
-@dataclass(frozen=True, slots=True)
-class CurrentLimitExceeded:
-    """A motor's measured current exceeded its limit (the firmware faults at 1.25×)."""
-
-    node_id: int
-    role: str
-    current_a: float
-    limit_a: float
-
-
-CycleEvent = (
-    MissingFeedback
-    | LateFeedback
-    | LateCommand
-    | DeadlineMissed
-    | NoSync
-    | BusErrorEvent
-    | BusOff
-    | LimitClipped
-    | VelocityLimitExceeded
-    | CurrentLimitExceeded
-    | TxOverflow
-    | MotorEvent
-)
-
-
-# --------------------------------------------------------------------------- results
-
-
-@dataclass(frozen=True, slots=True)
-class MotorFeedback:
-    """One controller's sample of one cycle.
-
-    ``position_rad`` is unwrapped (continuous since the actuator started); ``received_s``
-    the link-clock arrival time of the FEEDBACK frame.
-    """
-
-    node_id: int
-    cycle: int
-    position_rad: float
-    velocity_rad_s: float
-    current_a: float
-    status: FeedbackStatus
-    received_s: float
-
-
-@dataclass(frozen=True, slots=True)
-class CommandRecord:
-    """The COMMAND one ``cycle()`` call sent: answering ``cycle``, the torques as applied
-    (after limits), when it left, and whether python-can accepted it."""
-
-    cycle: int
-    tau_sun_nm: float
-    tau_ring_nm: float
-    sent_s: float
-    sent: bool
-
-
-@dataclass(frozen=True, slots=True)
-class CycleTiming:
-    """When things happened, s on the link clock (NaN = did not happen).
-
-    ``sync_s`` arrival of this cycle's SYNC; ``feedback_s`` arrival of the later of the
-    two FEEDBACKs; ``command_s`` when this call's COMMAND (answering the previous cycle)
-    left; ``latency_s`` = ``command_s`` − the previous cycle's ``feedback_s``, the host's
-    reaction time; ``deadline_s`` the latest this call could have returned;
-    ``returned_s`` when it did.
-    """
-
-    sync_s: float
-    feedback_s: float
-    command_s: float
-    latency_s: float
-    deadline_s: float
-    returned_s: float
-
-
-@dataclass(frozen=True, slots=True)
-class CycleResult:
-    """What one ``cycle()`` call saw: the new cycle's feedback, the command it sent, timing
-    and events. ``sun`` / ``ring`` are ``None`` when that FEEDBACK is missing."""
-
-    cycle: int
-    sun: MotorFeedback | None
-    ring: MotorFeedback | None
-    command: CommandRecord | None
-    timing: CycleTiming
-    events: tuple[CycleEvent, ...]
-
-    @property
-    def ok(self) -> bool:
-        """Both feedbacks present and nothing went wrong."""
-        return self.sun is not None and self.ring is not None and not self.events
-
-    def events_of(self, kind: type) -> list[CycleEvent]:
-        return [e for e in self.events if isinstance(e, kind)]
-
-
-@dataclass
-class ActuatorStats:
-    """Counts over the actuator's life (start-up cycles included)."""
-
-    cycles: int = 0
-    missing_feedback: int = 0
-    late_feedback: int = 0
-    late_commands: int = 0
-    deadline_missed: int = 0
-    skipped_cycles: int = 0
-    no_sync: int = 0
-    limit_clipped: int = 0
-    velocity_limited: int = 0
-    bus_errors: int = 0
-    bus_off: int = 0
-    tx_overflows: int = 0
-    foreign_frames: int = 0
-    subscriber_errors: int = 0
-
-
-# --------------------------------------------------------------------------- limits
-
-
-@dataclass(frozen=True, slots=True)
-class MotorLimits:
-    """One motor's limits and the parameters written to its controller at start.
-
-    ``torque_nm`` is the host's torque limit; the torque actually allowed is also capped
-    by ``current_a · torque_constant_nm_per_a`` (see :attr:`max_torque_nm`).
-    """
-
-    torque_nm: float
-    current_a: float
-    velocity_rad_s: float
-    torque_constant_nm_per_a: float
-
-    def __post_init__(self) -> None:
-        for name in ("torque_nm", "current_a", "velocity_rad_s", "torque_constant_nm_per_a"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{name}: must be a finite number > 0, got {v!r}")
-
-    @property
-    def max_torque_nm(self) -> float:
-        return min(self.torque_nm, self.current_a * self.torque_constant_nm_per_a)
-
-    @classmethod
-    def from_config(cls, m: MotorConfig) -> MotorLimits:
-        return cls(m.torque_limit_nm, m.current_limit_a, m.velocity_limit_rad_s, m.torque_constant_nm_per_a)
-
-
-@dataclass(frozen=True, slots=True)
-class ActuatorLimits:
-    sun: MotorLimits
-    ring: MotorLimits
-
-
-# --------------------------------------------------------------------------- actuator
 
 _SYNC_ID = protocol.frame_id(FunctionCode.SYNC)
 _M = protocol.CYCLE_MODULUS
 _NAN = math.nan
-
-
-@dataclass
-class _Collect:
-    """The state of one wait for a cycle (kept in one object for the receive loop)."""
-
-    target: int
-    sync_s: float = _NAN
-    started_s: float = _NAN
-    sun: protocol.Feedback | None = None
-    sun_s: float = _NAN
-    ring: protocol.Feedback | None = None
-    ring_s: float = _NAN
-    events: list[CycleEvent] = field(default_factory=list)
+#: how often DISABLE is sent while waiting for the heartbeats to confirm it, on exit
+STOP_ATTEMPTS = 3
 
 
 class Actuator:
@@ -399,11 +184,11 @@ class Actuator:
         self._check_against_protocol()
         self.stats = ActuatorStats()
         self._last: CycleResult | None = None
-        self._latest_sync_cycle: int | None = None
-        self._expected_sync_s = _NAN
-        self._deadline_s = _NAN
         self._settle_pending = False
-        self._reported_missing: dict[int, int] = {}  # node_id -> last cycle reported missing
+        #: which cycle the host is in (sans-IO; see cycle.py)
+        self.assembler = CycleAssembler(
+            sun.node_id, ring.node_id, period_s, self.feedback_timeout_s, self.sync_timeout_s, self.stats
+        )
         self._unwrap = {sun.node_id: protocol.PositionUnwrapper(), ring.node_id: protocol.PositionUnwrapper()}
         self._fb_sun_id = protocol.frame_id(FunctionCode.FEEDBACK, sun.node_id)
         self._fb_ring_id = protocol.frame_id(FunctionCode.FEEDBACK, ring.node_id)
@@ -432,7 +217,7 @@ class Actuator:
         c = cfg.controller
         sun = MotorController(link, cfg.actuator.sun.node_id, "sun", heartbeat_timeout_s=c.heartbeat_timeout_s)
         ring = MotorController(link, cfg.actuator.ring.node_id, "ring", heartbeat_timeout_s=c.heartbeat_timeout_s)
-        limits = ActuatorLimits(MotorLimits.from_config(cfg.actuator.sun), MotorLimits.from_config(cfg.actuator.ring))
+        limits = ActuatorLimits.from_config(cfg)
         return cls(
             link,
             sun,
@@ -509,16 +294,21 @@ class Actuator:
         prev = self._last
         assert prev is not None
         events: list[CycleEvent] = []
-        tau_sun, tau_ring = self._limit(tau_sun_nm, tau_ring_nm, prev, events)
+        lim = self.limits
+        (tau_sun, tau_ring), over = limit_torques(
+            tau_sun_nm, tau_ring_nm, lim, (("sun", prev.sun, lim.sun), ("ring", prev.ring, lim.ring)), events
+        )
+        if over:
+            self.stats.velocity_limited += 1
         frame = protocol.encode(protocol.Command(prev.cycle, tau_sun, tau_ring))
         sent = self.link.send(frame)
         t_cmd = frame.timestamp
         command = CommandRecord(prev.cycle, tau_sun, tau_ring, t_cmd, sent)
         self._settle_stats()
-        col = await self._collect((prev.cycle + 1) % _M, events)
-        if col.sync_s == col.sync_s and col.sync_s < t_cmd and col.target == (prev.cycle + 1) % _M:
-            events.append(LateCommand(prev.cycle, t_cmd - col.sync_s))
-        return self._finish(col, command, t_cmd - prev.timing.feedback_s)
+        asm = self.assembler
+        asm.begin(prev.cycle + 1, command_cycle=prev.cycle, command_s=t_cmd, now_s=self.link.clock.now())
+        done = await self._collect(events)
+        return self._finish(done, command, t_cmd - prev.timing.feedback_s)
 
     def _settle_stats(self) -> None:
         """Size the frames for the bus load (~10 µs each) while the cycle is idle.
@@ -539,125 +329,56 @@ class Actuator:
         self._settle_pending = False
         self.link.stats.settle()
 
-    def _limit(
-        self, tau_sun_nm: float, tau_ring_nm: float, prev: CycleResult, events: list[CycleEvent]
-    ) -> tuple[float, float]:
-        lim = self.limits
-        tau_sun = _clip("tau_sun_nm", tau_sun_nm, lim.sun.max_torque_nm, events)
-        tau_ring = _clip("tau_ring_nm", tau_ring_nm, lim.ring.max_torque_nm, events)
-        # Speed above the limit: no more drive on either motor (they act on one output).
-        over = False
-        for motor, fb, ml in ((self.sun, prev.sun, lim.sun), (self.ring, prev.ring, lim.ring)):
-            if fb is not None and abs(fb.velocity_rad_s) > ml.velocity_rad_s:
-                events.append(VelocityLimitExceeded(motor.node_id, motor.role, fb.velocity_rad_s, ml.velocity_rad_s))
-                over = True
-        if over:
-            self.stats.velocity_limited += 1
-            if tau_sun != 0.0:
-                events.append(LimitClipped("tau_sun_nm", tau_sun, 0.0))
-            if tau_ring != 0.0:
-                events.append(LimitClipped("tau_ring_nm", tau_ring, 0.0))
-            tau_sun = tau_ring = 0.0
-        return tau_sun, tau_ring
-
-    async def _collect(self, target: int, events: list[CycleEvent]) -> _Collect:
-        """Receive until SYNC(target) and both FEEDBACK(target) are in, or the deadline."""
+    async def _collect(self, events: list[CycleEvent]) -> Assembled:
+        """Feed the assembler from the link until its cycle is complete and nothing newer
+        is queued, or its deadline passes. ``events`` (this call's so far) go first."""
         link = self.link
         now = link.clock.now
-        col = _Collect(target, events=events)
-        expected = self._expected_sync_s
-        deadline = (expected if expected == expected else now() + self.period_s) + self.sync_timeout_s
+        asm = self.assembler
         while True:
-            if col.sun is not None and col.ring is not None and col.started_s == col.started_s:
-                # Complete; but if the host is behind, newer cycles wait in the queue:
-                # take what is there so that we answer the newest SYNC, not a stale one.
-                if not link.pending:
+            if asm.complete:
+                # Complete; but if the host is behind, newer cycles wait in the queue (or
+                # still in the interface): take what is there so that we answer the
+                # newest SYNC, not a stale one.
+                if not link.pending and not link.take_ready():
                     break
                 frame = await link.recv(0)
             else:
-                remaining = deadline - now()
+                remaining = asm.deadline_s - now()
                 frame = await link.recv(remaining if remaining > 0 else 0)
                 if frame is None:
-                    if remaining <= 0 or now() >= deadline:
+                    # Past the deadline after a pause, what arrived meanwhile may still be
+                    # in the interface: take it before calling the cycle missing.
+                    if link.take_ready():
+                        continue
+                    if remaining <= 0 or now() >= asm.deadline_s:
                         break
                     continue
             if frame is None:
                 break
-            if self._take(frame, col):
-                # the cycle started (or restarted on a newer one): feedback deadline
-                deadline = col.started_s + self.feedback_timeout_s
-        self._deadline_s = deadline
-        return col
+            self._take(frame)
+        done = asm.finish()
+        if events:
+            done.events[:0] = events
+        return done
 
-    def _take(self, frame: can.Message, col: _Collect) -> bool:
-        """Account one received frame into ``col``; True when it (re)starts the cycle."""
+    def _take(self, frame: can.Message) -> None:
+        """Hand one received frame to the assembler (or count it)."""
         aid = frame.arbitration_id
-        t = frame.timestamp
         if aid == _SYNC_ID:
             msg = self._decode(frame)
-            if not isinstance(msg, protocol.Sync):
-                return False
-            self._latest_sync_cycle = msg.cycle
-            d = protocol.cycle_delta(msg.cycle, col.target)
-            if d == 0:
-                col.sync_s = t
-                if col.started_s != col.started_s:
-                    col.started_s = t
-                    return True
-                return False
-            if d > 0:
-                self._skip_to(col, msg.cycle, t)
-                col.sync_s = t
-                return True
-            return False
+            if isinstance(msg, protocol.Sync):
+                self.assembler.sync(msg.cycle, frame.timestamp)
+            return
         if aid == self._fb_sun_id or aid == self._fb_ring_id:
             msg = self._decode(frame)
-            if not isinstance(msg, protocol.Feedback):
-                return False
-            d = protocol.cycle_delta(msg.cycle, col.target)
-            started = False
-            if d > 0:
-                # A FEEDBACK of a newer cycle without its SYNC (lost, or not yet seen).
-                self._skip_to(col, msg.cycle, t)
-                started = True
-            elif d < 0:
-                motor = self.sun if aid == self._fb_sun_id else self.ring
-                if self._reported_missing.get(motor.node_id) == msg.cycle:
-                    col.events.append(LateFeedback(motor.node_id, motor.role, msg.cycle))
-                    self.stats.late_feedback += 1
-                return False
-            elif col.started_s != col.started_s:
-                col.started_s = t  # FEEDBACK before (or instead of) its SYNC
-                started = True
-            if aid == self._fb_sun_id:
-                col.sun, col.sun_s = msg, t
-            else:
-                col.ring, col.ring_s = msg, t
-            return started
+            if isinstance(msg, protocol.Feedback):
+                self.assembler.feedback("sun" if aid == self._fb_sun_id else "ring", msg, frame.timestamp)
+            return
         if aid in self._proxy_ids:
-            return False  # heartbeats and parameter replies: the proxies' listeners have them
+            return  # heartbeats and parameter replies: the proxies' listeners have them
         if self._decoder.decode(frame) is None and self._decoder.last_error is not None:
             self.stats.foreign_frames += 1
-        return False
-
-    def _skip_to(self, col: _Collect, cycle: int, t: float) -> None:
-        skipped = (cycle - col.target) % _M
-        events = col.events
-        # One event per call however many SYNCs were waiting: from the first cycle
-        # expected to the one answered.
-        for i, e in enumerate(events):
-            if isinstance(e, DeadlineMissed):
-                events[i] = DeadlineMissed(e.expected_cycle, cycle, e.skipped + skipped)
-                break
-        else:
-            events.append(DeadlineMissed(col.target, cycle, skipped))
-            self.stats.deadline_missed += 1
-        self.stats.skipped_cycles += skipped
-        col.target = cycle
-        col.started_s = t
-        col.sync_s = _NAN
-        col.sun = col.ring = None
-        col.sun_s = col.ring_s = _NAN
 
     def _decode(self, frame: can.Message) -> protocol.Message | None:
         try:
@@ -666,42 +387,27 @@ class Actuator:
             self.link.stats.decode_errors += 1
             return None
 
-    def _finish(self, col: _Collect, command: CommandRecord | None, latency_s: float) -> CycleResult:
-        events = col.events
+    def _finish(self, done: Assembled, command: CommandRecord | None, latency_s: float) -> CycleResult:
+        events = done.events
         now = self.link.clock.now()
         stats = self.stats
-        prev = self._last
-        if col.started_s != col.started_s:
-            # Nothing of the new cycle arrived: it did not happen as far as we know. Keep
-            # the previous cycle number so the next COMMAND still answers the latest SYNC.
-            events.append(NoSync(col.target))
-            stats.no_sync += 1
-            cycle = prev.cycle if prev is not None else col.target
-            self._expected_sync_s = (self._expected_sync_s if self._expected_sync_s == self._expected_sync_s else now) + self.period_s
-        else:
-            cycle = col.target
-            if col.sync_s != col.sync_s:
-                events.append(NoSync(col.target))
-                stats.no_sync += 1
-            self._expected_sync_s = (col.sync_s if col.sync_s == col.sync_s else col.started_s) + self.period_s
-        sun = self._feedback(self.sun, col.sun, col.sun_s, self.limits.sun, col, events)
-        ring = self._feedback(self.ring, col.ring, col.ring_s, self.limits.ring, col, events)
+        sun = self._feedback(self.sun, done.sun, done.sun_s, self.limits.sun, events)
+        ring = self._feedback(self.ring, done.ring, done.ring_s, self.limits.ring, events)
         for motor in (self.sun, self.ring):
             motor.check_heartbeat(now)
             if motor._events:
                 events.extend(motor.take_events())
         if self.link._events:
             self._link_events(events)
-        feedback_s = max(col.sun_s, col.ring_s) if sun is not None and ring is not None else _NAN
         timing = CycleTiming(
-            col.sync_s,
-            feedback_s,
+            done.sync_s,
+            done.feedback_s,
             command.sent_s if command is not None else _NAN,
             latency_s,
-            self._deadline_s,
+            done.deadline_s,
             now,
         )
-        result = CycleResult(cycle, sun, ring, command, timing, tuple(events))
+        result = CycleResult(done.cycle, sun, ring, command, timing, tuple(events))
         stats.cycles += 1
         if events:
             self._count(events)
@@ -720,14 +426,10 @@ class Actuator:
         fb: protocol.Feedback | None,
         t: float,
         lim: MotorLimits,
-        col: _Collect,
         events: list[CycleEvent],
     ) -> MotorFeedback | None:
         if fb is None:
-            if col.started_s == col.started_s:
-                events.append(MissingFeedback(motor.node_id, motor.role, col.target))
-                self._reported_missing[motor.node_id] = col.target
-            return None
+            return None  # the assembler has reported it missing
         if int(fb.status) & _FB_FAULT:  # int: an IntFlag ``&`` builds a member per call
             motor.note_feedback_fault()
         if abs(fb.current_a) > lim.current_a:
@@ -781,6 +483,7 @@ class Actuator:
             self._open = False
             self._closed = True
             self.make_safe()
+            await self._confirm_disabled()
             raise
         return self
 
@@ -813,7 +516,7 @@ class Actuator:
         """Wait for a SYNC and both FEEDBACKs of one cycle, whatever its number."""
         link = self.link
         now = link.clock.now
-        sync: protocol.Sync | None = None
+        sync_s = _NAN
         while True:
             remaining = deadline - now()
             if remaining <= 0:
@@ -824,27 +527,15 @@ class Actuator:
             if frame.arbitration_id == _SYNC_ID:
                 msg = self._decode(frame)
                 if isinstance(msg, protocol.Sync):
-                    sync = msg
-                    self._latest_sync_cycle = msg.cycle
-                    self._expected_sync_s = frame.timestamp  # due now: collect this cycle
+                    sync_s = frame.timestamp
+                    self.assembler.begin_at_sync(msg.cycle, sync_s)
                     break
-        if sync is None:
+        if sync_s != sync_s:
             raise ActuatorError(
                 f"no SYNC from the sun controller ({self.sun.name}) within {self.startup_timeout_s:g} s: "
                 f"is it powered, on this bus, at this bit rate? ({link.bus.channel_info})"
             )
-        col = _Collect(sync.cycle, sync_s=self._expected_sync_s, started_s=self._expected_sync_s)
-        # the SYNC itself is in: collect the feedbacks of that cycle
-        while not (col.sun is not None and col.ring is not None):
-            remaining = col.started_s + self.feedback_timeout_s - now()
-            frame = await link.recv(remaining if remaining > 0 else 0)
-            if frame is None:
-                if remaining <= 0:
-                    break
-                continue
-            self._take(frame, col)
-        self._deadline_s = col.started_s + self.feedback_timeout_s
-        self._finish(col, None, _NAN)
+        self._finish(await self._collect([]), None, _NAN)
 
     async def _configure(self, deadline: float) -> None:
         # Both controllers at once; the first failure stops the other and is raised as is.
@@ -919,24 +610,20 @@ class Actuator:
         """The SYNCs must come at the period this actuator was built for: its deadlines,
         and the experiment's control law, depend on it. ``syncs``: (arrival, counter).
 
-        Time over counted cycles, not the intervals' spread: arrivals jitter and bunch
-        on a busy host, while the counter says how many periods really passed. Over the
-        second half of start-up only: frames queued in the interface before the link
-        started arrive in one burst at first."""
-        good = [(t, c) for t, c in syncs if t == t]
-        good = good[len(good) // 2 :]
-        cycles = sum((b[1] - a[1]) % _M for a, b in zip(good, good[1:]))
-        if cycles < 5:
+        Judged by :func:`~dmadrive.cycle.estimate_period_s`, from the counters and the
+        least delayed arrivals: a burst of SYNCs queued behind a paused host is not a
+        period."""
+        measured = estimate_period_s(syncs, self.period_s)
+        if measured != measured:
             return
-        measured = (good[-1][0] - good[0][0]) / cycles
         self.measured_period_s = measured
         # SYNCs faster than configured are a configuration mistake (1 vs 2 vs 5 ms): every
         # deadline would be wrong. Slower can also be a simulated bench on a loaded machine
         # slipping (its ticks come late); that is reported, the experiment decides.
         if measured < 0.7 * self.period_s:
-            raise ActuatorError(
-                f"the SYNC period on the bus is {measured * 1e3:.3g} ms (over {cycles} cycles), but the actuator "
-                f"was set up for {self.period_s * 1e3:.3g} ms: set the same period on both sides"
+            raise PeriodMismatch(
+                f"the SYNC period on the bus is {measured * 1e3:.3g} ms (measured during start-up), but the actuator was set up for "
+                f"{self.period_s * 1e3:.3g} ms: set the same period on both sides"
             )
         if measured > 1.4 * self.period_s:
             log.warning(
@@ -950,14 +637,16 @@ class Actuator:
         self._open = False
         self._closed = True
         self.make_safe()
-        if exc_type is None:
-            await self._confirm_disabled()
+        # Then confirmed, on every exit path: a normal end, an error, a cancellation (Ctrl-C
+        # cancels the task: this await still runs, bounded by its timeouts).
+        await self._confirm_disabled()
 
     def make_safe(self) -> bool:
         """Send a zero-torque COMMAND and DISABLE to both controllers, now, without
         awaiting anything. Safe to call at any time, any number of times. Returns whether
         python-can accepted every frame (one retry each)."""
-        cycle = self._latest_sync_cycle if self._latest_sync_cycle is not None else 0
+        latest = self.assembler.latest_sync_cycle
+        cycle = latest if latest is not None else 0
         ok = True
         frames = (
             lambda: self.link.send(protocol.encode(protocol.Command(cycle, 0.0, 0.0))),
@@ -976,35 +665,47 @@ class Actuator:
         return ok
 
     async def _confirm_disabled(self) -> None:
-        """After a normal exit: wait for both heartbeats to say not ENABLED (a STATE_REQUEST
-        is answered at once); retry DISABLE once. An unconfirmed stop is logged and left in
-        ``stop_unconfirmed`` rather than raised: the torque stream has ended either way,
-        and the firmware watchdog zeroes an enabled motor within ``watchdog_cycles``."""
+        """Wait for both heartbeats to say not ENABLED (a STATE_REQUEST is answered at
+        once), sending DISABLE again up to :data:`STOP_ATTEMPTS` times. Each controller that
+        does not confirm is logged as a warning and named in ``stop_unconfirmed`` rather
+        than raised: the torque stream has ended either way, and the firmware watchdog
+        zeroes an enabled motor within ``watchdog_cycles``. Bounded: at most
+        ``STOP_ATTEMPTS`` × max(50 ms, 5 periods) per controller, both at once."""
+        if self.link.closed:
+            self._unconfirmed(self.sun, "the link is closed")
+            self._unconfirmed(self.ring, "the link is closed")
+            return
         timeout = max(0.05, 5 * self.period_s)
         off = (ControllerState.IDLE, ControllerState.FAULT, ControllerState.BOOT)
-        for motor in (self.sun, self.ring):
-            try:
-                await motor.wait_state(*off, timeout_s=timeout)
-            except MotorError:
-                motor.disable()
+
+        async def confirm(motor: MotorController) -> None:
+            why = ""
+            for attempt in range(STOP_ATTEMPTS):
+                if attempt:
+                    motor.disable()
                 try:
                     await motor.wait_state(*off, timeout_s=timeout)
+                    return
                 except MotorError as exc:
-                    self.stop_unconfirmed.append(str(exc))
-                    log.warning("stop: DISABLE not confirmed: %s", exc)
+                    why = str(exc)
+                except Exception as exc:  # a broken link: nothing more to wait for
+                    why = f"{type(exc).__name__}: {exc}"
+                    break
+            self._unconfirmed(motor, why)
 
+        try:
+            await asyncio.gather(confirm(self.sun), confirm(self.ring))
+        except asyncio.CancelledError:
+            # Cancelled again while confirming: the DISABLEs are out; say what is not known.
+            for motor in (self.sun, self.ring):
+                if motor.state is ControllerState.ENABLED and not any(motor.name in u for u in self.stop_unconfirmed):
+                    self._unconfirmed(motor, "cancelled while confirming")
+            raise
 
-def _clip(signal: str, value: float, limit: float, events: list[CycleEvent]) -> float:
-    if value != value:  # NaN: a broken controller upstream; apply nothing
-        events.append(LimitClipped(signal, value, 0.0))
-        return 0.0
-    if value > limit:
-        events.append(LimitClipped(signal, value, limit))
-        return limit
-    if value < -limit:
-        events.append(LimitClipped(signal, value, -limit))
-        return -limit
-    return float(value)
+    def _unconfirmed(self, motor: MotorController, why: str) -> None:
+        msg = f"{motor.name}: DISABLE not confirmed ({why}); its watchdog zeroes the torque within {self.watchdog_cycles} cycles"
+        self.stop_unconfirmed.append(msg)
+        log.warning("stop: %s", msg)
 
 
 def _faults(faults: protocol.Fault) -> str:

@@ -382,6 +382,7 @@ class CanLink:
         self._state_readable = True
         self._stalls = 0
         self._receivers = 0  # tasks inside a stepped recv
+        self._reads_fd = False  # the Notifier watches the bus's file descriptor from the loop
 
     # ---------------------------------------------------------------- lifecycle
 
@@ -396,6 +397,12 @@ class CanLink:
             self._notifier = can.Notifier(
                 self.bus, [_Intake(self)], timeout=self._notifier_timeout_s, loop=self._loop
             )
+            # python-can's rule (Notifier.add_bus): a bus with a file descriptor is read by
+            # loop.add_reader, in this thread, one frame per readiness callback.
+            try:
+                self._reads_fd = self.bus.fileno() >= 0
+            except (NotImplementedError, OSError, ValueError):
+                self._reads_fd = False
         self._started = True
 
     def close(self) -> None:
@@ -594,6 +601,30 @@ class CanLink:
             if not self._receivers:
                 self._pull(remaining)
         return True
+
+    def take_ready(self, limit: int = 4096) -> int:
+        """Move the frames the interface holds right now into the queue; returns how many.
+
+        A Notifier reading a file descriptor takes one frame per event-loop turn, so after
+        a pause a backlog sits in the interface while the queue looks empty; the cycle
+        calls this before deciding it has the newest cycle. Only for such buses (on the
+        loop's thread, where the Notifier reads them too); 0 for a stepped bus or a
+        reader-thread bus, whose frames reach the queue by themselves."""
+        if not self._reads_fd or self._closed:
+            return 0
+        bus = self.bus
+        n = 0
+        while n < limit:
+            try:
+                frame = bus.recv(0)
+            except can.CanError as exc:
+                self._receiver_failed(exc)
+                break
+            if frame is None:
+                break
+            self._intake(frame)
+            n += 1
+        return n
 
     def flush(self) -> int:
         """Drop every queued frame (stale ones before a fresh start); returns how many."""

@@ -331,13 +331,18 @@ async def test_torque_is_clipped_and_reported() -> None:
     async with open_bench("lockstep") as bench:
         async with bench.actuator() as act:
             limit = min(bench.cfg.actuator.sun.torque_limit_nm, 8.0 * 0.0302)
-            res = await act.cycle(1.0, -math.inf)
             ring_limit = bench.cfg.actuator.ring.torque_limit_nm
+            res = await act.cycle(1.0, -5.0)
             assert LimitClipped("tau_sun_nm", 1.0, limit) in res.events
-            assert LimitClipped("tau_ring_nm", -math.inf, -ring_limit) in res.events
+            assert LimitClipped("tau_ring_nm", -5.0, -ring_limit) in res.events
             assert res.command.tau_sun_nm == limit  # type: ignore[union-attr]
             assert bench.sun.torque_nm == pytest.approx(limit, abs=1e-4)
             assert bench.ring.torque_nm == pytest.approx(-ring_limit, abs=1e-4)
+            # Not a finite number: zero torque, never the limit (issue 10, section 0.1).
+            res = await act.cycle(math.inf, -math.inf)
+            assert LimitClipped("tau_sun_nm", math.inf, 0.0) in res.events
+            assert LimitClipped("tau_ring_nm", -math.inf, 0.0) in res.events
+            assert res.command.tau_sun_nm == 0.0 and res.command.tau_ring_nm == 0.0  # type: ignore[union-attr]
             res = await act.cycle(math.nan, 0.01)
             clipped = res.events_of(LimitClipped)
             assert len(clipped) == 1 and clipped[0].signal == "tau_sun_nm" and math.isnan(clipped[0].requested)
@@ -492,3 +497,44 @@ def test_ctrl_c_signal_zeroes_and_disables() -> None:
     # KeyboardInterrupt (or, without asyncio's handler, Python raises it at once).
     bench = run_until_keyboard_interrupt(lambda: signal.raise_signal(signal.SIGINT))
     asyncio.run(assert_made_safe(bench))
+
+
+# --------------------------------------------------------------------------- DISABLE confirmed
+
+
+async def test_disable_is_confirmed_on_an_error_exit_too() -> None:
+    async with open_bench("lockstep") as bench:
+        act = bench.actuator()
+        with pytest.raises(RuntimeError, match="experiment bug"):
+            async with act:
+                await act.cycle(0.05, 0.05)
+                raise RuntimeError("experiment bug")
+        # the host saw both heartbeats say "not enabled" before __aexit__ returned
+        assert act.sun.state is not ENABLED and act.ring.state is not ENABLED
+        assert act.stop_unconfirmed == []
+
+
+async def test_an_unconfirmed_disable_is_retried_then_reported_plainly(caplog: pytest.LogCaptureFixture) -> None:
+    cfg = Config()
+    cfg.controller.watchdog_cycles = 255  # longer than the confirmation: it must not end it
+    async with open_bench("lockstep", cfg) as bench:
+        act = bench.actuator()
+        ring_requests = protocol.frame_id(FunctionCode.STATE_REQUEST, bench.ring.node_id)
+        with pytest.raises(asyncio.CancelledError):
+            async with act:
+                await act.cycle(0.05, 0.05)
+                # the ring stops hearing state requests: its DISABLE can never be confirmed
+                bench.core.faults.drop_ids.add(ring_requests)
+                raise asyncio.CancelledError
+        disables = [
+            m for m in bench.sent_messages()
+            if isinstance(m, protocol.StateRequest) and m.request is StateRequestKind.DISABLE
+            and m.node_id == bench.ring.node_id
+        ]
+    from dmadrive.actuator import STOP_ATTEMPTS
+
+    # make_safe's, then one more per attempt after the first
+    assert len(disables) >= 1 + (STOP_ATTEMPTS - 1)
+    assert len(act.stop_unconfirmed) == 1 and "node 2 (ring): DISABLE not confirmed" in act.stop_unconfirmed[0]
+    assert "watchdog zeroes the torque" in act.stop_unconfirmed[0]
+    assert "DISABLE not confirmed" in caplog.text

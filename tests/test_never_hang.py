@@ -16,7 +16,7 @@ import can
 import pytest
 
 from dmadrive import protocol
-from dmadrive.actuator import Actuator, TxOverflow
+from dmadrive.actuator import Actuator, DeadlineMissed, TxOverflow
 from dmadrive.canbus import CanLink
 from dmadrive.config import Config
 from sim_backend.bench import make_sim_controllers
@@ -145,3 +145,36 @@ async def test_a_full_pipe_does_not_block_the_cycle_beyond_its_deadline() -> Non
     # loaded machine's event loop; a blocked send would be unbounded).
     assert worst_past_deadline_s < 0.5
     assert runner.error is None
+
+
+async def test_after_a_pause_the_host_answers_the_newest_sync_not_the_backlog() -> None:
+    """On a bus read through its file descriptor (the bench pipe, SocketCAN) the Notifier
+    takes one frame per loop turn; after a pause the backlog is still in the interface.
+    The cycle must drain it and answer the newest SYNC."""
+    cfg = Config()
+    cfg.controller.watchdog_cycles = 255
+    period = 0.002
+    a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    host_bus, bench_bus = PipeBus(a), PipeBus(b)
+    sun, ring, plant = make_sim_controllers(cfg)
+    runner = RealtimeRunner(bench_bus, [sun, ring], period, plant).start()
+    link = CanLink(host_bus)
+    try:
+        async with Actuator.from_config(link, cfg, period_s=period) as act:
+            for _ in range(5):
+                await act.cycle(0.0, 0.0)
+            time.sleep(25 * period)  # the host stalls (the event loop with it)
+            res = await act.cycle(0.0, 0.0)
+            bench_next = runner.core.cycle  # the counter of the next SYNC the bench sends
+            missed = res.events_of(DeadlineMissed)
+    finally:
+        link.close()
+        runner.stop()
+        host_bus.shutdown()
+        bench_bus.shutdown()
+    assert runner.error is None
+    # ~25 cycles queued up: skipped in one event, the newest one answered (the bench may
+    # have sent one or two more SYNCs since, on this busy machine)
+    assert missed and missed[0].skipped >= 10
+    behind = (bench_next - 1 - res.cycle) % protocol.CYCLE_MODULUS
+    assert behind <= 3, f"answered cycle {res.cycle}, the bench is at {bench_next - 1}"
