@@ -13,15 +13,22 @@ A :class:`Backend` is an async context manager. Open, it gives the experiment
 and the PRMS serial URL from ``[prms]``. :class:`SimBackend` builds the same driver
 objects over the simulated bench: the driver code under test is the code that runs on
 hardware. :func:`open_backend` chooses from ``[backend] kind``; this module is the only
-place the driver imports ``sim_backend``.
+place the driver imports ``sim_backend`` (``dmadrive sim serve`` aside, which *is* the
+simulated bench). The tools that need a simulated bench without an experiment get it here
+too: :func:`simulated_controllers_bus` (``bus scan``), :func:`simulated_bench_process`,
+:func:`bench_pipe_bus` and :func:`precise_wait_until` (``timing``).
 """
 
 from __future__ import annotations
 
 import abc
 import asyncio
+import contextlib
 import itertools
 import os
+import socket
+import uuid
+from collections.abc import Iterator
 from typing import Any
 
 import can
@@ -165,7 +172,10 @@ class SimBackend(Backend):
         elif cfg.sim.realtime_process:
             from sim_backend.process import ProcessBench
 
-            self._process = await asyncio.to_thread(ProcessBench(cfg, self.mode.value).start)
+            # Spawned from the loop's thread (the child dies with the thread that spawned
+            # it, on Linux), its warm-up awaited in a worker thread.
+            self._process = ProcessBench(cfg, self.mode.value).spawn()
+            await asyncio.to_thread(self._process.wait_ready)
             self.link = CanLink(self._process.host_bus, bitrate_bit_s=cfg.can.bitrate, own_bus=True)
             # Receive from now on, so frames do not pile up in the socket while the bench
             # boots (a backlog read in one gulp looks like a bus running too fast).
@@ -251,3 +261,65 @@ def open_backend(cfg: Config, kind: str | None = None, *, mode: Mode | str | Non
     if kind == "sim":
         return SimBackend(cfg, mode)
     raise UserError(f"backend.kind: must be 'sim' or 'hardware', got {kind!r}")
+
+
+# --------------------------------------------------------------------------- tools
+
+
+@contextlib.contextmanager
+def simulated_controllers_bus(cfg: Config, period_s: float) -> Iterator[tuple[can.BusABC, Any]]:
+    """The two simulated controllers (free shafts) on a fresh in-process python-can
+    ``virtual`` bus, run by the real-time runner in a thread of this process; yields the
+    host's end of the bus and the runner (``runner.core.timing_log``, ``overruns``,
+    ``error``). For ``dmadrive bus scan`` and ``dmadrive timing --bench thread``."""
+    from sim_backend.bench import make_sim_controllers
+    from sim_backend.runner import RealtimeRunner
+
+    channel = f"dmadrive-sim-{uuid.uuid4().hex[:8]}"
+    bench_bus = can.Bus(interface="virtual", channel=channel)
+    host_bus = can.Bus(interface="virtual", channel=channel)
+    sun, ring, plant = make_sim_controllers(cfg)
+    runner = RealtimeRunner(bench_bus, [sun, ring], period_s, plant)
+    runner.start()
+    try:
+        yield host_bus, runner
+    finally:
+        runner.stop()
+        host_bus.shutdown()
+        bench_bus.shutdown()
+
+
+@contextlib.contextmanager
+def simulated_bench_process(cfg: Config) -> Iterator[tuple[can.BusABC, Any]]:
+    """The simulated bench in its own process, as :class:`SimBackend` runs it in real
+    time; yields the host's end of the bench pipe and the ``ProcessBench``, whose
+    ``final_report`` (the bench's timing log, clock slips, scheduling) is there once the
+    block has ended."""
+    from sim_backend.process import ProcessBench
+
+    bench = ProcessBench(cfg, cfg.experiment.mode.value).start()
+    host_bus = bench.host_bus
+    assert host_bus is not None
+    try:
+        yield host_bus, bench
+    finally:
+        # Stop the bench before closing its pipe: a bench that finds its pipe closed
+        # under it reports that as its error.
+        bench.stop()
+        host_bus.shutdown()
+
+
+def bench_pipe_bus(sock: socket.socket) -> can.BusABC:
+    """A python-can bus over one end of an ``AF_UNIX``/``SOCK_SEQPACKET`` pair, the kind
+    the bench process talks on (for a baseline on the same kind of bus)."""
+    from sim_backend.process import PipeBus
+
+    return PipeBus(sock)
+
+
+def precise_wait_until(t_s: float) -> None:
+    """Return at ``time.perf_counter() >= t_s``, the simulated bench's own timer (sleep,
+    then spin): for a baseline of this machine's timer lateness."""
+    from sim_backend.runner import precise_wait_until as wait
+
+    wait(t_s)

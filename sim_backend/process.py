@@ -16,9 +16,12 @@ from __future__ import annotations
 
 import errno
 import multiprocessing as mp
+import os
 import select
+import signal
 import socket
 import struct
+import sys
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -114,11 +117,15 @@ class PipeBus(can.BusABC):
         self._sock.close()
 
 
-def _child(cfg_json: str, mode: str, sock: socket.socket, ctrl: Any, epoch: Any) -> None:
+def _child(cfg_json: str, mode: str, sock: socket.socket, ctrl: Any, epoch: Any, parent_pid: int) -> None:
     """The bench process: build the bench, run it in real time, serve until told to stop."""
     import threading
 
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the host stops us (see ProcessBench.spawn)
+    _die_with_parent(parent_pid)
+
     from dmadrive.config import Config
+    from dmadrive.rt import request_fifo
 
     from .bench import SimBench
 
@@ -128,6 +135,9 @@ def _child(cfg_json: str, mode: str, sock: socket.socket, ctrl: Any, epoch: Any)
         bus: can.BusABC = can.Bus(interface=cfg.sim.can_interface, channel=cfg.sim.can_channel, bitrate=cfg.can.bitrate)
     else:
         bus = PipeBus(sock)
+    # SCHED_FIFO where the system grants it, before the runner's thread starts (it inherits
+    # the policy): the simulated controllers keep their clock as devices do.
+    scheduling = request_fifo()
     handle = bench.start_realtime(bus)
     stop = threading.Event()
 
@@ -144,7 +154,15 @@ def _child(cfg_json: str, mode: str, sock: socket.socket, ctrl: Any, epoch: Any)
     while bench.core.stats.ticks < WARM_UP_TICKS and time.monotonic() < t_end:
         time.sleep(0.01)
     epoch.value = handle.runner.plant_epoch_s
-    ctrl.send({"prms_url": handle.prms_url})
+    # Everything built so far lives as long as the bench: out of the collector's scans.
+    import gc
+
+    gc.collect()
+    gc.freeze()
+    try:
+        ctrl.send({"prms_url": handle.prms_url, "scheduling": f"bench: {scheduling.message}"})
+    except OSError:  # the host went away during our start-up: nothing to serve
+        os._exit(0)
     try:
         ctrl.recv()  # anything, or EOF when the parent goes away
     except (EOFError, OSError):
@@ -160,12 +178,42 @@ def _child(cfg_json: str, mode: str, sock: socket.socket, ctrl: Any, epoch: Any)
         timing_log=list(bench.core.timing_log),
         overruns=runner.overruns,
         tx_overflows=runner.tx_overflows,
+        scheduling=f"bench: {scheduling.message}",
         error=repr(runner.error) if runner.error is not None else None,
     )
     try:
         ctrl.send(report)
     except (OSError, BrokenPipeError):
         pass
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """End this process when the host goes, even by SIGKILL during its start-up: the
+    kernel's parent-death signal on Linux (``prctl(PR_SET_PDEATHSIG)``), and everywhere a
+    thread that watches the parent pid (reparented = the parent is gone) as a fallback."""
+    import threading
+
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent_pid:  # gone before the signal was armed
+        os._exit(0)
+
+    def watch() -> None:
+        while True:
+            time.sleep(0.1)
+            if os.getppid() != parent_pid:
+                os._exit(0)  # no cleanup to do that the kernel does not: sockets close
+
+    threading.Thread(target=watch, name="dmadrive-bench-parent-watch", daemon=True).start()
+
+
+_PR_SET_PDEATHSIG = 1
 
 
 @dataclass
@@ -178,6 +226,8 @@ class FinalReport:
     overruns: int = 0
     #: frames the bench could not send because the pipe was full (the host not reading)
     tx_overflows: int = 0
+    #: the bench process's scheduling, one line
+    scheduling: str = ""
     #: the runner's error, if it stopped on one
     error: str | None = None
 
@@ -194,6 +244,9 @@ class ProcessBench:
         self._proc: Any = None
         self._ctrl: Any = None
         self._epoch: Any = None
+        self._host_sock: socket.socket | None = None
+        #: the bench process's scheduling, one line (SCHED_FIFO granted or why not)
+        self.scheduling = ""
         #: the child's :class:`FinalReport`, once :meth:`stop` has returned (None if it died)
         self.final_report: FinalReport | None = None
 
@@ -203,23 +256,50 @@ class ProcessBench:
         return float(self._epoch.value)
 
     def start(self) -> "ProcessBench":
+        """:meth:`spawn` and :meth:`wait_ready`."""
+        self.spawn()
+        return self.wait_ready()
+
+    def spawn(self) -> "ProcessBench":
+        """Start the child; returns at once. Call it from a thread that outlives the bench
+        (the event loop's: on Linux the child dies with the thread that spawned it).
+
+        The child starts with SIGINT blocked (it inherits the mask across exec) and ignores
+        it: Ctrl-C goes to the host, which stops the bench; a child interrupted in its own
+        start-up would print a traceback over the host's message."""
         ctx = mp.get_context("spawn")
-        host_sock, bench_sock = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        self._host_sock, bench_sock = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         parent_ctrl, child_ctrl = ctx.Pipe()
         self._epoch = ctx.Value("d", 0.0, lock=False)
         self._proc = ctx.Process(
-            target=_child, args=(self.cfg.model_dump_json(), str(self.mode), bench_sock, child_ctrl, self._epoch),
+            target=_child,
+            args=(self.cfg.model_dump_json(), str(self.mode), bench_sock, child_ctrl, self._epoch, os.getpid()),
             name="dmadrive-sim-bench", daemon=True,
         )
-        self._proc.start()
+        masked = hasattr(signal, "pthread_sigmask")
+        if masked:
+            old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            self._proc.start()
+        finally:
+            if masked:
+                signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
         bench_sock.close()
         child_ctrl.close()
         self._ctrl = parent_ctrl
+        return self
+
+    def wait_ready(self) -> "ProcessBench":
+        """Block until the child's bench runs (it warms up first); may run in any thread."""
+        parent_ctrl, host_sock = self._ctrl, self._host_sock
+        assert parent_ctrl is not None and host_sock is not None, "spawn() first"
         if not parent_ctrl.poll(self.start_timeout_s):
             self.stop()
             raise RuntimeError(f"the simulated bench process did not start within {self.start_timeout_s:g} s")
         info = parent_ctrl.recv()
         self.prms_url = info["prms_url"]
+        self.scheduling = info.get("scheduling", "")
+        self._host_sock = None
         if self.cfg.sim.can_interface:
             host_sock.close()
             self.host_bus = can.Bus(interface=self.cfg.sim.can_interface, channel=self.cfg.sim.can_channel,

@@ -77,3 +77,108 @@ def test_process_bench_beats_at_its_period_and_serves_the_prms() -> None:
         assert len(counters) > 100
         assert all((b - a) % protocol.CYCLE_MODULUS >= 1 for a, b in zip(counters, counters[1:]))
         bus.shutdown()
+
+
+HOST_SCRIPT = """
+import sys, time
+from dmadrive.config import Config
+from sim_backend.process import ProcessBench
+cfg = Config()
+cfg.sim.clock = "realtime"
+pb = ProcessBench(cfg, "dma").spawn()
+print(pb._proc.pid, flush=True)
+if sys.argv[1] == "ready":
+    pb.wait_ready()
+    print("ready", flush=True)
+time.sleep(60)
+"""
+
+
+def _alive(pid: int) -> bool:
+    import os
+
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # a zombie (dead, not yet reaped by its new parent) counts as gone
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split()[2] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.parametrize("when", ["start-up", "ready"])
+def test_the_bench_child_dies_within_a_second_of_a_sigkilled_host(when: str) -> None:
+    import signal
+    import subprocess
+    import sys
+
+    host = subprocess.Popen([sys.executable, "-c", HOST_SCRIPT, when], stdout=subprocess.PIPE, text=True)
+    try:
+        assert host.stdout is not None
+        child = int(host.stdout.readline())
+        if when == "ready":
+            assert host.stdout.readline().strip() == "ready"
+        else:
+            time.sleep(0.3)  # the child is importing / building its bench
+        assert _alive(child)
+        host.send_signal(signal.SIGKILL)
+        host.wait(5)
+        t0 = time.monotonic()
+        while _alive(child) and time.monotonic() - t0 < 5.0:
+            time.sleep(0.02)
+        gone_after_s = time.monotonic() - t0
+        assert not _alive(child), "the bench child outlived its host by 5 s"
+        assert gone_after_s < 1.0, f"the bench child outlived its host by {gone_after_s:.2f} s"
+    finally:
+        if host.poll() is None:
+            host.kill()
+
+
+CTRL_C_SCRIPT = """
+import sys, time
+from dmadrive.config import Config
+from sim_backend.process import ProcessBench
+cfg = Config()
+cfg.sim.clock = "realtime"
+pb = ProcessBench(cfg, "dma").spawn()
+try:
+    print("spawned", flush=True)
+    if sys.argv[1] == "ready":
+        pb.wait_ready()
+        print("ready", flush=True)
+    time.sleep(60)
+except KeyboardInterrupt:
+    pb.stop()
+    print("interrupted", flush=True)
+"""
+
+
+@pytest.mark.parametrize("when", ["start-up", "ready"])
+def test_ctrl_c_reaches_the_host_not_the_bench_child(when: str) -> None:
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    # its own process group, as a shell puts a command: Ctrl-C signals the whole group
+    host = subprocess.Popen(
+        [sys.executable, "-c", CTRL_C_SCRIPT, when],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+    )
+    try:
+        assert host.stdout is not None
+        assert host.stdout.readline().strip() == "spawned"
+        if when == "ready":
+            assert host.stdout.readline().strip() == "ready"
+        else:
+            time.sleep(0.3)
+        os.killpg(host.pid, signal.SIGINT)
+        out, err = host.communicate(timeout=20)
+    finally:
+        if host.poll() is None:
+            os.killpg(host.pid, signal.SIGKILL)
+    assert "interrupted" in out
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
