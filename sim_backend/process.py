@@ -22,6 +22,7 @@ import signal
 import socket
 import struct
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -264,9 +265,9 @@ class ProcessBench:
         """Start the child; returns at once. Call it from a thread that outlives the bench
         (the event loop's: on Linux the child dies with the thread that spawned it).
 
-        The child starts with SIGINT blocked (it inherits the mask across exec) and ignores
-        it: Ctrl-C goes to the host, which stops the bench; a child interrupted in its own
-        start-up would print a traceback over the host's message."""
+        The child ignores SIGINT from its start: Ctrl-C goes to the host, which stops the
+        bench; a child interrupted in its own start-up would print a traceback over the
+        host's message."""
         ctx = mp.get_context("spawn")
         self._host_sock, bench_sock = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         parent_ctrl, child_ctrl = ctx.Pipe()
@@ -276,14 +277,17 @@ class ProcessBench:
             args=(self.cfg.model_dump_json(), str(self.mode), bench_sock, child_ctrl, self._epoch, os.getpid()),
             name="dmadrive-sim-bench", daemon=True,
         )
-        masked = hasattr(signal, "pthread_sigmask")
-        if masked:
-            old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        # An ignored signal stays ignored across exec, and Python then installs no
+        # KeyboardInterrupt handler of its own: the child is deaf to Ctrl-C from its first
+        # instruction. (signal.signal works in the main thread only; elsewhere the child
+        # ignores it once its own code runs.)
+        in_main = threading.current_thread() is threading.main_thread()
+        old_handler = signal.signal(signal.SIGINT, signal.SIG_IGN) if in_main else None
         try:
             self._proc.start()
         finally:
-            if masked:
-                signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
+            if in_main:
+                signal.signal(signal.SIGINT, old_handler)
         bench_sock.close()
         child_ctrl.close()
         self._ctrl = parent_ctrl
@@ -296,7 +300,12 @@ class ProcessBench:
         if not parent_ctrl.poll(self.start_timeout_s):
             self.stop()
             raise RuntimeError(f"the simulated bench process did not start within {self.start_timeout_s:g} s")
-        info = parent_ctrl.recv()
+        try:
+            info = parent_ctrl.recv()
+        except (EOFError, OSError):
+            code = self._proc.exitcode if self._proc is not None else None
+            self.stop()
+            raise RuntimeError(f"the simulated bench process ended during its start-up (exit code {code})") from None
         self.prms_url = info["prms_url"]
         self.scheduling = info.get("scheduling", "")
         self._host_sock = None

@@ -1,9 +1,10 @@
 """The real-time runner: the simulated bench on any python-can bus, paced by the wall clock.
 
 One thread does everything, in order, every period: wait for the tick on a precise clock
-(sleep until shortly before it, then spin on ``time.perf_counter`` — ``sleep`` alone
-wakes up to a millisecond late), advance the plant, put SYNC and both FEEDBACKs on the
-bus, then serve the host's frames as they arrive until shortly before the next tick.
+(wait on the bus until shortly before it, then spin on ``time.perf_counter`` polling the
+bus — ``sleep`` alone wakes up to a millisecond late), advance the plant, put SYNC and
+both FEEDBACKs on the bus, then serve the host's frames as they arrive until the next
+tick. A send never waits: a full transmit queue loses the frame (``tx_overflows``).
 The bus may be python-can's ``virtual`` interface (in-process), ``socketcan`` on vcan0 or
 a real adapter (hardware-in-the-loop), or the socketcand bridge of ``dmadrive sim serve``.
 """
@@ -135,7 +136,18 @@ class RealtimeRunner:
                     self._send_all(core.due_late_frames(time.perf_counter()))
                     if self._stop.is_set():
                         return
-                precise_wait_until(next_tick)
+                # Spin to the tick, still serving the bus: a COMMAND in the last SPIN_S
+                # reaches the controllers before their next sample, as on a device whose
+                # receive interrupt runs while its timer counts. (Only sleeping here made
+                # every COMMAND after period - SPIN_S late: at 2 kHz, 60 % of the period.)
+                while time.perf_counter() < next_tick:
+                    try:
+                        msg = self.bus.recv(timeout=0.0)
+                    except can.CanOperationError as exc:
+                        self.error = exc
+                        return
+                    if msg is not None and not msg.is_error_frame:
+                        self._send_all(core.deliver(msg, time.perf_counter()))
                 self._send_all(core.tick(next_tick, k * period))
                 k += 1
                 next_tick = self._t0 + k * period

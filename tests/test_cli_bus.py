@@ -159,3 +159,43 @@ def test_latency_pairs_each_command_with_its_own_cycle_across_the_wrap() -> None
     ]
     lat = _latencies(results, log)  # type: ignore[arg-type]
     assert lat == pytest.approx([0.0001, 0.0009, 0.0001])
+
+
+def test_host_late_counts_only_cycles_whose_inputs_were_on_time() -> None:
+    from dmadrive.timing import _host_late
+
+    period = 0.001
+
+    def host(cycle: int, sync_s: float, feedback_s: float, both: bool = True) -> SimpleNamespace:
+        fb = object() if both else None
+        return SimpleNamespace(
+            cycle=cycle, sun=object(), ring=fb, timing=SimpleNamespace(sync_s=sync_s, feedback_s=feedback_s)
+        )
+
+    def rec(cycle: int, sync_s: float, on_time: bool) -> SimpleNamespace:
+        return SimpleNamespace(cycle=cycle, sync_s=sync_s, received_s=None, on_time=on_time)
+
+    results = [
+        host(1, 0.0001, 0.0002),  # inputs on time, COMMAND on time
+        host(2, 0.0011, 0.0012),  # inputs on time, COMMAND late: the host's fault
+        host(3, 0.0021, 0.0029),  # FEEDBACK reached the host late: not the host's fault
+        host(4, 0.0031, 0.0032, both=False),  # a FEEDBACK missing
+    ]
+    log = [rec(1, 0.0, True), rec(2, 0.001, False), rec(3, 0.002, False), rec(4, 0.003, False), rec(5, 0.004, False)]
+    assert _host_late(results, log, period) == 1  # type: ignore[arg-type]
+
+
+def test_the_verdict_names_each_bound() -> None:
+    from dmadrive.timing import TimingReport, verdict
+
+    r = TimingReport(
+        cycles=10_000, missed=12, rate_hz=1000.0, latency_p50_s=1e-4, latency_p99_s=3e-4, latency_max_s=1e-3,
+        bus_load=0.3, baseline_latency_p99_s=2e-4, baseline_late_ticks=2, period_s=0.001, duration_s=10.0,
+        baseline_latency_p50_s=5e-5, bench_overruns=0, scheduling="", gc_paused=True, events={}, host_late=16,
+    )
+    passed, line = verdict(r)
+    assert passed and line == "PASS: host_late 16 <= 16; latency p99 1.50 x echo <= 2; bus load 30 % < 50 %"
+    r.host_late = 17
+    r.latency_p99_s = 5e-4
+    passed, line = verdict(r)
+    assert not passed and line.startswith("FAIL: host_late 17 > 16; latency p99 2.50 x echo > 2")

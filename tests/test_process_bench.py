@@ -182,3 +182,41 @@ def test_ctrl_c_reaches_the_host_not_the_bench_child(when: str) -> None:
             os.killpg(host.pid, signal.SIGKILL)
     assert "interrupted" in out
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+
+
+def test_a_command_just_before_the_next_tick_is_on_time() -> None:
+    """The bench serves the bus while it spins to its tick: a COMMAND 0.15 ms before the
+    next SYNC (inside the runner's 0.3 ms spin) still reaches the controllers in time."""
+    cfg = Config()
+    cfg.sim.clock = "realtime"
+    period = cfg.experiment.period_s
+    sync_id = protocol.frame_id(protocol.FunctionCode.SYNC)
+    answered: list[tuple[int, float]] = []
+    with ProcessBench(cfg, "dma") as pb:
+        bus = pb.host_bus
+        assert bus is not None
+        deadline = time.monotonic() + 10.0
+        while len(answered) < 30 and time.monotonic() < deadline:
+            m = bus.recv(0.1)
+            if m is None or m.arbitration_id != sync_id:
+                continue
+            arrived = time.perf_counter()
+            cycle = protocol.decode(m).cycle
+            # m.timestamp: when the bench sent it, on the same CLOCK_MONOTONIC as ours
+            if arrived > m.timestamp + period - 0.0002:
+                continue  # this machine delayed the SYNC too long to aim at the spin
+            while time.perf_counter() < m.timestamp + period - 0.00015:
+                pass
+            bus.send(protocol.encode(protocol.Command(cycle, 0.0, 0.0)))
+            answered.append((cycle, arrived))
+            while bus.recv(0.0) is not None:  # what queued meanwhile is stale
+                pass
+    report = pb.final_report
+    assert report is not None and len(answered) == 30
+    on_time = 0
+    for cycle, arrived in answered:
+        # the record of that SYNC: same counter, sent shortly before it arrived here
+        recs = [r for r in report.timing_log if r.cycle == cycle and arrived - 0.05 < r.sync_s <= arrived]
+        on_time += bool(recs) and recs[-1].on_time
+    # A loaded machine can delay a few; a bench that stops serving in its spin has none.
+    assert on_time >= len(answered) // 2, f"{on_time} of {len(answered)} on time"
