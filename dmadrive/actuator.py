@@ -44,6 +44,7 @@ currents A, times s on the link's clock.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import math
 from collections.abc import Callable
@@ -79,6 +80,7 @@ from .events import (
 from .limits import ActuatorLimits, MotorLimits, limit_torques
 from .motor import MotorController, MotorError
 from .protocol import ControllerState, FeedbackStatus, FunctionCode, Param, StateRequestKind
+from .rt import gc_paused
 
 _FB_FAULT = int(FeedbackStatus.FAULT)
 
@@ -145,6 +147,10 @@ class Actuator:
         followed by the next one anyway).
     :param startup_timeout_s: the whole start-up (first SYNC, parameters, enable), s.
     :param param_timeout_s: per parameter request during start-up, s.
+    :param pause_gc: keep the cyclic garbage collector out of the cycles while the
+        actuator is open (:func:`dmadrive.rt.gc_paused`: one collection and a freeze at
+        the start, automatic collection back on at exit, so it runs between trials). Default:
+        on a real-time link only (a stepped link's cycles take no wall-clock deadline).
     """
 
     def __init__(
@@ -161,6 +167,7 @@ class Actuator:
         sync_timeout_s: float | None = None,
         startup_timeout_s: float = 1.0,
         param_timeout_s: float = 0.1,
+        pause_gc: bool | None = None,
     ) -> None:
         if not (math.isfinite(period_s) and period_s > 0):
             raise ValueError(f"period_s: must be > 0, got {period_s!r}")
@@ -206,6 +213,8 @@ class Actuator:
         self.stop_unconfirmed: list[str] = []
         #: the SYNC period seen during start-up, s (NaN until then, or if too few cycles)
         self.measured_period_s = _NAN
+        self._pause_gc = (not link.stepped) if pause_gc is None else bool(pause_gc)
+        self._gc: contextlib.ExitStack | None = None
 
     # ---------------------------------------------------------------- construction
 
@@ -477,15 +486,27 @@ class Actuator:
         self.link.start()
         self.link.flush()
         self._open = True
+        if self._pause_gc:
+            # Before the first cycle: the one collection happens now, not mid-trial.
+            self._gc = contextlib.ExitStack()
+            self._gc.enter_context(gc_paused())
         try:
             await self._start()
         except BaseException:
             self._open = False
             self._closed = True
             self.make_safe()
-            await self._confirm_disabled()
+            try:
+                await self._confirm_disabled()
+            finally:
+                self._resume_gc()
             raise
         return self
+
+    def _resume_gc(self) -> None:
+        if self._gc is not None:
+            self._gc.close()
+            self._gc = None
 
     async def _start(self) -> None:
         link = self.link
@@ -639,7 +660,10 @@ class Actuator:
         self.make_safe()
         # Then confirmed, on every exit path: a normal end, an error, a cancellation (Ctrl-C
         # cancels the task: this await still runs, bounded by its timeouts).
-        await self._confirm_disabled()
+        try:
+            await self._confirm_disabled()
+        finally:
+            self._resume_gc()
 
     def make_safe(self) -> bool:
         """Send a zero-torque COMMAND and DISABLE to both controllers, now, without

@@ -69,3 +69,36 @@ def test_clocks() -> None:
     t[0] = 0.75
     assert fake.now() == 0.75
     assert isinstance(mono, Clock) and isinstance(fake, Clock)
+
+
+async def test_the_actuator_keeps_gc_out_of_a_real_time_trial_and_restores_it() -> None:
+    from .test_canbus_benches import open_bench
+
+    async with open_bench("virtual") as bench:
+        act = bench.actuator()
+        assert gc.isenabled()
+        async with act:
+            assert not gc.isenabled() and gc.get_freeze_count() > 0
+            await act.cycle(0.0, 0.0)
+        assert gc.isenabled() and gc.get_freeze_count() == 0
+    # and on an error exit
+    async with open_bench("virtual") as bench:
+        act = bench.actuator()
+        try:
+            async with act:
+                raise RuntimeError("experiment bug")
+        except RuntimeError:
+            pass
+        assert gc.isenabled()
+
+
+async def test_a_lockstep_trial_leaves_gc_alone_unless_asked() -> None:
+    from .test_canbus_benches import open_bench
+
+    async with open_bench("lockstep") as bench:
+        async with bench.actuator():
+            assert gc.isenabled()
+    async with open_bench("lockstep") as bench:
+        async with bench.actuator(pause_gc=True):
+            assert not gc.isenabled()
+        assert gc.isenabled()
