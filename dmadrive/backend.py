@@ -25,6 +25,7 @@ import abc
 import asyncio
 import contextlib
 import itertools
+import logging
 import os
 import socket
 import uuid
@@ -40,6 +41,9 @@ from .config import Config
 from .errors import UserError
 from .model.params import Mode
 from .prms import PrmsReader, PrmsSample, reader_from_config
+from .rt import fifo_scheduling
+
+log = logging.getLogger(__name__)
 
 
 class Backend(abc.ABC):
@@ -65,17 +69,40 @@ class Backend(abc.ABC):
         if self.link is not None:
             self.link.close()
 
+    @property
+    def realtime(self) -> bool:
+        """Whether the cycle runs against the wall clock (hardware, or the simulated bench
+        in real time); a lockstep bench runs in virtual time."""
+        return True
+
     async def __aenter__(self) -> "Backend":
+        # SCHED_FIFO for the thread that runs the cycle (this one: the event loop's), where
+        # the system grants it, before the link opens so that a reader thread inherits it;
+        # never for a lockstep bench, which runs flat out and would hog a core.
+        self._rt = contextlib.ExitStack()
+        if self.realtime:
+            status = self._rt.enter_context(fifo_scheduling())
+            self.scheduling = status.message
+            if not status.granted:
+                log.warning("real-time scheduling: %s", status.message)
         try:
             await self.open()
         except BaseException:
             await self.close()
+            self._rt.close()
             raise
         self._opened = True
         return self
 
     async def __aexit__(self, *exc: object) -> None:
-        await self.close()
+        try:
+            await self.close()
+        finally:
+            self._rt.close()
+
+    #: what :meth:`__aenter__` got for the cycle's thread (one line)
+    scheduling: str = "normal scheduler (not a real-time backend)"
+    _rt: contextlib.ExitStack = contextlib.ExitStack()
 
     def actuator(self, **kwargs: Any) -> Actuator:
         """The DMA on this backend's link (``async with`` it to enable both motors)."""
@@ -242,6 +269,10 @@ class SimBackend(Backend):
     def ground_truth(self) -> dict[str, Any] | None:
         """The plant's true state; None when the bench runs in another process."""
         return None if self.bench is None else self.bench.plant.truth()
+
+    @property
+    def realtime(self) -> bool:
+        return self.cfg.sim.clock != "lockstep"
 
     def describe(self) -> dict[str, Any]:
         return {"kind": self.kind, "clock": self.cfg.sim.clock, "seed": self.cfg.sim.seed, "mode": self.mode.value}

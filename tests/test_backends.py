@@ -160,3 +160,23 @@ def test_hardware_backend_names_the_interface_it_cannot_open() -> None:
 def test_unknown_backend_kind_is_a_user_error() -> None:
     with pytest.raises(UserError, match="backend.kind"):
         open_backend(Config(), "telepathy")
+
+
+async def test_a_real_time_backend_asks_for_sched_fifo_and_gives_it_back() -> None:
+    import os
+
+    from dmadrive.backend import SimBackend
+
+    before = os.sched_getscheduler(0)
+    lockstep = Config()
+    async with SimBackend(lockstep) as be:
+        assert not be.realtime and os.sched_getscheduler(0) == before  # never for a flat-out lockstep bench
+    cfg = Config()
+    cfg.sim.clock = "realtime"
+    async with SimBackend(cfg) as be:
+        assert be.realtime
+        if "running SCHED_FIFO" in be.scheduling:
+            assert os.sched_getscheduler(0) == os.SCHED_FIFO
+        else:
+            assert "SCHED_FIFO" in be.scheduling  # refused, and why
+    assert os.sched_getscheduler(0) == before
