@@ -16,7 +16,8 @@ hardware. :func:`open_backend` chooses from ``[backend] kind``; this module is t
 place the driver imports ``sim_backend`` (``dmadrive sim serve`` aside, which *is* the
 simulated bench). The tools that need a simulated bench without an experiment get it here
 too: :func:`simulated_controllers_bus` (``bus scan``), :func:`simulated_bench_process`,
-:func:`bench_pipe_bus` and :func:`precise_wait_until` (``timing``).
+:func:`bench_pipe_bus` and :func:`precise_wait_until` (``timing``),
+:func:`simulated_prms_device` (``prms stream``).
 """
 
 from __future__ import annotations
@@ -183,7 +184,7 @@ class SimBackend(Backend):
         self._host_bus: can.BusABC | None = None
 
     async def open(self) -> None:
-        from sim_backend.bench import SimBench  # the one import of the simulated bench
+        from sim_backend.bench import SimBench  # this module is the simulated bench's one door
 
         cfg = self.cfg
         if cfg.sim.clock == "lockstep":
@@ -338,6 +339,22 @@ def simulated_bench_process(cfg: Config) -> Iterator[tuple[can.BusABC, Any]]:
         # under it reports that as its error.
         bench.stop()
         host_bus.shutdown()
+
+
+def simulated_prms_device(cfg: Config) -> Any:
+    """A simulated PRMS serial device (the demo force signal at ``[sim] prms_rate_hz``)
+    serving on 127.0.0.1, started; its ``url`` is a pyserial ``socket://`` URL for the
+    reader, ``stop()`` ends it. For ``dmadrive prms stream`` without ``--port``."""
+    from sim_backend.prms_device import PrmsFaults, PrmsFrameSource, PrmsTcpDevice, demo_force_n
+
+    source = PrmsFrameSource(
+        cfg.sim.prms_rate_hz,
+        demo_force_n,
+        gain_n_per_count=cfg.prms.gain_n_per_count,
+        offset_n=cfg.prms.offset_n,
+        faults=PrmsFaults(seed=cfg.sim.seed),
+    )
+    return PrmsTcpDevice(source).start()
 
 
 def bench_pipe_bus(sock: socket.socket) -> can.BusABC:

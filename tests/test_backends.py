@@ -180,3 +180,23 @@ async def test_a_real_time_backend_asks_for_sched_fifo_and_gives_it_back() -> No
         else:
             assert "SCHED_FIFO" in be.scheduling  # refused, and why
     assert os.sched_getscheduler(0) == before
+
+
+def test_the_driver_reaches_the_simulated_bench_only_through_the_backend_selector() -> None:
+    import ast
+
+    root = Path(__file__).resolve().parent.parent / "dmadrive"
+    allowed = {root / "backend.py", root / "cli" / "sim.py"}  # `sim serve` is the bench itself
+    offenders = []
+    for path in root.rglob("*.py"):
+        if path in allowed:
+            continue
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                names = [node.module]
+            if any(n == "sim_backend" or n.startswith("sim_backend.") for n in names):
+                offenders.append(f"{path.relative_to(root.parent)}:{node.lineno}")
+    assert offenders == []

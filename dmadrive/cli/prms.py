@@ -82,17 +82,10 @@ def stream(
 async def _stream(cfg: Config, port: str | None, duration_s: float, live: bool) -> dict[str, Any]:
     device = None
     if port is None:
-        # The one place the driver reaches for the simulated device: no port was chosen.
-        from sim_backend.prms_device import PrmsFaults, PrmsFrameSource, PrmsTcpDevice, demo_force_n
+        # No port was chosen: the simulated device, through the backend selector.
+        from ..backend import simulated_prms_device
 
-        source = PrmsFrameSource(
-            cfg.sim.prms_rate_hz,
-            demo_force_n,
-            gain_n_per_count=cfg.prms.gain_n_per_count,
-            offset_n=cfg.prms.offset_n,
-            faults=PrmsFaults(seed=cfg.sim.seed),
-        )
-        device = PrmsTcpDevice(source).start()
+        device = simulated_prms_device(cfg)
         port = device.url
     reader = reader_from_config(cfg.prms, port)
     try:
