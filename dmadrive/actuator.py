@@ -54,7 +54,7 @@ import can
 from . import protocol
 from .canbus import BusStateEvent, CanLink, ErrorFrameEvent, ReceiveFailed, SendFailed, TxOverflow
 from .config import Config
-from .cycle import Assembled, CycleAssembler, estimate_period_s
+from .cycle import Assembled, CycleAssembler, estimate_period_s, median_interval_period_s
 from .errors import DmadriveError, UserError
 from .events import (
     ActuatorStats,
@@ -484,6 +484,9 @@ class Actuator:
         if self._open or self._closed:
             raise ActuatorError("an Actuator is entered once")
         self.link.start()
+        # Frames from before this actuator are stale: what the interface holds too (a
+        # bench pipe fills while the host starts up; its frames are from the past).
+        self.link.take_ready()
         self.link.flush()
         self._open = True
         if self._pause_gc:
@@ -642,6 +645,16 @@ class Actuator:
         # deadline would be wrong. Slower can also be a simulated bench on a loaded machine
         # slipping (its ticks come late); that is reported, the experiment decides.
         if measured < 0.7 * self.period_s:
+            second = median_interval_period_s(syncs, self.period_s)
+            if not second < 0.7 * self.period_s:
+                # The two estimates disagree: arrivals too bunched to judge. Not a
+                # configuration mistake we can prove; the cycle's deadlines will tell.
+                log.warning(
+                    "SYNC period unclear during start-up (%.3g ms by the least delayed SYNCs, %.3g ms by the "
+                    "median interval); the actuator was set up for %.3g ms",
+                    measured * 1e3, second * 1e3, self.period_s * 1e3,
+                )
+                return
             raise PeriodMismatch(
                 f"the SYNC period on the bus is {measured * 1e3:.3g} ms (measured during start-up), but the actuator was set up for "
                 f"{self.period_s * 1e3:.3g} ms: set the same period on both sides"

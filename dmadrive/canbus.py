@@ -35,6 +35,7 @@ import asyncio
 import errno
 import logging
 import math
+import select
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -383,6 +384,7 @@ class CanLink:
         self._stalls = 0
         self._receivers = 0  # tasks inside a stepped recv
         self._reads_fd = False  # the Notifier watches the bus's file descriptor from the loop
+        self._ready_poll: Any = None  # select.poll on that descriptor, where the OS has it
 
     # ---------------------------------------------------------------- lifecycle
 
@@ -400,9 +402,15 @@ class CanLink:
             # python-can's rule (Notifier.add_bus): a bus with a file descriptor is read by
             # loop.add_reader, in this thread, one frame per readiness callback.
             try:
-                self._reads_fd = self.bus.fileno() >= 0
+                fd = self.bus.fileno()
             except (NotImplementedError, OSError, ValueError):
-                self._reads_fd = False
+                fd = -1
+            self._reads_fd = fd >= 0
+            if self._reads_fd and hasattr(select, "poll"):
+                # One poll(0) per cycle says "nothing waiting" for ~1 µs, where a bus.recv(0)
+                # costs python-can's whole receive path (~15 µs measured per cycle).
+                self._ready_poll = select.poll()
+                self._ready_poll.register(fd, select.POLLIN)
         self._started = True
 
     def close(self) -> None:
@@ -611,6 +619,9 @@ class CanLink:
         loop's thread, where the Notifier reads them too); 0 for a stepped bus or a
         reader-thread bus, whose frames reach the queue by themselves."""
         if not self._reads_fd or self._closed:
+            return 0
+        poller = self._ready_poll
+        if poller is not None and not poller.poll(0):
             return 0
         bus = self.bus
         n = 0

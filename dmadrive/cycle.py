@@ -57,7 +57,7 @@ from .events import (
 _M = protocol.CYCLE_MODULUS
 _NAN = math.nan
 
-__all__ = ["Assembled", "CycleAssembler", "estimate_period_s"]
+__all__ = ["Assembled", "CycleAssembler", "estimate_period_s", "median_interval_period_s"]
 
 
 @dataclass(slots=True)
@@ -303,6 +303,28 @@ class CycleAssembler:
         self._started(w, t_s)
 
 
+def _unwrapped(syncs: Sequence[tuple[float, int]], nominal_s: float) -> list[tuple[float, int]]:
+    """``(arrival, counter)`` with the counter unwrapped, duplicates and NaN times out.
+
+    Between two SYNCs the counter moved by its difference modulo 256 plus as many whole
+    wraps as the time between their arrivals best fits (a gap of more than 256 cycles, a
+    host paused for a quarter second at 1 kHz, is not read as a short one)."""
+    out: list[tuple[float, int]] = []
+    for t, c in syncs:
+        if t != t:
+            continue
+        if not out:
+            out.append((t, c))
+            continue
+        t0, u0 = out[-1]
+        d = (c - u0) % _M
+        if d == 0:
+            continue  # a duplicate: not a cycle
+        wraps = max(0, round(((t - t0) / nominal_s - d) / _M))
+        out.append((t, u0 + d + wraps * _M))
+    return out
+
+
 def estimate_period_s(syncs: Sequence[tuple[float, int]], nominal_s: float, min_cycles: int = 10) -> float:
     """The SYNC period, s, from ``(arrival s, counter)`` pairs in arrival order; NaN when
     they span fewer than ``min_cycles`` counted cycles.
@@ -313,21 +335,7 @@ def estimate_period_s(syncs: Sequence[tuple[float, int]], nominal_s: float, min_
     half and that of the second half (by counter), not the mean interval nor the span over
     all arrivals: a burst of queued SYNCs at the start has near-zero intervals and would
     read as a short period (0.68 ms for 1 ms, as seen on a loaded machine)."""
-    pts: list[tuple[float, int]] = []  # (arrival, unwrapped counter)
-    unwrapped = None
-    prev_raw = None
-    for t, c in syncs:
-        if t != t:
-            continue
-        if unwrapped is None or prev_raw is None:
-            unwrapped = c
-        else:
-            d = (c - prev_raw) % _M
-            if d == 0:
-                continue  # a duplicate: not a cycle
-            unwrapped += d
-        prev_raw = c
-        pts.append((t, unwrapped))
+    pts = _unwrapped(syncs, nominal_s)
     if len(pts) < 2 or pts[-1][1] - pts[0][1] < min_cycles:
         return _NAN
     mid = pts[0][1] + (pts[-1][1] - pts[0][1]) / 2
@@ -341,3 +349,16 @@ def estimate_period_s(syncs: Sequence[tuple[float, int]], nominal_s: float, min_
 
     (t1, c1), (t2, c2) = lowest(first), lowest(second)
     return (t2 - t1) / (c2 - c1)
+
+
+def median_interval_period_s(syncs: Sequence[tuple[float, int]], nominal_s: float) -> float:
+    """The median over consecutive SYNCs of (time between arrivals / cycles between
+    counters), s; NaN for fewer than two. A second opinion for :func:`estimate_period_s`:
+    bursts give near-zero intervals, but as long as most intervals are not bursts the
+    median is the period."""
+    pts = _unwrapped(syncs, nominal_s)
+    per = sorted((b[0] - a[0]) / (b[1] - a[1]) for a, b in zip(pts, pts[1:], strict=False))
+    if not per:
+        return _NAN
+    n = len(per)
+    return per[n // 2] if n % 2 else 0.5 * (per[n // 2 - 1] + per[n // 2])

@@ -215,3 +215,18 @@ def test_too_few_cycles_or_duplicates_give_no_estimate() -> None:
     assert math.isnan(estimate_period_s([(0.0, 1), (0.001, 2)], T))
     dup = [(k * 1e-6, 5) for k in range(50)]  # one SYNC, duplicated
     assert math.isnan(estimate_period_s(dup, T))
+
+
+def test_a_gap_longer_than_the_counter_is_not_read_as_a_short_one() -> None:
+    # 10 SYNCs, then the host hears nothing for 300 cycles (> 256), then 10 more
+    syncs = [(k * T, k % protocol.CYCLE_MODULUS) for k in range(10)]
+    syncs += [(k * T, k % protocol.CYCLE_MODULUS) for k in range(310, 320)]
+    assert estimate_period_s(syncs, T) == pytest.approx(T, rel=0.01)
+
+
+def test_the_median_interval_is_the_period_while_bursts_are_a_minority() -> None:
+    from dmadrive.cycle import median_interval_period_s
+
+    assert median_interval_period_s(syncs_with_burst(T, 30, burst=8), T) == pytest.approx(T, rel=0.01)
+    assert median_interval_period_s([(k * 0.002, k) for k in range(20)], 0.001) == pytest.approx(0.002)
+    assert math.isnan(median_interval_period_s([(0.0, 1)], T))
