@@ -31,7 +31,8 @@ CLOCK_MONOTONIC and so shared by the host and the bench process):
   responder echoes it) on the same kind of bus: a bench pipe to another process for
   ``process``, python-can ``virtual`` in this process for ``thread``;
 - ``baseline_late_ticks``: ticks at which a bare precise timer thread woke more than half
-  a period late, over the same duration and period;
+  a period late, over the same duration and period (both baselines run under the loop's
+  scheduling: SCHED_FIFO when it was granted to the loop);
 - ``scheduling``: what the host loop and the bench got (SCHED_FIFO granted, or why not);
 - ``verdict``: the issue's bounds checked on these figures, one line.
 """
@@ -507,9 +508,12 @@ def measure_timing(
     """The cycle loop, then both baselines, in this process (see the module docstring)."""
     run = run_cycle_loop(rate_hz, duration_s, cfg=cfg, fifo=fifo, gc_pause=gc_pause, bench=bench)
     period_s = 1.0 / rate_hz
-    late_ticks = timer_late_ticks(period_s, duration_s)
     n_echo = echo_count if echo_count is not None else max(200, min(5000, int(rate_hz * min(duration_s, 3.0))))
-    rtts = echo_round_trips(period_s, n_echo, bench)
+    # The baselines under the loop's scheduling (the timer thread and the echo responder
+    # inherit it), so that the verdict compares like with like.
+    with fifo_scheduling(enabled=fifo):
+        late_ticks = timer_late_ticks(period_s, duration_s)
+        rtts = echo_round_trips(period_s, n_echo, bench)
     lat = run.latencies_s
     report = TimingReport(
         cycles=run.cycles,

@@ -199,3 +199,12 @@ def test_the_verdict_names_each_bound() -> None:
     r.latency_p99_s = 5e-4
     passed, line = verdict(r)
     assert not passed and line.startswith("FAIL: host_late 17 > 16; latency p99 2.50 x echo > 2")
+
+
+def test_timing_human_output_separates_the_figures_and_gives_a_verdict(capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, _ = run_cli(capsys, "timing", "--rate", "500", "--duration", "0.3", "--bench", "thread")
+    assert code == 0
+    for label in ("missed", "host_late", "bench_overruns", "host cpu / cycle", "scheduling", "verdict"):
+        assert label in out, label
+    verdict_line = next(line for line in out.splitlines() if line.startswith("verdict"))
+    assert verdict_line.split()[1] in ("PASS:", "FAIL:")
