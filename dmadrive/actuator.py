@@ -656,8 +656,8 @@ class Actuator:
                 )
                 return
             raise PeriodMismatch(
-                f"the SYNC period on the bus is {measured * 1e3:.3g} ms (measured during start-up), but the actuator was set up for "
-                f"{self.period_s * 1e3:.3g} ms: set the same period on both sides"
+                f"the SYNC period on the bus is {measured * 1e3:.3g} ms (measured during start-up), "
+                f"but the actuator was set up for {self.period_s * 1e3:.3g} ms: set the same period on both sides"
             )
         if measured > 1.4 * self.period_s:
             log.warning(
@@ -740,7 +740,10 @@ class Actuator:
             raise
 
     def _unconfirmed(self, motor: MotorController, why: str) -> None:
-        msg = f"{motor.name}: DISABLE not confirmed ({why}); its watchdog zeroes the torque within {self.watchdog_cycles} cycles"
+        msg = (
+            f"{motor.name}: DISABLE not confirmed ({why}); "
+            f"its watchdog zeroes the torque within {self.watchdog_cycles} cycles"
+        )
         self.stop_unconfirmed.append(msg)
         log.warning("stop: %s", msg)
 

@@ -124,7 +124,8 @@ class TimingReport:
     host_cpu_per_cycle_p50_s: float = math.nan
     host_cpu_per_cycle_p99_s: float = math.nan
     bench_scheduling: str = ""
-    #: frames the host (``host``) and the bench (``bench``) could not send: queue full
+    #: frames the host (``host``) and the bench (``bench``) could not send during the
+    #: measured window: queue full
     tx_overflows: dict[str, int] = field(default_factory=dict)
     verdict: str = ""
     passed: bool = False
@@ -263,10 +264,12 @@ def _loop_run(
     cfg: Config,
     period_s: float,
     bench_scheduling: str = "",
-    bench_tx_overflows: int = 0,
+    bench_overflow_times: Sequence[float] = (),
 ) -> LoopRun:
     """The host's results matched with the bench's log of when each COMMAND arrived."""
     t0, t1, results = host.t0_s, host.t1_s, host.results
+    # only those of the measured window (before it and after it the host is not reading)
+    bench_tx_overflows = sum(t0 <= t < t1 for t in bench_overflow_times)
     log = [r for r in list(timing_log) if t0 <= r.sync_s < t1 - period_s]
     events: Counter[str] = Counter(type(e).__name__ for r in results for e in r.events)
     return LoopRun(
@@ -315,13 +318,15 @@ def run_cycle_loop(
             if runner.error is not None:
                 raise RuntimeError(f"the simulated bench failed: {runner.error!r}")
             return _loop_run(host, runner.core.timing_log, runner.overruns, cfg, period_s,
-                             "bench: a thread of the host process", runner.tx_overflows)
+                             "bench: a thread of the host process", list(runner.tx_overflow_times))
     with backend.simulated_bench_process(cfg) as (host_bus, bench_process):
         host = asyncio.run(_cycle_loop(host_bus, cfg, period_s, duration_s, fifo, gc_pause, warmup_s))
     report = bench_process.final_report
     if report is None or report.error is not None:
         raise RuntimeError(f"the simulated bench failed: {report.error if report else 'it ended without its report'}")
-    return _loop_run(host, report.timing_log, report.overruns, cfg, period_s, report.scheduling, report.tx_overflows)
+    return _loop_run(
+        host, report.timing_log, report.overruns, cfg, period_s, report.scheduling, report.tx_overflow_times
+    )
 
 
 # --------------------------------------------------------------------------- baselines
@@ -403,7 +408,9 @@ def _echo_pair(bench: str) -> Iterator[can.BusABC]:
     import socket
 
     host_sock, child_sock = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
-    proc = mp.get_context("spawn").Process(target=_echo_responder, args=(child_sock,), name="dmadrive-echo", daemon=True)
+    proc = mp.get_context("spawn").Process(
+        target=_echo_responder, args=(child_sock,), name="dmadrive-echo", daemon=True
+    )
     # Deaf to Ctrl-C (an ignored signal stays ignored across exec): this process stops it.
     in_main = threading.current_thread() is threading.main_thread()
     old_handler = signal.signal(signal.SIGINT, signal.SIG_IGN) if in_main else None
@@ -480,9 +487,8 @@ def verdict(r: TimingReport) -> tuple[bool, str]:
     under 50 % (80 % above 1.5 kHz). Returns (all held, one line)."""
     late_bound = 3 * r.baseline_late_ticks + 10
     load_bound = 0.8 if r.rate_hz > 1500 or r.period_s < 1 / 1500 else 0.5
-    checks = [
-        (r.host_late <= late_bound, f"host_late {r.host_late} {'<=' if r.host_late <= late_bound else '>'} {late_bound}"),
-    ]
+    ok_late = r.host_late <= late_bound
+    checks = [(ok_late, f"host_late {r.host_late} {'<=' if ok_late else '>'} {late_bound}")]
     p99, base = r.latency_p99_s, r.baseline_latency_p99_s
     if p99 == p99 and base == base and base > 0:
         ok = p99 <= 2 * base
@@ -554,12 +560,12 @@ def human_lines(report: TimingReport, bitrate_bit_s: int) -> list[str]:
         f"  host_late       {r.host_late}   (SYNC and both FEEDBACKs on time, COMMAND after its deadline)",
         f"  bench_overruns  {r.bench_overruns}   (ticks at which the simulated controllers' clock slipped)",
         f"  feedback gaps   {r.feedback_missing_cycles} cycles with a FEEDBACK missing at the host",
-        f"baseline          bare timer late {r.baseline_late_ticks} ticks; echo p50 {r.baseline_latency_p50_s * us:.0f} µs"
-        f"  p99 {r.baseline_latency_p99_s * us:.0f} µs",
+        f"baseline          bare timer late {r.baseline_late_ticks} ticks; "
+        f"echo p50 {r.baseline_latency_p50_s * us:.0f} µs  p99 {r.baseline_latency_p99_s * us:.0f} µs",
         f"latency           p50 {r.latency_p50_s * us:.0f} µs  p99 {r.latency_p99_s * us:.0f} µs  "
         f"max {r.latency_max_s * us:.0f} µs  (last FEEDBACK at the host -> COMMAND at the controllers)",
-        f"host cpu / cycle  p50 {r.host_cpu_per_cycle_p50_s * us:.0f} µs  p99 {r.host_cpu_per_cycle_p99_s * us:.0f} µs"
-        "  (time.thread_time of the loop's thread)",
+        f"host cpu / cycle  p50 {r.host_cpu_per_cycle_p50_s * us:.0f} µs  "
+        f"p99 {r.host_cpu_per_cycle_p99_s * us:.0f} µs  (time.thread_time of the loop's thread)",
         f"bus load          {r.bus_load * 100:.1f} % of {bitrate_bit_s / 1e6:g} Mbit/s",
         f"scheduling        {r.scheduling}",
         f"                  {r.bench_scheduling}",

@@ -179,6 +179,7 @@ def _child(cfg_json: str, mode: str, sock: socket.socket, ctrl: Any, epoch: Any,
         timing_log=list(bench.core.timing_log),
         overruns=runner.overruns,
         tx_overflows=runner.tx_overflows,
+        tx_overflow_times=list(runner.tx_overflow_times),
         scheduling=f"bench: {scheduling.message}",
         error=repr(runner.error) if runner.error is not None else None,
     )
@@ -227,6 +228,8 @@ class FinalReport:
     overruns: int = 0
     #: frames the bench could not send because the pipe was full (the host not reading)
     tx_overflows: int = 0
+    #: when they happened (time.perf_counter, shared with the host), the latest 100 000
+    tx_overflow_times: list[float] = field(default_factory=list)
     #: the bench process's scheduling, one line
     scheduling: str = ""
     #: the runner's error, if it stopped on one

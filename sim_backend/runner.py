@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections import deque
 from collections.abc import Sequence
 from typing import Any
 
@@ -66,6 +67,8 @@ class RealtimeRunner:
         self.slip_s = 0.0
         #: frames the bus refused (transmit queue full): lost, never waited for
         self.tx_overflows = 0
+        #: when they happened (time.perf_counter), the latest 100 000
+        self.tx_overflow_times: deque[float] = deque(maxlen=100_000)
         self.error: BaseException | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -102,6 +105,7 @@ class RealtimeRunner:
                 # A full TX queue (a real adapter's, or the bench pipe when the host does
                 # not read): the frame is lost, like on hardware, and the clock goes on.
                 self.tx_overflows += 1
+                self.tx_overflow_times.append(time.perf_counter())
 
     @property
     def plant_epoch_s(self) -> float:
