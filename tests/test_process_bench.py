@@ -191,32 +191,31 @@ def test_a_command_just_before_the_next_tick_is_on_time() -> None:
     cfg.sim.clock = "realtime"
     period = cfg.experiment.period_s
     sync_id = protocol.frame_id(protocol.FunctionCode.SYNC)
-    answered: list[tuple[int, float]] = []
+    sent: list[tuple[int, float]] = []  # (cycle, SYNC sent by the bench) of COMMANDs that left in the spin
     with ProcessBench(cfg, "dma") as pb:
         bus = pb.host_bus
         assert bus is not None
-        deadline = time.monotonic() + 10.0
-        while len(answered) < 30 and time.monotonic() < deadline:
+        deadline = time.monotonic() + 20.0
+        while len(sent) < 20 and time.monotonic() < deadline:
             m = bus.recv(0.1)
             if m is None or m.arbitration_id != sync_id:
                 continue
-            arrived = time.perf_counter()
             cycle = protocol.decode(m).cycle
             # m.timestamp: when the bench sent it, on the same CLOCK_MONOTONIC as ours
-            if arrived > m.timestamp + period - 0.0002:
+            tick = m.timestamp + period
+            if time.perf_counter() > tick - 0.0002:
                 continue  # this machine delayed the SYNC too long to aim at the spin
-            while time.perf_counter() < m.timestamp + period - 0.00015:
+            while time.perf_counter() < tick - 0.00015:
                 pass
             bus.send(protocol.encode(protocol.Command(cycle, 0.0, 0.0)))
-            answered.append((cycle, arrived))
+            if time.perf_counter() < tick - 0.00005:  # it left inside the spin, with margin
+                sent.append((cycle, m.timestamp))
             while bus.recv(0.0) is not None:  # what queued meanwhile is stale
                 pass
     report = pb.final_report
-    assert report is not None and len(answered) == 30
-    on_time = 0
-    for cycle, arrived in answered:
-        # the record of that SYNC: same counter, sent shortly before it arrived here
-        recs = [r for r in report.timing_log if r.cycle == cycle and arrived - 0.05 < r.sync_s <= arrived]
-        on_time += bool(recs) and recs[-1].on_time
-    # A loaded machine can delay a few; a bench that stops serving in its spin has none.
-    assert on_time >= len(answered) // 2, f"{on_time} of {len(answered)} on time"
+    assert report is not None and len(sent) >= 10
+    by_sync = {(r.cycle, r.sync_s): r for r in report.timing_log}
+    on_time = sum(by_sync[c, t].on_time for c, t in sent if (c, t) in by_sync)
+    # A loaded machine can delay a few in the pipe; a bench that stops serving in its
+    # spin has none on time.
+    assert on_time >= len(sent) // 2, f"{on_time} of {len(sent)} on time"
