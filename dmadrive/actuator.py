@@ -344,12 +344,13 @@ class Actuator:
         link = self.link
         now = link.clock.now
         asm = self.assembler
+        stepped = link.stepped  # a stepped bus holds nothing outside the link's queue
         while True:
             if asm.complete:
                 # Complete; but if the host is behind, newer cycles wait in the queue (or
                 # still in the interface): take what is there so that we answer the
                 # newest SYNC, not a stale one.
-                if not link.pending and not link.take_ready():
+                if not link.pending and (stepped or not link.take_ready()):
                     break
                 frame = await link.recv(0)
             else:
@@ -358,7 +359,7 @@ class Actuator:
                 if frame is None:
                     # Past the deadline after a pause, what arrived meanwhile may still be
                     # in the interface: take it before calling the cycle missing.
-                    if link.take_ready():
+                    if not stepped and link.take_ready():
                         continue
                     if remaining <= 0 or now() >= asm.deadline_s:
                         break

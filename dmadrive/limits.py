@@ -25,6 +25,9 @@ from .events import CycleEvent, LimitClipped, MotorFeedback, VelocityLimitExceed
 if TYPE_CHECKING:
     from .config import Config, MotorConfig
 
+_INF = math.inf
+_NINF = -math.inf
+
 __all__ = [
     "ActuatorLimits",
     "MotorLimits",
@@ -104,9 +107,16 @@ def clamp_torque_nm(value: float, limit_nm: float) -> float:
 def clip_torque_nm(signal: str, value: float, limit_nm: float, events: list[CycleEvent]) -> float:
     """:func:`clamp_torque_nm`, appending a :class:`LimitClipped` to ``events`` when the
     value changed (``signal`` names it, e.g. ``"tau_sun_nm"``)."""
-    applied = clamp_torque_nm(value, limit_nm)
-    if applied != value:  # also true for NaN, which equals nothing
-        events.append(LimitClipped(signal, value, applied))
+    # clamp_torque_nm inlined: this runs twice per cycle
+    if value != value or value in (_INF, _NINF):
+        applied = 0.0
+    elif value > limit_nm:
+        applied = limit_nm
+    elif value < -limit_nm:
+        applied = -limit_nm
+    else:
+        return float(value)
+    events.append(LimitClipped(signal, value, applied))
     return applied
 
 
