@@ -34,8 +34,9 @@ velocity limit gets zero torque on both motors.
 The pieces: ``events.py`` (the event and result types, all re-exported here),
 ``limits.py`` (the limit step, shared with the control code), ``cycle.py`` (the sans-IO
 cycle assembler that decides which cycle the host is in, and the start-up period
-estimate); this module only moves frames between the link and the assembler, and runs
-start-up and stop.
+estimate), ``bringup.py`` (the controllers' parameters and state requests at start, the
+errors); this module moves frames between the link and the assembler, and runs start-up
+and stop.
 
 Units: torques N·m at the motor shafts, positions rad (unwrapped), velocities rad/s,
 currents A, times s on the link's clock.
@@ -52,10 +53,10 @@ from collections.abc import Callable
 import can
 
 from . import protocol
+from .bringup import ActuatorError, ControllerSettings, PeriodMismatch, check_against_protocol, configure_both
 from .canbus import BusStateEvent, CanLink, ErrorFrameEvent, ReceiveFailed, SendFailed, TxOverflow
 from .config import Config
 from .cycle import Assembled, CycleAssembler, estimate_period_s, median_interval_period_s
-from .errors import DmadriveError, UserError
 from .events import (
     ActuatorStats,
     BusErrorEvent,
@@ -79,7 +80,7 @@ from .events import (
 )
 from .limits import ActuatorLimits, MotorLimits, limit_torques
 from .motor import MotorController, MotorError
-from .protocol import ControllerState, FeedbackStatus, FunctionCode, Param, StateRequestKind
+from .protocol import ControllerState, FeedbackStatus, FunctionCode
 from .rt import gc_paused
 
 _FB_FAULT = int(FeedbackStatus.FAULT)
@@ -113,15 +114,6 @@ __all__ = [
     "TxOverflow",
     "VelocityLimitExceeded",
 ]
-
-
-class ActuatorError(DmadriveError):
-    """The actuator could not start or stop as asked; raised only after making it safe.
-    Its message is one line naming the cause (the command line prints it, exit 2)."""
-
-
-class PeriodMismatch(ActuatorError):
-    """The SYNCs on the bus come at another period than the actuator was built for."""
 
 
 _SYNC_ID = protocol.frame_id(FunctionCode.SYNC)
@@ -188,7 +180,7 @@ class Actuator:
         self.param_timeout_s = param_timeout_s
         self.watchdog_cycles = int(watchdog_cycles)
         self.heartbeat_period_ms = int(heartbeat_period_ms)
-        self._check_against_protocol()
+        check_against_protocol(limits, ControllerSettings(self.watchdog_cycles, self.heartbeat_period_ms))
         self.stats = ActuatorStats()
         self._last: CycleResult | None = None
         self._settle_pending = False
@@ -237,32 +229,6 @@ class Actuator:
             heartbeat_period_ms=round(c.heartbeat_period_s * 1e3),
             **kwargs,  # type: ignore[arg-type]
         )
-
-    def _check_against_protocol(self) -> None:
-        """Refuse limits the wire cannot carry now, not at the first cycle."""
-        for role, lim in (("sun", self.limits.sun), ("ring", self.limits.ring)):
-            field_name = "TauSun" if role == "sun" else "TauRing"
-            try:
-                protocol.check_range(protocol.Command(0, lim.max_torque_nm, 0.0) if role == "sun" else protocol.Command(0, 0.0, lim.max_torque_nm))
-            except protocol.OutOfRange as exc:
-                raise UserError(
-                    f"actuator.{role}.torque_limit_nm: {lim.max_torque_nm:g} N·m exceeds COMMAND.{field_name} "
-                    f"range [{exc.minimum:g}, {exc.maximum:g}] N·m"
-                ) from None
-            for param, value, name in (
-                (Param.CURRENT_LIMIT_A, lim.current_a, "current_limit_a"),
-                (Param.TORQUE_CONSTANT_NM_PER_A, lim.torque_constant_nm_per_a, "torque_constant_nm_per_a"),
-                (Param.VELOCITY_LIMIT_RAD_S, lim.velocity_rad_s, "velocity_limit_rad_s"),
-            ):
-                self._check_param(param, value, f"actuator.{role}.{name}")
-        self._check_param(Param.WATCHDOG_CYCLES, self.watchdog_cycles, "controller.watchdog_cycles")
-        self._check_param(Param.HEARTBEAT_PERIOD_MS, self.heartbeat_period_ms, "controller.heartbeat_period_s (in ms)")
-
-    @staticmethod
-    def _check_param(param: Param, value: float, name: str) -> None:
-        lo, hi, unit = protocol.param_range(param)
-        if not lo <= value <= hi:
-            raise UserError(f"{name}: must be in [{lo:g}, {hi:g}] {unit} for the controller, got {value!r}")
 
     # ---------------------------------------------------------------- public state
 
@@ -450,7 +416,8 @@ class Actuator:
     def _link_events(self, events: list[CycleEvent]) -> None:
         for ev in self.link.take_events():
             if isinstance(ev, ErrorFrameEvent):
-                events.append(BusOff(ev.timestamp_s, ev.description) if ev.bus_off else BusErrorEvent(ev.timestamp_s, ev.description))
+                bus_event = BusOff if ev.bus_off else BusErrorEvent
+                events.append(bus_event(ev.timestamp_s, ev.description))
             elif isinstance(ev, BusStateEvent):
                 if ev.bus_off:
                     events.append(BusOff(ev.timestamp_s, f"bus state {ev.state.name}"))
@@ -521,7 +488,15 @@ class Actuator:
         self.sun.disable()
         self.ring.disable()
         await self._first_cycle(deadline)
-        setup = asyncio.ensure_future(self._configure(deadline))
+        setup = asyncio.ensure_future(
+            configure_both(
+                ((self.sun, self.limits.sun), (self.ring, self.limits.ring)),
+                ControllerSettings(self.watchdog_cycles, self.heartbeat_period_ms),
+                period_s=self.period_s,
+                param_timeout_s=self.param_timeout_s,
+                deadline=deadline,
+            )
+        )
         syncs: list[tuple[float, int]] = [(self.last.timing.sync_s, self.last.cycle)]
         try:
             while not setup.done():
@@ -561,63 +536,6 @@ class Actuator:
                 f"is it powered, on this bus, at this bit rate? ({link.bus.channel_info})"
             )
         self._finish(await self._collect([]), None, _NAN)
-
-    async def _configure(self, deadline: float) -> None:
-        # Both controllers at once; the first failure stops the other and is raised as is.
-        tasks = [
-            asyncio.ensure_future(self._configure_one(motor, lim, deadline))
-            for motor, lim in ((self.sun, self.limits.sun), (self.ring, self.limits.ring))
-        ]
-        try:
-            await asyncio.gather(*tasks)
-        finally:
-            for t in tasks:
-                t.cancel()
-            await asyncio.gather(*tasks, return_exceptions=True)
-
-    async def _configure_one(self, motor: MotorController, lim: MotorLimits, deadline: float) -> None:
-        now = self.link.clock.now
-        remaining = max(deadline - now(), 0.0)
-        try:
-            if motor.state is None:
-                await motor.wait_state(*ControllerState, timeout_s=remaining)
-            if motor.protocol_version != protocol.PROTOCOL_VERSION:
-                raise ActuatorError(
-                    f"{motor.name} speaks protocol version {motor.protocol_version}, this host "
-                    f"version {protocol.PROTOCOL_VERSION}: update the firmware or dmadrive"
-                )
-            if motor.state is ControllerState.BOOT:
-                await motor.wait_state(ControllerState.IDLE, ControllerState.FAULT, timeout_s=max(deadline - now(), 0.0))
-            if motor.state is ControllerState.FAULT:
-                await self._request(motor, StateRequestKind.CLEAR_FAULTS, ControllerState.IDLE, deadline)
-            for param, value in (
-                (Param.WATCHDOG_CYCLES, self.watchdog_cycles),
-                (Param.HEARTBEAT_PERIOD_MS, self.heartbeat_period_ms),
-                (Param.TORQUE_CONSTANT_NM_PER_A, lim.torque_constant_nm_per_a),
-                (Param.CURRENT_LIMIT_A, lim.current_a),
-                (Param.VELOCITY_LIMIT_RAD_S, lim.velocity_rad_s),
-            ):
-                await motor.set_param(param, value, timeout_s=min(self.param_timeout_s, max(deadline - now(), 0.0)))
-            await self._request(motor, StateRequestKind.ENABLE, ControllerState.ENABLED, deadline)
-        except MotorError as exc:
-            raise ActuatorError(f"start-up failed: {exc}") from None
-
-    async def _request(
-        self, motor: MotorController, kind: StateRequestKind, state: ControllerState, deadline: float
-    ) -> None:
-        """Send a state request until the heartbeat shows ``state`` (it answers at once;
-        a lost request is sent again every few periods) or the deadline passes."""
-        now = self.link.clock.now
-        retry_s = max(5 * self.period_s, 0.02)
-        while True:
-            motor.request(kind)
-            remaining = deadline - now()
-            try:
-                await motor.wait_state(state, timeout_s=max(min(retry_s, remaining), 0.0))
-                return
-            except MotorError:
-                if now() >= deadline:
-                    raise
 
     def _check_startup(self, res: CycleResult, deadline: float) -> None:
         for e in res.events:
