@@ -5,11 +5,15 @@ one interpreter lock, and on a busy machine each starves the other. In its own p
 the bench keeps its clock like a device on the far side of the wire would. The CAN side is
 a :class:`PipeBus`: a python-can bus over an ``AF_UNIX``/``SOCK_SEQPACKET`` socket pair,
 one frame per packet, with a file descriptor, so python-can's Notifier watches it from the
-event loop (no reader thread). The PRMS side is the bench's usual 127.0.0.1 TCP stream.
+event loop (no reader thread). Neither side ever blocks in ``send``: a full pipe loses the
+frame (:class:`TxQueueFull`), as a full transmit queue does on hardware. The PRMS side is
+the bench's usual 127.0.0.1 TCP stream.
 
 :class:`ProcessBench` starts the child (``spawn``, so nothing of the parent's threads or
 event loop is inherited), reports the PRMS URL and the bench's plant epoch (shared memory,
-updated when the bench's clock slips) and stops it on exit.
+updated when the bench's clock slips) and stops it on exit. The child runs SCHED_FIFO
+where granted, ignores Ctrl-C (the host stops it) and dies within a second of its host,
+even a SIGKILLed one.
 """
 
 from __future__ import annotations
