@@ -13,15 +13,24 @@ A :class:`Backend` is an async context manager. Open, it gives the experiment
 and the PRMS serial URL from ``[prms]``. :class:`SimBackend` builds the same driver
 objects over the simulated bench: the driver code under test is the code that runs on
 hardware. :func:`open_backend` chooses from ``[backend] kind``; this module is the only
-place the driver imports ``sim_backend``.
+place the driver imports ``sim_backend`` (``dmadrive sim serve`` aside, which *is* the
+simulated bench). The tools that need a simulated bench without an experiment get it here
+too: :func:`simulated_controllers_bus` (``bus scan``), :func:`simulated_bench_process`,
+:func:`bench_pipe_bus` and :func:`precise_wait_until` (``timing``),
+:func:`simulated_prms_device` (``prms stream``).
 """
 
 from __future__ import annotations
 
 import abc
 import asyncio
+import contextlib
 import itertools
+import logging
 import os
+import socket
+import uuid
+from collections.abc import Iterator
 from typing import Any
 
 import can
@@ -33,6 +42,9 @@ from .config import Config
 from .errors import UserError
 from .model.params import Mode
 from .prms import PrmsReader, PrmsSample, reader_from_config
+from .rt import fifo_scheduling
+
+log = logging.getLogger(__name__)
 
 
 class Backend(abc.ABC):
@@ -58,17 +70,40 @@ class Backend(abc.ABC):
         if self.link is not None:
             self.link.close()
 
+    @property
+    def realtime(self) -> bool:
+        """Whether the cycle runs against the wall clock (hardware, or the simulated bench
+        in real time); a lockstep bench runs in virtual time."""
+        return True
+
     async def __aenter__(self) -> "Backend":
+        # SCHED_FIFO for the thread that runs the cycle (this one: the event loop's), where
+        # the system grants it, before the link opens so that a reader thread inherits it;
+        # never for a lockstep bench, which runs flat out and would hog a core.
+        self._rt = contextlib.ExitStack()
+        if self.realtime:
+            status = self._rt.enter_context(fifo_scheduling())
+            self.scheduling = status.message
+            if not status.granted:
+                log.warning("real-time scheduling: %s", status.message)
         try:
             await self.open()
         except BaseException:
             await self.close()
+            self._rt.close()
             raise
         self._opened = True
         return self
 
     async def __aexit__(self, *exc: object) -> None:
-        await self.close()
+        try:
+            await self.close()
+        finally:
+            self._rt.close()
+
+    #: what :meth:`__aenter__` got for the cycle's thread (one line)
+    scheduling: str = "normal scheduler (not a real-time backend)"
+    _rt: contextlib.ExitStack = contextlib.ExitStack()
 
     def actuator(self, **kwargs: Any) -> Actuator:
         """The DMA on this backend's link (``async with`` it to enable both motors)."""
@@ -149,7 +184,7 @@ class SimBackend(Backend):
         self._host_bus: can.BusABC | None = None
 
     async def open(self) -> None:
-        from sim_backend.bench import SimBench  # the one import of the simulated bench
+        from sim_backend.bench import SimBench  # this module is the simulated bench's one door
 
         cfg = self.cfg
         if cfg.sim.clock == "lockstep":
@@ -165,7 +200,10 @@ class SimBackend(Backend):
         elif cfg.sim.realtime_process:
             from sim_backend.process import ProcessBench
 
-            self._process = await asyncio.to_thread(ProcessBench(cfg, self.mode.value).start)
+            # Spawned from the loop's thread (the child dies with the thread that spawned
+            # it, on Linux), its warm-up awaited in a worker thread.
+            self._process = ProcessBench(cfg, self.mode.value).spawn()
+            await asyncio.to_thread(self._process.wait_ready)
             self.link = CanLink(self._process.host_bus, bitrate_bit_s=cfg.can.bitrate, own_bus=True)
             # Receive from now on, so frames do not pile up in the socket while the bench
             # boots (a backlog read in one gulp looks like a bus running too fast).
@@ -232,6 +270,10 @@ class SimBackend(Backend):
     def ground_truth(self) -> dict[str, Any] | None:
         """The plant's true state; None when the bench runs in another process."""
         return None if self.bench is None else self.bench.plant.truth()
+
+    @property
+    def realtime(self) -> bool:
+        return self.cfg.sim.clock != "lockstep"
 
     def describe(self) -> dict[str, Any]:
         return {"kind": self.kind, "clock": self.cfg.sim.clock, "seed": self.cfg.sim.seed, "mode": self.mode.value}
@@ -312,3 +354,81 @@ class ForceOnlyBackend:
         if self.kind == "hardware":
             return {"kind": self.kind, "prms_url": self.cfg.prms.url}
         return {"kind": self.kind, "clock": self.cfg.sim.clock, "seed": self.cfg.sim.seed}
+
+
+# --------------------------------------------------------------------------- tools
+
+
+@contextlib.contextmanager
+def simulated_controllers_bus(cfg: Config, period_s: float) -> Iterator[tuple[can.BusABC, Any]]:
+    """The two simulated controllers (free shafts) on a fresh in-process python-can
+    ``virtual`` bus, run by the real-time runner in a thread of this process; yields the
+    host's end of the bus and the runner (``runner.core.timing_log``, ``overruns``,
+    ``error``). For ``dmadrive bus scan`` and ``dmadrive timing --bench thread``."""
+    from sim_backend.bench import make_sim_controllers
+    from sim_backend.runner import RealtimeRunner
+
+    channel = f"dmadrive-sim-{uuid.uuid4().hex[:8]}"
+    bench_bus = can.Bus(interface="virtual", channel=channel)
+    host_bus = can.Bus(interface="virtual", channel=channel)
+    sun, ring, plant = make_sim_controllers(cfg)
+    runner = RealtimeRunner(bench_bus, [sun, ring], period_s, plant)
+    runner.start()
+    try:
+        yield host_bus, runner
+    finally:
+        runner.stop()
+        host_bus.shutdown()
+        bench_bus.shutdown()
+
+
+@contextlib.contextmanager
+def simulated_bench_process(cfg: Config) -> Iterator[tuple[can.BusABC, Any]]:
+    """The simulated bench in its own process, as :class:`SimBackend` runs it in real
+    time; yields the host's end of the bench pipe and the ``ProcessBench``, whose
+    ``final_report`` (the bench's timing log, clock slips, scheduling) is there once the
+    block has ended."""
+    from sim_backend.process import ProcessBench
+
+    bench = ProcessBench(cfg, cfg.experiment.mode.value).start()
+    host_bus = bench.host_bus
+    assert host_bus is not None
+    try:
+        yield host_bus, bench
+    finally:
+        # Stop the bench before closing its pipe: a bench that finds its pipe closed
+        # under it reports that as its error.
+        bench.stop()
+        host_bus.shutdown()
+
+
+def simulated_prms_device(cfg: Config) -> Any:
+    """A simulated PRMS serial device (the demo force signal at ``[sim] prms_rate_hz``)
+    serving on 127.0.0.1, started; its ``url`` is a pyserial ``socket://`` URL for the
+    reader, ``stop()`` ends it. For ``dmadrive prms stream`` without ``--port``."""
+    from sim_backend.prms_device import PrmsFaults, PrmsFrameSource, PrmsTcpDevice, demo_force_n
+
+    source = PrmsFrameSource(
+        cfg.sim.prms_rate_hz,
+        demo_force_n,
+        gain_n_per_count=cfg.prms.gain_n_per_count,
+        offset_n=cfg.prms.offset_n,
+        faults=PrmsFaults(seed=cfg.sim.seed),
+    )
+    return PrmsTcpDevice(source).start()
+
+
+def bench_pipe_bus(sock: socket.socket) -> can.BusABC:
+    """A python-can bus over one end of an ``AF_UNIX``/``SOCK_SEQPACKET`` pair, the kind
+    the bench process talks on (for a baseline on the same kind of bus)."""
+    from sim_backend.process import PipeBus
+
+    return PipeBus(sock)
+
+
+def precise_wait_until(t_s: float) -> None:
+    """Return at ``time.perf_counter() >= t_s``, the simulated bench's own timer (sleep,
+    then spin): for a baseline of this machine's timer lateness."""
+    from sim_backend.runner import precise_wait_until as wait
+
+    wait(t_s)
