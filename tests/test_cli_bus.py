@@ -97,9 +97,10 @@ def test_scan_refuses_an_interface_that_does_not_exist(capsys: pytest.CaptureFix
 def test_timing_reports_every_key(capsys: pytest.CaptureFixture[str], bench: str) -> None:
     code, out, _ = run_cli(capsys, "timing", "--rate", "500", "--duration", "0.3", "--bench", bench, "--json")
     data = json.loads(out)
-    # Exit 0 only when the loop kept time (no missed cycle, no fault), else 1; which of
+    # Exit 0 only when the loop held the bounds and nothing faulted, else 1; which of
     # the two this loaded machine gives is not this test's business, only that they agree.
-    assert code == (0 if data["ok"] else 1) and data["ok"] == (data["missed"] == 0 and data["verdict"].startswith("OK"))
+    assert code == (0 if data["ok"] else 1) and data["ok"] == data["verdict"].startswith("PASS")
+    assert data["ok"] <= data["passed"]  # a fault fails a run whose figures passed, never the reverse
     assert TIMING_KEYS <= set(data)
     assert data["bench"] == bench
     # The bench's own log came back (from the child process, for "process"): commands
