@@ -209,8 +209,8 @@ def test_the_verdict_names_each_bound() -> None:
 
 def test_timing_human_output_separates_the_figures_and_gives_a_verdict(capsys: pytest.CaptureFixture[str]) -> None:
     code, out, _ = run_cli(capsys, "timing", "--rate", "500", "--duration", "0.3", "--bench", "thread")
-    assert code == 0
     for label in ("missed", "host_late", "bench_overruns", "host cpu / cycle", "scheduling", "verdict"):
         assert label in out, label
     verdict_line = next(line for line in out.splitlines() if line.startswith("verdict"))
     assert verdict_line.split()[1] in ("PASS:", "FAIL:")
+    assert code == (0 if verdict_line.split()[1] == "PASS:" else 1)  # the exit code tells the verdict
