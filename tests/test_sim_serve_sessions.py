@@ -145,8 +145,8 @@ def test_two_trials_in_a_row_on_one_server_both_complete(served: dict[str, objec
         # The second trial starts from the start angle again (the server reset its plant):
         # it approaches at the planned 0.4 m/s and its peak matches the passive model.
         # shown when the test fails: a stalled machine shows as missed cycles
-        print(f"trial {r['status']}: v_c {r['contact_speed_m_s']:.3f} m/s, peak {r['peak_force_n']:.1f} N, "
-              f"model {r['model_peak_force_n']:.1f} N, missed {r['missed_cycles']} of {r['cycles']} cycles")
+        print(f"trial {r['status']} ({r['reason']}): v_c {r['contact_speed_m_s']} m/s, peak {r['peak_force_n']} N, "
+              f"model {r['model_peak_force_n']} N, missed {r['missed_cycles']} of {r['cycles']} cycles")
         assert r["status"] == "completed", r["reason"]
         assert 0.3 < r["contact_speed_m_s"] <= 0.43
         assert abs(r["peak_force_n"] - r["model_peak_force_n"]) <= 0.10 * r["model_peak_force_n"]
