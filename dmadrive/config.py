@@ -161,6 +161,10 @@ class SimFaultsConfig(_Section):
     can_error_frame_every: int = Field(0, ge=0, description="an error frame after every N frames (0 = never)")
     feedback_delay_s: float = Field(0.0, ge=0, description="extra delay of both FEEDBACK frames toward the host, s")
     bus_off_at_s: float | None = Field(None, ge=0, description="the bus goes bus-off at this time, s")
+    can_duplicate_every: int = Field(
+        0, ge=0, description="every N-th FEEDBACK is sent again one cycle late: a repeated cycle counter (0 = never)")
+    can_reorder_every: int = Field(
+        0, ge=0, description="every N-th FEEDBACK is held back one cycle, after the next cycle's (0 = never)")
     silent: Literal["sun", "ring"] | None = Field(None, description="this controller stops sending")
     silent_at_s: float = Field(0.0, ge=0, description="from this time, s")
     controller_fault: Literal["over-current", "over-temperature", "under-voltage", "encoder"] | None = Field(

@@ -73,6 +73,9 @@ class FaultPlan:
         w = self.wire
         w.drop_rate = f.can_drop_rate
         w.error_frame_every = f.can_error_frame_every
+        w.duplicate_every = f.can_duplicate_every
+        w.reorder_every = f.can_reorder_every
+        w.cycle_ids = {frame_id(FunctionCode.FEEDBACK, c.node_id) for c in self.controllers.values()}
         if f.feedback_delay_s > 0:
             for c in self.controllers.values():
                 w.delay_s[frame_id(FunctionCode.FEEDBACK, c.node_id)] = f.feedback_delay_s

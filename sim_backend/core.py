@@ -136,7 +136,7 @@ class BenchCore:
         self.timing_log.append(self._current)
         self.cycle = (self.cycle + 1) % protocol.CYCLE_MODULUS
         self.stats.ticks += 1
-        out = self.faults.to_host(frames, now_s)
+        out = self.faults.to_host(frames, now_s, tick=True)
         self._account(out)
         self.stats.frames_to_host += len(out)
         return out

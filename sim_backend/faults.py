@@ -41,6 +41,12 @@ class WireFaults:
     ``delay_s`` — arbitration id → extra delay of its frames toward the host.
     ``error_frame_every`` — put an error frame on the wire after every N frames (0 = never).
     ``bus_off`` — nothing passes in either direction; one bus-off error frame is reported.
+    ``duplicate_every`` — every N-th frame toward the host whose id is in ``cycle_ids`` is sent
+    again with the next tick's frames: the host sees that cycle's counter twice, the second
+    time one cycle late (0 = never).
+    ``reorder_every`` — every N-th such frame is held back and sent after the next tick's
+    frames: the host sees cycle k+1 before cycle k (0 = never).
+    ``cycle_ids`` — the frames the two faults above act on (the FEEDBACK ids; set by the plan).
     """
 
     seed: int = 0
@@ -50,7 +56,12 @@ class WireFaults:
     delay_s: dict[int, float] = field(default_factory=dict)
     error_frame_every: int = 0
     bus_off: bool = False
+    duplicate_every: int = 0
+    reorder_every: int = 0
+    cycle_ids: set[int] = field(default_factory=set)
     dropped: int = 0
+    duplicated: int = 0
+    reordered: int = 0
     delayed: int = 0
     error_frames: int = 0
     _rng: random.Random = field(init=False, repr=False)
@@ -58,6 +69,9 @@ class WireFaults:
     _seq: itertools.count = field(default_factory=itertools.count, init=False, repr=False)
     _frames_seen: int = field(default=0, init=False, repr=False)
     _bus_off_reported: bool = field(default=False, init=False, repr=False)
+    #: frames the duplicate/reorder faults send after the next tick's own frames
+    _carry: list[can.Message] = field(default_factory=list, init=False, repr=False)
+    _cycle_frames_seen: int = field(default=0, init=False, repr=False)
 
     def __post_init__(self) -> None:
         self._rng = random.Random(self.seed)
@@ -68,7 +82,8 @@ class WireFaults:
         still leave through :meth:`release`). Read per call, since faults may be injected
         while running; a new fault field belongs here."""
         return not (self.bus_off or self.drop_ids or self.drop_next or self.drop_rate > 0.0
-                    or self.delay_s or self.error_frame_every > 0)
+                    or self.delay_s or self.error_frame_every > 0 or self.duplicate_every > 0
+                    or self.reorder_every > 0 or bool(self._carry))
 
     def set_bus_off(self, on: bool = True) -> None:
         self.bus_off = on
@@ -86,8 +101,10 @@ class WireFaults:
             return True
         return self.drop_rate > 0.0 and self._rng.random() < self.drop_rate
 
-    def to_host(self, frames: Iterable[can.Message], now_s: float) -> list[can.Message]:
-        """Frames from the controllers as they reach the wire (lost ones removed, late ones held)."""
+    def to_host(self, frames: Iterable[can.Message], now_s: float, tick: bool = False) -> list[can.Message]:
+        """Frames from the controllers as they reach the wire (lost ones removed, late ones held).
+        ``tick``: these are a SYNC tick's frames (the duplicate/reorder faults send what they
+        held back after them, one cycle late)."""
         if self.inactive:
             # No wire fault configured (the usual bench): every frame goes out now.
             out = list(frames)
@@ -95,6 +112,8 @@ class WireFaults:
                 f.timestamp = now_s
             return out
         out: list[can.Message] = []
+        # what an earlier tick held back: sent after this tick's own frames (not what this one holds)
+        carried, self._carry = (self._carry, []) if tick else ([], self._carry)
         if self.bus_off and not self._bus_off_reported:
             self._bus_off_reported = True
             self.error_frames += 1
@@ -108,10 +127,34 @@ class WireFaults:
                 self.delayed += 1
                 heapq.heappush(self._held, (now_s + delay, next(self._seq), f))
                 continue
+            if tick and self._reordered_or_duplicated(f):
+                continue
             f.timestamp = now_s
             out.append(f)
             out.extend(self._maybe_error_frame(now_s))
+        # the host gets an old cycle's counter after the new one's
+        for f in carried:
+            f.timestamp = now_s
+            out.append(f)
         return out
+
+    def _reordered_or_duplicated(self, frame: can.Message) -> bool:
+        """Apply the duplicate/reorder faults to one frame toward the host; True when the frame
+        is held back (sent with the next tick's frames instead of now)."""
+        if frame.arbitration_id not in self.cycle_ids or not (self.duplicate_every or self.reorder_every):
+            return False
+        self._cycle_frames_seen += 1
+        n = self._cycle_frames_seen
+        if self.reorder_every and n % self.reorder_every == 0:
+            self.reordered += 1
+            self._carry.append(frame)
+            return True
+        if self.duplicate_every and n % self.duplicate_every == 0:
+            self.duplicated += 1
+            self._carry.append(can.Message(
+                arbitration_id=frame.arbitration_id, is_extended_id=frame.is_extended_id, dlc=frame.dlc,
+                data=bytes(frame.data)))
+        return False
 
     def from_host(self, frame: can.Message, now_s: float) -> bool:
         """True when a host frame reaches the controllers."""
