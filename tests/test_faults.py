@@ -41,14 +41,15 @@ def test_silent_controller_aborts_the_trial(tmp_path: Path) -> None:
 @pytest.mark.parametrize(("fault", "bit"), [("over-current", "OVER_CURRENT"), ("over-temperature", "OVER_TEMPERATURE")])
 def test_controller_fault_aborts_the_trial(tmp_path: Path, fault: str, bit: str) -> None:
     res = trial(tmp_path, controller_fault=fault, fault_role="sun", fault_at_s=0.3)
-    assert_aborted_safely(res, "ControllerFaulted")
+    # a sentence naming the controller and the fault bit (not the event's repr)
+    assert_aborted_safely(res, "sun controller faulted")
     assert bit in res.reason
 
 
 def test_bus_off_aborts_the_trial(tmp_path: Path) -> None:
     res = trial(tmp_path, bus_off_at_s=0.3)
     assert res.status == "aborted"
-    assert any(w in (res.reason or "") for w in ("BusOff", "controller lost")), res.reason
+    assert any(w in (res.reason or "") for w in ("bus-off", "controller lost")), res.reason
 
 
 def test_lost_frames_are_counted_and_the_trial_rides_through(tmp_path: Path) -> None:

@@ -252,26 +252,27 @@ async def run_trial(
                     if latch.update(t_clock, observer.detected, controller.t_contact_s):
                         tau = (0.0, 0.0)
                     n_cycles += 1
+                    theta, omega = controller.link_angle_rad, controller.link_speed_rad_s
+                    if complete:  # figures (contact speed) come only from cycles with data
+                        cycle_t.append(t)
+                        link_speed.append(omega)
+                    # Written before the abort checks: the cycle that showed the fault is in the record.
+                    cycles_csv.write((
+                        f"{t:.6f}", res.cycle, *_fields(sun), *_fields(ring),
+                        tau[0], tau[1], theta, omega, f"{est:.3f}", len(res.events),
+                    ))
                     for ev in res.events:
                         name = type(ev).__name__
                         event_counts[name] = event_counts.get(name, 0) + 1
                         if name in ("DeadlineMissed", "LateCommand", "MissingFeedback", "NoSync"):
                             missed += 1
                         if name in ("ControllerFaulted", "BusOff"):
-                            raise TrialAborted(f"{name}: {ev}")
+                            raise TrialAborted(_abort_sentence(ev))
                     for role, fb in (("sun", res.sun), ("ring", res.ring)):
                         missing_in_a_row[role] = 0 if fb is not None else missing_in_a_row[role] + 1
                         if missing_in_a_row[role] >= LOST_CONTROLLER_CYCLES:
                             raise TrialAborted(f"{role} controller lost: no FEEDBACK for "
                                                f"{LOST_CONTROLLER_CYCLES} cycles in a row")
-                    theta, omega = controller.link_angle_rad, controller.link_speed_rad_s
-                    if complete:  # figures (contact speed) come only from cycles with data
-                        cycle_t.append(t)
-                        link_speed.append(omega)
-                    cycles_csv.write((
-                        f"{t:.6f}", res.cycle, *_fields(sun), *_fields(ring),
-                        tau[0], tau[1], theta, omega, f"{est:.3f}", len(res.events),
-                    ))
                     crossed = limits.check(theta, omega)
                     if crossed is not None:
                         raise TrialAborted(crossed)
@@ -326,6 +327,15 @@ async def run_trial(
         raise
     _finish(run, result.status, result.reason, result.as_dict())
     return result
+
+
+def _abort_sentence(ev: Any) -> str:
+    """The abort reason for a fault event, as a sentence that names the cause (not a repr)."""
+    if type(ev).__name__ == "BusOff":
+        detail = "" if ev.description in ("", "bus-off") else f" ({ev.description})"
+        return f"the CAN bus went bus-off{detail}: no frame gets through"
+    faults = "|".join(f.name or str(int(f)) for f in type(ev.faults) if f & ev.faults) or "no fault bits"
+    return f"{ev.role} controller faulted: {faults}"
 
 
 def _add_reaction(result: TrialResult, spec: TrialSpec, latch: ReactionLatch, watch: ZeroCommandWatch,
