@@ -12,9 +12,9 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import math
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -24,7 +24,10 @@ from dmadrive.backend import open_backend
 from dmadrive.config import Config
 from dmadrive.errors import UserError
 from dmadrive.experiments import TrialSpec, run_trial
+from dmadrive.control import Controller, mode_gamma
 from dmadrive.experiments import trial as trial_module
+from dmadrive.experiments.analysis import model_peak_force_n
+from dmadrive.experiments.stall_check import CONTACT_SPEED_RATIO, PEAK_FORCE_RATIO
 from dmadrive.model import Mode
 
 from .stall_probe import StallProbe
@@ -40,8 +43,7 @@ def trial_config() -> Config:
 
 @contextlib.contextmanager
 def sim_serve(tmp_path: Path) -> Iterator[dict[str, object]]:
-    """A ``dmadrive sim serve`` subprocess, freshly booted (a retried trial gets a new one:
-    a controller that the first attempt left faulted would refuse the second at start-up)."""
+    """A ``dmadrive sim serve`` subprocess, freshly booted."""
     # The served bench must be the bench the host thinks it drives: same start angle.
     tmp_path.mkdir(parents=True, exist_ok=True)
     bench_toml = tmp_path / "bench.toml"
@@ -67,10 +69,47 @@ def sim_serve(tmp_path: Path) -> Iterator[dict[str, object]]:
         assert rc == 0, proc.stderr.read() if proc.stderr else rc  # a clean shutdown on SIGTERM
 
 
+#: |measured current| (A) at or below which a controller's last FEEDBACK counts as zero torque:
+#: five standard deviations of the simulated current noise ([sim] current_noise_a, 0.01 A)
+ZERO_CURRENT_A = 0.05
+
+
+def motors_safe_at_the_end(run_dir: str) -> str | None:
+    """None when the run's can.log ends with both controllers at zero torque: each one's last
+    HEARTBEAT says IDLE or FAULT (no torque in either state, PROTOCOL.md), or its last FEEDBACK
+    measures no current. Else what was seen."""
+    from dmadrive import protocol
+    from dmadrive.candump import read_candump
+
+    last_state: dict[int, protocol.ControllerState] = {}
+    last_current: dict[int, float] = {}
+    for frame in read_candump(Path(run_dir) / "can.log"):
+        try:
+            msg = protocol.decode(frame)
+        except Exception:  # error frames, other nodes: not what we look for
+            continue
+        if isinstance(msg, protocol.Heartbeat):
+            last_state[msg.node_id] = msg.state
+        elif isinstance(msg, protocol.Feedback):
+            last_current[msg.node_id] = msg.current_a
+    problems = []
+    for node in sorted(set(last_state) | set(last_current)):
+        off = last_state.get(node) in (protocol.ControllerState.IDLE, protocol.ControllerState.FAULT)
+        quiet = abs(last_current.get(node, 0.0)) <= ZERO_CURRENT_A
+        if not (off or quiet):
+            problems.append(f"node {node}: last state {last_state.get(node)}, last current {last_current.get(node)} A")
+    if len(set(last_state) | set(last_current)) < 2:
+        problems.append(f"can.log shows {len(set(last_state) | set(last_current))} controller(s), not 2")
+    return "; ".join(problems) or None
+
+
 @pytest.mark.parametrize("how", ["lockstep", "realtime", "sim-serve", "vcan0"])
-def test_same_trial_on_every_path_to_the_bench(
-    how: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
+def test_same_trial_on_every_path_to_the_bench(how: str, tmp_path: Path) -> None:
+    """At the default safety settings (watchdog 20 ms, lease 2 cycles, lost controller after
+    10 cycles), one attempt, no skip when the machine stalls: a stall is a case to survive
+    (issue 10 §3). The trial either completes, within issue 10's limits and the path's
+    tolerance, or ends aborted/invalid with a sentence naming the cause and both motors at
+    zero torque on the wire; never a harder hit than the plan's."""
     cfg = trial_config()
     kind = "sim"
     if how == "realtime":
@@ -86,63 +125,45 @@ def test_same_trial_on_every_path_to_the_bench(
     # Real-time paths run at 5 ms on a shared machine; the lockstep path runs the 1 ms of
     # the study.
     period_s = 0.001 if how == "lockstep" else 0.005
-    lost_cycles = trial_module.LOST_CONTROLLER_CYCLES
-    if how != "lockstep":
-        # On a shared two-core machine other load can stall the host or the bench for 10
-        # cycles (50 ms here): the host then declares a controller lost, or the firmware
-        # watchdog trips at 20, rightly; both are covered by the fault tests. This test is
-        # about the paths, so it gives them 200 ms and 500 ms.
-        lost_cycles = 40
-        monkeypatch.setattr(trial_module, "LOST_CONTROLLER_CYCLES", lost_cycles)
-        cfg.controller.watchdog_cycles = 100
-    attempts = 1 if how == "lockstep" else 2
-    for attempt in range(1, attempts + 1):
-        with contextlib.ExitStack() as stack:
-            if how == "sim-serve":
-                info = stack.enter_context(sim_serve(tmp_path / f"serve{attempt}"))
-                cfg.can.interface, cfg.can.channel = "socketcand", "can0"
-                cfg.can.options = {"host": "127.0.0.1", "port": info["can_port"]}
-                cfg.prms.url = str(info["prms_url"])
-            with StallProbe() as probe:
-                res = asyncio.run(run_trial(cfg, TrialSpec(Mode.SDA_SUN, None, period_s), tmp_path / str(attempt),
-                                            backend_kind=kind))
-        if res.status == "completed" or attempt == attempts:
-            break
-        # Known and open (see the closing note of issue 5): on this shared machine a
-        # real-time trial sometimes stalls for hundreds of ms although a bare sleep loop in
-        # another process sees far less; one more attempt, and the first one is reported.
-        print(f"{how}: attempt {attempt} ended {res.status}: {res.reason} "
-              f"(worst machine stall {probe.worst_stall_s * 1e3:.0f} ms); trying once more")
-    # What the path must show. Lockstep agrees with the model within 5 %. In real time the
-    # force stream's clock is aligned to the cycle's by its arrival, so the contact speed
-    # the model is given can come from a cycle a few ms off: 10 %, the experiments'
-    # tolerance; and the approach reaches its 0.4 m/s impact speed.
-    tol = 0.05 if how == "lockstep" else 0.10
-    v_max = 0.41 if how == "lockstep" else 0.43
-    if how != "lockstep" and res.missed_cycles > 3:
-        # Load stalled host or bench for several cycles: the firmware held the last
-        # COMMAND meanwhile, as hardware would. Strict figures are for a clean run.
-        print(f"{how}: {res.missed_cycles} of {res.cycles} cycles missed; figures checked loosely")
-        tol, v_max = 0.5, 0.6
-    problems = []
-    if res.status != "completed":
-        problems.append(f"trial {res.status}: {res.reason}")
-    elif abs(res.peak_force_n - res.model_peak_force_n) > tol * res.model_peak_force_n:
-        problems.append(f"peak {res.peak_force_n:.1f} N vs model {res.model_peak_force_n:.1f} N")
-    elif not 0.3 < res.contact_speed_m_s <= v_max:
-        problems.append(f"contact speed {res.contact_speed_m_s:.3f} m/s")
-    frozen = probe.worst_stall_s > 4 * period_s
-    if problems and how != "lockstep" and frozen:
-        # This machine itself froze for more than four cycles during the trial (a bare
-        # sleep loop in another process saw it). The firmware then holds the last COMMAND:
-        # a freeze before the cut-off keeps pushing into the target (contact at 0.94 m/s
-        # and peaks far above the passive model seen), and the controllers rightly report
-        # a lost host. Such a run says nothing about the path. Open (issue 5's note): the
-        # trial's own stalls are longer than the machine's.
-        pytest.skip(f"{how}: this machine froze {probe.worst_stall_s * 1e3:.0f} ms during the trial "
-                    f"(> 4 cycles), and then: {'; '.join(problems)} ({res.missed_cycles} of {res.cycles} cycles missed)")
-    assert not problems, f"{'; '.join(problems)} (worst machine stall {probe.worst_stall_s * 1e3:.0f} ms)"
-    assert res.model_peak_force_n > 0
+    assert cfg.controller.watchdog_cycles is None and cfg.controller.watchdog_ms == 20.0
+    assert cfg.controller.hold_cycles == 2 and trial_module.LOST_CONTROLLER_CYCLES == 10
+    with contextlib.ExitStack() as stack:
+        if how == "sim-serve":
+            info = stack.enter_context(sim_serve(tmp_path / "serve"))
+            cfg.can.interface, cfg.can.channel = "socketcand", "can0"
+            cfg.can.options = {"host": "127.0.0.1", "port": info["can_port"]}
+            cfg.prms.url = str(info["prms_url"])
+        with StallProbe() as probe:
+            res = asyncio.run(run_trial(cfg, TrialSpec(Mode.SDA_SUN, None, period_s), tmp_path / "run",
+                                        backend_kind=kind))
+    planned = Controller(cfg, Mode.SDA_SUN, None, period_s).trajectory.speed_m_s
+    model_at_plan = model_peak_force_n(cfg, Mode.SDA_SUN, mode_gamma(cfg, Mode.SDA_SUN, None), planned)[0]
+    seen = (f"{how}: {res.status} ({res.reason}); {res.missed_cycles} of {res.cycles} cycles missed; "
+            f"contact {res.contact_speed_m_s:.3f} m/s (plan {planned:.3f}), peak {res.peak_force_n:.1f} N "
+            f"(model at plan {model_at_plan:.1f} N); worst machine stall {probe.worst_stall_s * 1e3:.0f} ms")
+    print(seen)  # what this machine did: the report quotes it
+    # Never a harder hit, whatever the outcome (NaN: not measured, flagged by the trial).
+    if math.isfinite(res.contact_speed_m_s):
+        assert res.contact_speed_m_s <= CONTACT_SPEED_RATIO * planned, seen
+    if math.isfinite(res.peak_force_n):
+        assert res.peak_force_n <= PEAK_FORCE_RATIO * model_at_plan, seen
+    if how == "lockstep":
+        assert res.status == "completed", seen  # virtual time: nothing can stall it
+    if res.status == "completed":
+        # Figures meaningful only for a completed run. Lockstep agrees with the model within
+        # 5 %. In real time the force stream's clock is aligned to the cycle's by its
+        # arrival, so the contact speed the model is given can come from a cycle a few ms
+        # off: 10 %, the experiments' tolerance; and the approach reaches its 0.4 m/s.
+        tol = 0.05 if how == "lockstep" else 0.10
+        assert abs(res.peak_force_n - res.model_peak_force_n) <= tol * res.model_peak_force_n, seen
+        assert 0.3 < res.contact_speed_m_s <= (0.41 if how == "lockstep" else 0.43), seen
+        assert res.model_peak_force_n > 0
+    else:
+        # A stall on this loaded machine may end the trial: then safely, and saying why.
+        assert res.status in ("aborted", "invalid"), seen
+        assert res.reason and "\n" not in res.reason and len(res.reason.split()) >= 3, seen
+    unsafe = motors_safe_at_the_end(res.run_dir)
+    assert unsafe is None, f"{unsafe}; {seen}"
 
 
 def test_hardware_backend_names_the_interface_it_cannot_open() -> None:
