@@ -27,6 +27,7 @@ from dmadrive.experiments import TrialSpec, run_trial
 from dmadrive.control import Controller, mode_gamma
 from dmadrive.experiments import trial as trial_module
 from dmadrive.experiments.analysis import model_peak_force_n
+from dmadrive.experiments.fault_matrix import motors_safe_at_the_end
 from dmadrive.experiments.stall_check import CONTACT_SPEED_RATIO, PEAK_FORCE_RATIO
 from dmadrive.model import Mode
 
@@ -67,40 +68,6 @@ def sim_serve(tmp_path: Path) -> Iterator[dict[str, object]]:
             proc.kill()
             raise
         assert rc == 0, proc.stderr.read() if proc.stderr else rc  # a clean shutdown on SIGTERM
-
-
-#: |measured current| (A) at or below which a controller's last FEEDBACK counts as zero torque:
-#: five standard deviations of the simulated current noise ([sim] current_noise_a, 0.01 A)
-ZERO_CURRENT_A = 0.05
-
-
-def motors_safe_at_the_end(run_dir: str) -> str | None:
-    """None when the run's can.log ends with both controllers at zero torque: each one's last
-    HEARTBEAT says IDLE or FAULT (no torque in either state, PROTOCOL.md), or its last FEEDBACK
-    measures no current. Else what was seen."""
-    from dmadrive import protocol
-    from dmadrive.candump import read_candump
-
-    last_state: dict[int, protocol.ControllerState] = {}
-    last_current: dict[int, float] = {}
-    for frame in read_candump(Path(run_dir) / "can.log"):
-        try:
-            msg = protocol.decode(frame)
-        except Exception:  # error frames, other nodes: not what we look for
-            continue
-        if isinstance(msg, protocol.Heartbeat):
-            last_state[msg.node_id] = msg.state
-        elif isinstance(msg, protocol.Feedback):
-            last_current[msg.node_id] = msg.current_a
-    problems = []
-    for node in sorted(set(last_state) | set(last_current)):
-        off = last_state.get(node) in (protocol.ControllerState.IDLE, protocol.ControllerState.FAULT)
-        quiet = abs(last_current.get(node, 0.0)) <= ZERO_CURRENT_A
-        if not (off or quiet):
-            problems.append(f"node {node}: last state {last_state.get(node)}, last current {last_current.get(node)} A")
-    if len(set(last_state) | set(last_current)) < 2:
-        problems.append(f"can.log shows {len(set(last_state) | set(last_current))} controller(s), not 2")
-    return "; ".join(problems) or None
 
 
 @pytest.mark.parametrize("how", ["lockstep", "realtime", "sim-serve", "vcan0"])
@@ -162,7 +129,7 @@ def test_same_trial_on_every_path_to_the_bench(how: str, tmp_path: Path) -> None
         # A stall on this loaded machine may end the trial: then safely, and saying why.
         assert res.status in ("aborted", "invalid"), seen
         assert res.reason and "\n" not in res.reason and len(res.reason.split()) >= 3, seen
-    unsafe = motors_safe_at_the_end(res.run_dir)
+    unsafe = motors_safe_at_the_end(Path(res.run_dir) / "can.log")
     assert unsafe is None, f"{unsafe}; {seen}"
 
 

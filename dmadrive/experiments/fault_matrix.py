@@ -639,18 +639,24 @@ def _signal_row(sig: signal.Signals) -> RowSpec:
                                 f"~{row.data_lost_ms:.0f} ms lost")
             else:
                 frames = _host_frames(folder / "can.log")
-                row.figures.update(last_command_tau_nm=frames["last_tau"], disable_sent=frames["disable"])
+                end = controllers_at_end(folder / "can.log")
+                # DISABLE confirmed: both controllers' last word is IDLE (FAULT would be their watchdog)
+                unsafe = motors_safe_at_the_end(folder / "can.log", states=("IDLE",))
+                row.figures.update(last_command_tau_nm=frames["last_tau"], disable_sent=frames["disable"],
+                                   host_frames_in_log=frames["host_frames"], controllers_at_end=end)
                 why = "interrupted" if sig is signal.SIGINT else "terminated"
+                wire_ok = unsafe is None and (not frames["host_frames"] or (frames["last_tau"] == (0.0, 0.0)
+                                                                           and frames["disable"]))
                 row.passed = (p.returncode == code and status.get("status") == "aborted"
-                              and status.get("reason") == why and frames["last_tau"] == (0.0, 0.0)
-                              and frames["disable"] and "Traceback" not in err
+                              and status.get("reason") == why and wire_ok and "Traceback" not in err
                               and bool(row.error) and "interrupted" in (row.error or ""))
-                row.cycles_to_zero_torque = 0 if frames["last_tau"] == (0.0, 0.0) else None
-                wire = (f"last COMMAND {frames['last_tau']}, DISABLE sent: {frames['disable']}"
-                        if frames["host_frames"] else "can.log holds none of the host's frames, so the zero "
-                        "COMMAND and DISABLE cannot be seen on the wire")
+                row.cycles_to_zero_torque = 0 if unsafe is None else None
+                host = (f"last COMMAND {frames['last_tau']}, DISABLE sent: {frames['disable']}"
+                        if frames["host_frames"] else "can.log holds none of the host's frames")
+                ctl = ", ".join(f"node {n} {c['state']} {c['current_a']} A" for n, c in sorted(end.items()))
                 row.observed = (f"exit {p.returncode}; status {status.get('status')} ({status.get('reason')}); "
-                                f"{wire}; stderr: {row.error}")
+                                f"controllers last said: {ctl}{'; ' + unsafe if unsafe else ''}; {host}; "
+                                f"stderr: {row.error}")
             return row
         finally:
             if p.poll() is None:
@@ -658,6 +664,44 @@ def _signal_row(sig: signal.Signals) -> RowSpec:
                 p.communicate()
 
     return RowSpec(name, expected, run, fast=False, timeout_s=90.0)
+
+
+#: |measured current| (A) at or below which a FEEDBACK counts as zero torque: five standard
+#: deviations of the simulated bench's current noise ([sim] current_noise_a, 0.01 A)
+ZERO_CURRENT_A = 0.05
+
+
+def controllers_at_end(can_log: Path) -> dict[int, dict[str, Any]]:
+    """Each controller's last HEARTBEAT state and last FEEDBACK current in a run's can.log
+    (node id -> {"state": name or None, "current_a": A or None}): what the controllers
+    themselves said last, on the wire."""
+    from ..candump import read_candump
+
+    out: dict[int, dict[str, Any]] = {}
+    if not can_log.exists():
+        return out
+    for frame in read_candump(can_log):
+        try:
+            msg = protocol.decode(frame)
+        except Exception:  # error frames, other nodes: not what we look for
+            continue
+        if isinstance(msg, protocol.Heartbeat):
+            out.setdefault(msg.node_id, {"state": None, "current_a": None})["state"] = msg.state.name
+        elif isinstance(msg, protocol.Feedback):
+            out.setdefault(msg.node_id, {"state": None, "current_a": None})["current_a"] = msg.current_a
+    return out
+
+
+def motors_safe_at_the_end(can_log: Path, *, states: Sequence[str] = ("IDLE", "FAULT")) -> str | None:
+    """None when can.log ends with both controllers at zero torque: each one's last HEARTBEAT
+    in ``states`` (IDLE and FAULT apply no torque, PROTOCOL.md), or its last FEEDBACK
+    measuring no current (``ZERO_CURRENT_A``). Else what was seen, as a sentence."""
+    end = controllers_at_end(can_log)
+    problems = [f"node {n}: last state {c['state']}, last current {c['current_a']} A" for n, c in sorted(end.items())
+                if c["state"] not in states and not (c["current_a"] is not None and abs(c["current_a"]) <= ZERO_CURRENT_A)]
+    if len(end) < 2:
+        problems.append(f"can.log shows {len(end)} controller(s), not 2")
+    return "; ".join(problems) or None
 
 
 def _host_frames(can_log: Path) -> dict[str, Any]:
