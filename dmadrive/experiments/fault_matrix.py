@@ -444,7 +444,7 @@ def _fuzz_can_row(n: int = 100_000) -> RowSpec:
     async def run(out: Path) -> Row:
         rng = random.Random(10)
         dec = protocol.Decoder()
-        ids = [m.frame_id for m in protocol._DB.messages] if hasattr(protocol, "_DB") else []
+        ids = [m.frame_id for m in protocol.database().messages]
         decoded = raised = 0
         for i in range(n):
             # half the frames on the protocol's own ids (wrong length, random payload), half anywhere
@@ -589,8 +589,10 @@ def _signal_row(sig: signal.Signals) -> RowSpec:
 
     async def run(out: Path) -> Row:
         runs = Path(tempfile.mkdtemp(dir=out))
-        p = _dmadrive(["run", "sda-sun", "--clock", "realtime", "--out", str(runs), "--no-plots"],
-                      start_new_session=True)
+        # 5 ms, as the real-time tests: on a loaded two-core machine a 1 ms real-time trial can
+        # end on its own (a 20 ms stall trips the watchdog) before the signal comes
+        p = _dmadrive(["run", "sda-sun", "--clock", "realtime", "--period-ms", "5", "--out", str(runs),
+                       "--no-plots"], start_new_session=True)
         row = Row(name, expected)
         try:
             # mid-trial: once the approach has run 0.4 s of cycles
@@ -607,6 +609,9 @@ def _signal_row(sig: signal.Signals) -> RowSpec:
                 return row
             await asyncio.sleep(0.6)
             kids = _children(p.pid)
+            status_file = cycles.parent / "status.json"
+            at_kill = json.loads(status_file.read_text()).get("status") if status_file.exists() else None
+            row.figures["status_at_signal"] = at_kill
             t_kill_wall = time.time()
             p.send_signal(sig)
             _, err = await asyncio.to_thread(p.communicate, timeout=30)
@@ -632,9 +637,9 @@ def _signal_row(sig: signal.Signals) -> RowSpec:
                 row.data_lost_ms = max(0.0, (t_kill_wall - cycles.stat().st_mtime) * 1e3)
                 row.figures["recorded_s"] = recorded_s
                 row.figures.update(bench_children=len(kids), orphan_lived_s=orphan_s if kids else 0.0)
-                row.passed = (p.returncode == -signal.SIGKILL and not alive and (not kids or orphan_s <= 1.0)
+                row.passed = (at_kill == "running" and p.returncode == -signal.SIGKILL and not alive and (not kids or orphan_s <= 1.0)
                               and row.data_lost_ms <= FLUSH_S * 1e3 + 50)
-                row.observed = (f"exit {p.returncode}; {len(kids)} child process(es), gone {orphan_s:.2f} s after "
+                row.observed = (f"trial {at_kill} at the kill; exit {p.returncode}; {len(kids)} child process(es), gone {orphan_s:.2f} s after "
                                 f"the host; {len(rows.get('cycle', ()))} cycle rows kept, "
                                 f"~{row.data_lost_ms:.0f} ms lost")
             else:
@@ -647,7 +652,7 @@ def _signal_row(sig: signal.Signals) -> RowSpec:
                 why = "interrupted" if sig is signal.SIGINT else "terminated"
                 wire_ok = unsafe is None and (not frames["host_frames"] or (frames["last_tau"] == (0.0, 0.0)
                                                                            and frames["disable"]))
-                row.passed = (p.returncode == code and status.get("status") == "aborted"
+                row.passed = (at_kill == "running" and p.returncode == code and status.get("status") == "aborted"
                               and status.get("reason") == why and wire_ok and "Traceback" not in err
                               and bool(row.error) and "interrupted" in (row.error or ""))
                 row.cycles_to_zero_torque = 0 if unsafe is None else None
