@@ -29,10 +29,10 @@ def _fmt(v: object, spec: str) -> str:
 
 
 def table(rows: list[Row]) -> str:
-    lines = [f"{'fault':<40} {'pass':<5} {'cyc0':>4} {'v_c m/s':>7} {'peak N':>7} {'lost ms':>7} {'exit':>4} "
+    lines = [f"{'fault':<48} {'pass':<5} {'cyc0':>4} {'v_c m/s':>7} {'peak N':>7} {'lost ms':>7} {'exit':>4} "
              f"{'wall s':>6}  observed"]
     for r in rows:
-        lines.append(f"{r.fault[:40]:<40} {'yes' if r.passed else 'NO':<5} {_fmt(r.cycles_to_zero_torque, 'd'):>4} "
+        lines.append(f"{r.fault[:48]:<48} {'yes' if r.passed else 'NO':<5} {_fmt(r.cycles_to_zero_torque, 'd'):>4} "
                      f"{_fmt(r.contact_speed_m_s, '.3f'):>7} {_fmt(r.peak_force_n, '.1f'):>7} "
                      f"{_fmt(r.data_lost_ms, '.0f'):>7} {_fmt(r.exit_code, 'd'):>4} {r.wall_s:>6.1f}  {r.observed}")
     return "\n".join(lines)

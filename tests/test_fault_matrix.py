@@ -35,7 +35,9 @@ def test_every_row_is_bounded_in_time_and_named_once() -> None:
     names = [s.name for s in ROWS]
     assert len(names) == len(set(names))
     assert all(0 < s.timeout_s <= 120 for s in ROWS)
-    assert {s.name for s in ROWS if not s.fast} == {"SIGINT mid-trial", "SIGTERM mid-trial", "SIGKILL mid-trial"}
+    assert {s.name for s in ROWS if not s.fast} == {"SIGINT mid-trial", "SIGTERM mid-trial", "SIGKILL mid-trial",
+                                                    "host stall 50 ms at phase 0.98 (real time, 5 ms)",
+                                                    "host stall 200 ms at phase 0.5 (real time, 5 ms)"}
 
 
 @pytest.mark.parametrize("spec", [s for s in FAST if s.name in ("sun silent", "ring silent", "bus-off",

@@ -206,10 +206,12 @@ class TrialRun:
 
 
 async def run_faulted_trial(out: Path, faults: dict[str, Any] | None = None, *, mode: Mode = Mode.SDA_SUN,
-                            period_s: float = 1e-3, cfg: Config | None = None, coast_s: float = 0.5) -> TrialRun:
-    """One lockstep trial with ``[sim.faults]`` set from ``faults``, recorded and coasted."""
+                            period_s: float = 1e-3, cfg: Config | None = None, coast_s: float = 0.5,
+                            clock: str = "lockstep") -> TrialRun:
+    """One trial with ``[sim.faults]`` set from ``faults``, recorded and coasted (``clock``
+    "realtime" needs ``[sim] realtime_process = false``: the bench in this process)."""
     cfg = (cfg or Config()).model_copy(deep=True)
-    cfg.sim.clock = "lockstep"
+    cfg.sim.clock = clock  # type: ignore[assignment]
     for k, v in (faults or {}).items():
         setattr(cfg.sim.faults, k, v)
     backends: list[RecordingBackend] = []
@@ -733,6 +735,36 @@ def _host_frames(can_log: Path) -> dict[str, Any]:
     return {"last_tau": last, "disable": disable, "host_frames": sent}
 
 
+def _realtime_stall_row(stall_ms: float, phase: float) -> RowSpec:
+    """A real, blocking stall of the host's event loop (``time.sleep``) against the real-time
+    bench (5 ms) in a thread of this process, so that its plant can be read; the sleep lets
+    go of the interpreter, so the bench runs on through the stall as a real one would.
+    Judged by the plant's truth, as the lockstep rows, and by what the controllers said last
+    in can.log."""
+    name = f"host stall {stall_ms:g} ms at phase {phase:g} (real time, 5 ms)"
+    expected = (f"contact <= {CONTACT_SPEED_RATIO:.2f} x planned, peak <= {PEAK_FORCE_RATIO:.2f} x model, "
+                "both controllers at zero torque at the end; a failed trial says why")
+
+    async def run(out: Path) -> Row:
+        cfg = Config()
+        cfg.sim.realtime_process = False
+        tr = await run_faulted_trial(out, {"host_stall_ms": stall_ms, "host_stall_phase": phase},
+                                     period_s=5e-3, cfg=cfg, clock="realtime")
+        r = tr.result
+        row = _fill(Row(name, expected), tr)
+        unsafe = motors_safe_at_the_end(Path(r.run_dir) / "can.log")
+        row.cycles_to_zero_torque = _held_after_last_command(tr.backend)
+        said = r.status == "completed" or _is_sentence(r.reason)
+        row.passed = tr.hit_ok and unsafe is None and said
+        row.observed = (f"{r.status}{': ' + r.reason if r.reason else ''}; {r.missed_cycles} missed cycles; "
+                        f"v_c {tr.contact_speed_m_s:.3f} m/s, peak {tr.backend.peak_force_n:.1f} N (plant); "
+                        f"torque held {row.cycles_to_zero_torque} cycles after the last COMMAND"
+                        f"{'; ' + unsafe if unsafe else ''}")
+        return row
+
+    return RowSpec(name, expected, run, fast=False, timeout_s=60.0)
+
+
 # --------------------------------------------------------------------------- the rows
 
 
@@ -746,6 +778,8 @@ def _rows() -> list[RowSpec]:
                    {"silent": "ring", "silent_at_s": t}, t, ("ring",)),
         _host_gone("host stops sending (lease, watchdog)", 300.0, (0.5,)),
         *[_host_gone(f"host stall {ms} ms", float(ms), (0.5, 0.98)) for ms in (5, 20, 50, 200)],
+        _realtime_stall_row(50.0, 0.98),
+        _realtime_stall_row(200.0, 0.5),
         _abort_row("bus-off", "abort naming bus-off; zero torque within 3 cycles (the lease, as no COMMAND passes)",
                    {"bus_off_at_s": t}, t, ("bus",)),
         _loss_row("error frames (1 in 5 frames)", {"can_error_frame_every": 5}, "error frames counted"),
