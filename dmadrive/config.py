@@ -161,6 +161,8 @@ class SimFaultsConfig(_Section):
     can_error_frame_every: int = Field(0, ge=0, description="an error frame after every N frames (0 = never)")
     feedback_delay_s: float = Field(0.0, ge=0, description="extra delay of both FEEDBACK frames toward the host, s")
     bus_off_at_s: float | None = Field(None, ge=0, description="the bus goes bus-off at this time, s")
+    can_error_burst_at_s: float | None = Field(None, ge=0, description="a burst of error frames at this time, s")
+    can_error_burst_frames: int = Field(100, ge=1, description="how many error frames the burst puts on the wire")
     can_duplicate_every: int = Field(
         0, ge=0, description="every N-th FEEDBACK is sent again one cycle late: a repeated cycle counter (0 = never)")
     can_reorder_every: int = Field(

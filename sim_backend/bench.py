@@ -79,6 +79,9 @@ class FaultPlan:
         if f.feedback_delay_s > 0:
             for c in self.controllers.values():
                 w.delay_s[frame_id(FunctionCode.FEEDBACK, c.node_id)] = f.feedback_delay_s
+        if f.can_error_burst_at_s is not None:
+            burst = f.can_error_burst_frames
+            core.at(f.can_error_burst_at_s, lambda: w.error_burst(burst))
         if f.bus_off_at_s is not None:
             core.at(f.bus_off_at_s, lambda: w.set_bus_off(True))
         if f.silent is not None:

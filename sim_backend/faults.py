@@ -47,6 +47,7 @@ class WireFaults:
     ``reorder_every`` — every N-th such frame is held back and sent after the next tick's
     frames: the host sees cycle k+1 before cycle k (0 = never).
     ``cycle_ids`` — the frames the two faults above act on (the FEEDBACK ids; set by the plan).
+    :meth:`error_burst` — put N error frames on the wire at once, with the next frames.
     """
 
     seed: int = 0
@@ -72,6 +73,7 @@ class WireFaults:
     #: frames the duplicate/reorder faults send after the next tick's own frames
     _carry: list[can.Message] = field(default_factory=list, init=False, repr=False)
     _cycle_frames_seen: int = field(default=0, init=False, repr=False)
+    _burst: int = field(default=0, init=False, repr=False)
 
     def __post_init__(self) -> None:
         self._rng = random.Random(self.seed)
@@ -83,7 +85,12 @@ class WireFaults:
         while running; a new fault field belongs here."""
         return not (self.bus_off or self.drop_ids or self.drop_next or self.drop_rate > 0.0
                     or self.delay_s or self.error_frame_every > 0 or self.duplicate_every > 0
-                    or self.reorder_every > 0 or bool(self._carry))
+                    or self.reorder_every > 0 or bool(self._carry) or self._burst > 0)
+
+    def error_burst(self, n: int) -> None:
+        """``n`` error frames (protocol errors, as a disturbed bus gives) go out with the next
+        frames toward the host."""
+        self._burst += n
 
     def set_bus_off(self, on: bool = True) -> None:
         self.bus_off = on
@@ -118,6 +125,10 @@ class WireFaults:
             self._bus_off_reported = True
             self.error_frames += 1
             out.append(error_frame(CAN_ERR_BUSOFF, now_s))
+        if self._burst > 0:
+            self.error_frames += self._burst
+            out.extend(error_frame(CAN_ERR_PROT, now_s) for _ in range(self._burst))
+            self._burst = 0
         for f in frames:
             if self._lost(f):
                 self.dropped += 1

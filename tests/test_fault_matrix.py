@@ -61,7 +61,7 @@ def test_a_host_that_is_gone_loses_its_torque_within_the_lease(spec: RowSpec, tm
     assert row.passed, row.observed
 
 
-@pytest.mark.parametrize("spec", [s for s in FAST if s.name.startswith(("frame loss", "error frames", "late feedback",
+@pytest.mark.parametrize("spec", [s for s in FAST if s.name.startswith(("frame loss", "error frame", "late feedback",
                                                                         "duplicated", "out-of-order"))],
                          ids=lambda s: s.name)
 def test_lost_or_spoilt_cycles_command_zero_torque(spec: RowSpec, tmp_path: Path) -> None:
@@ -73,8 +73,10 @@ def test_lost_or_spoilt_cycles_command_zero_torque(spec: RowSpec, tmp_path: Path
         assert row.figures["wire"]["reordered"] > 0 and row.figures["events"].get("LateFeedback", 0) > 0
     if spec.name == "duplicated cycle counters":
         assert row.figures["wire"]["duplicated"] > 0
-    if spec.name.startswith("error frames"):
+    if spec.name.startswith("error frame"):
         assert row.figures["events"].get("BusErrorEvent", 0) > 0
+    if spec.name.startswith("error frame burst"):
+        assert row.figures["wire"]["error_frames"] == 200
     _hit_within_limits(row)
     assert row.passed, row.observed
 

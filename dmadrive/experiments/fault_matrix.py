@@ -783,6 +783,8 @@ def _rows() -> list[RowSpec]:
         _abort_row("bus-off", "abort naming bus-off; zero torque within 3 cycles (the lease, as no COMMAND passes)",
                    {"bus_off_at_s": t}, t, ("bus",)),
         _loss_row("error frames (1 in 5 frames)", {"can_error_frame_every": 5}, "error frames counted"),
+        _loss_row("error frame burst (200 at once)", {"can_error_burst_at_s": t, "can_error_burst_frames": 200},
+                  "error frames counted"),
         _loss_row("frame loss 1 %", {"can_drop_rate": 0.01}, "lost frames counted"),
         _loss_row("frame loss 10 %", {"can_drop_rate": 0.10}, "lost frames counted"),
         _loss_row("late feedback (0.5 ms)", {"feedback_delay_s": 0.5e-3}, "late FEEDBACK used when on time"),
