@@ -5,19 +5,29 @@ one interpreter lock, and on a busy machine each starves the other. In its own p
 the bench keeps its clock like a device on the far side of the wire would. The CAN side is
 a :class:`PipeBus`: a python-can bus over an ``AF_UNIX``/``SOCK_SEQPACKET`` socket pair,
 one frame per packet, with a file descriptor, so python-can's Notifier watches it from the
-event loop (no reader thread). The PRMS side is the bench's usual 127.0.0.1 TCP stream.
+event loop (no reader thread). Neither side ever blocks in ``send``: a full pipe loses the
+frame (:class:`TxQueueFull`), as a full transmit queue does on hardware. The PRMS side is
+the bench's usual 127.0.0.1 TCP stream.
 
 :class:`ProcessBench` starts the child (``spawn``, so nothing of the parent's threads or
 event loop is inherited), reports the PRMS URL and the bench's plant epoch (shared memory,
-updated when the bench's clock slips) and stops it on exit.
+updated when the bench's clock slips) and stops it on exit. The child runs SCHED_FIFO
+where granted, ignores Ctrl-C (the host stops it) and dies within a second of its host,
+even a SIGKILLed one.
 """
 
 from __future__ import annotations
 
+import errno
 import multiprocessing as mp
+import os
 import select
+import signal
 import socket
 import struct
+import sys
+import threading
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -29,11 +39,22 @@ _EXT, _ERR, _RTR = 1, 2, 4
 WARM_UP_TICKS = 100
 
 
+class TxQueueFull(can.CanOperationError):
+    """The pipe had no room for a frame within the send's timeout; the frame is dropped.
+
+    ``error_code`` is ``errno.ENOBUFS``, what SocketCAN reports for a full transmit queue,
+    so the driver's link classifies both the same way (a ``TxOverflow`` event)."""
+
+
 class PipeBus(can.BusABC):
     """A python-can bus over one end of a ``SOCK_SEQPACKET`` socket pair."""
 
     def __init__(self, sock: socket.socket, channel: str = "pipe", **kwargs: Any) -> None:
+        # Non-blocking: see send. Receives wait in select, never in recv.
+        sock.setblocking(False)
         self._sock = sock
+        #: frames refused because the pipe was full (the far side not reading)
+        self.tx_overflows = 0
         self.channel_info = f"dmadrive bench pipe ({channel})"
         super().__init__(channel=channel, **kwargs)
 
@@ -41,19 +62,44 @@ class PipeBus(can.BusABC):
         return self._sock.fileno()
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """Put one frame in the pipe, waiting at most ``timeout`` s for room.
+
+        ``timeout=None`` (python-can's "block") does not wait at all here: this bus is
+        written from an event loop and from the bench's clock thread, and a blocking send
+        while the other side is itself blocked sending is a deadlock. A full pipe raises
+        :class:`TxQueueFull`: the frame is lost, as a real adapter's full transmit queue
+        loses it; the caller counts it and goes on.
+        """
         flags = (_EXT if msg.is_extended_id else 0) | (_ERR if msg.is_error_frame else 0) | (
             _RTR if msg.is_remote_frame else 0)
         data = bytes(msg.data).ljust(8, b"\0")[:8]
+        packet = _RECORD.pack(msg.timestamp or 0.0, msg.arbitration_id, msg.dlc, flags, data)
+        sock = self._sock
         try:
-            self._sock.send(_RECORD.pack(msg.timestamp or 0.0, msg.arbitration_id, msg.dlc, flags, data))
+            sock.send(packet)
+            return
+        except BlockingIOError:
+            pass
         except OSError as exc:
             raise can.CanOperationError(f"bench pipe: {exc}") from exc
+        if timeout is not None and timeout > 0:
+            deadline = time.perf_counter() + timeout
+            while (remaining := deadline - time.perf_counter()) > 0:
+                select.select([], [sock], [], remaining)
+                try:
+                    sock.send(packet)
+                    return
+                except BlockingIOError:
+                    continue
+                except OSError as exc:
+                    raise can.CanOperationError(f"bench pipe: {exc}") from exc
+        self.tx_overflows += 1
+        raise TxQueueFull(f"bench pipe: transmit queue full, frame 0x{msg.arbitration_id:03X} dropped", errno.ENOBUFS)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        if timeout is not None:
-            ready, _, _ = select.select([self._sock], [], [], max(0.0, timeout))
-            if not ready:
-                return None, False
+        ready, _, _ = select.select([self._sock], [], [], None if timeout is None else max(0.0, timeout))
+        if not ready:
+            return None, False
         try:
             rec = self._sock.recv(_RECORD.size)
         except BlockingIOError:
@@ -76,11 +122,15 @@ class PipeBus(can.BusABC):
         self._sock.close()
 
 
-def _child(cfg_json: str, mode: str, sock: socket.socket, ctrl: Any, epoch: Any) -> None:
+def _child(cfg_json: str, mode: str, sock: socket.socket, ctrl: Any, epoch: Any, parent_pid: int) -> None:
     """The bench process: build the bench, run it in real time, serve until told to stop."""
     import threading
 
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the host stops us (see ProcessBench.spawn)
+    _die_with_parent(parent_pid)
+
     from dmadrive.config import Config
+    from dmadrive.rt import request_fifo
 
     from .bench import SimBench
 
@@ -90,6 +140,9 @@ def _child(cfg_json: str, mode: str, sock: socket.socket, ctrl: Any, epoch: Any)
         bus: can.BusABC = can.Bus(interface=cfg.sim.can_interface, channel=cfg.sim.can_channel, bitrate=cfg.can.bitrate)
     else:
         bus = PipeBus(sock)
+    # SCHED_FIFO where the system grants it, before the runner's thread starts (it inherits
+    # the policy): the simulated controllers keep their clock as devices do.
+    scheduling = request_fifo()
     handle = bench.start_realtime(bus)
     stop = threading.Event()
 
@@ -106,7 +159,15 @@ def _child(cfg_json: str, mode: str, sock: socket.socket, ctrl: Any, epoch: Any)
     while bench.core.stats.ticks < WARM_UP_TICKS and time.monotonic() < t_end:
         time.sleep(0.01)
     epoch.value = handle.runner.plant_epoch_s
-    ctrl.send({"prms_url": handle.prms_url})
+    # Everything built so far lives as long as the bench: out of the collector's scans.
+    import gc
+
+    gc.collect()
+    gc.freeze()
+    try:
+        ctrl.send({"prms_url": handle.prms_url, "scheduling": f"bench: {scheduling.message}"})
+    except OSError:  # the host went away during our start-up: nothing to serve
+        os._exit(0)
     try:
         ctrl.recv()  # anything, or EOF when the parent goes away
     except (EOFError, OSError):
@@ -121,12 +182,44 @@ def _child(cfg_json: str, mode: str, sock: socket.socket, ctrl: Any, epoch: Any)
     report = FinalReport(
         timing_log=list(bench.core.timing_log),
         overruns=runner.overruns,
+        tx_overflows=runner.tx_overflows,
+        tx_overflow_times=list(runner.tx_overflow_times),
+        scheduling=f"bench: {scheduling.message}",
         error=repr(runner.error) if runner.error is not None else None,
     )
     try:
         ctrl.send(report)
     except (OSError, BrokenPipeError):
         pass
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """End this process when the host goes, even by SIGKILL during its start-up: the
+    kernel's parent-death signal on Linux (``prctl(PR_SET_PDEATHSIG)``), and everywhere a
+    thread that watches the parent pid (reparented = the parent is gone) as a fallback."""
+    import threading
+
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent_pid:  # gone before the signal was armed
+        os._exit(0)
+
+    def watch() -> None:
+        while True:
+            time.sleep(0.1)
+            if os.getppid() != parent_pid:
+                os._exit(0)  # no cleanup to do that the kernel does not: sockets close
+
+    threading.Thread(target=watch, name="dmadrive-bench-parent-watch", daemon=True).start()
+
+
+_PR_SET_PDEATHSIG = 1
 
 
 @dataclass
@@ -137,6 +230,12 @@ class FinalReport:
     timing_log: list[Any] = field(default_factory=list)
     #: ticks at which the bench's clock slipped (the runner woke too late)
     overruns: int = 0
+    #: frames the bench could not send because the pipe was full (the host not reading)
+    tx_overflows: int = 0
+    #: when they happened (time.perf_counter, shared with the host), the latest 100 000
+    tx_overflow_times: list[float] = field(default_factory=list)
+    #: the bench process's scheduling, one line
+    scheduling: str = ""
     #: the runner's error, if it stopped on one
     error: str | None = None
 
@@ -153,6 +252,9 @@ class ProcessBench:
         self._proc: Any = None
         self._ctrl: Any = None
         self._epoch: Any = None
+        self._host_sock: socket.socket | None = None
+        #: the bench process's scheduling, one line (SCHED_FIFO granted or why not)
+        self.scheduling = ""
         #: the child's :class:`FinalReport`, once :meth:`stop` has returned (None if it died)
         self.final_report: FinalReport | None = None
 
@@ -162,23 +264,58 @@ class ProcessBench:
         return float(self._epoch.value)
 
     def start(self) -> "ProcessBench":
+        """:meth:`spawn` and :meth:`wait_ready`."""
+        self.spawn()
+        return self.wait_ready()
+
+    def spawn(self) -> "ProcessBench":
+        """Start the child; returns at once. Call it from a thread that outlives the bench
+        (the event loop's: on Linux the child dies with the thread that spawned it).
+
+        The child ignores SIGINT from its start: Ctrl-C goes to the host, which stops the
+        bench; a child interrupted in its own start-up would print a traceback over the
+        host's message."""
         ctx = mp.get_context("spawn")
-        host_sock, bench_sock = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        self._host_sock, bench_sock = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         parent_ctrl, child_ctrl = ctx.Pipe()
         self._epoch = ctx.Value("d", 0.0, lock=False)
         self._proc = ctx.Process(
-            target=_child, args=(self.cfg.model_dump_json(), str(self.mode), bench_sock, child_ctrl, self._epoch),
+            target=_child,
+            args=(self.cfg.model_dump_json(), str(self.mode), bench_sock, child_ctrl, self._epoch, os.getpid()),
             name="dmadrive-sim-bench", daemon=True,
         )
-        self._proc.start()
+        # An ignored signal stays ignored across exec, and Python then installs no
+        # KeyboardInterrupt handler of its own: the child is deaf to Ctrl-C from its first
+        # instruction. (signal.signal works in the main thread only; elsewhere the child
+        # ignores it once its own code runs.)
+        in_main = threading.current_thread() is threading.main_thread()
+        old_handler = signal.signal(signal.SIGINT, signal.SIG_IGN) if in_main else None
+        try:
+            self._proc.start()
+        finally:
+            if in_main:
+                signal.signal(signal.SIGINT, old_handler)
         bench_sock.close()
         child_ctrl.close()
         self._ctrl = parent_ctrl
+        return self
+
+    def wait_ready(self) -> "ProcessBench":
+        """Block until the child's bench runs (it warms up first); may run in any thread."""
+        parent_ctrl, host_sock = self._ctrl, self._host_sock
+        assert parent_ctrl is not None and host_sock is not None, "spawn() first"
         if not parent_ctrl.poll(self.start_timeout_s):
             self.stop()
             raise RuntimeError(f"the simulated bench process did not start within {self.start_timeout_s:g} s")
-        info = parent_ctrl.recv()
+        try:
+            info = parent_ctrl.recv()
+        except (EOFError, OSError):
+            code = self._proc.exitcode if self._proc is not None else None
+            self.stop()
+            raise RuntimeError(f"the simulated bench process ended during its start-up (exit code {code})") from None
         self.prms_url = info["prms_url"]
+        self.scheduling = info.get("scheduling", "")
+        self._host_sock = None
         if self.cfg.sim.can_interface:
             host_sock.close()
             self.host_bus = can.Bus(interface=self.cfg.sim.can_interface, channel=self.cfg.sim.can_channel,
@@ -191,7 +328,6 @@ class ProcessBench:
                     pass
             except BlockingIOError:
                 pass
-            host_sock.setblocking(True)
             self.host_bus = PipeBus(host_sock)
         return self
 

@@ -1,9 +1,10 @@
 """The real-time runner: the simulated bench on any python-can bus, paced by the wall clock.
 
 One thread does everything, in order, every period: wait for the tick on a precise clock
-(sleep until shortly before it, then spin on ``time.perf_counter`` — ``sleep`` alone
-wakes up to a millisecond late), advance the plant, put SYNC and both FEEDBACKs on the
-bus, then serve the host's frames as they arrive until shortly before the next tick.
+(wait on the bus until shortly before it, then spin on ``time.perf_counter`` polling the
+bus — ``sleep`` alone wakes up to a millisecond late), advance the plant, put SYNC and
+both FEEDBACKs on the bus, then serve the host's frames as they arrive until the next
+tick. A send never waits: a full transmit queue loses the frame (``tx_overflows``).
 The bus may be python-can's ``virtual`` interface (in-process), ``socketcan`` on vcan0 or
 a real adapter (hardware-in-the-loop), or the socketcand bridge of ``dmadrive sim serve``.
 """
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections import deque
 from collections.abc import Sequence
 from typing import Any
 
@@ -63,6 +65,10 @@ class RealtimeRunner:
         #: bench's clock slipped against it because of them, s
         self.overruns = 0
         self.slip_s = 0.0
+        #: frames the bus refused (transmit queue full): lost, never waited for
+        self.tx_overflows = 0
+        #: when they happened (time.perf_counter), the latest 100 000
+        self.tx_overflow_times: deque[float] = deque(maxlen=100_000)
         self.error: BaseException | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -96,8 +102,10 @@ class RealtimeRunner:
             try:
                 self.bus.send(f)
             except can.CanError:
-                # A full TX queue on a real adapter: the frame is lost, like on hardware.
-                self.core.faults.dropped += 1
+                # A full TX queue (a real adapter's, or the bench pipe when the host does
+                # not read): the frame is lost, like on hardware, and the clock goes on.
+                self.tx_overflows += 1
+                self.tx_overflow_times.append(time.perf_counter())
 
     @property
     def plant_epoch_s(self) -> float:
@@ -132,7 +140,18 @@ class RealtimeRunner:
                     self._send_all(core.due_late_frames(time.perf_counter()))
                     if self._stop.is_set():
                         return
-                precise_wait_until(next_tick)
+                # Spin to the tick, still serving the bus: a COMMAND in the last SPIN_S
+                # reaches the controllers before their next sample, as on a device whose
+                # receive interrupt runs while its timer counts. (Only sleeping here made
+                # every COMMAND after period - SPIN_S late: at 2 kHz, 60 % of the period.)
+                while time.perf_counter() < next_tick:
+                    try:
+                        msg = self.bus.recv(timeout=0.0)
+                    except can.CanOperationError as exc:
+                        self.error = exc
+                        return
+                    if msg is not None and not msg.is_error_frame:
+                        self._send_all(core.deliver(msg, time.perf_counter()))
                 self._send_all(core.tick(next_tick, k * period))
                 k += 1
                 next_tick = self._t0 + k * period

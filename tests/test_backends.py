@@ -148,3 +148,43 @@ def test_hardware_backend_names_the_interface_it_cannot_open() -> None:
 def test_unknown_backend_kind_is_a_user_error() -> None:
     with pytest.raises(UserError, match="backend.kind"):
         open_backend(Config(), "telepathy")
+
+
+async def test_a_real_time_backend_asks_for_sched_fifo_and_gives_it_back() -> None:
+    import os
+
+    from dmadrive.backend import SimBackend
+
+    before = os.sched_getscheduler(0)
+    lockstep = Config()
+    async with SimBackend(lockstep) as be:
+        assert not be.realtime and os.sched_getscheduler(0) == before  # never for a flat-out lockstep bench
+    cfg = Config()
+    cfg.sim.clock = "realtime"
+    async with SimBackend(cfg) as be:
+        assert be.realtime
+        if "running SCHED_FIFO" in be.scheduling:
+            assert os.sched_getscheduler(0) == os.SCHED_FIFO
+        else:
+            assert "SCHED_FIFO" in be.scheduling  # refused, and why
+    assert os.sched_getscheduler(0) == before
+
+
+def test_the_driver_reaches_the_simulated_bench_only_through_the_backend_selector() -> None:
+    import ast
+
+    root = Path(__file__).resolve().parent.parent / "dmadrive"
+    allowed = {root / "backend.py", root / "cli" / "sim.py"}  # `sim serve` is the bench itself
+    offenders = []
+    for path in root.rglob("*.py"):
+        if path in allowed:
+            continue
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                names = [node.module]
+            if any(n == "sim_backend" or n.startswith("sim_backend.") for n in names):
+                offenders.append(f"{path.relative_to(root.parent)}:{node.lineno}")
+    assert offenders == []
