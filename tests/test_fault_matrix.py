@@ -106,8 +106,7 @@ def test_non_finite_torques_go_out_as_zero_and_over_limit_as_the_limit(tmp_path:
     sent, limit = row.figures["sent_tau_sun_nm"], row.figures["limit_nm"]
     assert sent["nan"] == 0.0
     assert sent["10x limit"] == pytest.approx(limit)
-    # Fails on main: dmadrive/actuator.py's _clip tests only for NaN, so +-inf goes out as
-    # +-limit. Reported to the cycle-core branch, which owns that file (never to a limit).
+    # Never to a limit (before the cycle-core split, actuator._clip tested only NaN and sent +-limit)
     assert sent["+inf"] == 0.0 and sent["-inf"] == 0.0, sent
     assert row.passed, row.observed
 
