@@ -73,9 +73,15 @@ class FaultPlan:
         w = self.wire
         w.drop_rate = f.can_drop_rate
         w.error_frame_every = f.can_error_frame_every
+        w.duplicate_every = f.can_duplicate_every
+        w.reorder_every = f.can_reorder_every
+        w.cycle_ids = {frame_id(FunctionCode.FEEDBACK, c.node_id) for c in self.controllers.values()}
         if f.feedback_delay_s > 0:
             for c in self.controllers.values():
                 w.delay_s[frame_id(FunctionCode.FEEDBACK, c.node_id)] = f.feedback_delay_s
+        if f.can_error_burst_at_s is not None:
+            burst = f.can_error_burst_frames
+            core.at(f.can_error_burst_at_s, lambda: w.error_burst(burst))
         if f.bus_off_at_s is not None:
             core.at(f.bus_off_at_s, lambda: w.set_bus_off(True))
         if f.silent is not None:
