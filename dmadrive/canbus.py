@@ -50,6 +50,8 @@ log = logging.getLogger(__name__)
 DEFAULT_BITRATE_BIT_S = 1_000_000
 
 FrameListener = Callable[[can.Message], None]
+#: ``tap(frame, outgoing)``: every frame on the wire, sent ones and error frames included
+FrameTap = Callable[[can.Message, bool], None]
 
 
 class LinkError(DmadriveError):
@@ -349,6 +351,7 @@ class CanLink:
         self._queue_size = queue_size
         self._events: deque[LinkEvent] = deque(maxlen=1024)
         self._listeners: list[FrameListener] = []
+        self._taps: list[FrameTap] = []
         self._waiter: asyncio.Future[None] | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._notifier: can.Notifier | None = None
@@ -427,6 +430,28 @@ class CanLink:
 
         return remove
 
+    def add_tap(self, tap: FrameTap) -> Callable[[], None]:
+        """Call ``tap(frame, outgoing)`` for every frame this link sees: each received
+        frame (error frames too) on arrival, and each frame python-can accepted for sending
+        (``outgoing=True``), with its link-clock timestamp. For recorders (a candump log
+        holds both directions); same rules as :meth:`add_listener`. Returns a remover.
+        """
+        self._taps.append(tap)
+
+        def remove() -> None:
+            if tap in self._taps:
+                self._taps.remove(tap)
+
+        return remove
+
+    def _tap(self, frame: can.Message, outgoing: bool) -> None:
+        for tap in self._taps:
+            try:
+                tap(frame, outgoing)
+            except Exception:
+                self.stats.listener_errors += 1
+                log.exception("CAN frame tap %r failed", tap)
+
     def _intake(self, frame: can.Message) -> None:
         # Called once per received frame: on the loop by the Notifier, or by the stepped
         # receive path. Keep it short; it runs for every frame on the bus.
@@ -435,6 +460,8 @@ class CanLink:
         t = self.clock.now()
         frame.timestamp = t
         stats = self.stats
+        if self._taps:
+            self._tap(frame, False)
         if frame.is_error_frame:
             stats.error_frames += 1
             self._events.append(classify_error_frame(frame, t))
@@ -616,6 +643,8 @@ class CanLink:
             return self._send_failed(t, frame, f"{type(exc).__name__}: {exc}")
         self.stats.frames_out += 1
         self.stats._note(t, frame, True)
+        if self._taps:
+            self._tap(frame, True)
         return True
 
     def _send_failed(self, t: float, frame: can.Message, why: str) -> bool:

@@ -34,7 +34,10 @@ import can
 
 from .errors import DmadriveError
 
-__all__ = ["CandumpFormatError", "CandumpLog", "CandumpWriter", "format_candump_line", "read_candump"]
+__all__ = [
+    "CandumpFormatError", "CandumpLog", "CandumpWriter", "format_candump_fields", "format_candump_line",
+    "read_candump",
+]
 
 _CAN_ERR_FLAG = 0x20000000
 _SFF_MASK = 0x7FF
@@ -52,14 +55,27 @@ def format_candump_line(frame: can.Message, channel: str = "can0") -> str:
 
     The timestamp is ``frame.timestamp`` in seconds (>= 0), rounded to the microsecond.
     """
+    return format_candump_fields(
+        frame.timestamp, frame.arbitration_id, frame.is_extended_id, frame.is_error_frame,
+        frame.is_remote_frame, frame.is_fd, frame.bitrate_switch, frame.error_state_indicator,
+        frame.dlc, frame.data, channel,
+    )
+
+
+def format_candump_fields(
+    timestamp_s: float, can_id: int, extended: bool, error: bool, remote: bool, fd: bool,
+    brs: bool, esi: bool, dlc: int, data: bytes | bytearray, channel: str = "can0",
+) -> str:
+    """:func:`format_candump_line` from a frame's fields (what a recorder copied out of a
+    ``can.Message`` on the cycle's thread, so a later reuse of the message cannot change
+    what is logged)."""
     # Integer microseconds first, so 0.9999996 s prints as 1.000000, not 0.1000000.
-    seconds, micros = divmod(round(frame.timestamp * 1_000_000), 1_000_000)
+    seconds, micros = divmod(round(timestamp_s * 1_000_000), 1_000_000)
     if seconds < 0:
-        raise ValueError(f"candump timestamps are >= 0 s, got {frame.timestamp!r}")
-    can_id = frame.arbitration_id
-    if frame.is_error_frame:
+        raise ValueError(f"candump timestamps are >= 0 s, got {timestamp_s!r}")
+    if error:
         ident = f"{_CAN_ERR_FLAG | (can_id & _EFF_MASK):08X}"
-    elif frame.is_extended_id:
+    elif extended:
         if not 0 <= can_id <= _EFF_MASK:
             raise ValueError(f"extended CAN id 0x{can_id:X} is out of range 0..0x1FFFFFFF")
         ident = f"{can_id:08X}"
@@ -67,14 +83,14 @@ def format_candump_line(frame: can.Message, channel: str = "can0") -> str:
         if not 0 <= can_id <= _SFF_MASK:
             raise ValueError(f"standard CAN id 0x{can_id:X} is out of range 0..0x7FF")
         ident = f"{can_id:03X}"
-    if frame.is_remote_frame and not frame.is_fd:
+    if remote and not fd:
         # candump prints a classic RTR's DLC only when it is 1..8.
-        payload = f"R{frame.dlc}" if 0 < frame.dlc <= 8 else "R"
-    elif frame.is_fd:
-        flags = (_CANFD_BRS if frame.bitrate_switch else 0) | (_CANFD_ESI if frame.error_state_indicator else 0)
-        payload = f"#{flags:X}{frame.data.hex().upper()}"
+        payload = f"R{dlc}" if 0 < dlc <= 8 else "R"
+    elif fd:
+        flags = (_CANFD_BRS if brs else 0) | (_CANFD_ESI if esi else 0)
+        payload = f"#{flags:X}{data.hex().upper()}"
     else:
-        payload = frame.data.hex().upper()
+        payload = data.hex().upper()
     return f"({seconds:010d}.{micros:06d}) {channel} {ident}#{payload}\n"
 
 

@@ -7,13 +7,16 @@ A run folder holds::
     events.jsonl     one JSON object per event (typed cycle events, aborts, detection)
     cycles.csv       one row per control cycle (streamed, flushed at least every 100 ms)
     force.csv        one row per PRMS sample (streamed likewise)
-    can.log          the CAN frames the host received, in candump -L format
+    can.log          every CAN frame, both directions and error frames, in candump -L format
+    trial.mcap       all of it as typed channels (MCAP, JSON Schema; see dmadrive.channels)
     summary.json     the trial's result (peak force, detection delay, ...) when it ended
     *.png            plots
 
-Rows are appended through small buffers and flushed on a period, so a killed process
-loses at most about ``flush_period_s`` of data and the CSV reader drops a truncated last
-line instead of failing.
+A trial records through a :class:`~dmadrive.recording.TrialRecorder` attached to its
+folder (:meth:`RunFolder.attach`): the cycle only queues, a writer thread writes and
+flushes every 50 ms by time, so a killed process loses at most about 100 ms of data, the
+CSV reader drops a truncated last line instead of failing, and a truncated MCAP is read
+without its summary (``dmadrive runs recover`` makes it whole).
 """
 
 from __future__ import annotations
@@ -120,6 +123,8 @@ class RunFolder:
         self._events = (path / "events.jsonl").open("a", encoding="utf-8")
         self.status = "running"
         self.started_at = datetime.now(timezone.utc)
+        self._recorder: Any = None
+        self.recording: dict[str, Any] | None = None
 
     @classmethod
     def create(cls, parent: Path, name: str) -> "RunFolder":
@@ -143,19 +148,31 @@ class RunFolder:
             self._streams[name] = CsvStream(self.path / f"{name}.csv", columns)
         return self._streams[name]
 
+    def attach(self, recorder: Any) -> None:
+        """Route :meth:`event` through ``recorder`` (a :class:`~dmadrive.recording.TrialRecorder`
+        writing into this folder) until :meth:`finish` closes it."""
+        self._recorder = recorder
+
     def event(self, kind: str, **data: Any) -> None:
+        if self._recorder is not None:
+            self._recorder.event(kind, data)  # one writer for events.jsonl while recording
+            return
         self._events.write(json.dumps(_jsonable({"kind": kind, **data})) + "\n")
         self._events.flush()
 
-    def _write_status(self, status: str, reason: str | None = None) -> None:
+    def _write_status(self, status: str, reason: str | None = None, **extra: Any) -> None:
         write_json(
             self.path / "status.json",
             {"status": status, "reason": reason, "started_at": self.started_at.isoformat(),
-             "updated_at": datetime.now(timezone.utc).isoformat()},
+             "updated_at": datetime.now(timezone.utc).isoformat(),
+             **({"recording": self.recording} if self.recording is not None else {}), **extra},
         )
 
     def finish(self, status: str, reason: str | None = None, summary: dict[str, Any] | None = None) -> None:
-        """Close the streams and write status (and summary). Safe to call twice."""
+        """Close the recorder and the streams, write status (and summary). Safe to call twice."""
+        if self._recorder is not None:
+            recorder, self._recorder = self._recorder, None
+            self.recording = recorder.close()
         for s in self._streams.values():
             s.close()
         if not self._events.closed:
@@ -179,7 +196,14 @@ class RunFolder:
 
 
 def load_run(path: str | Path) -> dict[str, Any]:
-    """A run folder as plain data: config, status, summary, events and numpy columns."""
+    """A run folder as plain data: config, status, summary, events and numpy columns.
+
+    ``out["cycles"]``, ``out["force"]``: the CSV columns. ``out["channels"]``: each
+    ``trial.mcap`` topic's fields as numpy arrays (plus ``log_time_s``, ``publish_time_s``),
+    read without seeking so a truncated recording gives what it holds, and
+    ``out["mcap"]`` says whether the file was whole (``complete``) and where reading
+    stopped (``error``). Without a ``trial.mcap`` both are ``None``.
+    """
     p = Path(path)
     if not p.is_dir():
         raise FileNotFoundError(f"no run folder at {p}")
@@ -198,4 +222,12 @@ def load_run(path: str | Path) -> dict[str, Any]:
     out["events"] = events
     for f in sorted(p.glob("*.csv")):
         out[f.stem] = read_csv(f)
+    out["channels"] = out["mcap"] = None
+    mcap_path = p / "trial.mcap"
+    if mcap_path.exists():
+        from .mcap_log import mcap_arrays, read_mcap
+
+        content = read_mcap(mcap_path)
+        out["channels"] = mcap_arrays(content)
+        out["mcap"] = {"complete": content.complete, "error": content.error, "messages": len(content.messages)}
     return out

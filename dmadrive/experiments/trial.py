@@ -21,12 +21,12 @@ from typing import Any
 import numpy as np
 
 from ..backend import Backend, open_backend
-from ..candump import CandumpWriter
 from ..config import Config, config_to_dict
 from ..control import Controller, MotorMeasurement, mode_gamma
 from ..model.params import Mode
 from ..observer import CollisionObserver, detection_report
 from ..record import RunFolder
+from ..recording import TrialRecorder
 from .analysis import ForceTrace, first_contact_s, model_peak_force_n, peak_after
 
 #: a controller whose FEEDBACK is missing this many cycles in a row is lost: abort
@@ -38,14 +38,6 @@ YIELD_EVERY_CYCLES = 4
 #: force above this (N) on the PRMS counts as contact; the contact instant is then walked
 #: back to where the force left its resting level.
 CONTACT_THRESHOLD_N = 2.0
-
-CYCLE_COLUMNS = (
-    "t_s", "cycle", "sun_position_rad", "sun_velocity_rad_s", "sun_current_a",
-    "ring_position_rad", "ring_velocity_rad_s", "ring_current_a",
-    "tau_sun_nm", "tau_ring_nm", "link_angle_rad", "link_speed_rad_s", "estimate_n", "events",
-)
-#: t_s is the host clock as mapped on arrival; device_t_s the PRMS's own timestamp
-FORCE_COLUMNS = ("t_s", "device_t_s", "force_n", "seq")
 
 
 class TrialAborted(Exception):
@@ -105,12 +97,12 @@ def _meas(fb: Any, previous: MotorMeasurement | None) -> MotorMeasurement:
     return MotorMeasurement(fb.position_rad, fb.velocity_rad_s, fb.current_a)
 
 
-async def _read_force(backend: Backend, trace: ForceTrace, stream: Any) -> None:
+async def _read_force(backend: Backend, trace: ForceTrace, rec: TrialRecorder) -> None:
     assert backend.force is not None
     async for s in backend.force.samples():
         t = backend.force_time_s(s)
         trace.append(t, s.force_n, s.timestamp_us * 1e-6)
-        stream.write((f"{t:.6f}", f"{s.timestamp_us * 1e-6:.6f}", f"{s.force_n:.4f}", s.seq))
+        rec.force(t, s)
 
 
 async def run_trial(
@@ -131,8 +123,8 @@ async def run_trial(
     run.write_config(config_to_dict(cfg))
     gamma = mode_gamma(cfg, spec.mode, spec.gamma)
     trace = ForceTrace()
-    cycles_csv = run.stream("cycles", CYCLE_COLUMNS)
-    force_csv = run.stream("force", FORCE_COLUMNS)
+    rec = TrialRecorder(run.path, metadata={"trial": spec.name, "started_at": run.started_at.isoformat()})
+    run.attach(rec)  # every file of the folder exists now; run.finish closes it
     status, reason = "completed", None
     n_cycles = missed = 0
     event_counts: dict[str, int] = {}
@@ -143,13 +135,12 @@ async def run_trial(
     cycle_t: list[float] = []
     link_speed: list[float] = []
     force_task: asyncio.Task[None] | None = None
-    can_log: CandumpWriter | None = None
+    remove_tap: Callable[[], None] | None = None
     try:
         async with backend:
             assert backend.link is not None
-            can_log = CandumpWriter(run.path / "can.log")
-            remove_tap = backend.link.add_listener(can_log.write)
-            force_task = asyncio.create_task(_read_force(backend, trace, force_csv))
+            remove_tap = backend.link.add_tap(rec.tap)  # both directions and error frames
+            force_task = asyncio.create_task(_read_force(backend, trace, rec))
             async with backend.actuator() as act:
                 res = act.last
                 for _ in range(50):  # a real-time start may lose the first feedbacks
@@ -184,11 +175,7 @@ async def run_trial(
                     theta, omega = controller.link_angle_rad, controller.link_speed_rad_s
                     cycle_t.append(t)
                     link_speed.append(omega)
-                    cycles_csv.write((
-                        f"{t:.6f}", res.cycle, sun.position_rad, sun.velocity_rad_s, sun.current_a,
-                        ring.position_rad, ring.velocity_rad_s, ring.current_a,
-                        tau[0], tau[1], theta, omega, f"{est:.3f}", len(res.events),
-                    ))
+                    rec.cycle(res, sun, ring, tau, theta, omega, est)  # queued; a thread writes it
                     if not (e.min_link_angle_rad <= theta <= e.max_link_angle_rad):
                         raise TrialAborted(f"soft limit: link angle {theta:.3f} rad outside "
                                            f"[{e.min_link_angle_rad}, {e.max_link_angle_rad}]")
@@ -225,9 +212,8 @@ async def run_trial(
         if force_task is not None:
             force_task.cancel()
             await asyncio.gather(force_task, return_exceptions=True)
-        if can_log is not None:
+        if remove_tap is not None:
             remove_tap()
-            can_log.close()
 
     result = _analyse(cfg, spec, gamma, trace, observer, np.array(cycle_t), np.array(link_speed), run,
                       status, reason, n_cycles, missed, event_counts)

@@ -1,0 +1,343 @@
+"""The trial recorder: the cycle hands it raw tuples; a writer thread formats and writes.
+
+The control cycle must never wait on a disk, a formatter or a lock held by another
+thread. So every producer call here (:meth:`TrialRecorder.cycle`, :meth:`force`,
+:meth:`tap`, :meth:`event`) only appends one tuple of the objects it was given (plus the
+host's wall clock) to a bounded :class:`collections.deque` (an atomic append under the
+GIL; no lock, no condition variable) and returns. A full queue drops the tuple and counts
+it (:attr:`TrialRecorder.dropped`): recording loses data before the cycle loses time.
+
+One writer thread wakes every ``flush_period_s`` (0.05 s), formats what is queued and
+writes it to every file of the run folder:
+
+    cycles.csv, force.csv   the CSV streams (same rows as before the recorder existed)
+    can.log                 every frame on the bus in ``candump -L`` form: received and
+                            sent frames, error frames included, from the first frame
+    events.jsonl            the trial's events, and each cycle's typed events
+    trial.mcap              all of it as typed channels (see :mod:`dmadrive.channels`)
+
+and then flushes them all, on its own timer, whether or not new rows came: a stalled or
+killed process loses at most one period (plus the time to write it) of data. The thread
+hands the GIL back every few messages (``time.sleep(0)``), so a cycle that wakes while
+it formats waits microseconds for the interpreter, not the 5 ms switch interval.
+
+All files are opened when the recorder is made (before the backend opens), so a run
+killed at once still has every file, each with its header.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from pathlib import Path
+from typing import IO, Any
+
+import can
+
+from .candump import format_candump_fields
+from .channels import CHANNELS, LOG_LEVEL, encode, finite
+from .mcap_log import McapLog
+
+log = logging.getLogger(__name__)
+
+__all__ = ["CYCLE_COLUMNS", "FORCE_COLUMNS", "FLUSH_PERIOD_S", "TrialRecorder"]
+
+#: the writer thread's period: formats, writes and flushes everything queued this often, s
+FLUSH_PERIOD_S = 0.05
+#: tuples the queue holds before it drops (about 20 s of a 1 kHz trial)
+QUEUE_LIMIT = 200_000
+#: messages formatted between two hand-backs of the GIL to the cycle's thread
+_YIELD_EVERY = 16
+
+CYCLE_COLUMNS = (
+    "t_s", "cycle", "sun_position_rad", "sun_velocity_rad_s", "sun_current_a",
+    "ring_position_rad", "ring_velocity_rad_s", "ring_current_a",
+    "tau_sun_nm", "tau_ring_nm", "link_angle_rad", "link_speed_rad_s", "estimate_n", "events",
+)
+#: t_s is the host clock as mapped on arrival; device_t_s the PRMS's own timestamp
+FORCE_COLUMNS = ("t_s", "device_t_s", "force_n", "seq")
+
+# tuple kinds (first element)
+_CYCLE, _FORCE, _FRAME, _EVENT = range(4)
+
+_EVENT_LEVEL = {"aborted": "error", "failed": "error", "recording_queue_full": "warning"}
+
+
+def _ns(t_s: float, fallback_ns: int) -> int:
+    """Seconds as MCAP ns; a NaN, negative or infinite time takes ``fallback_ns``."""
+    if t_s == t_s and 0.0 <= t_s < 1.8e10:
+        return int(round(t_s * 1e9))
+    return fallback_ns
+
+
+_TF = ("false", "true")
+
+
+def _j(x: float) -> str:
+    """A float as JSON: its repr, or null for NaN and infinities (``x - x`` is NaN there)."""
+    return repr(x) if x - x == 0.0 else "null"
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, float):
+        return finite(obj)
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, (int, str, bool)) or obj is None:
+        return obj
+    if hasattr(obj, "item"):  # numpy scalars
+        return _jsonable(obj.item())
+    if hasattr(obj, "value"):  # enums
+        return obj.value
+    return str(obj)
+
+
+def _event_fields(ev: Any) -> dict[str, Any]:
+    if dataclasses.is_dataclass(ev) and not isinstance(ev, type):
+        return {f.name: getattr(ev, f.name) for f in dataclasses.fields(ev)}
+    return {"text": repr(ev)}
+
+
+class TrialRecorder:
+    """Records one trial into its run folder. See the module docstring.
+
+    :param folder: the run folder (exists).
+    :param channel: the bus name written on each ``can.log`` line.
+    :param publishers: callables ``(topic, log_time_ns, publish_time_ns, json_bytes)`` the
+        writer thread also hands each message to (live telemetry); they must not block.
+    """
+
+    def __init__(
+        self,
+        folder: Path,
+        *,
+        channel: str = "can0",
+        flush_period_s: float = FLUSH_PERIOD_S,
+        queue_limit: int = QUEUE_LIMIT,
+        metadata: dict[str, str] | None = None,
+        publishers: list[Callable[[str, int, int, bytes], None]] | None = None,
+    ) -> None:
+        if not flush_period_s > 0:
+            raise ValueError(f"flush_period_s must be > 0 s, got {flush_period_s!r}")
+        self.folder = folder
+        self.channel = channel
+        self.flush_period_s = flush_period_s
+        self._limit = queue_limit
+        self._q: deque[tuple[Any, ...]] = deque()
+        self.dropped = 0
+        self.queued = 0
+        self.error: str | None = None
+        self._publishers = list(publishers or [])
+        self._files: list[IO[str]] = []
+        self._cycles_f = self._open("cycles.csv")
+        self._cycles = csv.writer(self._cycles_f)
+        self._cycles.writerow(CYCLE_COLUMNS)
+        self._force_f = self._open("force.csv")
+        self._force = csv.writer(self._force_f)
+        self._force.writerow(FORCE_COLUMNS)
+        self._can = self._open("can.log", encoding="ascii")
+        self._events = self._open("events.jsonl", mode="a")
+        self._mcap = McapLog(folder / "trial.mcap", CHANNELS.values(), metadata)
+        self.rows = {"cycles": 0, "force": 0, "frames": 0, "events": 0}
+        self._last_ns = 0  # last device time seen: the log time of what has none
+        self._stop = threading.Event()
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name=f"recorder-{folder.name}", daemon=True)
+        self._thread.start()
+
+    def _open(self, name: str, *, mode: str = "w", encoding: str = "utf-8") -> IO[str]:
+        f = (self.folder / name).open(mode, encoding=encoding, newline="" if name.endswith(".csv") else "\n")
+        self._files.append(f)
+        return f
+
+    # ------------------------------------------------------------ producers (cycle thread)
+
+    def _put(self, item: tuple[Any, ...]) -> None:
+        q = self._q
+        if len(q) >= self._limit:
+            self.dropped += 1
+            return
+        q.append(item)
+        self.queued += 1
+
+    def cycle(self, res: Any, sun: Any, ring: Any, tau: tuple[float, float], link_angle_rad: float,
+              link_speed_rad_s: float, estimate_n: float) -> None:
+        """One control cycle: the actuator's ``CycleResult``, the measurements the
+        controller used (``sun``/``ring``: held over a missing FEEDBACK), the torques it
+        chose for the next COMMAND (N·m), the link angle (rad) and speed (rad/s) and the
+        observer's estimate (N)."""
+        self._put((_CYCLE, time.time_ns(), res, sun, ring, tau, link_angle_rad, link_speed_rad_s, estimate_n))
+
+    def force(self, t_s: float, sample: Any) -> None:
+        """One PRMS sample (``PrmsSample``) and its time on the cycle's clock, s."""
+        self._put((_FORCE, time.time_ns(), t_s, sample))
+
+    def tap(self, frame: can.Message, outgoing: bool) -> None:
+        """A frame on the wire (for :meth:`CanLink.add_tap`). Its fields are copied now: the
+        sender may reuse the message object."""
+        self._put((_FRAME, time.time_ns(), outgoing, frame.timestamp, frame.arbitration_id, frame.is_extended_id,
+                   frame.is_error_frame, frame.is_remote_frame, frame.is_fd, frame.bitrate_switch,
+                   frame.error_state_indicator, frame.dlc, bytes(frame.data)))
+
+    def event(self, kind: str, data: dict[str, Any]) -> None:
+        """A trial event (``kind``, and its fields; ``t_s`` on the cycle's clock if known)."""
+        self._put((_EVENT, time.time_ns(), kind, dict(data)))
+
+    # ------------------------------------------------------------ the writer thread
+
+    def _run(self) -> None:
+        while True:
+            stopping = self._stop.wait(self.flush_period_s)
+            try:
+                if self.error is None:
+                    self._drain()
+                    self._flush()
+                else:
+                    self._q.clear()
+            except Exception as exc:  # a full disk, a closed file: recording stops, the trial goes on
+                self.error = f"{type(exc).__name__}: {exc}"
+                log.exception("recording into %s failed", self.folder)
+            if stopping:
+                return
+
+    def _drain(self) -> None:
+        q = self._q
+        n = 0
+        while q:
+            item = q.popleft()
+            kind = item[0]
+            if kind == _CYCLE:
+                self._write_cycle(item)
+            elif kind == _FORCE:
+                self._write_force(item)
+            elif kind == _FRAME:
+                self._write_frame(item)
+            else:
+                self._write_event(item[1], item[2], item[3], None)
+            n += 1
+            if n % _YIELD_EVERY == 0:
+                time.sleep(0)  # hand the GIL to the cycle if it is waiting for it
+
+    def _flush(self) -> None:
+        for f in self._files:
+            f.flush()
+        self._mcap.flush()
+
+    def _message(self, topic: str, log_ns: int, pub_ns: int, data: bytes) -> None:
+        self._mcap.write(topic, log_ns, pub_ns, data)
+        for publish in self._publishers:
+            try:
+                publish(topic, log_ns, pub_ns, data)
+            except Exception:  # a telemetry problem never stops the recording
+                log.exception("publisher %r failed", publish)
+                self._publishers.remove(publish)
+                break
+
+    # The bodies are JSON built by f-strings: json.dumps of a dict costs about three times
+    # as much, and this runs about ten times per cycle. _j gives repr (valid JSON for a
+    # finite float) or null.
+
+    def _write_cycle(self, item: tuple[Any, ...]) -> None:
+        _, wall_ns, res, sun, ring, tau, theta, omega, est = item
+        timing = res.timing
+        t = timing.sync_s
+        self._cycles.writerow((
+            f"{t:.6f}", res.cycle, sun.position_rad, sun.velocity_rad_s, sun.current_a,
+            ring.position_rad, ring.velocity_rad_s, ring.current_a,
+            tau[0], tau[1], theta, omega, f"{est:.3f}", len(res.events),
+        ))
+        self.rows["cycles"] += 1
+        log_ns = self._last_ns = _ns(t, self._last_ns)
+        cycle = res.cycle
+        message = self._message
+        for topic, fb in (("/sun/feedback", res.sun), ("/ring/feedback", res.ring)):
+            if fb is not None:
+                message(topic, log_ns, wall_ns, (
+                    f'{{"cycle":{fb.cycle},"position_rad":{_j(fb.position_rad)},'
+                    f'"velocity_rad_s":{_j(fb.velocity_rad_s)},"current_a":{_j(fb.current_a)},'
+                    f'"status":{int(fb.status)},"received_s":{_j(fb.received_s)}}}').encode())
+        cmd = res.command
+        if cmd is not None:
+            message("/command", _ns(cmd.sent_s, log_ns), wall_ns, (
+                f'{{"cycle":{cmd.cycle},"tau_sun_nm":{_j(cmd.tau_sun_nm)},"tau_ring_nm":{_j(cmd.tau_ring_nm)},'
+                f'"sent":{"true" if cmd.sent else "false"}}}').encode())
+        message("/observer", log_ns, wall_ns, (
+            f'{{"cycle":{cycle},"estimate_n":{_j(est)},"tau_sun_nm":{_j(tau[0])},"tau_ring_nm":{_j(tau[1])},'
+            f'"link_angle_rad":{_j(theta)},"link_speed_rad_s":{_j(omega)}}}').encode())
+        message("/cycle/timing", log_ns, wall_ns, (
+            f'{{"cycle":{cycle},"sync_s":{_j(t)},"feedback_s":{_j(timing.feedback_s)},'
+            f'"command_s":{_j(timing.command_s)},"latency_s":{_j(timing.latency_s)},'
+            f'"deadline_s":{_j(timing.deadline_s)},"returned_s":{_j(timing.returned_s)},'
+            f'"events":{len(res.events)}}}').encode())
+        for ev in res.events:
+            fields = _event_fields(ev)
+            self._write_event(wall_ns, type(ev).__name__, {"t_s": t, "cycle": cycle, **fields}, "warning")
+
+    def _write_force(self, item: tuple[Any, ...]) -> None:
+        _, wall_ns, t, s = item
+        device_t_s = s.timestamp_us * 1e-6
+        self._force.writerow((f"{t:.6f}", f"{device_t_s:.6f}", f"{s.force_n:.4f}", s.seq))
+        self.rows["force"] += 1
+        self._message("/prms/force", s.timestamp_us * 1000, wall_ns, (
+            f'{{"force_n":{_j(s.force_n)},"seq":{s.seq},"device_t_s":{device_t_s!r},'
+            f'"host_t_s":{_j(t)}}}').encode())
+
+    def _write_frame(self, item: tuple[Any, ...]) -> None:
+        _, wall_ns, outgoing, ts, can_id, ext, err, rtr, fd, brs, esi, dlc, data = item
+        try:
+            self._can.write(format_candump_fields(ts, can_id, ext, err, rtr, fd, brs, esi, dlc, data, self.channel))
+        except ValueError:  # a frame candump cannot print (a negative time): MCAP still has it
+            pass
+        self.rows["frames"] += 1
+        self._message("/can/tx" if outgoing else "/can/rx", _ns(ts, self._last_ns), wall_ns, (
+            f'{{"id":{can_id},"extended":{_TF[ext]},"error":{_TF[err]},"remote":{_TF[rtr]},'
+            f'"fd":{_TF[fd]},"dlc":{dlc},"data":"{data.hex()}"}}').encode())
+
+    def _write_event(self, wall_ns: int, kind: str, data: dict[str, Any], level: str | None) -> None:
+        body = _jsonable({"kind": kind, **data})
+        self._events.write(json.dumps(body) + "\n")
+        self.rows["events"] += 1
+        t = data.get("t_s")
+        log_ns = _ns(t, self._last_ns) if isinstance(t, (int, float)) else self._last_ns
+        detail = ", ".join(f"{k}={v}" for k, v in body.items() if k != "kind")
+        self._message("/events", log_ns, wall_ns, encode({
+            "timestamp": {"sec": log_ns // 1_000_000_000, "nsec": log_ns % 1_000_000_000},
+            "level": LOG_LEVEL[level or _EVENT_LEVEL.get(kind, "info")],
+            "message": f"{kind}: {detail}" if detail else kind, "name": "dmadrive", "file": "", "line": 0}))
+
+    # ------------------------------------------------------------ closing
+
+    def close(self) -> dict[str, Any]:
+        """Write everything queued, finish the MCAP (summary) and close the files.
+        Idempotent; returns :meth:`stats`."""
+        if self._closed:
+            return self.stats()
+        self._closed = True
+        if self.dropped:
+            self._q.append((_EVENT, time.time_ns(), "recording_queue_full", {"dropped": self.dropped}))
+        self._stop.set()
+        if self._thread is not threading.current_thread():
+            self._thread.join()
+        try:
+            self._mcap.close()
+        except Exception as exc:
+            self.error = self.error or f"{type(exc).__name__}: {exc}"
+        for f in self._files:
+            try:
+                f.close()
+            except Exception as exc:
+                self.error = self.error or f"{type(exc).__name__}: {exc}"
+        return self.stats()
+
+    def stats(self) -> dict[str, Any]:
+        """What was recorded: rows per stream, MCAP messages, tuples dropped, the error."""
+        return {**self.rows, "mcap_messages": self._mcap.messages, "queued": self.queued,
+                "dropped": self.dropped, "error": self.error}
