@@ -40,7 +40,7 @@ def _root(
 # Registration order is the order `dmadrive --help` lists the groups in.
 from . import config_cmd  # noqa: E402,F401
 
-for _name in ("predict", "bus", "prms", "sim", "run"):
+for _name in ("predict", "bus", "prms", "sim", "run", "runs", "console"):
     try:
         __import__(f"{__name__}.{_name}")
     except ModuleNotFoundError as _exc:  # a group not built yet

@@ -1,0 +1,300 @@
+"""A trial's recording read back by the stock tools: trial.mcap by the ``mcap`` reader,
+can.log by python-can's LogReader and can-utils' log2asc; the recorder's promises (flushed
+by time, a full queue counted, nothing invalid in the JSON); a run killed with SIGKILL keeps
+its data up to the last flush and ``dmadrive runs recover`` makes it whole."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import can
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+import dmadrive
+from dmadrive.channels import CHANNELS
+from dmadrive.config import Config
+from dmadrive.experiments import TrialSpec, run_trial
+from dmadrive.mcap_log import read_mcap
+from dmadrive.model import Mode
+from dmadrive.prms import PrmsSample
+from dmadrive.record import load_run, read_csv
+from dmadrive.recording import TrialRecorder
+
+SYNC_ID, COMMAND_ID = 0x010, 0x020
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def fast_config() -> Config:
+    cfg = Config()
+    cfg.bench.start_angle_rad = -0.35
+    cfg.experiment.record_after_contact_s = 0.1
+    cfg.sim.faults.can_error_frame_every = 400  # error frames on the bus: they belong in the logs
+    return cfg
+
+
+@pytest.fixture(scope="module")
+def trial(tmp_path_factory: pytest.TempPathFactory) -> tuple[object, Path]:
+    out = tmp_path_factory.mktemp("rec")
+    res = asyncio.run(run_trial(fast_config(), TrialSpec(Mode.SDA_SUN, None, 0.001), out))
+    assert res.status == "completed", res.reason
+    return res, Path(res.run_dir)
+
+
+def _messages(path: Path) -> list[tuple[str, object]]:
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        return [(channel.topic, message) for _, channel, message in reader.iter_messages(log_time_order=False)]
+
+
+def test_mcap_opens_in_the_stock_reader_with_every_channel_and_the_right_counts(trial) -> None:  # type: ignore[no-untyped-def]
+    res, run = trial
+    with open(run / "trial.mcap", "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        topics = {c.topic: c for c in summary.channels.values()}
+        assert set(topics) == set(CHANNELS)
+        for c in topics.values():
+            schema = summary.schemas[c.schema_id]
+            assert schema.encoding == "jsonschema" and c.message_encoding == "json"
+            assert json.loads(schema.data)["type"] == "object"
+        assert summary.schemas[topics["/events"].schema_id].name == "foxglove.Log"
+        stats_counts = {summary.channels[cid].topic: n for cid, n in summary.statistics.channel_message_counts.items()}
+    msgs = _messages(run / "trial.mcap")
+    counts: dict[str, int] = {}
+    for topic, _ in msgs:
+        counts[topic] = counts.get(topic, 0) + 1
+    assert counts == {t: n for t, n in stats_counts.items() if n}
+    # one message per cycle on the cycle channels (no frame was lost in this trial)
+    for topic in ("/sun/feedback", "/ring/feedback", "/observer", "/cycle/timing", "/command"):
+        assert counts[topic] == res.cycles, topic
+    assert counts["/prms/force"] == len(read_csv(run / "force.csv")["force_n"])
+    # both directions of the bus
+    rx = [json.loads(m.data) for t, m in msgs if t == "/can/rx"]
+    tx = [json.loads(m.data) for t, m in msgs if t == "/can/tx"]
+    assert sum(f["id"] == SYNC_ID and not f["error"] for f in rx) >= res.cycles
+    assert sum(f["id"] == COMMAND_ID for f in tx) >= res.cycles
+    assert not any(f["id"] == SYNC_ID for f in tx)
+    assert any(f["error"] for f in rx)
+    assert counts["/events"] >= 2  # contact and detection at least
+
+
+def test_log_time_is_device_time_and_publish_time_host_wall_clock(trial) -> None:  # type: ignore[no-untyped-def]
+    _, run = trial
+    status = json.loads((run / "status.json").read_text())
+    t0 = status["started_at"]
+    msgs = _messages(run / "trial.mcap")
+    force = [(m, json.loads(m.data)) for t, m in msgs if t == "/prms/force"]
+    for m, body in force[:50]:
+        assert m.log_time == round(body["device_t_s"] * 1e9)  # the PRMS's own clock
+    from datetime import datetime
+
+    start_ns = datetime.fromisoformat(t0).timestamp() * 1e9
+    pubs = np.array([m.publish_time for _, m in msgs], dtype=float)
+    assert np.all(pubs >= start_ns - 1e9) and np.all(pubs <= time.time_ns())
+    # the controllers' samples carry the cycle's SYNC instant (the bench clock)
+    timing = [(m, json.loads(m.data)) for t, m in msgs if t == "/cycle/timing"]
+    for m, body in timing[:50]:
+        assert m.log_time == round(body["sync_s"] * 1e9)
+
+
+def test_can_log_frame_for_frame_with_python_can(trial) -> None:  # type: ignore[no-untyped-def]
+    _, run = trial
+    logged = list(can.LogReader(str(run / "can.log")))
+    recorded = [(t, json.loads(m.data)) for t, m in _messages(run / "trial.mcap") if t in ("/can/rx", "/can/tx")]
+    assert len(logged) == len(recorded) > 0
+    for frame, (_, body) in zip(logged, recorded, strict=True):
+        if body["error"]:
+            # python-can's reader keeps the error class in the id (it flags only bus errors)
+            assert frame.is_extended_id and (frame.arbitration_id & 0x1FFFFFFF) == body["id"]
+        else:
+            assert frame.arbitration_id == body["id"]
+        assert frame.data.hex() == body["data"]
+    assert sum(1 for _, b in recorded if b["id"] == COMMAND_ID) > 0  # the host's own frames are in can.log
+
+
+def test_can_log_reads_in_can_utils_log2asc(trial, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    log2asc = shutil.which("log2asc")
+    if log2asc is None:
+        print("log2asc not installed (apt-get install can-utils): skipped")
+        pytest.skip("can-utils' log2asc is not installed (apt-get install -y can-utils)")
+    _, run = trial
+    asc = tmp_path / "out.asc"
+    subprocess.run([log2asc, "-I", str(run / "can.log"), "-O", str(asc), "can0"], check=True, timeout=60)
+    lines = asc.read_text().splitlines()
+    data_lines = [ln for ln in lines if " Rx " in ln]
+    error_lines = [ln for ln in lines if "ErrorFrame" in ln]
+    frames = list(can.LogReader(str(run / "can.log")))
+    errors = sum(1 for f in frames if f.is_extended_id and f.arbitration_id < 0x100)
+    assert len(data_lines) + len(error_lines) == len(frames)
+    assert len(error_lines) == errors > 0
+
+
+def test_events_reach_events_jsonl_and_the_log_channel(trial) -> None:  # type: ignore[no-untyped-def]
+    _, run = trial
+    events = [json.loads(line) for line in (run / "events.jsonl").read_text().splitlines()]
+    kinds = [e["kind"] for e in events]
+    assert "contact" in kinds and "detection" in kinds
+    assert "BusErrorEvent" in kinds  # each cycle's typed events too, not only the counts
+    logs = [json.loads(m.data) for t, m in _messages(run / "trial.mcap") if t == "/events"]
+    assert len(logs) == len(events)
+    assert {log["level"] for log in logs if log["message"].startswith("BusErrorEvent")} == {3}  # WARNING
+
+
+def test_load_run_gives_the_mcap_channels_as_arrays(trial) -> None:  # type: ignore[no-untyped-def]
+    res, run = trial
+    data = dmadrive.load_run(run)
+    assert data["mcap"]["complete"] is True
+    ch = data["channels"]
+    cyc = load_run(run)["cycles"]
+    np.testing.assert_array_equal(ch["/sun/feedback"]["velocity_rad_s"], cyc["sun_velocity_rad_s"])
+    np.testing.assert_array_equal(ch["/observer"]["link_speed_rad_s"], cyc["link_speed_rad_s"])
+    assert ch["/prms/force"]["force_n"].dtype == float
+    assert len(ch["/cycle/timing"]["log_time_s"]) == res.cycles
+
+
+# ------------------------------------------------------------------ the recorder alone
+
+
+def _sample(i: int) -> PrmsSample:
+    return PrmsSample(timestamp_us=1000 * i, seq=i, force_n=0.5 * i, raw=i, status=0)
+
+
+def test_streams_are_flushed_by_time_without_new_rows(tmp_path: Path) -> None:
+    rec = TrialRecorder(tmp_path)
+    try:
+        t0 = time.monotonic()
+        rec.force(0.001, _sample(1))
+        rec.event("phase", {"t_s": 0.001, "name": "approach"})
+        seen_after = None
+        while time.monotonic() - t0 < 1.0:  # nothing else comes: a stalled loop
+            rows = read_csv(tmp_path / "force.csv").get("force_n", [])
+            content = read_mcap(tmp_path / "trial.mcap")
+            if len(rows) == 1 and (tmp_path / "events.jsonl").read_text() and len(content.messages) == 2:
+                seen_after = time.monotonic() - t0
+                break
+            time.sleep(0.005)
+        print(f"on disk {seen_after} s after the last row")
+        assert seen_after is not None and seen_after <= 0.1
+        assert not content.complete  # read while still being written: no summary, all data
+    finally:
+        rec.close()
+    assert read_mcap(tmp_path / "trial.mcap").complete
+
+
+def test_a_full_queue_is_counted_not_waited_for(tmp_path: Path) -> None:
+    rec = TrialRecorder(tmp_path, flush_period_s=30.0, queue_limit=3)  # a writer that never comes
+    t0 = time.perf_counter()
+    for i in range(10):
+        rec.force(i * 0.001, _sample(i))
+    assert time.perf_counter() - t0 < 0.05  # the producer never waits
+    assert rec.dropped == 7
+    stats = rec.close()
+    assert stats["dropped"] == 7 and stats["force"] == 3
+    events = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
+    assert events == [{"kind": "recording_queue_full", "dropped": 7}]
+
+
+def test_unmeasured_values_are_json_null_never_nan(tmp_path: Path) -> None:
+    nan = math.nan
+    fb = SimpleNamespace(cycle=3, position_rad=1.0, velocity_rad_s=nan, current_a=math.inf, status=0, received_s=nan)
+    res = SimpleNamespace(
+        cycle=3, sun=fb, ring=None, command=SimpleNamespace(cycle=2, tau_sun_nm=0.0, tau_ring_nm=0.0, sent_s=nan, sent=True),
+        timing=SimpleNamespace(sync_s=nan, feedback_s=nan, command_s=nan, latency_s=nan, deadline_s=nan, returned_s=nan),
+        events=(),
+    )
+    meas = SimpleNamespace(position_rad=1.0, velocity_rad_s=0.0, current_a=0.0)
+    rec = TrialRecorder(tmp_path)
+    rec.cycle(res, meas, meas, (0.0, 0.0), 0.1, nan, nan)
+    rec.close()
+
+    def refuse(token: str) -> None:
+        raise AssertionError(f"{token} in JSON")
+
+    content = read_mcap(tmp_path / "trial.mcap")
+    bodies = {content.channels[m.channel_id].topic: json.loads(m.data, parse_constant=refuse) for m in content.messages}
+    assert bodies["/sun/feedback"]["velocity_rad_s"] is None and bodies["/sun/feedback"]["current_a"] is None
+    assert "/ring/feedback" not in bodies  # a missing FEEDBACK is not invented
+    assert bodies["/observer"]["link_speed_rad_s"] is None
+    assert bodies["/cycle/timing"]["sync_s"] is None
+
+
+# ------------------------------------------------------------------ SIGKILL mid-trial
+
+
+_CHILD = textwrap.dedent("""
+    import asyncio, sys
+    from pathlib import Path
+    from dmadrive.config import Config
+    from dmadrive.experiments import TrialSpec, run_trial
+    from dmadrive.model import Mode
+
+    if __name__ == "__main__":
+        cfg = Config()
+        cfg.experiment.record_after_contact_s = 5.0  # a long trial: it is killed long before its end
+        asyncio.run(run_trial(cfg, TrialSpec(Mode.SDA_SUN, None, 0.001), Path(sys.argv[1])))
+""")
+
+
+def test_sigkill_mid_trial_keeps_data_to_the_last_flush_and_recover_makes_it_whole(tmp_path: Path) -> None:
+    script = tmp_path / "child.py"
+    script.write_text(_CHILD)
+    out = tmp_path / "runs"
+    proc = subprocess.Popen([sys.executable, str(script), str(out)], cwd=tmp_path)
+    try:
+        deadline = time.monotonic() + 120
+        mcap_path = None
+        while time.monotonic() < deadline and proc.poll() is None:
+            found = list(out.glob("*/trial.mcap"))
+            if found and found[0].stat().st_size > 150_000:  # well into the approach
+                mcap_path = found[0]
+                break
+            time.sleep(0.01)
+        assert mcap_path is not None, "the child never got going"
+        time.sleep(0.3)
+        t_kill_ns = time.time_ns()
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.kill()
+        proc.wait(timeout=30)
+    run = mcap_path.parent
+    before = read_mcap(mcap_path)
+    assert not before.complete and before.messages
+    lost_ms = (t_kill_ns - max(m.publish_time for m in before.messages)) / 1e6
+    print(f"SIGKILL: last recorded message {lost_ms:.1f} ms before the kill; {len(before.messages)} messages kept")
+    assert 0 <= lost_ms <= 100
+    assert json.loads((run / "status.json").read_text())["status"] == "running"
+    cycles = read_csv(run / "cycles.csv")
+    assert len(cycles["t_s"]) > 100
+
+    cli = subprocess.run([sys.executable, "-m", "dmadrive", "runs", "recover", str(run), "--json"],
+                         capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert cli.returncode == 0, cli.stderr
+    report = json.loads(cli.stdout)
+    assert report["status"] == "recovered" and report["mcap"]["messages"] == len(before.messages)
+    status = json.loads((run / "status.json").read_text())
+    assert status["status"] == "recovered" and status["previous_status"] == "running"
+    with open(mcap_path, "rb") as f:  # whole now: the seeking reader finds summary and index
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics.message_count == len(before.messages)
+        assert sum(1 for _ in reader.iter_messages()) == len(before.messages)
+    assert (run / "trial.mcap.truncated").exists()
+    frames = list(can.LogReader(str(run / "can.log")))  # no half line left to trip the reader
+    assert len(frames) > 100
+    again = subprocess.run([sys.executable, "-m", "dmadrive", "runs", "recover", str(run)],
+                           capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert again.returncode == 0 and "nothing to recover" in again.stdout
