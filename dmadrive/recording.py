@@ -17,9 +17,13 @@ writes it to every file of the run folder:
     trial.mcap              all of it as typed channels (see :mod:`dmadrive.channels`)
 
 and then flushes them all, on its own timer, whether or not new rows came: a stalled or
-killed process loses at most one period (plus the time to write it) of data. The thread
-hands the GIL back every few messages (``time.sleep(0)``), so a cycle that wakes while
-it formats waits microseconds for the interpreter, not the 5 ms switch interval.
+killed process loses at most one period (plus the time to write it) of data. On a bus in
+real time (:meth:`TrialRecorder.attach`) the thread hands the GIL back every few messages
+(``os.sched_yield()``), so a cycle that wakes while it formats waits microseconds for the
+interpreter, not the 5 ms switch interval. On a stepped (lockstep) bus the cycle never
+waits for time, and never blocks: there those hand-backs would starve the writer (it would
+get the interpreter back only every switch interval), so it keeps the interpreter's own
+fair switching.
 
 All files are opened when the recorder is made (before the backend opens), so a run
 killed at once still has every file, each with its header.
@@ -31,6 +35,7 @@ import csv
 import dataclasses
 import json
 import logging
+import os
 import threading
 import time
 from collections import deque
@@ -52,8 +57,9 @@ __all__ = ["CYCLE_COLUMNS", "FORCE_COLUMNS", "FLUSH_PERIOD_S", "TrialRecorder"]
 FLUSH_PERIOD_S = 0.05
 #: tuples the queue holds before it drops (about 20 s of a 1 kHz trial)
 QUEUE_LIMIT = 200_000
-#: messages formatted between two hand-backs of the GIL to the cycle's thread
-_YIELD_EVERY = 16
+#: tuples written between two hand-backs of the GIL to the cycle's thread (real time):
+#: about 40 µs of work each on this machine
+_YIELD_EVERY = 4
 
 CYCLE_COLUMNS = (
     "t_s", "cycle", "sun_position_rad", "sun_velocity_rad_s", "sun_current_a",
@@ -136,6 +142,7 @@ class TrialRecorder:
         self.queued = 0
         self.error: str | None = None
         self._publishers = list(publishers or [])
+        self.yield_every = _YIELD_EVERY  # 0: never hand the GIL back explicitly (see attach)
         self._files: list[IO[str]] = []
         self._cycles_f = self._open("cycles.csv")
         self._cycles = csv.writer(self._cycles_f)
@@ -152,6 +159,13 @@ class TrialRecorder:
         self._closed = False
         self._thread = threading.Thread(target=self._run, name=f"recorder-{folder.name}", daemon=True)
         self._thread.start()
+
+    def attach(self, link: Any) -> Callable[[], None]:
+        """Record every frame of ``link`` (a :class:`~dmadrive.canbus.CanLink`): both
+        directions and error frames. Returns the function that stops it."""
+        self.yield_every = 0 if link.stepped else _YIELD_EVERY
+        remove: Callable[[], None] = link.add_tap(self.tap)
+        return remove
 
     def _open(self, name: str, *, mode: str = "w", encoding: str = "utf-8") -> IO[str]:
         f = (self.folder / name).open(mode, encoding=encoding, newline="" if name.endswith(".csv") else "\n")
@@ -194,24 +208,30 @@ class TrialRecorder:
     # ------------------------------------------------------------ the writer thread
 
     def _run(self) -> None:
+        backlog = False
         while True:
-            stopping = self._stop.wait(self.flush_period_s)
+            # Wait a period, unless the last round left a backlog: then write on at once.
+            stopping = self._stop.is_set() if backlog else self._stop.wait(self.flush_period_s)
             try:
                 if self.error is None:
-                    self._drain()
+                    self._drain(time.monotonic() + self.flush_period_s)
                     self._flush()
                 else:
                     self._q.clear()
             except Exception as exc:  # a full disk, a closed file: recording stops, the trial goes on
                 self.error = f"{type(exc).__name__}: {exc}"
                 log.exception("recording into %s failed", self.folder)
-            if stopping:
+            backlog = bool(self._q)
+            if stopping and not backlog:
                 return
 
-    def _drain(self) -> None:
+    def _drain(self, deadline: float) -> None:
+        """Write what was queued when the round began, or until ``deadline``
+        (monotonic s), whichever comes first: the producers keep appending meanwhile,
+        and a round must end in a flush however fast they are."""
         q = self._q
-        n = 0
-        while q:
+        every = self.yield_every if self.yield_every > 0 else 1 << 62
+        for n in range(1, len(q) + 1):
             item = q.popleft()
             kind = item[0]
             if kind == _CYCLE:
@@ -222,9 +242,10 @@ class TrialRecorder:
                 self._write_frame(item)
             else:
                 self._write_event(item[1], item[2], item[3], None)
-            n += 1
-            if n % _YIELD_EVERY == 0:
-                time.sleep(0)  # hand the GIL to the cycle if it is waiting for it
+            if n % every == 0:
+                os.sched_yield()  # hand the GIL to the cycle if it waits for it (no timer, unlike sleep(0))
+            if n % 64 == 0 and time.monotonic() >= deadline:
+                return
 
     def _flush(self) -> None:
         for f in self._files:
