@@ -141,6 +141,7 @@ class TrialRecorder:
         self.dropped = 0
         self.queued = 0
         self.error: str | None = None
+        self.writer_cpu_s = 0.0  # CPU time the writer thread used, s (set when it ends)
         self._publishers = list(publishers or [])
         self.yield_every = _YIELD_EVERY  # 0: never hand the GIL back explicitly (see attach)
         self._files: list[IO[str]] = []
@@ -223,6 +224,7 @@ class TrialRecorder:
                 log.exception("recording into %s failed", self.folder)
             backlog = bool(self._q)
             if stopping and not backlog:
+                self.writer_cpu_s = time.thread_time()
                 return
 
     def _drain(self, deadline: float) -> None:
@@ -361,4 +363,4 @@ class TrialRecorder:
     def stats(self) -> dict[str, Any]:
         """What was recorded: rows per stream, MCAP messages, tuples dropped, the error."""
         return {**self.rows, "mcap_messages": self._mcap.messages, "queued": self.queued,
-                "dropped": self.dropped, "error": self.error}
+                "dropped": self.dropped, "writer_cpu_s": round(self.writer_cpu_s, 4), "error": self.error}
