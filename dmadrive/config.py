@@ -204,6 +204,16 @@ class ExperimentConfig(_Section):
         return self.period_ms * 1e-3
 
 
+class TelemetryConfig(_Section):
+    """Live telemetry of a running trial (a read-only Foxglove WebSocket server)."""
+
+    mode: Literal["auto", "on", "off"] = Field(
+        "auto", description="auto: on for real-time trials (hardware, or [sim] clock = realtime), off in lockstep")
+    host: str = Field("127.0.0.1", description="address the server binds to; loopback only")
+    port: int = Field(8765, ge=0, le=65535, description="TCP port (0 = any free port); Foxglove's default is 8765")
+    rate_hz: float = Field(100.0, gt=0, le=1000, description="most messages per second per channel, Hz")
+
+
 class Config(_Section):
     """The whole configuration. ``Config()`` is the bench of MODEL.md on the simulated backend."""
 
@@ -216,6 +226,7 @@ class Config(_Section):
     backend: BackendConfig = Field(default_factory=BackendConfig)
     sim: SimConfig = Field(default_factory=SimConfig)
     experiment: ExperimentConfig = Field(default_factory=ExperimentConfig)
+    telemetry: TelemetryConfig = Field(default_factory=TelemetryConfig)
 
     @model_validator(mode="after")
     def _angles(self) -> "Config":

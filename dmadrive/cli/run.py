@@ -50,10 +50,15 @@ def run(
     out: Path = typer.Option(None, "--out", help="parent folder of the run folders (default ./runs)"),
     yes: bool = typer.Option(False, "--yes", help="hardware: do not ask for confirmation"),
     no_plots: bool = typer.Option(False, "--no-plots", help="skip the PNG plots"),
+    telemetry: str = typer.Option(None, "--telemetry", help="live telemetry on 127.0.0.1: auto (real time only), on, off"),
     json_out: bool = JSON_OPTION,
 ) -> None:
     """Run an experiment and print its table (or --json). Without a config: the simulated bench."""
     over: dict[str, Any] = {"experiment": {}, "target": {}, "sim": {}, "backend": {}}
+    if telemetry is not None:
+        if telemetry not in ("auto", "on", "off"):
+            raise UserError(f"--telemetry: must be auto, on or off, got {telemetry!r}")
+        over["telemetry"] = {"mode": telemetry}
     if speed is not None:
         over["experiment"]["speed_m_s"] = speed
     if period_ms is not None:

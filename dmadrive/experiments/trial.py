@@ -27,6 +27,7 @@ from ..model.params import Mode
 from ..observer import CollisionObserver, detection_report
 from ..record import RunFolder
 from ..recording import TrialRecorder
+from ..telemetry import live_publishers
 from .analysis import ForceTrace, first_contact_s, model_peak_force_n, peak_after
 
 #: a controller whose FEEDBACK is missing this many cycles in a row is lost: abort
@@ -123,7 +124,8 @@ async def run_trial(
     run.write_config(config_to_dict(cfg))
     gamma = mode_gamma(cfg, spec.mode, spec.gamma)
     trace = ForceTrace()
-    rec = TrialRecorder(run.path, metadata={"trial": spec.name, "started_at": run.started_at.isoformat()})
+    rec = TrialRecorder(run.path, metadata={"trial": spec.name, "started_at": run.started_at.isoformat()},
+                        publishers=live_publishers(cfg))
     run.attach(rec)  # every file of the folder exists now; run.finish closes it
     status, reason = "completed", None
     n_cycles = missed = 0
