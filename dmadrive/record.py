@@ -34,6 +34,9 @@ from typing import Any
 import numpy as np
 
 FLUSH_PERIOD_S = 0.1
+#: the summary's figures repeated in the recording's closing "result" event
+_RESULT_FIELDS = ("peak_force_n", "model_peak_force_n", "time_to_peak_s", "detection_delay_s",
+                  "force_at_detection_n", "contact_speed_m_s")
 
 
 def _jsonable(obj: Any) -> Any:
@@ -172,6 +175,9 @@ class RunFolder:
         """Close the recorder and the streams, write status (and summary). Safe to call twice."""
         if self._recorder is not None:
             recorder, self._recorder = self._recorder, None
+            # the result into the recording too (its /events channel): a live console shows it
+            result = {k: (summary or {}).get(k) for k in _RESULT_FIELDS}
+            recorder.event("result", {"status": status, **{k: v for k, v in result.items() if v is not None}})
             self.recording = recorder.close()
         for s in self._streams.values():
             s.close()

@@ -1,0 +1,125 @@
+"""The monitoring console (textual): live plots, controller states, cycle timing, events,
+and the trial's result beside the model. It watches; it has no way to command anything
+(its only key is ``q``; its sources only receive, see :mod:`dmadrive.console.sources`)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from rich.text import Text
+from textual.app import App, ComposeResult
+from textual.containers import Horizontal, Vertical
+from textual.widgets import Footer, Header, Label, RichLog, Sparkline, Static
+
+from .state import ConsoleState
+
+__all__ = ["ConsoleApp", "REFRESH_HZ"]
+
+REFRESH_HZ = 10.0
+_PLOT_POINTS = 300  # a plot is at most a terminal wide: more points only cost time
+_LEVEL_STYLE = {2: "", 3: "yellow", 4: "bold red", 5: "bold red"}
+
+
+def _f(x: Any, spec: str = ".1f", unit: str = "") -> str:
+    if isinstance(x, (int, float)) and math.isfinite(x):
+        return f"{x:{spec}}{unit}"
+    return "-"
+
+
+def _thin(values: list[float], n: int = _PLOT_POINTS) -> list[float]:
+    if len(values) <= n:
+        return values
+    step = len(values) / n
+    return [max(values[int(i * step):int((i + 1) * step)] or [0.0]) for i in range(n)]
+
+
+class ConsoleApp(App[None]):
+    """``source`` is a :class:`~dmadrive.console.sources.ReplaySource`,
+    :class:`~dmadrive.console.sources.TelemetrySource` or
+    :class:`~dmadrive.console.sources.DemoSource`."""
+
+    TITLE = "dmadrive console"
+    CSS = """
+    #plots { width: 2fr; }
+    #side { width: 1fr; min-width: 34; }
+    Sparkline { height: 3; margin-bottom: 1; }
+    .panel { border: round $accent; padding: 0 1; margin-bottom: 1; }
+    #events { height: 10; border: round $accent; }
+    """
+    BINDINGS = [("q", "quit", "Quit")]
+
+    def __init__(self, source: Any, refresh_hz: float = REFRESH_HZ) -> None:
+        super().__init__()
+        self.source = source
+        self.state = ConsoleState()
+        self.refresh_hz = refresh_hz
+        self.ticks = 0
+        self._events_shown = 0
+        summary = getattr(source, "summary", None)
+        if summary:
+            self.state.set_result(summary)
+
+    def compose(self) -> ComposeResult:
+        yield Header()
+        with Horizontal():
+            with Vertical(id="plots"):
+                for wid, title in (("force", "PRMS force, N"), ("sun-speed", "sun speed, rad/s"),
+                                   ("ring-speed", "ring speed, rad/s"), ("sun-current", "sun current, A"),
+                                   ("ring-current", "ring current, A")):
+                    yield Label(title, id=f"{wid}-label")
+                    yield Sparkline([], id=wid)
+            with Vertical(id="side"):
+                yield Static(id="controllers", classes="panel")
+                yield Static(id="timing", classes="panel")
+                yield Static(id="trial", classes="panel")
+        yield RichLog(id="events", max_lines=200, markup=False)
+        yield Footer()
+
+    def on_mount(self) -> None:
+        self.sub_title = getattr(self.source, "description", "")
+        self._timer = self.set_interval(1.0 / self.refresh_hz, self.tick)
+        self.tick()
+
+    def on_unmount(self) -> None:
+        self._timer.stop()
+        self.source.close()
+
+    def tick(self) -> None:
+        """Take what the source has, redraw (called at ``refresh_hz``)."""
+        st = self.state
+        for topic, t_ns, body in self.source.poll():
+            st.feed(topic, t_ns, body)
+        if not self.screen.is_mounted or not self.query("#force"):
+            return  # closing: the widgets are gone
+        self.ticks += 1
+        self.query_one("#force", Sparkline).data = _thin(st.force.window())
+        for role in ("sun", "ring"):
+            self.query_one(f"#{role}-speed", Sparkline).data = _thin(st.speed[role].window())
+            self.query_one(f"#{role}-current", Sparkline).data = _thin(st.current[role].window())
+        self.query_one("#force-label", Label).update(
+            f"PRMS force, N   now {_f(st.force.last)}   peak {_f(st.peak_force_n)}   observer {_f(st.estimate_n)}")
+        for role in ("sun", "ring"):
+            self.query_one(f"#{role}-speed-label", Label).update(f"{role} speed, rad/s   {_f(st.speed[role].last, '.2f')}")
+            self.query_one(f"#{role}-current-label", Label).update(
+                f"{role} current, A   {_f(st.current[role].last, '.3f')}")
+        self.query_one("#controllers", Static).update(
+            f"[b]controllers[/b]\nsun   {st.status['sun']}\nring  {st.status['ring']}")
+        self.query_one("#timing", Static).update(
+            f"[b]cycle timing[/b]\nrate      {_f(st.rate_hz, '.0f', ' Hz')}\ncycles    {st.cycles}\n"
+            f"missed    {st.missed}\np99 react {_f(st.p99_latency_s * 1e6, '.0f', ' µs')}\n"
+            f"bus load  {_f(st.bus_load() * 100, '.0f', ' %')}")
+        r = st.result
+        model = r.get("model_peak_force_n")
+        peak = r.get("peak_force_n")
+        err = (peak - model) / model if isinstance(peak, float) and isinstance(model, float) and model > 0 else math.nan
+        self.query_one("#trial", Static).update(
+            f"[b]trial[/b] {r.get('status', 'running')}\npeak      {_f(peak, '.1f', ' N')}\n"
+            f"model     {_f(model, '.1f', ' N')}  ({_f(err * 100, '+.1f', ' %')})\n"
+            f"detection {_f((r.get('detection_delay_s') or math.nan) * 1e3, '.1f', ' ms')}\n"
+            f"source    {getattr(self.source, 'status', 'recorded')}")
+        log = self.query_one("#events", RichLog)
+        fresh = min(st.events_total - self._events_shown, len(st.events))
+        for level, message in list(st.events)[len(st.events) - fresh:] if fresh > 0 else []:
+            log.write(Text(message, style=_LEVEL_STYLE.get(level, "")))
+        self._events_shown = st.events_total

@@ -1,0 +1,151 @@
+"""What the console shows, computed from the trial channels alone (sans-IO, no textual).
+
+:class:`ConsoleState` takes decoded messages of the channels of :mod:`dmadrive.channels`
+(``topic``, ``log_time_ns``, ``body`` dict), from a recording or from live telemetry, and
+keeps the rolling traces and figures the console draws. It reads; there is nothing here
+that could send anything anywhere.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+__all__ = ["ConsoleState", "FeedbackStatusBits"]
+
+#: FEEDBACK status bits (firmware_proto/PROTOCOL.md), as the console names them
+FeedbackStatusBits = {1: "enabled", 2: "FAULT", 4: "current-limited", 8: "command-missed"}
+
+#: cycle events that mean a cycle was missed or late
+_MISS_EVENTS = ("DeadlineMissed", "LateCommand", "MissingFeedback", "NoSync")
+_KV = re.compile(r"(\w+)=([^,]+)")
+_TRACE_S = 2.0  # seconds of trace the plots keep
+
+
+@dataclass
+class _Trace:
+    t_s: deque[float] = field(default_factory=lambda: deque(maxlen=8000))
+    v: deque[float] = field(default_factory=lambda: deque(maxlen=8000))
+
+    def add(self, t_s: float, value: Any) -> None:
+        if isinstance(value, (int, float)):
+            self.t_s.append(t_s)
+            self.v.append(float(value))
+
+    def window(self, span_s: float = _TRACE_S) -> list[float]:
+        if not self.t_s:
+            return []
+        t_end = self.t_s[-1]
+        return [v for t, v in zip(self.t_s, self.v, strict=True) if t >= t_end - span_s]
+
+    @property
+    def last(self) -> float:
+        return self.v[-1] if self.v else math.nan
+
+
+class ConsoleState:
+    """Rolling traces, controller states, cycle timing, events and the trial result."""
+
+    def __init__(self) -> None:
+        self.force = _Trace()
+        self.speed = {"sun": _Trace(), "ring": _Trace()}
+        self.current = {"sun": _Trace(), "ring": _Trace()}
+        self.status = {"sun": "no feedback yet", "ring": "no feedback yet"}
+        self.peak_force_n = 0.0
+        self.estimate_n = math.nan
+        self.cycles = 0
+        self.missed = 0
+        self._cycle_t: deque[float] = deque(maxlen=2000)
+        self._latency_s: deque[float] = deque(maxlen=1000)
+        self._frame_bits: deque[tuple[float, int]] = deque(maxlen=20000)
+        self.events: deque[tuple[int, str]] = deque(maxlen=200)
+        self.events_total = 0
+        self.result: dict[str, Any] = {}
+        self.trial: str | None = None
+        self.messages = 0
+        self.last_time_s = math.nan
+
+    # ------------------------------------------------------------------ input
+
+    def feed(self, topic: str, log_time_ns: int, body: dict[str, Any]) -> None:
+        """One message of a trial channel."""
+        self.messages += 1
+        t = log_time_ns * 1e-9
+        self.last_time_s = t
+        if topic == "/prms/force":
+            f = body.get("force_n")
+            self.force.add(t, f)
+            if isinstance(f, (int, float)) and f > self.peak_force_n:
+                self.peak_force_n = float(f)
+        elif topic in ("/sun/feedback", "/ring/feedback"):
+            role = topic.split("/")[1]
+            self.speed[role].add(t, body.get("velocity_rad_s"))
+            self.current[role].add(t, body.get("current_a"))
+            bits = int(body.get("status") or 0)
+            self.status[role] = ", ".join(name for bit, name in FeedbackStatusBits.items() if bits & bit) or "idle"
+        elif topic == "/cycle/timing":
+            self.cycles += 1
+            self._cycle_t.append(t)
+            lat = body.get("latency_s")
+            if isinstance(lat, (int, float)):
+                self._latency_s.append(float(lat))
+        elif topic == "/observer":
+            est = body.get("estimate_n")
+            self.estimate_n = float(est) if isinstance(est, (int, float)) else math.nan
+        elif topic in ("/can/rx", "/can/tx"):
+            # worst-case classic frame length: 47 bits of frame + 8 per data byte, stuffing ~20 %
+            self._frame_bits.append((t, int((47 + 8 * int(body.get("dlc") or 0)) * 1.2)))
+        elif topic == "/events":
+            self._event(int(body.get("level") or 0), str(body.get("message", "")))
+
+    def _event(self, level: int, message: str) -> None:
+        self.events.append((level, message))
+        self.events_total += 1
+        kind = message.split(":", 1)[0]
+        if kind in _MISS_EVENTS:
+            self.missed += 1
+        if kind == "ControllerFaulted":
+            role = "sun" if "sun" in message else "ring" if "ring" in message else None
+            if role:
+                self.status[role] = "FAULTED"
+        if kind == "result":
+            for k, v in _KV.findall(message):
+                try:
+                    self.result[k] = float(v)
+                except ValueError:
+                    self.result[k] = v.strip()
+
+    def set_result(self, summary: dict[str, Any]) -> None:
+        """The trial's summary (a recorded run's summary.json)."""
+        self.result.update({k: v for k, v in summary.items() if isinstance(v, (int, float, str))})
+
+    # ------------------------------------------------------------------ figures
+
+    @property
+    def rate_hz(self) -> float:
+        """Cycles per second of device time over the last second."""
+        if len(self._cycle_t) < 2:
+            return math.nan
+        t_end = self._cycle_t[-1]
+        recent = [t for t in self._cycle_t if t >= t_end - 1.0]
+        span = recent[-1] - recent[0]
+        return (len(recent) - 1) / span if span > 0 else math.nan
+
+    @property
+    def p99_latency_s(self) -> float:
+        if not self._latency_s:
+            return math.nan
+        ordered = sorted(self._latency_s)
+        return ordered[min(len(ordered) - 1, int(0.99 * len(ordered)))]
+
+    def bus_load(self, bitrate_bit_s: float = 1e6) -> float:
+        """Share of the bus the recorded frames took over the last second (a recording has
+        every frame; live telemetry is decimated, so there it is a lower bound)."""
+        if not self._frame_bits:
+            return math.nan
+        t_end = self._frame_bits[-1][0]
+        bits = sum(b for t, b in self._frame_bits if t >= t_end - 1.0)
+        return bits / bitrate_bit_s
