@@ -14,11 +14,11 @@ import pytest
 
 pytest.importorskip("textual", reason="textual is not installed")
 
-from textual.widgets import Label, RichLog, Sparkline, Static  # noqa: E402
+from textual.widgets import Label, RichLog, Static  # noqa: E402
 
 from dmadrive.cli import main  # noqa: E402
 from dmadrive.config import Config  # noqa: E402
-from dmadrive.console.app import ConsoleApp  # noqa: E402
+from dmadrive.console.app import ConsoleApp, Plot  # noqa: E402
 from dmadrive.console.sources import ReplaySource, TelemetrySource  # noqa: E402
 from dmadrive.experiments import TrialSpec, run_trial  # noqa: E402
 from dmadrive.model import Mode  # noqa: E402
@@ -43,22 +43,22 @@ async def test_widgets_present_and_values_follow_a_recorded_run(run_dir: Path) -
     app = ConsoleApp(ReplaySource(run_dir, speed=1.0))  # in real time: 0.6 s of trial
     async with app.run_test(size=(140, 50)) as pilot:
         for wid in ("#force", "#sun-speed", "#ring-speed", "#sun-current", "#ring-current"):
-            assert isinstance(app.query_one(wid), Sparkline)
+            assert isinstance(app.query_one(wid), Plot)
         for wid in ("#controllers", "#timing", "#trial"):
             assert isinstance(app.query_one(wid), Static)
         assert isinstance(app.query_one("#events"), RichLog)
-        first = list(app.query_one("#sun-speed", Sparkline).data or [])
+        first = list(app.query_one("#sun-speed", Plot).data or [])
         seen_first = app.state.messages
         deadline = time.monotonic() + 30
         while not app.source.done and time.monotonic() < deadline:
             await pilot.pause(0.1)
         await pilot.pause(0.3)
         assert app.source.done
-        force = list(app.query_one("#force", Sparkline).data or [])
+        force = list(app.query_one("#force", Plot).data or [])
         assert force and max(force) > 50
         assert app.state.peak_force_n == pytest.approx(summary["peak_force_n"], rel=1e-3)
         assert f"{summary['peak_force_n']:.1f}" in str(app.query_one("#force-label", Label).render())
-        speeds = list(app.query_one("#sun-speed", Sparkline).data or [])
+        speeds = list(app.query_one("#sun-speed", Plot).data or [])
         assert len(first) < len(speeds) and seen_first < app.state.messages  # it followed the replay
         assert max(abs(v) for v in speeds) > 1  # the approach was seen
         timing = _text(app.query_one("#timing", Static))
@@ -99,7 +99,7 @@ async def test_live_telemetry_reaches_the_console_and_the_client_only_subscribes
 def test_the_console_has_no_command_path() -> None:
     """Its only key quits, and loading it loads none of the modules that talk to the bus."""
     keys = {b[0] if isinstance(b, tuple) else b.key for b in ConsoleApp.BINDINGS}
-    assert keys == {"q"}
+    assert keys == {"q"} and ConsoleApp.ENABLE_COMMAND_PALETTE is False
     code = ("import sys, dmadrive.console.app, dmadrive.console.sources;"
             "bad = [m for m in ('dmadrive.actuator', 'dmadrive.motor', 'dmadrive.canbus', 'dmadrive.backend', "
             "'can', 'sim_backend') if m in sys.modules]; print(bad)")

@@ -11,7 +11,6 @@ from __future__ import annotations
 import math
 import re
 from collections import deque
-from dataclasses import dataclass, field
 from typing import Any
 
 __all__ = ["ConsoleState", "FeedbackStatusBits"]
@@ -25,21 +24,19 @@ _KV = re.compile(r"(\w+)=([^,]+)")
 _TRACE_S = 2.0  # seconds of trace the plots keep
 
 
-@dataclass
 class _Trace:
-    t_s: deque[float] = field(default_factory=lambda: deque(maxlen=8000))
-    v: deque[float] = field(default_factory=lambda: deque(maxlen=8000))
+    """The last ``samples`` values of a signal (the plot's window: about ``_TRACE_S`` at
+    the signal's rate; a deque's bound is the cheapest window there is)."""
 
-    def add(self, t_s: float, value: Any) -> None:
+    def __init__(self, rate_hz: float) -> None:
+        self.v: deque[float] = deque(maxlen=int(rate_hz * _TRACE_S))
+
+    def add(self, value: Any) -> None:
         if isinstance(value, (int, float)):
-            self.t_s.append(t_s)
             self.v.append(float(value))
 
-    def window(self, span_s: float = _TRACE_S) -> list[float]:
-        if not self.t_s:
-            return []
-        t_end = self.t_s[-1]
-        return [v for t, v in zip(self.t_s, self.v, strict=True) if t >= t_end - span_s]
+    def window(self) -> list[float]:
+        return list(self.v)
 
     @property
     def last(self) -> float:
@@ -50,9 +47,9 @@ class ConsoleState:
     """Rolling traces, controller states, cycle timing, events and the trial result."""
 
     def __init__(self) -> None:
-        self.force = _Trace()
-        self.speed = {"sun": _Trace(), "ring": _Trace()}
-        self.current = {"sun": _Trace(), "ring": _Trace()}
+        self.force = _Trace(2000.0)
+        self.speed = {"sun": _Trace(1000.0), "ring": _Trace(1000.0)}
+        self.current = {"sun": _Trace(1000.0), "ring": _Trace(1000.0)}
         self.status = {"sun": "no feedback yet", "ring": "no feedback yet"}
         self.peak_force_n = 0.0
         self.estimate_n = math.nan
@@ -60,7 +57,8 @@ class ConsoleState:
         self.missed = 0
         self._cycle_t: deque[float] = deque(maxlen=2000)
         self._latency_s: deque[float] = deque(maxlen=1000)
-        self._frame_bits: deque[tuple[float, int]] = deque(maxlen=20000)
+        self._frame_bits: deque[tuple[float, int]] = deque()  # the last second's frames
+        self._bits = 0
         self.events: deque[tuple[int, str]] = deque(maxlen=200)
         self.events_total = 0
         self.result: dict[str, Any] = {}
@@ -77,13 +75,13 @@ class ConsoleState:
         self.last_time_s = t
         if topic == "/prms/force":
             f = body.get("force_n")
-            self.force.add(t, f)
+            self.force.add(f)
             if isinstance(f, (int, float)) and f > self.peak_force_n:
                 self.peak_force_n = float(f)
         elif topic in ("/sun/feedback", "/ring/feedback"):
             role = topic.split("/")[1]
-            self.speed[role].add(t, body.get("velocity_rad_s"))
-            self.current[role].add(t, body.get("current_a"))
+            self.speed[role].add(body.get("velocity_rad_s"))
+            self.current[role].add(body.get("current_a"))
             bits = int(body.get("status") or 0)
             self.status[role] = ", ".join(name for bit, name in FeedbackStatusBits.items() if bits & bit) or "idle"
         elif topic == "/cycle/timing":
@@ -97,7 +95,12 @@ class ConsoleState:
             self.estimate_n = float(est) if isinstance(est, (int, float)) else math.nan
         elif topic in ("/can/rx", "/can/tx"):
             # worst-case classic frame length: 47 bits of frame + 8 per data byte, stuffing ~20 %
-            self._frame_bits.append((t, int((47 + 8 * int(body.get("dlc") or 0)) * 1.2)))
+            bits = int((47 + 8 * int(body.get("dlc") or 0)) * 1.2)
+            frames = self._frame_bits
+            frames.append((t, bits))
+            self._bits += bits
+            while frames and frames[0][0] < t - 1.0:
+                self._bits -= frames.popleft()[1]
         elif topic == "/events":
             self._event(int(body.get("level") or 0), str(body.get("message", "")))
 
@@ -146,6 +149,4 @@ class ConsoleState:
         every frame; live telemetry is decimated, so there it is a lower bound)."""
         if not self._frame_bits:
             return math.nan
-        t_end = self._frame_bits[-1][0]
-        bits = sum(b for t, b in self._frame_bits if t >= t_end - 1.0)
-        return bits / bitrate_bit_s
+        return self._bits / bitrate_bit_s
