@@ -177,7 +177,8 @@ class RunFolder:
             recorder, self._recorder = self._recorder, None
             # the result into the recording too (its /events channel): a live console shows it
             result = {k: (summary or {}).get(k) for k in _RESULT_FIELDS}
-            recorder.event("result", {"status": status, **{k: v for k, v in result.items() if v is not None}})
+            recorder.event("result", {"status": status, **{
+                k: v for k, v in result.items() if isinstance(v, (int, float)) and math.isfinite(v)}})
             self.recording = recorder.close()
         for s in self._streams.values():
             s.close()

@@ -117,3 +117,37 @@ def test_console_options_are_checked(capsys, run_dir: Path) -> None:  # type: ig
             code = int(exc.code or 0)
         err = capsys.readouterr().err
         assert code == 2 and err.startswith("error: ") and "Traceback" not in err, (argv, err)
+
+
+class _Fake:
+    """A source handing a fixed list of messages once."""
+
+    description = "fake"
+    done = False
+
+    def __init__(self, msgs: list) -> None:  # type: ignore[type-arg]
+        self.msgs = msgs
+
+    def poll(self) -> list:  # type: ignore[type-arg]
+        out, self.msgs = self.msgs, []
+        return out
+
+    def close(self) -> None:
+        pass
+
+
+async def test_an_aborted_trial_without_figures_is_shown_not_crashed_on() -> None:
+    log = {"timestamp": {"sec": 1, "nsec": 0}, "level": 4, "name": "dmadrive", "file": "", "line": 0}
+    msgs = [
+        ("/events", 10**9, {**log, "message": "aborted: reason=sun controller lost"}),
+        ("/events", 10**9, {**log, "level": 2, "message": "result: status=aborted"}),
+        ("/sun/feedback", 10**9, {"cycle": 1, "position_rad": 0.0, "velocity_rad_s": None, "current_a": None,
+                                  "status": 2, "received_s": None}),
+    ]
+    app = ConsoleApp(_Fake(msgs))
+    async with app.run_test(size=(140, 50)) as pilot:
+        await pilot.pause(0.3)
+        trial = _text(app.query_one("#trial", Static))
+        assert "aborted" in trial and "peak      -" in trial
+        assert "FAULT" in _text(app.query_one("#controllers", Static))
+        assert len(app.query_one("#events", RichLog).lines) == 2

@@ -27,6 +27,11 @@ def _f(x: Any, spec: str = ".1f", unit: str = "") -> str:
     return "-"
 
 
+def _num(x: Any) -> float:
+    """A figure of the result: a float, or NaN when absent or not a number."""
+    return float(x) if isinstance(x, (int, float)) and not isinstance(x, bool) else math.nan
+
+
 def _thin(values: list[float], n: int = _PLOT_POINTS) -> list[float]:
     """At most ``n`` points: each bucket's value farthest from zero (a peak survives)."""
     if len(values) <= n:
@@ -160,13 +165,12 @@ class ConsoleApp(App[None]):
             f"missed    {st.missed}\np99 react {_f(st.p99_latency_s * 1e6, '.0f', ' µs')}\n"
             f"bus load  {_f(st.bus_load() * 100, '.0f', ' %')}")
         r = st.result
-        model = r.get("model_peak_force_n")
-        peak = r.get("peak_force_n")
-        err = (peak - model) / model if isinstance(peak, float) and isinstance(model, float) and model > 0 else math.nan
+        model, peak, delay = (_num(r.get(k)) for k in ("model_peak_force_n", "peak_force_n", "detection_delay_s"))
+        err = (peak - model) / model if model > 0 else math.nan
         self._text("#trial",
                    f"[b]trial[/b] {r.get('status', 'running')}\npeak      {_f(peak, '.1f', ' N')}\n"
             f"model     {_f(model, '.1f', ' N')}  ({_f(err * 100, '+.1f', ' %')})\n"
-            f"detection {_f((r.get('detection_delay_s') or math.nan) * 1e3, '.1f', ' ms')}\n"
+            f"detection {_f(delay * 1e3, '.1f', ' ms')}\n"
             f"source    {getattr(self.source, 'status', 'recorded')}")
         log = self.query_one("#events", RichLog)
         fresh = min(st.events_total - self._events_shown, len(st.events))

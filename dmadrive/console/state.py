@@ -116,14 +116,16 @@ class ConsoleState:
                 self.status[role] = "FAULTED"
         if kind == "result":
             for k, v in _KV.findall(message):
+                v = v.strip()
                 try:
-                    self.result[k] = float(v)
+                    self.result[k] = float(v)  # "None"/"nan" (not measured) -> nan
                 except ValueError:
-                    self.result[k] = v.strip()
+                    self.result[k] = v if v not in ("None", "null") else math.nan
 
     def set_result(self, summary: dict[str, Any]) -> None:
         """The trial's summary (a recorded run's summary.json)."""
-        self.result.update({k: v for k, v in summary.items() if isinstance(v, (int, float, str))})
+        self.result.update({k: (math.nan if v is None else v) for k, v in summary.items()
+                            if v is None or isinstance(v, (int, float, str))})
 
     # ------------------------------------------------------------------ figures
 
