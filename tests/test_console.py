@@ -90,7 +90,13 @@ async def test_live_telemetry_reaches_the_console_and_the_client_only_subscribes
             deadline = time.monotonic() + 10
             while app.state.peak_force_n < 50 and time.monotonic() < deadline:
                 await pilot.pause(0.1)
-            assert app.state.peak_force_n > 50 and app.state.cycles > 10
+            assert app.state.peak_force_n > 50
+            recorded = sum(1 for m in content.messages if content.channels[m.channel_id].topic == "/cycle/timing")
+            # about one /cycle/timing in ten arrives; the count comes from the cycle counter
+            deadline = time.monotonic() + 5
+            while abs(app.state.cycles - recorded) > 12 and time.monotonic() < deadline:
+                await pilot.pause(0.1)
+            assert abs(app.state.cycles - recorded) <= 12, (app.state.cycles, recorded)
         assert set(source.sent) == {"subscribe"}  # nothing else ever leaves the console
     finally:
         server.close()

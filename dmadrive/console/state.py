@@ -55,7 +55,8 @@ class ConsoleState:
         self.estimate_n = math.nan
         self.cycles = 0
         self.missed = 0
-        self._cycle_t: deque[float] = deque(maxlen=2000)
+        self._cycle_t: deque[tuple[float, int]] = deque(maxlen=2000)
+        self._last_cycle: int | None = None
         self._latency_s: deque[float] = deque(maxlen=1000)
         self._frame_bits: deque[tuple[float, int]] = deque()  # the last second's frames
         self._bits = 0
@@ -85,8 +86,13 @@ class ConsoleState:
             bits = int(body.get("status") or 0)
             self.status[role] = ", ".join(name for bit, name in FeedbackStatusBits.items() if bits & bit) or "idle"
         elif topic == "/cycle/timing":
-            self.cycles += 1
-            self._cycle_t.append(t)
+            # Counted from the cycle counter (wraps at 256), not from the messages: live
+            # telemetry sends about one cycle in ten.
+            c = body.get("cycle")
+            if isinstance(c, int):
+                self.cycles += 1 if self._last_cycle is None else (c - self._last_cycle) % 256
+                self._last_cycle = c
+            self._cycle_t.append((t, self.cycles))
             lat = body.get("latency_s")
             if isinstance(lat, (int, float)):
                 self._latency_s.append(float(lat))
@@ -134,10 +140,9 @@ class ConsoleState:
         """Cycles per second of device time over the last second."""
         if len(self._cycle_t) < 2:
             return math.nan
-        t_end = self._cycle_t[-1]
-        recent = [t for t in self._cycle_t if t >= t_end - 1.0]
-        span = recent[-1] - recent[0]
-        return (len(recent) - 1) / span if span > 0 else math.nan
+        t_end, n_end = self._cycle_t[-1]
+        t0, n0 = next((t, n) for t, n in self._cycle_t if t >= t_end - 1.0)
+        return (n_end - n0) / (t_end - t0) if t_end > t0 else math.nan
 
     @property
     def p99_latency_s(self) -> float:
