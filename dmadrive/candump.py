@@ -104,7 +104,8 @@ class CandumpWriter:
     in the background thread is raised by the next ``write``, ``flush`` or ``close``.
     """
 
-    def __init__(self, path: str | os.PathLike[str], channel: str = "can0", *, flush_period_s: float = 0.1, append: bool = False) -> None:
+    def __init__(self, path: str | os.PathLike[str], channel: str = "can0", *, flush_period_s: float = 0.1,
+                 append: bool = False) -> None:
         if not channel or any(c.isspace() for c in channel):
             raise ValueError(f"candump channel must be a non-empty name without spaces, got {channel!r}")
         if not flush_period_s > 0:

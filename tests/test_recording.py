@@ -212,8 +212,10 @@ def test_unmeasured_values_are_json_null_never_nan(tmp_path: Path) -> None:
     nan = math.nan
     fb = SimpleNamespace(cycle=3, position_rad=1.0, velocity_rad_s=nan, current_a=math.inf, status=0, received_s=nan)
     res = SimpleNamespace(
-        cycle=3, sun=fb, ring=None, command=SimpleNamespace(cycle=2, tau_sun_nm=0.0, tau_ring_nm=0.0, sent_s=nan, sent=True),
-        timing=SimpleNamespace(sync_s=nan, feedback_s=nan, command_s=nan, latency_s=nan, deadline_s=nan, returned_s=nan),
+        cycle=3, sun=fb, ring=None,
+        command=SimpleNamespace(cycle=2, tau_sun_nm=0.0, tau_ring_nm=0.0, sent_s=nan, sent=True),
+        timing=SimpleNamespace(sync_s=nan, feedback_s=nan, command_s=nan, latency_s=nan, deadline_s=nan,
+                               returned_s=nan),
         events=(),
     )
     meas = SimpleNamespace(position_rad=1.0, velocity_rad_s=0.0, current_a=0.0)

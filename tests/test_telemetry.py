@@ -97,7 +97,8 @@ def test_subscribed_channel_gets_the_recorded_bodies_decimated_to_100_hz(telemet
         assert {"/sun/feedback", "/ring/feedback", "/command", "/prms/force", "/observer", "/cycle/timing",
                 "/can/rx", "/can/tx", "/events"} <= set(channels)
         assert channels["/events"]["schemaName"] == "foxglove.Log"
-        ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": channels["/prms/force"]["id"]}]}))
+        force_id = channels["/prms/force"]["id"]
+        ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": force_id}]}))
         deadline = time.monotonic() + 5
         while not telemetry._channels["/prms/force"].has_sinks() and time.monotonic() < deadline:
             time.sleep(0.01)

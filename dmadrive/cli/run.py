@@ -50,7 +50,7 @@ def run(
     out: Path = typer.Option(None, "--out", help="parent folder of the run folders (default ./runs)"),
     yes: bool = typer.Option(False, "--yes", help="hardware: do not ask for confirmation"),
     no_plots: bool = typer.Option(False, "--no-plots", help="skip the PNG plots"),
-    telemetry: str = typer.Option(None, "--telemetry", help="live telemetry on 127.0.0.1: auto (real time only), on, off"),
+    telemetry: str = typer.Option(None, "--telemetry", help="live telemetry (127.0.0.1): auto, on, off"),
     json_out: bool = JSON_OPTION,
 ) -> None:
     """Run an experiment and print its table (or --json). Without a config: the simulated bench."""

@@ -67,10 +67,11 @@ def show_cmd(run: str = RUN_ARGUMENT,
         typer.echo(f"{r['run']}  ({r['path']})")
         typer.echo(f"  status      {r['status']}" + (f": {r['reason']}" if r["reason"] else ""))
         typer.echo(f"  mode        {_fmt(r['mode'], '')}  γ {_fmt(r['gamma'], 'g')}  T {_fmt(r['period_ms'], 'g')} ms")
-        typer.echo(f"  peak force  {_fmt(r['peak_force_n'], '.1f')} N   model {_fmt(r['model']['peak_force_n'], '.1f')} N"
-                   f"   ({_fmt(r['model']['peak_error'], '+.1%')})")
+        model = r["model"]
+        typer.echo(f"  peak force  {_fmt(r['peak_force_n'], '.1f')} N   model {_fmt(model['peak_force_n'], '.1f')} N"
+                   f"   ({_fmt(model['peak_error'], '+.1%')})")
         typer.echo(f"  time to peak {_fmt(s.get('time_to_peak_s'), '.1f', 1e3)} ms   model "
-                   f"{_fmt(r['model']['time_to_peak_s'], '.1f', 1e3)} ms")
+                   f"{_fmt(model['time_to_peak_s'], '.1f', 1e3)} ms")
         typer.echo(f"  detection   {_fmt(s.get('detection_delay_s'), '.1f', 1e3)} ms after contact, at "
                    f"{_fmt(s.get('force_at_detection_n'), '.1f')} N")
         m = r["mcap"]

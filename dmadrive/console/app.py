@@ -153,7 +153,8 @@ class ConsoleApp(App[None]):
             self._plot(f"#{role}-speed", st.speed[role].window())
             self._plot(f"#{role}-current", st.current[role].window())
         self._text("#force-label",
-                   f"PRMS force, N   now {_f(st.force.last)}   peak {_f(st.peak_force_n)}   observer {_f(st.estimate_n)}")
+                   f"PRMS force, N   now {_f(st.force.last)}   peak {_f(st.peak_force_n)}"
+                   f"   observer {_f(st.estimate_n)}")
         for role in ("sun", "ring"):
             self._text(f"#{role}-speed-label", f"{role} speed, rad/s   {_f(st.speed[role].last, '.2f')}")
             self._text(f"#{role}-current-label",

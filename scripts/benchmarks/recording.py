@@ -144,7 +144,8 @@ def main() -> None:
                 if recording:
                     lat = load_run(res.run_dir)["channels"]["/cycle/timing"]["latency_s"]
                     lat = lat[np.isfinite(lat)]
-                    line += f"  reaction p50 {np.percentile(lat, 50) * 1e6:5.0f} us  p99 {np.percentile(lat, 99) * 1e6:5.0f} us"
+                    p50, p99 = np.percentile(lat, 50) * 1e6, np.percentile(lat, 99) * 1e6
+                    line += f"  reaction p50 {p50:5.0f} us  p99 {p99:5.0f} us"
                 print(line)
 
 
