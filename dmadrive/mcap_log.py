@@ -45,7 +45,7 @@ class McapLog:
     def __init__(self, path: str | os.PathLike[str], channels: Iterable[ChannelSpec],
                  metadata: dict[str, str] | None = None) -> None:
         self.path = Path(path)
-        self._file: IO[bytes] = open(self.path, "wb")
+        self._file: IO[bytes] = open(self.path, "wb", buffering=1 << 20)  # written out at flush()
         self._writer = Writer(self._file, chunk_size=CHUNK_SIZE_BYTES, compression=CompressionType.LZ4)
         self._writer.start(profile=PROFILE, library=LIBRARY)
         self._ids: dict[str, int] = {}

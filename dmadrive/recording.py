@@ -35,6 +35,7 @@ import csv
 import dataclasses
 import json
 import logging
+import math
 import os
 import threading
 import time
@@ -57,6 +58,11 @@ __all__ = ["CYCLE_COLUMNS", "FORCE_COLUMNS", "FLUSH_PERIOD_S", "TrialRecorder"]
 FLUSH_PERIOD_S = 0.05
 #: tuples the queue holds before it drops (about 20 s of a 1 kHz trial)
 QUEUE_LIMIT = 200_000
+#: file buffers big enough for a round: the writer makes no system call (each of which
+#: hands the GIL to the cycle for a whole switch interval) until it flushes
+_FILE_BUFFER_BYTES = 1 << 20
+#: lockstep only: above this backlog the producer writes it itself (see _catch_up)
+_BACKLOG_LIMIT = 64  # about 10 cycles: in lockstep the cycle does nearly all the writing
 #: tuples written between two hand-backs of the GIL to the cycle's thread (real time):
 #: about 40 µs of work each on this machine
 _YIELD_EVERY = 4
@@ -140,10 +146,12 @@ class TrialRecorder:
         self._q: deque[tuple[Any, ...]] = deque()
         self.dropped = 0
         self.queued = 0
+        self.waited = 0  # lockstep: times the producer wrote the backlog itself
         self.error: str | None = None
         self.writer_cpu_s = 0.0  # CPU time the writer thread used, s (set when it ends)
         self._publishers = list(publishers or [])
         self.yield_every = _YIELD_EVERY  # 0: never hand the GIL back explicitly (see attach)
+        self._backlog_limit = 0  # 0: the producer never waits (see attach)
         self._files: list[IO[str]] = []
         self._cycles_f = self._open("cycles.csv")
         self._cycles = csv.writer(self._cycles_f)
@@ -157,6 +165,7 @@ class TrialRecorder:
         self.rows = {"cycles": 0, "force": 0, "frames": 0, "events": 0}
         self._last_ns = 0  # last device time seen: the log time of what has none
         self._stop = threading.Event()
+        self._io_lock = threading.Lock()  # one writer at a time: the thread, or a lockstep producer
         self._closed = False
         self._thread = threading.Thread(target=self._run, name=f"recorder-{folder.name}", daemon=True)
         self._thread.start()
@@ -165,11 +174,13 @@ class TrialRecorder:
         """Record every frame of ``link`` (a :class:`~dmadrive.canbus.CanLink`): both
         directions and error frames. Returns the function that stops it."""
         self.yield_every = 0 if link.stepped else _YIELD_EVERY
+        self._backlog_limit = _BACKLOG_LIMIT if link.stepped else 0
         remove: Callable[[], None] = link.add_tap(self.tap)
         return remove
 
     def _open(self, name: str, *, mode: str = "w", encoding: str = "utf-8") -> IO[str]:
-        f = (self.folder / name).open(mode, encoding=encoding, newline="" if name.endswith(".csv") else "\n")
+        f = (self.folder / name).open(mode, encoding=encoding, newline="" if name.endswith(".csv") else "\n",
+                                      buffering=_FILE_BUFFER_BYTES)
         self._files.append(f)
         return f
 
@@ -182,6 +193,26 @@ class TrialRecorder:
             return
         q.append(item)
         self.queued += 1
+        if self._backlog_limit and len(q) > self._backlog_limit:
+            self._catch_up()
+
+    def _catch_up(self) -> None:
+        # Lockstep only: the cycle runs on virtual time, as fast as the CPU allows, and
+        # would outrun the writer thread (which then flushes ever older data: a SIGKILL lost
+        # 1.1 s). A stepped cycle has no deadline to miss, so it writes the backlog itself
+        # (into the files' buffers; the thread still flushes them every period). Waiting for
+        # the thread instead cost more than the writing: sleeps, and GIL hand-overs.
+        if not self._io_lock.acquire(blocking=False):
+            return  # the thread is writing right now
+        try:
+            if self.error is None:
+                self.waited += 1
+                self._drain(math.inf)
+        except Exception as exc:
+            self.error = f"{type(exc).__name__}: {exc}"
+            log.exception("recording into %s failed", self.folder)
+        finally:
+            self._io_lock.release()
 
     def cycle(self, res: Any, sun: Any, ring: Any, tau: tuple[float, float], link_angle_rad: float,
               link_speed_rad_s: float, estimate_n: float) -> None:
@@ -214,11 +245,12 @@ class TrialRecorder:
             # Wait a period, unless the last round left a backlog: then write on at once.
             stopping = self._stop.is_set() if backlog else self._stop.wait(self.flush_period_s)
             try:
-                if self.error is None:
-                    self._drain(time.monotonic() + self.flush_period_s)
-                    self._flush()
-                else:
-                    self._q.clear()
+                with self._io_lock:
+                    if self.error is None:
+                        self._drain(time.monotonic() + self.flush_period_s)
+                        self._flush()
+                    else:
+                        self._q.clear()
             except Exception as exc:  # a full disk, a closed file: recording stops, the trial goes on
                 self.error = f"{type(exc).__name__}: {exc}"
                 log.exception("recording into %s failed", self.folder)
@@ -363,4 +395,5 @@ class TrialRecorder:
     def stats(self) -> dict[str, Any]:
         """What was recorded: rows per stream, MCAP messages, tuples dropped, the error."""
         return {**self.rows, "mcap_messages": self._mcap.messages, "queued": self.queued,
-                "dropped": self.dropped, "writer_cpu_s": round(self.writer_cpu_s, 4), "error": self.error}
+                "dropped": self.dropped, "producer_writes": self.waited,
+                "writer_cpu_s": round(self.writer_cpu_s, 4), "error": self.error}
