@@ -6,6 +6,9 @@ thread. So every producer call here (:meth:`TrialRecorder.cycle`, :meth:`force`,
 host's wall clock) to a bounded :class:`collections.deque` (an atomic append under the
 GIL; no lock, no condition variable) and returns. A full queue drops the tuple and counts
 it (:attr:`TrialRecorder.dropped`): recording loses data before the cycle loses time.
+The one exception is a stepped (lockstep) bus, whose cycle runs on virtual time with no
+deadline: there the cycle writes a backlog of more than 64 tuples itself (see
+``_catch_up``), because a free-running cycle would otherwise outrun the writer thread.
 
 One writer thread wakes every ``flush_period_s`` (0.05 s), formats what is queued and
 writes it to every file of the run folder:
