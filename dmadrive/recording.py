@@ -67,8 +67,9 @@ _FILE_BUFFER_BYTES = 1 << 20
 #: lockstep only: above this backlog the producer writes it itself (see _catch_up)
 _BACKLOG_LIMIT = 64  # about 10 cycles: in lockstep the cycle does nearly all the writing
 #: tuples written between two hand-backs of the GIL to the cycle's thread (real time):
-#: about 40 µs of work each on this machine
-_YIELD_EVERY = 4
+#: about 20 µs of work each (0.3 ms a slice); every 4 made the writer lag by up to 0.4 s on this
+#: loaded machine (each sched_yield can give the core away), a SIGKILL then lost that much
+_YIELD_EVERY = 16
 
 CYCLE_COLUMNS = (
     "t_s", "cycle", "sun_position_rad", "sun_velocity_rad_s", "sun_current_a",
