@@ -170,6 +170,8 @@ class TrialRecorder:
         self._last_ns = 0  # last device time seen: the log time of what has none
         self._stop = threading.Event()
         self._io_lock = threading.Lock()  # one writer at a time: the thread, or a lockstep producer
+        self._thread_waiting = False
+        self._last_flush_s = time.monotonic()
         self._closed = False
         self._thread = threading.Thread(target=self._run, name=f"recorder-{folder.name}", daemon=True)
         self._thread.start()
@@ -206,12 +208,16 @@ class TrialRecorder:
         # 1.1 s). A stepped cycle has no deadline to miss, so it writes the backlog itself
         # (into the files' buffers; the thread still flushes them every period). Waiting for
         # the thread instead cost more than the writing: sleeps, and GIL hand-overs.
-        if not self._io_lock.acquire(blocking=False):
-            return  # the thread is writing right now
+        if self._thread_waiting or not self._io_lock.acquire(blocking=False):
+            return  # the thread is writing, or about to flush: never starve it of the lock
         try:
             if self.error is None:
                 self.waited += 1
                 self._drain(math.inf)
+                # and flush on time too: the thread may not get the interpreter for a while
+                # (a free-running cycle holds it), and the 100 ms promise must not depend on it
+                if time.monotonic() - self._last_flush_s >= self.flush_period_s:
+                    self._flush()
         except Exception as exc:
             self.error = f"{type(exc).__name__}: {exc}"
             log.exception("recording into %s failed", self.folder)
@@ -249,7 +255,12 @@ class TrialRecorder:
             # Wait a period, unless the last round left a backlog: then write on at once.
             stopping = self._stop.is_set() if backlog else self._stop.wait(self.flush_period_s)
             try:
+                # Python locks are not fair: a producer taking the lock every 64 tuples would
+                # keep the thread from ever flushing (data then left only when a 1 MiB
+                # buffer filled: a SIGKILL lost 1.1 s). The flag makes the producer step back.
+                self._thread_waiting = True
                 with self._io_lock:
+                    self._thread_waiting = False
                     if self.error is None:
                         self._drain(time.monotonic() + self.flush_period_s)
                         self._flush()
@@ -289,6 +300,7 @@ class TrialRecorder:
         for f in self._files:
             f.flush()
         self._mcap.flush()
+        self._last_flush_s = time.monotonic()
 
     def _message(self, topic: str, log_ns: int, pub_ns: int, data: bytes) -> None:
         self._mcap.write(topic, log_ns, pub_ns, data)
