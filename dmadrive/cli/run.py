@@ -99,6 +99,7 @@ def run(
     height: float = typer.Option(None, "--height", help="ball-drop: drop height, m (or --speed at contact)"),
     timeout: float = typer.Option(10.0, "--timeout", help="ball-drop: how long to wait for the drop, s"),
     jobs: int = typer.Option(None, "--jobs", help="all: lockstep trials in N processes (default: the core count)"),
+    telemetry: str = typer.Option(None, "--telemetry", help="live telemetry (127.0.0.1): auto, on, off"),
     json_out: bool = JSON_OPTION,
 ) -> None:
     """Run an experiment and print its table (or --json). Without a config: the simulated bench.
@@ -113,6 +114,10 @@ def run(
     if mass is not None or height is not None:
         raise UserError("--mass, --height: only for `dmadrive run ball-drop`")
     over: dict[str, Any] = {"experiment": {}, "target": {}, "sim": {}, "backend": {}}
+    if telemetry is not None:
+        if telemetry not in ("auto", "on", "off"):
+            raise UserError(f"--telemetry: must be auto, on or off, got {telemetry!r}")
+        over["telemetry"] = {"mode": telemetry}
     if speed is not None:
         over["experiment"]["speed_m_s"] = speed
     if period_ms is not None:

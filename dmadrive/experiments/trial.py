@@ -27,7 +27,6 @@ import numpy as np
 
 from .. import stop_signals
 from ..backend import Backend, open_backend
-from ..candump import CandumpWriter
 from ..config import Config, Reaction, config_to_dict
 from ..control import Controller, MotorMeasurement, SoftLimits, cycle_data_complete, mode_gamma
 from ..envelope import plan_envelope
@@ -35,7 +34,9 @@ from ..model.params import Mode
 from ..observer import CollisionObserver, detection_report
 from ..protocol import CYCLE_MODULUS
 from ..record import RunFolder
+from ..recording import TrialRecorder
 from ..served_bench import check_served_bench
+from ..telemetry import live_publishers
 from .analysis import (
     UNTRUSTED_STATUS,
     ForceTrace,
@@ -59,14 +60,6 @@ YIELD_EVERY_CYCLES = 4
 #: force above this (N) on the PRMS counts as contact; the contact instant is then walked
 #: back to where the force left its resting level.
 CONTACT_THRESHOLD_N = 2.0
-
-CYCLE_COLUMNS = (
-    "t_s", "cycle", "sun_position_rad", "sun_velocity_rad_s", "sun_current_a",
-    "ring_position_rad", "ring_velocity_rad_s", "ring_current_a",
-    "tau_sun_nm", "tau_ring_nm", "link_angle_rad", "link_speed_rad_s", "estimate_n", "events",
-)
-#: t_s is the host clock as mapped on arrival; device_t_s the PRMS's own timestamp
-FORCE_COLUMNS = ("t_s", "device_t_s", "force_n", "seq")
 
 
 class TrialAborted(Exception):
@@ -139,8 +132,7 @@ class TrialResult:
         return asdict(self)
 
 
-#: the cycles.csv fields of a motor whose FEEDBACK is missing this cycle
-_NO_FEEDBACK = (math.nan, math.nan, math.nan)
+
 
 
 def _meas(fb: Any) -> MotorMeasurement | None:
@@ -152,16 +144,12 @@ def _meas(fb: Any) -> MotorMeasurement | None:
     return MotorMeasurement(fb.position_rad, fb.velocity_rad_s, fb.current_a)
 
 
-def _fields(m: MotorMeasurement | None) -> tuple[float, float, float]:
-    return _NO_FEEDBACK if m is None else (m.position_rad, m.velocity_rad_s, m.current_a)
-
-
-async def _read_force(backend: Backend, trace: ForceTrace, stream: Any) -> None:
+async def _read_force(backend: Backend, trace: ForceTrace, rec: TrialRecorder) -> None:
     assert backend.force is not None
     async for s in backend.force.samples():
         t = backend.force_time_s(s)
         trace.append(t, s.force_n, s.timestamp_us * 1e-6, s.seq, s.status)
-        stream.write((f"{t:.6f}", f"{s.timestamp_us * 1e-6:.6f}", f"{s.force_n:.4f}", s.seq))
+        rec.force(t, s)
 
 
 async def run_trial(
@@ -185,8 +173,9 @@ async def run_trial(
     run.write_config(config_to_dict(cfg))
     gamma = mode_gamma(cfg, spec.mode, spec.gamma)
     trace = ForceTrace()
-    cycles_csv = run.stream("cycles", CYCLE_COLUMNS)
-    force_csv = run.stream("force", FORCE_COLUMNS)
+    rec = TrialRecorder(run.path, metadata={"trial": spec.name, "started_at": run.started_at.isoformat()},
+                        publishers=live_publishers(cfg))
+    run.attach(rec)  # every file of the folder exists now; run.finish closes it
     status, reason = "completed", None
     n_cycles = missed = 0
     event_counts: dict[str, int] = {}
@@ -208,13 +197,12 @@ async def run_trial(
     cycle_t: list[float] = []
     link_speed: list[float] = []
     force_task: asyncio.Task[None] | None = None
-    can_log: CandumpWriter | None = None
+    remove_tap: Callable[[], None] | None = None
     try:
         async with backend:
             assert backend.link is not None
-            can_log = CandumpWriter(run.path / "can.log")
-            remove_tap = backend.link.add_listener(can_log.write)
-            force_task = asyncio.create_task(_read_force(backend, trace, force_csv))
+            remove_tap = rec.attach(backend.link)  # both directions and error frames
+            force_task = asyncio.create_task(_read_force(backend, trace, rec))
             async with backend.actuator() as act:
                 res = act.last
                 for _ in range(50):  # a real-time start may lose the first feedbacks
@@ -257,10 +245,7 @@ async def run_trial(
                         cycle_t.append(t)
                         link_speed.append(omega)
                     # Written before the abort checks: the cycle that showed the fault is in the record.
-                    cycles_csv.write((
-                        f"{t:.6f}", res.cycle, *_fields(sun), *_fields(ring),
-                        tau[0], tau[1], theta, omega, f"{est:.3f}", len(res.events),
-                    ))
+                    rec.cycle(res, sun, ring, tau, theta, omega, est)  # queued; a thread writes it
                     for ev in res.events:
                         name = type(ev).__name__
                         event_counts[name] = event_counts.get(name, 0) + 1
@@ -311,9 +296,8 @@ async def run_trial(
         if force_task is not None:
             force_task.cancel()
             await asyncio.gather(force_task, return_exceptions=True)
-        if can_log is not None:
+        if remove_tap is not None:
             remove_tap()
-            can_log.close()
 
     try:
         result = _analyse(cfg, spec, gamma, trace, observer, np.array(cycle_t), np.array(link_speed), run,
