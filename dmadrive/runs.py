@@ -37,11 +37,17 @@ def _num(x: Any) -> float:
 
 
 def find_runs(out_dir: Path) -> list[Path]:
-    """Every trial folder under ``out_dir`` (at any depth), oldest first."""
+    """Every trial folder under ``out_dir`` (at any depth), oldest first. An experiment
+    folder has a ``status.json`` of its own too (its trials by status): it is not a trial."""
     if not out_dir.is_dir():
         raise UserError(f"--out: no such folder: {out_dir}")
-    folders = [p.parent for p in out_dir.rglob("status.json")]
+    folders = [p.parent for p in out_dir.rglob("status.json") if _is_trial_status(p)]
     return sorted(folders, key=lambda p: ((_read_json(p / "status.json") or {}).get("started_at", ""), str(p)))
+
+
+def _is_trial_status(path: Path) -> bool:
+    status = _read_json(path) or {}
+    return "trials_planned" not in status  # an experiment folder's status (experiments/common.py)
 
 
 def resolve_runs(names: list[str], out_dir: Path) -> list[Path]:
@@ -50,7 +56,7 @@ def resolve_runs(names: list[str], out_dir: Path) -> list[Path]:
     found: list[Path] = []
     for name in names:
         p = Path(name)
-        if (p / "status.json").is_file():
+        if (p / "status.json").is_file() and _is_trial_status(p / "status.json"):
             found.append(p)
             continue
         if p.is_dir():

@@ -47,6 +47,20 @@ def _files(folder: Path) -> dict[str, bytes]:
     return out
 
 
+def _stamp(folder: Path) -> str:
+    return folder.name.split("-", 1)[0]
+
+
+def _mcap_device_view(path: Path) -> list[tuple[str, int, bytes]]:
+    """A recording's messages without their wall-clock parts: (topic, log_time, data) in order."""
+    from dmadrive.mcap_log import read_mcap
+
+    content = read_mcap(path)
+    assert content.complete, content.error
+    topics = {cid: ch.topic for cid, ch in content.channels.items()}
+    return [(topics[m.channel_id], m.log_time, m.data) for m in content.messages]
+
+
 @pytest.fixture(scope="module")
 def serial_and_parallel(tmp_path_factory: pytest.TempPathFactory) -> Campaigns:
     cfg = short_config()
@@ -78,6 +92,9 @@ def test_parallel_run_folders_are_byte_identical_but_for_wall_clock_times(serial
         if rel.endswith("status.json"):  # started_at / updated_at are wall-clock times
             sa, sb = json.loads(a[rel]), json.loads(b[rel])
             assert (sa["status"], sa["reason"]) == (sb["status"], sb["reason"]), rel
+        elif rel.endswith("trial.mcap"):  # publish_time and the start metadata are wall-clock times
+            assert _mcap_device_view(one.run_dir / rel.replace("<stamp>", _stamp(one.run_dir))) == \
+                _mcap_device_view(two.run_dir / rel.replace("<stamp>", _stamp(two.run_dir))), rel
         else:
             assert a[rel] == b[rel], rel
     assert any(rel.endswith("cycles.csv") and len(a[rel]) > 10_000 for rel in a)  # real content was compared
