@@ -53,6 +53,9 @@ DEFAULT_BITRATE_BIT_S = 1_000_000
 
 FrameListener = Callable[[can.Message], None]
 
+#: a stepped receive with no other callback ready yields to the loop at least this often
+_YIELD_IDLE_EVERY = 16
+
 
 class LinkError(DmadriveError):
     """The link cannot deliver what was asked (closed, or its receiver failed)."""
@@ -383,6 +386,8 @@ class CanLink:
         self._state_readable = True
         self._stalls = 0
         self._receivers = 0  # tasks inside a stepped recv
+        self._loop_ready: deque[Any] | None = None  # the loop's ready callbacks (see _recv_stepped)
+        self._idle_receives = 0  # stepped receives since the last yield
         self._reads_fd = False  # the Notifier watches the bus's file descriptor from the loop
         self._ready_poll: Any = None  # select.poll on that descriptor, where the OS has it
 
@@ -395,6 +400,10 @@ class CanLink:
         if self._closed:
             raise LinkClosed("the link is closed")
         self._loop = asyncio.get_running_loop()
+        # CPython's asyncio keeps its ready callbacks in BaseEventLoop._ready (a deque); a
+        # stepped receive reads it to skip yields that would resume only itself.
+        ready = getattr(self._loop, "_ready", None)
+        self._loop_ready = ready if isinstance(ready, deque) else None
         if not self.stepped:
             self._notifier = can.Notifier(
                 self.bus, [_Intake(self)], timeout=self._notifier_timeout_s, loop=self._loop
@@ -543,11 +552,26 @@ class CanLink:
         # The one await of a stepped receive: a cancellation point, and a chance for the
         # other tasks (parameter waits, consumers of subscribers) to run. While a receiver
         # is here, it alone drives the bus (see `wait`).
-        self._receivers += 1
-        try:
-            await asyncio.sleep(0)
-        finally:
-            self._receivers -= 1
+        #
+        # A yield with nothing else ready is a whole event-loop pass (selector poll, timer
+        # heap, the coroutine chain unwound and resumed) that only resumes this task, and
+        # it came on every receive (7.4 per cycle). So yield when the loop has a callback
+        # ready (a task woken by a frame, the PRMS stream, a cancellation, a signal's
+        # wake-up): then the other tasks run at exactly the receive where they ran before,
+        # in the same order, and the run is the same frame for frame. Every
+        # _YIELD_IDLE_EVERY receives it yields anyway, so that a due wall-clock timer or
+        # I/O callback (which `_ready` does not show) is not starved. A loop without
+        # `_ready` (not CPython's asyncio) yields every time, as before.
+        ready = self._loop_ready
+        if ready is None or ready or self._idle_receives >= _YIELD_IDLE_EVERY:
+            self._idle_receives = 0
+            self._receivers += 1
+            try:
+                await asyncio.sleep(0)
+            finally:
+                self._receivers -= 1
+        else:
+            self._idle_receives += 1
         queue = self._queue
         if queue:
             return queue.popleft()

@@ -360,6 +360,66 @@ async def test_stepped_wait_drives_the_bus_when_nobody_reads() -> None:
     link.close()
 
 
+async def test_stepped_recv_lets_a_task_woken_by_a_frame_run_before_the_next_frame() -> None:
+    # A task a listener wakes (as the PRMS stream wakes the force reader) runs at the very
+    # next stepped receive, before it hands out the next frame: the yields skipped when the
+    # loop has nothing ready must not delay it.
+    bus = SteppedFakeBus()
+    link = CanLink(bus, own_bus=True)
+    loop = asyncio.get_running_loop()
+    seen: list[str] = []
+    woken: list[asyncio.Future[None]] = []
+
+    def on_frame(f: can.Message) -> None:
+        if woken and not woken[-1].done():
+            woken[-1].set_result(None)
+
+    async def waiter() -> None:
+        for _ in range(3):
+            woken.append(loop.create_future())
+            await woken[-1]
+            seen.append("woken")
+
+    link.add_listener(on_frame)
+    task = asyncio.create_task(waiter())
+    await asyncio.sleep(0)  # the waiter is waiting on its first future
+    for k in range(3):
+        bus.at(0.001 * (k + 1), sync(k))
+    for k in range(3):
+        frame = await link.recv(0.010)
+        assert frame is not None
+        seen.append(f"frame {k}")
+    await link.recv(0.0)  # one more receive: the third wake-up runs inside it
+    assert seen == ["frame 0", "woken", "frame 1", "woken", "frame 2", "woken"]
+    await task
+    link.close()
+
+
+async def test_stepped_recv_with_nothing_ready_still_yields_now_and_then() -> None:
+    # A wall-clock timer is not in the loop's ready queue until the loop runs a pass:
+    # stepped receives that skip their yield must not starve it, nor a cancellation.
+    bus = SteppedFakeBus()
+    link = CanLink(bus, own_bus=True)
+    fired: list[int] = []
+    receives = 0
+    asyncio.get_running_loop().call_later(0.0, lambda: fired.append(receives))
+    while not fired:
+        await link.recv(0.001)
+        receives += 1
+        assert receives <= 64, "a due timer never ran across stepped receives"
+
+    async def reader() -> None:
+        while True:
+            await link.recv(0.001)
+
+    task = asyncio.create_task(reader())
+    await asyncio.sleep(0)
+    task.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await asyncio.wait_for(task, 1.0)
+    link.close()
+
+
 async def test_bus_load_counts_stuffed_bits_over_a_window() -> None:
     bus = SteppedFakeBus()
     link = CanLink(bus, bitrate_bit_s=1_000_000, own_bus=True)
