@@ -557,13 +557,21 @@ class CanLink:
         # heap, the coroutine chain unwound and resumed) that only resumes this task, and
         # it came on every receive (7.4 per cycle). So yield when the loop has a callback
         # ready (a task woken by a frame, the PRMS stream, a cancellation, a signal's
-        # wake-up): then the other tasks run at exactly the receive where they ran before,
+        # wake-up), or when this task has a cancellation pending (a task that cancels
+        # itself, or a signal handler that cancels it while it runs, puts nothing in the
+        # ready queue: the CancelledError comes at its next yield, which must stay this
+        # receive). Then the other tasks run at exactly the receive where they ran before,
         # in the same order, and the run is the same frame for frame. Every
         # _YIELD_IDLE_EVERY receives it yields anyway, so that a due wall-clock timer or
         # I/O callback (which `_ready` does not show) is not starved. A loop without
         # `_ready` (not CPython's asyncio) yields every time, as before.
         ready = self._loop_ready
-        if ready is None or ready or self._idle_receives >= _YIELD_IDLE_EVERY:
+        if (
+            ready is None
+            or ready
+            or self._idle_receives >= _YIELD_IDLE_EVERY
+            or _cancel_pending(asyncio.current_task())
+        ):
             self._idle_receives = 0
             self._receivers += 1
             try:
@@ -762,6 +770,11 @@ def _tx_queue_full(exc: BaseException) -> bool:
     if code in _TX_FULL_ERRNOS:
         return True
     return isinstance(exc, can.CanOperationError) and "buffer full" in str(exc).lower()
+
+
+def _cancel_pending(task: asyncio.Task[Any] | None) -> bool:
+    """Whether ``task`` has a cancellation requested that its next yield will raise."""
+    return task is not None and task.cancelling() > 0
 
 
 def _resolve(fut: asyncio.Future[None]) -> None:
