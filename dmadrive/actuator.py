@@ -298,9 +298,11 @@ class Actuator:
 
         Not right after the COMMAND: on a thread-based bus the receiving side (python-can's
         reader, or an in-process simulated controller) needs the interpreter then, so
-        this work would delay the COMMAND's delivery. Halfway to the next SYNC instead."""
+        this work would delay the COMMAND's delivery. Halfway to the next SYNC instead.
+
+        A stepped link has no deadline to protect: its stats size their frames in batches
+        of 256 (and on every read of the bus load), which saves a call per cycle."""
         if self.link.stepped:
-            self.link.stats.settle()
             return
         if self._settle_pending:
             return

@@ -570,7 +570,7 @@ class CanLink:
             ready is None
             or ready
             or self._idle_receives >= _YIELD_IDLE_EVERY
-            or _cancel_pending(asyncio.current_task())
+            or _cancel_pending(asyncio.current_task(self._loop))
         ):
             self._idle_receives = 0
             self._receivers += 1
