@@ -25,7 +25,7 @@ import inspect
 import struct
 from dataclasses import dataclass
 from enum import IntEnum, IntFlag
-from typing import Callable, Final, Union
+from typing import Callable, Final, Mapping, TypeVar, Union
 
 import can
 import cantools
@@ -107,7 +107,15 @@ class UnknownId(DecodeError):
 
 # --------------------------------------------------------------------------- the DBC
 
-_DB: Final = cantools.database.load_file(str(firmware_proto.DBC_PATH), strict=True)
+def _load_dbc() -> cantools.database.can.Database:
+    # load_file is typed to return a CAN or a diagnostics (CDD) database; a .dbc is always CAN.
+    db = cantools.database.load_file(str(firmware_proto.DBC_PATH), strict=True)
+    if not isinstance(db, cantools.database.can.Database):
+        raise RuntimeError(f"{firmware_proto.DBC_PATH}: not a CAN database")
+    return db
+
+
+_DB: Final = _load_dbc()
 
 
 def database() -> cantools.database.can.Database:
@@ -115,8 +123,15 @@ def database() -> cantools.database.can.Database:
     return _DB
 
 
-PROTOCOL_VERSION: Final[int] = int(_DB.dbc.attributes["DmaProtocolVersion"].value)
-_NODE_ID_BITS: Final[int] = int(_DB.dbc.attributes["DmaNodeIdBits"].value)
+def _dbc_attribute(name: str) -> int:
+    """A database-level integer attribute of the DBC (``BA_ "name" value;``)."""
+    if _DB.dbc is None or name not in _DB.dbc.attributes:
+        raise RuntimeError(f"dmadrive.dbc: no database attribute {name}")
+    return int(_DB.dbc.attributes[name].value)
+
+
+PROTOCOL_VERSION: Final[int] = _dbc_attribute("DmaProtocolVersion")
+_NODE_ID_BITS: Final[int] = _dbc_attribute("DmaNodeIdBits")
 NODE_ID_MASK: Final[int] = (1 << _NODE_ID_BITS) - 1
 MAX_NODE_ID: Final[int] = NODE_ID_MASK
 BROADCAST_NODE_ID: Final[int] = 0
@@ -316,7 +331,9 @@ class FeedbackStatus(IntFlag):
     COMMAND_MISSED = 1 << 3
 
 
-def _camel(name: str) -> str:
+def _camel(name: str | None) -> str:
+    if name is None:  # a composite IntFlag value has no name; every member here has one
+        raise RuntimeError("an unnamed flag value has no DBC signal")
     return "".join(part.capitalize() for part in name.split("_"))
 
 
@@ -686,7 +703,10 @@ def _dec_feedback(frame: can.Message, node_id: int) -> Feedback:
     )
 
 
-def _enum(table: dict[int, IntEnum], layout: _Layout, signal: str, word: int):  # type: ignore[no-untyped-def]
+_E = TypeVar("_E", bound=IntEnum)
+
+
+def _enum(table: Mapping[int, _E], layout: _Layout, signal: str, word: int) -> _E:
     raw = layout[signal].raw(word)
     try:
         return table[raw]
@@ -737,7 +757,7 @@ def _dec_arm_reply(frame: can.Message, node_id: int) -> ArmReply:
     return ArmReply(node_id, f["Cycle"].raw(w), f["CutoffAfter"].raw(w), bool(f["Ok"].raw(w)), bool(f["Armed"].raw(w)))
 
 
-_DECODERS_BY_LAYOUT: Final = {
+_DECODERS_BY_LAYOUT: Final[dict[str, Callable[[can.Message, int], Message]]] = {
     _SYNC.name: _dec_sync,
     _COMMAND.name: _dec_command,
     _FEEDBACK.name: _dec_feedback,

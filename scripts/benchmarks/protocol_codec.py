@@ -44,15 +44,17 @@ def main() -> None:
     feedback = P.encode(P.Feedback(1, 17, -3.14175, 523.6, 2.482, P.FeedbackStatus.ENABLED))
     sync = P.encode(P.Sync(17))
     fb_msg = P.decode(feedback)
+    # cantools is typed to take bytes (a can.Message carries a bytearray): convert once, off the clock.
+    feedback_bytes, sync_bytes = bytes(feedback.data), bytes(sync.data)
     rows = [
         ("encode COMMAND", lambda: P.encode(command), lambda: P._encode_generic(command),
          lambda: command_db.encode({"Cycle": 17, "TauSun": 0.1234, "TauRing": -0.0457})),
         ("encode FEEDBACK", lambda: P.encode(fb_msg), lambda: P._encode_generic(fb_msg),
-         lambda: db.get_message_by_name("FEEDBACK").encode(db.decode_message(0x030, feedback.data))),
+         lambda: db.get_message_by_name("FEEDBACK").encode(db.decode_message(0x030, feedback_bytes))),
         ("decode FEEDBACK", lambda: P.decode(feedback), lambda: P._decode_generic(feedback),
-         lambda: db.decode_message(feedback.arbitration_id & ~0xF, feedback.data)),
+         lambda: db.decode_message(feedback.arbitration_id & ~0xF, feedback_bytes)),
         ("decode SYNC", lambda: P.decode(sync), lambda: P._decode_generic(sync),
-         lambda: db.decode_message(sync.arbitration_id, sync.data)),
+         lambda: db.decode_message(sync.arbitration_id, sync_bytes)),
     ]
     print(f"fast path on: {', '.join(sorted(P.FAST_PATH))}")
     print(f"{'operation':<18} {'dmadrive µs':>12} {'generic µs':>11} {'cantools µs':>12} "
