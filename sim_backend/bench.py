@@ -41,7 +41,8 @@ Locked = Literal["sun", "ring"] | None
 def locked_for_mode(mode: Mode | str) -> Locked:
     """SDA-sun locks the ring drive train, SDA-ring the sun; DMA locks nothing."""
     mode = Mode(mode)
-    return {"sda-sun": "ring", "sda-ring": "sun"}.get(mode.value)
+    locked: dict[str, Locked] = {"sda-sun": "ring", "sda-ring": "sun"}
+    return locked.get(mode.value)
 
 
 def controller_params(cfg: Config, role: str) -> ControllerParams:

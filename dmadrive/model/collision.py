@@ -405,11 +405,11 @@ def collision_energy_j(
     """Mechanical energy along a simulated trace, J: kinetic energy of both masses, the
     PRMS spring, the contact layer while compressed, and gravity on the robot (zero at
     first contact). Without damping and friction it stays constant."""
-    if result.t_s is None or result.robot_position_m is None:
-        raise ValueError("energy needs a simulated trace")
-    k_c, _ = contact_layer(target, padding)
     x_r, v_r = result.robot_position_m, result.robot_velocity_m_s
     x_h, v_h = result.plate_position_m, result.plate_velocity_m_s
+    if result.t_s is None or x_r is None or v_r is None or x_h is None or v_h is None:
+        raise ValueError("energy needs a simulated trace")
+    k_c, _ = contact_layer(target, padding)
     delta = np.maximum(x_r - x_h, 0.0)
     return (
         0.5 * m_r_kg * v_r**2
@@ -573,7 +573,9 @@ def _phase_events(model: LinearContactModel, touching: np.ndarray, fric: np.ndar
     events = [contact]
     if model.has_coulomb[0]:
         events.append(friction)
+    # solve_ivp reads an event's options from attributes of the function itself, which a
+    # Callable type cannot declare.
     for ev in events:
-        ev.terminal, ev.direction = True, 1.0
-    turning.terminal, turning.direction = False, -1.0
+        ev.terminal, ev.direction = True, 1.0  # type: ignore[attr-defined]
+    turning.terminal, turning.direction = False, -1.0  # type: ignore[attr-defined]
     return [*events, turning]

@@ -123,11 +123,18 @@ class _ModeData:
         """E(τ) = exp(A τ). The state mixes radians of motor shafts with metres of the plate
         (θ_S is ~900 times x_mr), so A is balanced first by a diagonal power-of-two similarity
         (exact); that keeps the norm near the spectral radius, for speed and accuracy."""
-        if self._scale is None:
-            self._balanced, (self._scale, _) = matrix_balance(self.a, permute=False, separate=True)
-            self._norm = float(np.abs(self._balanced).sum(axis=0).max())
-        e = _expm_taylor(self._balanced, self._norm, tau_s)
-        return self._scale[:, None] * e / self._scale[None, :]
+        balanced, scale = self._balancing()
+        e = _expm_taylor(balanced, self._norm, tau_s)
+        return scale[:, None] * e / scale[None, :]
+
+    def _balancing(self) -> tuple[np.ndarray, np.ndarray]:
+        """The balanced generator and its diagonal scale (computed once, with _norm)."""
+        if self._scale is None or self._balanced is None:
+            balanced, (scale, _) = matrix_balance(self.a, permute=False, separate=True)
+            self._balanced, self._scale = balanced, scale
+            self._norm = float(np.abs(balanced).sum(axis=0).max())
+            return balanced, scale
+        return self._balanced, self._scale
 
     def xh_series(self) -> np.ndarray:
         """The plate-position rows of the stacked powers of B, (order + 1, 13)."""
@@ -139,10 +146,8 @@ class _ModeData:
         """Stacked powers [B⁰; B¹; …] of the balanced generator, and the event functions
         (in balanced coordinates) times them, for _Flow."""
         if self._series is None:
-            if self._scale is None:
-                self.expm(0.0)
-            b = self._balanced
-            g_bal = self.g * self._scale
+            b, scale = self._balancing()
+            g_bal = self.g * scale
             powers, pk = [], np.eye(_NW)
             for _ in range(_SERIES_ORDER + 1):
                 powers.append(pk)
@@ -333,7 +338,8 @@ class DmaDynamics:
                 a[_TQ[i], _U[i]] = 1.0 / self.torque_lag_s
                 a[_TQ[i], _TQ[i]] = -1.0 / self.torque_lag_s
 
-        rows, kinds = [], []
+        rows: list[np.ndarray] = []
+        kinds: list[tuple[str, int | None, int]] = []
         if contact:
             rows.append(fenv)
             kinds.append((_SEPARATE, None, 0))
@@ -658,7 +664,7 @@ class DmaDynamics:
         if hit.any():
             first = int(np.argmax(hit.any(axis=1)))
         if graze[:first].any():
-            for j in np.nonzero(graze[:first].any(axis=1))[0]:
+            for j in np.nonzero(graze[:first].any(axis=1))[0].tolist():
                 if self._grazes(data, r[j, :_NW], g[j], d[j], g[j + 1], d[j + 1], graze[j], h):
                     first = int(j)
                     break
@@ -677,7 +683,7 @@ class DmaDynamics:
     def _grazes(self, data: _ModeData, w0, g0, d0, g1, d1, mask, length: float) -> bool:
         """Whether an event function dips below zero inside an interval with both ends safe."""
         flow = _Flow(data, w0, length)
-        for k in np.nonzero(mask)[0]:
+        for k in np.nonzero(mask)[0].tolist():
             s = _hermite_min(g0[k], d0[k], g1[k], d1[k], length)
             if s is not None and flow.event(k, s)[0] <= 0.0:
                 return True
@@ -1046,6 +1052,7 @@ def simulate_passive_collision(
     mode = Mode(mode)
     if not (v0_m_s > 0.0 and math.isfinite(v0_m_s)):
         raise ValueError(f"v0_m_s must be > 0, got {v0_m_s}")
+    locked: Literal["sun", "ring"] | None
     if mode is Mode.SDA_SUN:
         gamma0, locked = 0.0, "ring"
     elif mode is Mode.SDA_RING:

@@ -25,6 +25,7 @@ from __future__ import annotations
 import itertools
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -507,7 +508,8 @@ class _Engine:
             )
             kinds = [CONTACT_EVENT, FRICTION_EVENT]  # the first two columns, in this order
             hit = found[:, kinds]
-            any_hit = hit.any(axis=-1)
+            # numpy types a reduction over one axis as "scalar or array"; hit is 2-D, so an array.
+            any_hit = cast(np.ndarray, hit.any(axis=-1))
             events = np.where(hit, roots[:, kinds], np.inf)
             tau = np.where(any_hit, events.min(axis=-1), rest)
             which = events.argmin(axis=-1)
