@@ -212,6 +212,7 @@ def predict(
     pad = _padding(padding, padding_damping)
     region_ = body_region(region) if region is not None else None
     case = _robot_case(cfg, robot, mass)
+    result: _Outcome | CollisionResult
     try:
         if model == "simulation" and case.mode in ("dma", "sda-sun", "sda-ring") and pad is None:
             result, dynamics = _two_dof(cfg, robot, case, target, speed), TWO_DOF
@@ -362,12 +363,12 @@ def sweep(
     grav = cases[0].gravity
     # a falling mass weighs m_r g (None: the models' own form); the bench link its payload
     weight = None if cases[0].weight_n is None else np.array([c.weight_n for c, _, _ in grid])
-    common = dict(
+    common: dict[str, Any] = dict(  # keyword arguments shared by both models' sweeps
         m_h_kg=base.m_h, k_d_n_per_m=base.k_d, c_d_n_s_per_m=base.c_d, gravity=grav, coulomb_n=coulomb, padding=pad, weight_n=weight
     )
     cf_peak, cf_time = closed_form_sweep(m_r, kh, v0, c_extra_n_s_per_m=c_act, **common)
     sim_peak, sim_time, contacts = _simulate_grid(grid, base, pad, m_r, kh, v0, c_act, common, adaptive, json_out)
-    rows = []
+    rows: list[dict[str, Any]] = []
     for i, (case, k, v) in enumerate(grid):
         rows.append(
             {

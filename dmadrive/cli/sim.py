@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import json
 from pathlib import Path
+from typing import Any
 
 import typer
 
@@ -45,7 +46,7 @@ def serve_cmd(
     opts = ServeOptions(host=host, can_port=can_port, prms_port=prms_port, clock=clock,
                         interface=interface, channel=channel, mode=mode_v)
 
-    def ready(info: dict) -> None:  # type: ignore[type-arg]
+    def ready(info: dict[str, Any]) -> None:
         if json_out:
             typer.echo(json.dumps(info), nl=True)
         else:
