@@ -41,7 +41,7 @@ from .clock import Clock, MonotonicClock
 from .config import Config
 from .errors import UserError
 from .model.params import Mode
-from .prms import PrmsReader, PrmsSample, reader_from_config
+from .prms import Calibration, PrmsReader, PrmsSample, reader_from_config
 from .rt import fifo_scheduling
 
 log = logging.getLogger(__name__)
@@ -279,9 +279,7 @@ class SimBackend(Backend):
         return {"kind": self.kind, "clock": self.cfg.sim.clock, "seed": self.cfg.sim.seed, "mode": self.mode.value}
 
 
-def _calibration(cfg: Config):  # type: ignore[no-untyped-def]
-    from .prms import Calibration
-
+def _calibration(cfg: Config) -> Calibration:
     return Calibration.from_config(cfg.prms)
 
 

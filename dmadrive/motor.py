@@ -259,7 +259,7 @@ class MotorController:
         """
         wanted = frozenset(states)
         if self.state in wanted:
-            return self.state  # type: ignore[return-value]
+            return self.state
         fut: asyncio.Future[ControllerState] = asyncio.get_running_loop().create_future()
         self._state_waiters.append((wanted, fut))
         if not await self.link.wait(fut, timeout_s):

@@ -534,10 +534,10 @@ class PrmsReader:
             yield Disconnected(reason, self.parser.discard_pending())
             if not self.reconnect:
                 return
-            event = await self._reconnect()
-            if event is None:
+            reconnected = await self._reconnect()
+            if reconnected is None:
                 return
-            yield event
+            yield reconnected
 
     # -- internals
 

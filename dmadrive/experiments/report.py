@@ -5,11 +5,18 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from pathlib import Path
+from types import ModuleType
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..record import load_run
 from .trial import TrialResult
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+    from .common import ExperimentResult
 
 
 def _f(x: float | None, scale: float = 1.0, fmt: str = "{:.1f}") -> str:
@@ -78,7 +85,8 @@ def repeats_table(trials: Sequence[TrialResult]) -> str:
     return "over repeats (mean ± sd)\n" + _table(head, rows)
 
 
-def _plt():  # type: ignore[no-untyped-def]
+def _plt() -> ModuleType:
+    """matplotlib.pyplot on the Agg backend (imported late: plotting is optional work)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -202,14 +210,14 @@ def plot_experiment(trials: Sequence[TrialResult], folder: Path) -> list[Path]:
     return out
 
 
-def _save(fig, path: Path, plt) -> Path:  # type: ignore[no-untyped-def]
+def _save(fig: Figure, path: Path, plt: ModuleType) -> Path:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
 
 
-def present(result) -> None:  # type: ignore[no-untyped-def]
+def present(result: ExperimentResult) -> None:
     """Plot an :class:`ExperimentResult` into its folder and print its table and folder."""
     plots = plot_experiment(result.trials, result.run_dir)
     result.plots = plots

@@ -9,10 +9,15 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from types import ModuleType
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .study import Curve, GammaCurve, GridSummary, ModeRow, PaddingCurve, SamplingStudy
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 
 @dataclass
@@ -28,7 +33,7 @@ class StudyFigures:
     sampling: SamplingStudy | None
 
 
-def _plt():  # type: ignore[no-untyped-def]
+def _plt() -> ModuleType:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -43,7 +48,7 @@ def write_figures(fig: StudyFigures, folder: Path) -> list[Path]:
     folder.mkdir(parents=True, exist_ok=True)
     out: list[Path] = []
 
-    def save(f, name: str) -> None:  # type: ignore[no-untyped-def]
+    def save(f: Figure, name: str) -> None:
         f.tight_layout()
         path = folder / name
         f.savefig(path, dpi=120)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import statistics
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import can
@@ -53,7 +54,9 @@ def _python_can(frames: list[can.Message], path: Path) -> float:
     return total / len(frames) * 1e6
 
 
-def _paced(write, seconds: float = 3.0, frames_per_cycle: int = 6, period_s: float = 1e-3) -> list[int]:  # type: ignore[no-untyped-def]
+def _paced(
+    write: Callable[[can.Message], object], seconds: float = 3.0, frames_per_cycle: int = 6, period_s: float = 1e-3
+) -> list[int]:
     """Per-call latency of ``write`` at a control cycle's pace (a busy-wait 1 kHz loop
     writing a few frames a cycle), so each background flush carries ~100 ms of lines."""
     frame = can.Message(timestamp=time.time(), arbitration_id=0x181, data=bytes(8), is_extended_id=False)
