@@ -90,11 +90,11 @@ class WireFaults:
         """Frames from the controllers as they reach the wire (lost ones removed, late ones held)."""
         if self.inactive:
             # No wire fault configured (the usual bench): every frame goes out now.
-            out = list(frames)
+            out: list[can.Message] = list(frames)
             for f in out:
                 f.timestamp = now_s
             return out
-        out: list[can.Message] = []
+        out = []
         if self.bus_off and not self._bus_off_reported:
             self._bus_off_reported = True
             self.error_frames += 1

@@ -27,7 +27,7 @@ import socket
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Iterable
+from typing import Callable, Iterable, Sequence
 
 from firmware_proto.prms_format import (
     FRAME_LEN,
@@ -88,7 +88,7 @@ class PrmsFaults:
 
     seed: int = 0
     corrupt_probability: float = 0.0
-    corrupt_bytes: Iterable[int] = ()
+    corrupt_bytes: Sequence[int] = ()
     corrupt_xor: int = 0x01
     drop_probability: float = 0.0
     drop_frames: Iterable[int] = ()
@@ -147,10 +147,10 @@ class PrmsFaults:
         self._emitted = end
         out = None
         positions = self.corrupt_bytes
-        i = bisect.bisect_left(positions, start)  # type: ignore[arg-type]
-        while i < len(positions) and positions[i] < end:  # type: ignore[arg-type]
+        i = bisect.bisect_left(positions, start)
+        while i < len(positions) and positions[i] < end:
             out = out or bytearray(frame)
-            out[positions[i] - start] ^= self.corrupt_xor  # type: ignore[index]
+            out[positions[i] - start] ^= self.corrupt_xor
             i += 1
         if self.corrupt_probability and self._rng.random() < self.corrupt_probability:
             out = out or bytearray(frame)
