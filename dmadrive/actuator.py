@@ -56,8 +56,8 @@ from . import protocol
 from .bringup import ActuatorError, ControllerSettings, PeriodMismatch, check_against_protocol, configure_both
 from .canbus import BusStateEvent, CanLink, ErrorFrameEvent, ReceiveFailed, SendFailed, TxOverflow
 from .config import Config
-from .envelope import watchdog_cycles_for
 from .cycle import Assembled, CycleAssembler, estimate_period_s, median_interval_period_s
+from .envelope import watchdog_cycles_for
 from .events import (
     ActuatorStats,
     BusErrorEvent,

@@ -76,7 +76,7 @@ class Backend(abc.ABC):
         in real time); a lockstep bench runs in virtual time."""
         return True
 
-    async def __aenter__(self) -> "Backend":
+    async def __aenter__(self) -> Backend:
         # SCHED_FIFO for the thread that runs the cycle (this one: the event loop's), where
         # the system grants it, before the link opens so that a reader thread inherits it;
         # never for a lockstep bench, which runs flat out and would hog a core.
@@ -314,7 +314,7 @@ class ForceOnlyBackend:
         self.bench: Any = None
         self._feeder: asyncio.Task[None] | None = None
 
-    async def __aenter__(self) -> "ForceOnlyBackend":
+    async def __aenter__(self) -> ForceOnlyBackend:
         cfg = self.cfg
         if self.kind == "hardware":
             self.force = reader_from_config(cfg.prms)

@@ -191,22 +191,22 @@ class LinkStats:
     """
 
     __slots__ = (
-        "bitrate_bit_s",
-        "frames_in",
-        "frames_out",
-        "error_frames",
-        "decode_errors",
-        "send_errors",
-        "tx_overflows",
-        "dropped_frames",
-        "listener_errors",
         "_bits_in",
         "_bits_out",
         "_clock",
-        "_t_start",
-        "_unsized",
         "_history",
         "_history_s",
+        "_t_start",
+        "_unsized",
+        "bitrate_bit_s",
+        "decode_errors",
+        "dropped_frames",
+        "error_frames",
+        "frames_in",
+        "frames_out",
+        "listener_errors",
+        "send_errors",
+        "tx_overflows",
     )
 
     _SETTLE_EVERY = 256

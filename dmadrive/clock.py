@@ -11,7 +11,8 @@ Times are seconds as ``float``, on an arbitrary origin: only differences mean an
 from __future__ import annotations
 
 import time
-from typing import Callable, Protocol, runtime_checkable
+from collections.abc import Callable
+from typing import Protocol, runtime_checkable
 
 
 @runtime_checkable

@@ -89,7 +89,7 @@ class ActuatorConfig(_Section):
     carrier_inertia_kgm2: float = Field(0.0, ge=0, description="J_C: carrier inertia at the output, kg·m²")
 
     @model_validator(mode="after")
-    def _distinct_nodes(self) -> "ActuatorConfig":
+    def _distinct_nodes(self) -> ActuatorConfig:
         if self.sun.node_id == self.ring.node_id:
             raise ValueError(f"sun.node_id and ring.node_id must differ, both are {self.sun.node_id}")
         return self
@@ -301,7 +301,7 @@ class Config(_Section):
     experiment: ExperimentConfig = Field(default_factory=ExperimentConfig)
 
     @model_validator(mode="after")
-    def _angles(self) -> "Config":
+    def _angles(self) -> Config:
         # Two checks, so the message blames the field that is out of place.
         e, b = self.experiment, self.bench
         if not b.contact_angle_rad > b.start_angle_rad:

@@ -533,7 +533,7 @@ class SoftLimits:
     def from_plan(cls, cfg: Config, trajectory: ApproachTrajectory, mode: Mode | str, *,
                   speed_factor: float = 1.2, speed_margin_m_s: float = 0.05, lag_m: float = 0.01,
                   start_margin_m: float = 0.02, compression_factor: float = 1.5,
-                  compression_margin_m: float = 0.005, table_points: int = 400) -> "SoftLimits":
+                  compression_margin_m: float = 0.005, table_points: int = 400) -> SoftLimits:
         """The limits for ``trajectory`` (the trial's plan) in ``mode``, on this bench."""
         e, tg = cfg.experiment, cfg.target
         length = trajectory.link_length_m

@@ -38,8 +38,9 @@ stiction tells nothing about the force below its friction.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal, Sequence
+from typing import Literal
 
 from .config import Config
 from .control import (
@@ -165,7 +166,7 @@ class CollisionObserver:
         tau_g = self._gravity_nm(theta_l)
         if self._from_current:
             tau_s, tau_r = self._kt_s * sun_meas.current_a, self._kt_r * ring_meas.current_a
-            if self._use_sun and not math.isfinite(tau_s) or self._use_ring and not math.isfinite(tau_r):
+            if (self._use_sun and not math.isfinite(tau_s)) or (self._use_ring and not math.isfinite(tau_r)):
                 raise ValueError(f"observer: motor current is not a number (sun {sun_meas.current_a!r}, "
                                  f"ring {ring_meas.current_a!r}); use torque_source='command'")
         else:

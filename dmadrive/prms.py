@@ -24,8 +24,9 @@ import asyncio
 import binascii
 import collections
 import time
+from collections.abc import AsyncIterator, Awaitable, Callable, Iterable
 from dataclasses import asdict, dataclass, replace
-from typing import TYPE_CHECKING, AsyncIterator, Awaitable, Callable, Iterable, NamedTuple, Union
+from typing import TYPE_CHECKING, NamedTuple, Union
 
 from firmware_proto.prms_format import (
     CRC_INIT,
@@ -163,7 +164,7 @@ class Calibration:
     def force_n(self, raw: int) -> float:
         return self.gain_n_per_count * raw + self.offset_n - self.tare_n
 
-    def tared(self, raws: Iterable[int]) -> "Calibration":
+    def tared(self, raws: Iterable[int]) -> Calibration:
         """The calibration under which the mean of ``raws`` reads 0 N."""
         values = list(raws)
         if not values:
@@ -172,7 +173,7 @@ class Calibration:
         return replace(self, tare_n=self.gain_n_per_count * mean_raw + self.offset_n)
 
     @classmethod
-    def from_config(cls, prms: PrmsConfig) -> "Calibration":
+    def from_config(cls, prms: PrmsConfig) -> Calibration:
         return cls(prms.gain_n_per_count, prms.offset_n, prms.tare_n)
 
 
@@ -385,7 +386,7 @@ class PrmsParser:
 # ---------------------------------------------------------------------------- reader
 
 StreamPair = tuple[asyncio.StreamReader, asyncio.StreamWriter]
-ConnectFactory = Callable[[], Awaitable[Union[asyncio.StreamReader, StreamPair]]]
+ConnectFactory = Callable[[], Awaitable[asyncio.StreamReader | StreamPair]]
 """An async callable that opens the stream: returns a StreamReader or a (reader, writer)."""
 
 _RECENT_FOR_TARE = 20  # 10 ms at 2 kHz: averages the load-cell noise for tare()
@@ -443,7 +444,7 @@ class PrmsReader:
         self._recent_raw: collections.deque[int] = collections.deque(maxlen=_RECENT_FOR_TARE)
 
     @classmethod
-    def from_stream(cls, stream: asyncio.StreamReader, **kwargs: object) -> "PrmsReader":
+    def from_stream(cls, stream: asyncio.StreamReader, **kwargs: object) -> PrmsReader:
         """A reader over one existing stream (no reconnection; EOF ends the iteration)."""
         kwargs.setdefault("reconnect", False)
         used = False
@@ -475,7 +476,7 @@ class PrmsReader:
         if self._stream is None:
             try:
                 await self._open_once()
-            except (OSError, asyncio.TimeoutError) as exc:
+            except (TimeoutError, OSError) as exc:
                 raise UserError(f"{self.name}: cannot open: {exc}") from None
 
     async def close(self) -> None:
@@ -485,7 +486,7 @@ class PrmsReader:
         self._closed = True
         await self._drop_stream()
 
-    async def __aenter__(self) -> "PrmsReader":
+    async def __aenter__(self) -> PrmsReader:
         await self.open()
         return self
 
@@ -589,7 +590,7 @@ class PrmsReader:
             attempts += 1
             try:
                 await self._open_once()
-            except (OSError, asyncio.TimeoutError):
+            except (TimeoutError, OSError):
                 self.stats.connect_failures += 1
                 await asyncio.sleep(delay)
                 delay = min(delay * 2, self.backoff_max_s)

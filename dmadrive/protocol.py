@@ -23,9 +23,10 @@ from __future__ import annotations
 
 import inspect
 import struct
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from enum import IntEnum, IntFlag
-from typing import Callable, Final, Mapping, TypeVar, Union
+from typing import Final, TypeVar, Union
 
 import can
 import cantools
@@ -35,26 +36,26 @@ import firmware_proto
 from .errors import UserError
 
 __all__ = [
-    "Arm",
-    "ArmReply",
     "BROADCAST_NODE_ID",
     "CYCLE_MODULUS",
+    "FAST_PATH",
+    "MAX_NODE_ID",
+    "POSITION_PERIOD_RAD",
+    "PROTOCOL_VERSION",
+    "Arm",
+    "ArmReply",
     "Command",
     "ControllerState",
     "DecodeError",
     "Decoder",
     "EncodeError",
-    "FAST_PATH",
     "Fault",
     "Feedback",
     "FeedbackStatus",
     "FunctionCode",
     "Heartbeat",
-    "MAX_NODE_ID",
     "Message",
     "OutOfRange",
-    "POSITION_PERIOD_RAD",
-    "PROTOCOL_VERSION",
     "Param",
     "ParamGet",
     "ParamReply",
@@ -156,8 +157,20 @@ class _Field:
     """One DBC signal compiled to integer operations on the little-endian data word."""
 
     __slots__ = (
-        "name", "start", "length", "mask", "sign_bit", "scale", "offset", "unit",
-        "minimum", "maximum", "raw_min", "raw_max", "wraps", "integral",
+        "integral",
+        "length",
+        "mask",
+        "maximum",
+        "minimum",
+        "name",
+        "offset",
+        "raw_max",
+        "raw_min",
+        "scale",
+        "sign_bit",
+        "start",
+        "unit",
+        "wraps",
     )
 
     def __init__(self, message: str, signal: cantools.database.can.Signal) -> None:
@@ -1019,7 +1032,7 @@ class Decoder:
     ``last_error`` the latest reason.
     """
 
-    __slots__ = ("frames", "unknown_ids", "decode_errors", "last_error")
+    __slots__ = ("decode_errors", "frames", "last_error", "unknown_ids")
 
     def __init__(self) -> None:
         self.frames = 0

@@ -24,7 +24,7 @@ import json
 import math
 import time
 from collections.abc import Sequence
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -119,13 +119,13 @@ class RunFolder:
         self._streams: dict[str, CsvStream] = {}
         self._events = (path / "events.jsonl").open("a", encoding="utf-8")
         self.status = "running"
-        self.started_at = datetime.now(timezone.utc)
+        self.started_at = datetime.now(UTC)
 
     @classmethod
-    def create(cls, parent: Path, name: str, stamp: str | None = None) -> "RunFolder":
+    def create(cls, parent: Path, name: str, stamp: str | None = None) -> RunFolder:
         """A new folder ``<stamp>-<name>`` in ``parent`` (``stamp`` None: now, UTC)."""
         parent.mkdir(parents=True, exist_ok=True)
-        stamp = stamp or datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S")
+        stamp = stamp or datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
         base = parent / f"{stamp}-{name}"
         path, n = base, 1
         while path.exists():
@@ -152,7 +152,7 @@ class RunFolder:
         write_json(
             self.path / "status.json",
             {"status": status, "reason": reason, "started_at": self.started_at.isoformat(),
-             "updated_at": datetime.now(timezone.utc).isoformat()},
+             "updated_at": datetime.now(UTC).isoformat()},
         )
 
     def finish(self, status: str, reason: str | None = None, summary: dict[str, Any] | None = None) -> None:
@@ -166,7 +166,7 @@ class RunFolder:
         self.status = status
         self._write_status(status, reason)
 
-    def __enter__(self) -> "RunFolder":
+    def __enter__(self) -> RunFolder:
         return self
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: object) -> None:

@@ -72,7 +72,7 @@ async def main(argv: list[str] | None = None) -> int:
     for name, o in rows:
         print(f"{o.mode + f' {o.period_s * 1e3:g} ms':<16} {'on' if o.envelope else 'off':>3} {name:>6} "
               f"{o.stall_ms:>4g}ms {o.status:>9} {o.contact_speed_m_s:>8.3f} {o.peak_force_n:>7.1f} "
-              f"{o.model_peak_force_n:>7.1f} {str(o.safe):>5}")
+              f"{o.model_peak_force_n:>7.1f} {o.safe!s:>5}")
     return 0 if ok else 1
 
 

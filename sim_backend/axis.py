@@ -39,7 +39,7 @@ class FreeAxis:
                 raise UserError(f"{name}: must be >= 0, got {getattr(self, name)!r}")
 
     @classmethod
-    def from_motor(cls, motor: MotorParams, torque_constant_nm_per_a: float = 0.0302) -> "FreeAxis":
+    def from_motor(cls, motor: MotorParams, torque_constant_nm_per_a: float = 0.0302) -> FreeAxis:
         """The motor of ``motor`` alone on its shaft (its reduction plays no part here)."""
         return cls(motor.inertia_kgm2, motor.coulomb_nm, motor.viscous_nms, torque_constant_nm_per_a)
 

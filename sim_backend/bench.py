@@ -24,8 +24,8 @@ from typing import Any, Literal
 import can
 
 from dmadrive.config import Config, SimFaultsConfig
-from dmadrive.protocol import Fault, FunctionCode, frame_id
 from dmadrive.model.params import Mode
+from dmadrive.protocol import Fault, FunctionCode, frame_id
 
 from .axis import FreeAxis
 from .controller import ControllerParams, SimController
@@ -197,7 +197,7 @@ class SimBench:
         return reader
 
     # -- real time -----------------------------------------------------------------------
-    def start_realtime(self, bus: can.BusABC, prms_port: int = 0) -> "RealtimeHandle":
+    def start_realtime(self, bus: can.BusABC, prms_port: int = 0) -> RealtimeHandle:
         """Run the bench on ``bus`` in a thread and serve the PRMS stream on 127.0.0.1.
 
         The PRMS frames of each period are written by the bench's own thread as its plant

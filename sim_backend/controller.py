@@ -607,11 +607,11 @@ class SimController:
 
 __all__ = [
     "ARM_MAX_AGE_CYCLES",
-    "ControllerParams",
-    "ControllerStats",
     "EVENT_FAULTS",
     "FALLBACK_SYNC_PERIOD_S",
-    "MotorAxis",
     "OVER_CURRENT_RATIO",
+    "ControllerParams",
+    "ControllerStats",
+    "MotorAxis",
     "SimController",
 ]

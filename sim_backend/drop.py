@@ -102,7 +102,7 @@ class DropBench:
         self._device: PrmsTcpDevice | None = None
 
     # -- lockstep ------------------------------------------------------------------------
-    def lockstep_stream(self) -> tuple[asyncio.StreamReader, "asyncio.Task[None]"]:
+    def lockstep_stream(self) -> tuple[asyncio.StreamReader, asyncio.Task[None]]:
         """A stream that gets every frame up to ``record_s``, then EOF, and the task that
         feeds it (cancel it to stop early). Call from inside the running event loop."""
         reader = asyncio.StreamReader(limit=1 << 24)

@@ -66,7 +66,7 @@ def _from_dynamics(name: str, doc: str) -> property:
 class PlantAxis:
     """One motor as its controller sees it (the MotorAxis protocol of sim_backend.controller)."""
 
-    def __init__(self, plant: "DmaPlant", index: int) -> None:
+    def __init__(self, plant: DmaPlant, index: int) -> None:
         self._plant = plant
         self._i = index
 

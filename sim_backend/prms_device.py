@@ -26,8 +26,8 @@ import select
 import socket
 import threading
 import time
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Iterable, Sequence
 
 from firmware_proto.prms_format import (
     FRAME_LEN,
@@ -291,7 +291,7 @@ class _PacedDevice:
         with self.lock:
             self.source.faults.add_disconnect(self.now_s(), duration_s)
 
-    def start(self) -> "_PacedDevice":
+    def start(self) -> _PacedDevice:
         self._open()
         self._t0 = time.perf_counter()
         self._thread = threading.Thread(target=self._run, name=type(self).__name__, daemon=True)
@@ -305,7 +305,7 @@ class _PacedDevice:
             self._thread = None
         self._close()
 
-    def __enter__(self) -> "_PacedDevice":
+    def __enter__(self) -> _PacedDevice:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:

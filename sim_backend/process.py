@@ -263,12 +263,12 @@ class ProcessBench:
         """``time.perf_counter()`` (system-wide CLOCK_MONOTONIC) at the bench's plant time 0."""
         return float(self._epoch.value)
 
-    def start(self) -> "ProcessBench":
+    def start(self) -> ProcessBench:
         """:meth:`spawn` and :meth:`wait_ready`."""
         self.spawn()
         return self.wait_ready()
 
-    def spawn(self) -> "ProcessBench":
+    def spawn(self) -> ProcessBench:
         """Start the child; returns at once. Call it from a thread that outlives the bench
         (the event loop's: on Linux the child dies with the thread that spawned it).
 
@@ -300,7 +300,7 @@ class ProcessBench:
         self._ctrl = parent_ctrl
         return self
 
-    def wait_ready(self) -> "ProcessBench":
+    def wait_ready(self) -> ProcessBench:
         """Block until the child's bench runs (it warms up first); may run in any thread."""
         parent_ctrl, host_sock = self._ctrl, self._host_sock
         assert parent_ctrl is not None and host_sock is not None, "spawn() first"
@@ -351,7 +351,7 @@ class ProcessBench:
             self._ctrl.close()
             self._ctrl = None
 
-    def __enter__(self) -> "ProcessBench":
+    def __enter__(self) -> ProcessBench:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:

@@ -74,7 +74,7 @@ class RealtimeRunner:
         self._thread: threading.Thread | None = None
         self._t0 = time.perf_counter()
 
-    def start(self) -> "RealtimeRunner":
+    def start(self) -> RealtimeRunner:
         if self._thread is not None:
             raise RuntimeError("runner already started")
         self._thread = threading.Thread(target=self._run, name="dmadrive-sim-bench", daemon=True)
@@ -87,7 +87,7 @@ class RealtimeRunner:
             self._thread.join(timeout_s)
             self._thread = None
 
-    def __enter__(self) -> "RealtimeRunner":
+    def __enter__(self) -> RealtimeRunner:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:

@@ -167,9 +167,9 @@ class CommandSplitter:
         self._pending = ""
         self._max_chars = max_chars
 
-    def feed(self, data: bytes) -> list[Union[Command, Garbage]]:
+    def feed(self, data: bytes) -> list[Command | Garbage]:
         buf = self._pending + data.decode("ascii", errors="replace")
-        out: list[Union[Command, Garbage]] = []
+        out: list[Command | Garbage] = []
         pos = 0
         while True:
             start = buf.find("<", pos)
@@ -195,7 +195,7 @@ class CommandSplitter:
             pos = end + 1
 
     @staticmethod
-    def _add_garbage(out: list[Union[Command, Garbage]], text: str) -> None:
+    def _add_garbage(out: list[Command | Garbage], text: str) -> None:
         if text.strip():
             out.append(Garbage(text.strip()))
 
@@ -710,7 +710,7 @@ class SocketcandServer:
     async def _wait_changed(self, timeout_s: float) -> None:
         try:
             await asyncio.wait_for(self._changed.wait(), max(timeout_s, 0.0))
-        except asyncio.TimeoutError:
+        except TimeoutError:
             pass
 
 

@@ -39,7 +39,7 @@ class StallProbe:
         self.worst_stall_s = 0.0
         self._proc: subprocess.Popen[str] | None = None
 
-    def __enter__(self) -> "StallProbe":
+    def __enter__(self) -> StallProbe:
         self._proc = subprocess.Popen([sys.executable, "-c", _PROBE], stdin=subprocess.PIPE,
                                       stdout=subprocess.PIPE, text=True)
         assert self._proc.stdout is not None

@@ -95,9 +95,8 @@ async def test_the_actuator_keeps_gc_out_of_a_real_time_trial_and_restores_it() 
 async def test_a_lockstep_trial_leaves_gc_alone_unless_asked() -> None:
     from .test_canbus_benches import open_bench
 
-    async with open_bench("lockstep") as bench:
-        async with bench.actuator():
-            assert gc.isenabled()
+    async with open_bench("lockstep") as bench, bench.actuator():
+        assert gc.isenabled()
     async with open_bench("lockstep") as bench:
         async with bench.actuator(pause_gc=True):
             assert not gc.isenabled()

@@ -101,7 +101,7 @@ def test_timing_reports_every_key(capsys: pytest.CaptureFixture[str], bench: str
     # the two this loaded machine gives is not this test's business, only that they agree.
     assert code == (0 if data["ok"] else 1) and data["ok"] == data["verdict"].startswith("PASS")
     assert data["ok"] <= data["passed"]  # a fault fails a run whose figures passed, never the reverse
-    assert TIMING_KEYS <= set(data)
+    assert set(data) >= TIMING_KEYS
     assert data["bench"] == bench
     # The bench's own log came back (from the child process, for "process"): commands
     # were seen arriving, so latencies exist and not every cycle counts as missed.

@@ -31,8 +31,8 @@ def test_watchdog_stays_longer_than_the_lease_and_fits_the_wire() -> None:
 
 def test_actuator_from_config_converts_ms_to_cycles() -> None:
     from dmadrive.actuator import Actuator
-    from sim_backend.bench import free_lockstep_bus
     from dmadrive.canbus import CanLink
+    from sim_backend.bench import free_lockstep_bus
 
     for period_ms, cycles in ((1.0, 20), (5.0, 4)):
         cfg = Config()

@@ -7,7 +7,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dmadrive.model import ActuatorParams, MotorParams, PaddingParams, TargetParams, gamma_opt, mass_matrix, motor_speeds_rad_s
+from dmadrive.model import (
+    ActuatorParams,
+    MotorParams,
+    PaddingParams,
+    TargetParams,
+    gamma_opt,
+    mass_matrix,
+    motor_speeds_rad_s,
+)
 from dmadrive.model.collision import closed_form_collision, collision_energy_j, simulate_collision
 from dmadrive.model.inertia import reflected_inertia_kgm2
 from dmadrive.model.params import Mode

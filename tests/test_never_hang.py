@@ -20,8 +20,8 @@ from dmadrive.actuator import Actuator, DeadlineMissed, TxOverflow
 from dmadrive.canbus import CanLink
 from dmadrive.config import Config
 from sim_backend.bench import make_sim_controllers
-from sim_backend.lockstep import LockstepBus
 from sim_backend.core import BenchCore
+from sim_backend.lockstep import LockstepBus
 from sim_backend.process import PipeBus, TxQueueFull
 from sim_backend.runner import RealtimeRunner
 

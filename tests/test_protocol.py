@@ -193,7 +193,7 @@ def test_every_dbc_message_is_covered_and_ids_follow_the_priority_order() -> Non
         v for k, v in ids.items() if k not in ("SYNC", "COMMAND", "FEEDBACK")
     )
     assert P.PROTOCOL_VERSION == DB.dbc.attributes["DmaProtocolVersion"].value >= 1
-    assert P.CYCLE_MODULUS == 2 ** signal("SYNC", "Cycle").length
+    assert 2 ** signal("SYNC", "Cycle").length == P.CYCLE_MODULUS
     assert P.frame_id(P.FunctionCode.FEEDBACK, 2) == 0x032
 
 

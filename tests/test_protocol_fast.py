@@ -9,7 +9,8 @@ or not (any payload, any length), it decodes the same message or raises the same
 from __future__ import annotations
 
 import math
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import can
 import pytest
@@ -28,7 +29,7 @@ def _outcome(fn: Callable[[], Any]) -> tuple[str, Any]:
     """What a call did: ("frame", its attributes), ("message", type and repr) or ("error", type and text)."""
     try:
         out = fn()
-    except Exception as exc:  # noqa: BLE001 - the point is to compare whatever is raised
+    except Exception as exc:
         return "error", (type(exc), str(exc))
     if isinstance(out, can.Message):
         return "frame", tuple(bytes(out.data) if s == "data" else getattr(out, s) for s in FRAME_SLOTS)
@@ -71,7 +72,7 @@ statuses = st.one_of(st.integers(0, 15).map(P.FeedbackStatus), st.integers(-64, 
 def test_the_per_cycle_messages_are_on_the_fast_path() -> None:
     # If this fails after a DBC change, the fast functions no longer match the layout and
     # the message fell back to the generic codec: correct, but slow. Update the fast path.
-    assert P.FAST_PATH == {"SYNC", "COMMAND", "FEEDBACK"}
+    assert {"SYNC", "COMMAND", "FEEDBACK"} == P.FAST_PATH
     assert P._ENCODERS[P.Command] is not P._GENERIC_ENCODERS[P.Command]
 
 

@@ -11,7 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from dmadrive.cli import app
-from dmadrive.config import load_config
+from dmadrive.config import TunedObserver, load_config
 from dmadrive.experiments.trial import TrialSpec, run_trial
 from dmadrive.experiments.tune import (
     CANDIDATE_TIME_CONSTANTS_CYCLES,
@@ -20,7 +20,6 @@ from dmadrive.experiments.tune import (
     pick_observer,
     write_tuned,
 )
-from dmadrive.config import TunedObserver
 from dmadrive.model import Mode
 
 

@@ -15,7 +15,7 @@ import math
 import time
 import tomllib
 from pathlib import Path
-from typing import Annotated, Any, Optional
+from typing import Annotated, Any
 
 import typer
 
@@ -169,16 +169,16 @@ def _format(fit: Identification, seconds: float) -> list[str]:
 @app.command("identify")
 def identify(
     trace: Annotated[Path, typer.Argument(help="CSV with t_s,force_n (any rate), or a run folder")],
-    mass: Annotated[Optional[float], typer.Option(
+    mass: Annotated[float | None, typer.Option(
         "--mass", help="the dropped mass, kg (a ball-drop run folder gives it)")] = None,
-    speed: Annotated[Optional[float], typer.Option("--speed", help="its speed at contact, m/s (or --height)")] = None,
-    height: Annotated[Optional[float], typer.Option(
+    speed: Annotated[float | None, typer.Option("--speed", help="its speed at contact, m/s (or --height)")] = None,
+    height: Annotated[float | None, typer.Option(
         "--height", help="its free-fall height above the target, m")] = None,
-    k_h: Annotated[Optional[float], typer.Option(
+    k_h: Annotated[float | None, typer.Option(
         "--k-h", help="PRMS spring stiffness k_h, N/m (default: the run's, or --config's)")] = None,
     config: Path = CONFIG_OPTION,
-    plot: Annotated[Optional[Path], typer.Option("--plot", help="write the trace and the fit to this PNG")] = None,
-    write_config: Annotated[Optional[Path], typer.Option(
+    plot: Annotated[Path | None, typer.Option("--plot", help="write the trace and the fit to this PNG")] = None,
+    write_config: Annotated[Path | None, typer.Option(
         "--write-config", help="store the result as the target section of this TOML config")] = None,
     popsize: Annotated[int, typer.Option(
         "--popsize", min=4, help="differential evolution: population per parameter")] = FitOptions.popsize,

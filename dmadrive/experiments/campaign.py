@@ -24,15 +24,23 @@ import os
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 from ..config import Config, Reaction, config_to_dict
 from ..errors import UserError
 from ..model.params import Mode
 from ..record import write_json
-from .common import (ExperimentResult, OnFolder, Progress, experiment_dir, experiment_status, repeat_specs,
-                     run_trials, write_experiment_status)
+from .common import (
+    ExperimentResult,
+    OnFolder,
+    Progress,
+    experiment_dir,
+    experiment_status,
+    repeat_specs,
+    run_trials,
+    write_experiment_status,
+)
 from .dma import CAMPAIGN_GAMMAS
 from .reaction import reaction_for
 from .sampling_rate import DEFAULT_REACTION, DMA_GAMMA, PERIODS_S
@@ -143,7 +151,7 @@ async def _run_parallel(
     progress: Progress | None, jobs: int,
 ) -> ExperimentResult:
     write_json(folder / "config.json", config_to_dict(cfg))
-    started_at = datetime.now(timezone.utc)
+    started_at = datetime.now(UTC)
     write_experiment_status(folder, started_at, "running", None, [], len(specs))
     results: list[TrialResult | None] = [None] * len(specs)
     status: tuple[str, str | None] = ("failed", "the campaign stopped before its end")

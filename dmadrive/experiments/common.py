@@ -5,7 +5,7 @@ from __future__ import annotations
 import asyncio
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -36,7 +36,7 @@ class ExperimentResult:
 
 def experiment_dir(out_dir: Path, kind: str) -> Path:
     """A fresh folder ``<out>/<UTC stamp>-<kind>`` for one experiment."""
-    stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S")
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
     base = out_dir / f"{stamp}-{kind}"
     path, n = base, 1
     while path.exists():
@@ -66,7 +66,7 @@ async def run_trials(
     The folder's own ``status.json`` says "running", then how the experiment ended (see
     :func:`experiment_status`)."""
     folder = experiment_dir(out_dir, kind) if folder is None else folder
-    started_at = datetime.now(timezone.utc)
+    started_at = datetime.now(UTC)
     write_experiment_status(folder, started_at, "running", None, [], len(specs))
     if on_folder:
         on_folder(folder)
@@ -113,7 +113,7 @@ def write_experiment_status(folder: Path, started_at: datetime, status: str, rea
         counts[t.status] = counts.get(t.status, 0) + 1
     write_json(folder / "status.json", {
         "status": status, "reason": reason, "started_at": started_at.isoformat(),
-        "updated_at": datetime.now(timezone.utc).isoformat(),
+        "updated_at": datetime.now(UTC).isoformat(),
         "trials_planned": planned, "trials_run": len(trials), "trials_by_status": counts,
     })
 

@@ -12,9 +12,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
-from ..config import Config
+from ..config import Config, Reaction
 from ..model.params import Mode
-from ..config import Reaction
 from .common import ExperimentResult, OnFolder, Progress, repeat_specs, run_trials
 from .reaction import reaction_for
 from .trial import TrialSpec

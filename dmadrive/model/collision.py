@@ -285,7 +285,7 @@ class LinearContactModel:
         coulomb_n=0.0,
         padding: PaddingParams | None = None,
         weight_n=None,
-    ) -> "LinearContactModel":
+    ) -> LinearContactModel:
         k_c, c_c = contact_layer(target, padding)
         accel = robot_acceleration_m_s2(m_r_kg, gravity, weight_n)
         return cls(m_r_kg, target.k_h, target.m_h, k_c, c_c, c_act_n_s_per_m, accel, coulomb_n)

@@ -39,7 +39,7 @@ from dmadrive.model import Mode
 from sim_backend.core import BenchCore
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import lockstep  # noqa: E402  (the sibling benchmark: whole stack and bench alone)
+import lockstep
 
 #: the BenchCore entry points through which the host's recv/send run the bench
 _BENCH_ENTRIES = ("tick", "deliver", "due_late_frames", "poll")
