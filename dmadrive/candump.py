@@ -96,7 +96,10 @@ class CandumpWriter:
         self.path = Path(path)
         self.channel = channel
         self.flush_period_s = flush_period_s
-        self._file: IO[str] | None = open(self.path, "a" if append else "w", encoding="ascii", newline="\n")
+        # The writer owns the file for its lifetime; close() (or the context manager) ends it.
+        self._file: IO[str] | None = open(  # noqa: SIM115
+            self.path, "a" if append else "w", encoding="ascii", newline="\n"
+        )
         self._lines: list[str] = []
         self._lines_lock = threading.Lock()  # held only to append or swap the list
         self._io_lock = threading.Lock()  # serialises file writes between flusher and callers

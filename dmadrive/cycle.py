@@ -39,6 +39,7 @@ arrival times, robust against bursts of queued SYNCs.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -357,7 +358,7 @@ def median_interval_period_s(syncs: Sequence[tuple[float, int]], nominal_s: floa
     bursts give near-zero intervals, but as long as most intervals are not bursts the
     median is the period."""
     pts = _unwrapped(syncs, nominal_s)
-    per = sorted((b[0] - a[0]) / (b[1] - a[1]) for a, b in zip(pts, pts[1:], strict=False))
+    per = sorted((b[0] - a[0]) / (b[1] - a[1]) for a, b in itertools.pairwise(pts))
     if not per:
         return _NAN
     n = len(per)

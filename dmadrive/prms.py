@@ -26,7 +26,7 @@ import collections
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable, Iterable
 from dataclasses import asdict, dataclass, replace
-from typing import TYPE_CHECKING, NamedTuple, Union
+from typing import TYPE_CHECKING, NamedTuple
 
 from firmware_proto.prms_format import (
     CRC_INIT,
@@ -147,7 +147,7 @@ class Reconnected:
     down_s: float
 
 
-PrmsEvent = Union[PrmsSample, CrcError, Gap, Resync, SequenceReset, Stall, Disconnected, Reconnected]
+PrmsEvent = PrmsSample | CrcError | Gap | Resync | SequenceReset | Stall | Disconnected | Reconnected
 
 
 # ---------------------------------------------------------------------- calibration

@@ -26,7 +26,7 @@ import struct
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from enum import IntEnum, IntFlag
-from typing import Final, TypeVar, Union
+from typing import Final, TypeVar
 
 import can
 import cantools
@@ -502,7 +502,7 @@ class ArmReply:
     armed: bool
 
 
-Message = Union[Sync, Command, Feedback, Heartbeat, StateRequest, ParamSet, ParamGet, ParamReply, Arm, ArmReply]
+Message = Sync | Command | Feedback | Heartbeat | StateRequest | ParamSet | ParamGet | ParamReply | Arm | ArmReply
 
 
 # --------------------------------------------------------------------------- encode

@@ -127,7 +127,7 @@ class PrmsForceSink:
 
     def push(self, times_s: Sequence[float], forces_n: Sequence[float]) -> None:
         rate = self.source.rate_hz
-        for t, f in zip(times_s, forces_n):
+        for t, f in zip(times_s, forces_n, strict=True):
             k = round(t * rate)
             i = k % self.RING
             self._f[i] = f

@@ -575,7 +575,7 @@ class SimController:
         elif request is StateRequestKind.DISABLE:
             if state is ControllerState.ENABLED:
                 out = self._set_state(ControllerState.IDLE)
-        elif request is StateRequestKind.CLEAR_FAULTS:
+        elif request is StateRequestKind.CLEAR_FAULTS:  # noqa: SIM102 (one branch per request, as above)
             if state is ControllerState.FAULT:
                 causes = self._causes(self.axis.measure(), check_velocity=True, check_envelope=True)
                 remaining = self.faults & causes & ~EVENT_FAULTS

@@ -68,7 +68,6 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Union
 
 import can
 
@@ -244,7 +243,7 @@ class BenchQuery:
     expected: dict[str, str]
 
 
-Event = Union[Reply, FrameReceived, Malformed, ModeChanged, Close, BenchQuery]
+Event = Reply | FrameReceived | Malformed | ModeChanged | Close | BenchQuery
 
 #: the verb of the bench check (see the module docstring)
 BENCH_QUERY_VERB = "dmadrive_bench"

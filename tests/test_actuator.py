@@ -8,6 +8,7 @@ lockstep bus, whose time is virtual and deterministic; nothing here asserts wall
 from __future__ import annotations
 
 import asyncio
+import itertools
 import math
 import signal
 
@@ -199,9 +200,9 @@ async def test_cycles_run_across_the_counter_wrap_and_positions_unwrap() -> None
                 cycles.append(res.cycle)
                 positions.append(res.sun.position_rad)  # type: ignore[union-attr]
                 truth.append(bench.sun.axis.position_rad)
-    assert all((b - a) % protocol.CYCLE_MODULUS == 1 for a, b in zip(cycles, cycles[1:]))
+    assert all((b - a) % protocol.CYCLE_MODULUS == 1 for a, b in itertools.pairwise(cycles))
     assert positions[-1] > protocol.POSITION_PERIOD_RAD / 2  # the wire's value wrapped
-    assert all(b >= a - 1e-3 for a, b in zip(positions, positions[1:]))
+    assert all(b >= a - 1e-3 for a, b in itertools.pairwise(positions))
     # the sample of cycle k is the shaft at SYNC k; truth is read one plant step later
     assert positions[-1] == pytest.approx(truth[-1], abs=0.5)
 

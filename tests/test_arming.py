@@ -33,7 +33,8 @@ async def test_the_armed_cut_off_falls_on_the_cycle_the_host_cuts_at(tmp_path: P
     res = await run_trial(Config(), TrialSpec(mode, None, period_ms * 1e-3), tmp_path, backend_factory=capture(backends))
     assert res.status == "completed"
     bench = backends[0].bench
-    rows = list(csv.DictReader(open(Path(res.run_dir) / "cycles.csv")))
+    with open(Path(res.run_dir) / "cycles.csv") as f:
+        rows = list(csv.DictReader(f))
     last_driven = max(i for i, r in enumerate(rows) if float(r["tau_sun_nm"]) or float(r["tau_ring_nm"]))
     host_cut_cycle = int(rows[last_driven + 1]["cycle"])
     env = plan_envelope(Controller(Config(), mode, None, period_ms * 1e-3).trajectory,

@@ -157,7 +157,7 @@ def test_hardware_backend_names_the_interface_it_cannot_open() -> None:
 
 
 def test_unknown_backend_kind_is_a_user_error() -> None:
-    with pytest.raises(UserError, match="backend.kind"):
+    with pytest.raises(UserError, match=r"backend\.kind"):
         open_backend(Config(), "telepathy")
 
 

@@ -119,7 +119,7 @@ def run_cli(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, s
 ])
 def test_bad_jobs_is_one_error_line_exit_2(capsys: pytest.CaptureFixture[str], tmp_path: Path,
                                           argv: tuple[str, ...], text: str) -> None:
-    code, out, err = run_cli(capsys, *argv, "--out", str(tmp_path))
+    code, _out, err = run_cli(capsys, *argv, "--out", str(tmp_path))
     assert code == 2
     assert text in err and "Traceback" not in err
     assert not any(tmp_path.iterdir())

@@ -75,7 +75,7 @@ def test_round_trip_standard_frames_dlc_0_to_8(tmp_path: Path) -> None:
     got = read_candump(path)
     assert got.truncated_lines == 0
     assert len(got) == 9
-    for a, b in zip(sent, got):
+    for a, b in zip(sent, got, strict=True):
         _same(a, b)
         assert b.channel == "can0"
 

@@ -92,7 +92,7 @@ def test_bad_input_is_one_line_and_exit_2(capsys: pytest.CaptureFixture[str], ar
 
 
 def test_no_command_prints_the_help_whole(capsys: pytest.CaptureFixture[str]) -> None:
-    code, out, err = cli(capsys)
+    code, _out, err = cli(capsys)
     assert code == 2 and "Usage: dmadrive" in err and "run " in err and not err.startswith("error:")
 
 
@@ -115,7 +115,7 @@ def test_a_start_up_error_is_exit_2_in_one_line(capsys: pytest.CaptureFixture[st
     # The ring controller never speaks: the actuator cannot start (an ActuatorError).
     f = tmp_path / "silent.toml"
     f.write_text('[sim.faults]\nsilent = "ring"\nsilent_at_s = 0.0\n')
-    code, out, err = cli(capsys, "run", "sda-sun", "--config", str(f), "--out", str(tmp_path), "--json")
+    code, out, _err = cli(capsys, "run", "sda-sun", "--config", str(f), "--out", str(tmp_path), "--json")
     assert code == 2
     assert "ring" in json_error(out)["error"]
 

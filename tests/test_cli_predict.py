@@ -145,7 +145,7 @@ def test_predict_reads_the_target_from_a_config(capsys, tmp_path: Path) -> None:
     ],
 )
 def test_bad_input_exits_2_with_one_line(capsys, argv: list[str], message: str) -> None:
-    code, out, err = run(capsys, *argv)
+    code, _out, err = run(capsys, *argv)
     assert code == 2
     assert message in err
     assert err.count("\n") == 1 and err.startswith("error: ")

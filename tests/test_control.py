@@ -211,7 +211,7 @@ def test_torques_stay_within_limits_whatever_the_measurements(mode: str, times: 
     cfg = Config()
     ctl = Controller(cfg, mode, None, 1e-3)
     lim_s, lim_r = torque_limit_nm(cfg)
-    for t, (ps, vs, pr, vr) in zip(sorted(times), meas):
+    for t, (ps, vs, pr, vr) in zip(sorted(times), meas, strict=False):  # two independent draws
         ts, tr = ctl.update(t, MotorMeasurement(ps, vs, 0.0), MotorMeasurement(pr, vr, 0.0))
         assert abs(ts) <= lim_s and abs(tr) <= lim_r
 

@@ -57,11 +57,12 @@ def one_dof_peak(m_r: float, c_act: float, f_c: float, target: TargetParams, v0:
         return k_d * (y[0] - y[2]) + c_d * (y[1] - y[3]) if contact else 0.0
 
     while t < t_end:
+        # rhs and the events are used by this iteration's solve_ivp only, with its slip and contact.
         def rhs(_t: float, y: np.ndarray) -> list[float]:
             f = f_env(y)
-            a = 0.0 if slip == 0 else (f_g - f - c_act * y[1] - f_c * slip) / m_r
-            dl = (y[1] - y[3]) if contact else (-k_d / c_d * y[4] if c_d > 0 else 0.0)
-            return [y[1] if slip else 0.0, a, y[3], (f - k_h * y[2]) / m_h, dl]
+            a = 0.0 if slip == 0 else (f_g - f - c_act * y[1] - f_c * slip) / m_r  # noqa: B023
+            dl = (y[1] - y[3]) if contact else (-k_d / c_d * y[4] if c_d > 0 else 0.0)  # noqa: B023
+            return [y[1] if slip else 0.0, a, y[3], (f - k_h * y[2]) / m_h, dl]  # noqa: B023
 
         events = []
         if contact:
@@ -81,7 +82,7 @@ def one_dof_peak(m_r: float, c_act: float, f_c: float, target: TargetParams, v0:
         peak_fn.direction = -1
         sol = solve_ivp(rhs, (t, t_end), y, method="DOP853", rtol=1e-12, atol=1e-15,
                         events=[*fns, peak_fn])
-        for tp, yp in zip(sol.t_events[-1], sol.y_events[-1]):
+        for tp, yp in zip(sol.t_events[-1], sol.y_events[-1], strict=True):
             if k_h * yp[2] > best[0]:
                 best = (k_h * yp[2], tp)
         if sol.status != 1:
@@ -362,7 +363,7 @@ def test_bad_collision_input_names_the_problem(kwargs: dict, match: str) -> None
 def test_bad_dynamics_input_names_the_problem() -> None:
     with pytest.raises(ValueError, match="locked"):
         DmaDynamics(ACT, LINK, TARGET, locked="carrier")  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match="target.k_h"):
+    with pytest.raises(ValueError, match=r"target\.k_h"):
         DmaDynamics(ACT, LINK, dc.replace(TARGET, k_h=-1.0))
     with pytest.raises(ValueError, match="torque_lag_s"):
         DmaDynamics(ACT, LINK, TARGET, torque_lag_s=-1.0)

@@ -23,9 +23,9 @@ def test_watchdog_is_the_same_time_at_every_period(period_ms: float, cycles: int
 
 def test_watchdog_stays_longer_than_the_lease_and_fits_the_wire() -> None:
     assert watchdog_cycles_for(20.0, 5e-3, hold_cycles=6) == 7
-    with pytest.raises(UserError, match="controller.watchdog_ms: 300 ms is 600 cycles"):
+    with pytest.raises(UserError, match=r"controller\.watchdog_ms: 300 ms is 600 cycles"):
         watchdog_cycles_for(300.0, 0.5e-3, hold_cycles=2)
-    with pytest.raises(UserError, match="controller.watchdog_ms: must be > 0"):
+    with pytest.raises(UserError, match=r"controller\.watchdog_ms: must be > 0"):
         watchdog_cycles_for(math.nan, 1e-3, hold_cycles=2)
 
 

@@ -3,6 +3,8 @@ on peak force), and its plumbing."""
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -67,7 +69,7 @@ def test_chunks_and_progress() -> None:
     whole = sweep_collisions(m, 50e3, 0.5, gravity=True)
     chunked = sweep_collisions(m, 50e3, 0.5, gravity=True, chunk_size=3, progress=seen.append)
     np.testing.assert_allclose(chunked.peak_force_n, whole.peak_force_n, rtol=1e-12)
-    assert seen[-1] == 1.0 and all(b >= a for a, b in zip(seen, seen[1:]))
+    assert seen[-1] == 1.0 and all(b >= a for a, b in itertools.pairwise(seen))
 
 
 def test_explicit_window() -> None:

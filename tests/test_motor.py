@@ -182,5 +182,5 @@ async def test_arm_cutoff_is_refused_outside_enabled_and_confirmed_by_its_read_b
         assert bench.ring.armed_at_cycle is None  # addressed to the sun only
         reply = await sun.arm_cutoff(bench.sun.cycle, 0)
         assert not reply.armed and bench.sun.armed_at_cycle is None
-        with pytest.raises(protocol.OutOfRange, match="ARM.CutoffAfter"):
+        with pytest.raises(protocol.OutOfRange, match=r"ARM\.CutoffAfter"):
             await sun.arm_cutoff(0, 70_000)

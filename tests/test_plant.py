@@ -122,7 +122,7 @@ def run_trace(cfg: Config) -> list[float]:
     out = []
     plant.sun_axis.command_current(2.0)
     plant.ring_axis.command_current(1.2)
-    for k in range(300):
+    for _k in range(300):
         t = plant.t_s
         out += plant.step(1e-3, [t + 5e-4, t + 1e-3])
         out += list(plant.sun_axis.measure()) + list(plant.ring_axis.measure())

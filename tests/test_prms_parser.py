@@ -3,6 +3,8 @@ gaps across the counter's wrap, calibration. Sans-IO: bytes in, events out."""
 
 from __future__ import annotations
 
+import itertools
+
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -31,7 +33,7 @@ def frames(start_seq: int, count: int, t0_us: int = 0) -> list[bytes]:
 def feed_all(parser: PrmsParser, data: bytes, cuts: list[int] | None = None) -> list:
     events: list = []
     points = sorted({0, len(data), *(c for c in (cuts or []) if 0 < c < len(data))})
-    for a, b in zip(points, points[1:]):
+    for a, b in itertools.pairwise(points):
         events += parser.feed(data[a:b])
     return events
 
@@ -88,7 +90,7 @@ def test_every_valid_frame_exactly_once_through_garbage_and_cuts(
     start: int, gaps: list[bytes], tail: bytes, cuts: list[int]
 ) -> None:
     real = frames(start, len(gaps))
-    stream = b"".join(g + f for g, f in zip(gaps, real)) + tail
+    stream = b"".join(g + f for g, f in zip(gaps, real, strict=True)) + tail
     parser = PrmsParser()
     got = [key(s) for s in samples(feed_all(parser, stream, cuts))]  # never raises
     assert got == valid_frames_by_brute_force(stream)

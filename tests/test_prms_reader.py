@@ -125,7 +125,7 @@ async def test_reconnects_with_backoff_after_the_stream_ends() -> None:
 
 async def test_first_connection_failure_is_a_user_error_naming_the_port() -> None:
     reader = open_prms_reader("socket://127.0.0.1:1", stall_timeout_s=None)
-    with pytest.raises(UserError, match="127.0.0.1:1"):
+    with pytest.raises(UserError, match=r"127\.0\.0\.1:1"):
         await reader.open()
 
 

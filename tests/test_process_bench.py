@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import socket
 import time
 
@@ -75,7 +76,7 @@ def test_process_bench_beats_at_its_period_and_serves_the_prms() -> None:
                 counters.append(protocol.decode(m).cycle)
         # 1 ms period: a few hundred SYNCs in half a second even on a busy machine, in order.
         assert len(counters) > 100
-        assert all((b - a) % protocol.CYCLE_MODULUS >= 1 for a, b in zip(counters, counters[1:]))
+        assert all((b - a) % protocol.CYCLE_MODULUS >= 1 for a, b in itertools.pairwise(counters))
         bus.shutdown()
 
 

@@ -177,7 +177,7 @@ def test_arm_and_arm_reply_round_trip_and_cantools(node: int, cycle: int, after:
 
 
 def test_arm_refuses_a_cut_off_beyond_its_16_bits() -> None:
-    with pytest.raises(P.OutOfRange, match="ARM.CutoffAfter"):
+    with pytest.raises(P.OutOfRange, match=r"ARM\.CutoffAfter"):
         P.encode(P.Arm(1, 0, 65536))
 
 
@@ -245,9 +245,9 @@ def test_out_of_range_is_refused_naming_the_signal_and_range(msg: P.Message, nam
 
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
 def test_non_finite_torque_is_refused(bad: float) -> None:
-    with pytest.raises(P.OutOfRange, match="COMMAND.TauSun"):
+    with pytest.raises(P.OutOfRange, match=r"COMMAND\.TauSun"):
         P.encode(P.Command(0, bad, 0.0))
-    with pytest.raises(P.OutOfRange, match="FEEDBACK.Position"):
+    with pytest.raises(P.OutOfRange, match=r"FEEDBACK\.Position"):
         P.encode(P.Feedback(1, 0, bad, 0.0, 0.0, P.FeedbackStatus(0)))
 
 
@@ -321,7 +321,7 @@ def test_decode_does_not_range_check_but_check_range_does() -> None:
     frame = raw_frame(0x020, bytes([0]) + (30000).to_bytes(2, "little", signed=True) + bytes(2))
     cmd = P.decode(frame)
     assert isinstance(cmd, P.Command) and cmd.tau_sun_nm == pytest.approx(0.6)
-    with pytest.raises(P.OutOfRange, match="COMMAND.TauSun"):
+    with pytest.raises(P.OutOfRange, match=r"COMMAND\.TauSun"):
         P.check_range(cmd)
 
 
@@ -337,9 +337,9 @@ def reference_frame_bits(frame: can.Message) -> int:
         return [int(c) for c in format(value, f"0{width}b")]
 
     if frame.is_extended_id:
-        stream = [0] + bits(arb >> 18, 11) + [1, 1] + bits(arb & 0x3FFFF, 18) + [rtr, 0, 0]
+        stream = [0, *bits(arb >> 18, 11), 1, 1, *bits(arb & 0x3FFFF, 18), rtr, 0, 0]
     else:
-        stream = [0] + bits(arb, 11) + [rtr, 0, 0]
+        stream = [0, *bits(arb, 11), rtr, 0, 0]
     stream += bits(dlc, 4)
     if not rtr:
         for byte in frame.data:
@@ -405,7 +405,7 @@ def test_frame_bits_known_cases() -> None:
 )
 def test_one_kilohertz_cycle_uses_under_half_the_bus(cycle, tau_sun, tau_ring, feedbacks) -> None:  # type: ignore[no-untyped-def]
     frames_ = [P.encode(P.Sync(cycle)), P.encode(P.Command(cycle, tau_sun, tau_ring))]
-    frames_ += [P.encode(P.Feedback(node, cycle, *fb)) for node, fb in zip((1, 2), feedbacks)]
+    frames_ += [P.encode(P.Feedback(node, cycle, *fb)) for node, fb in zip((1, 2), feedbacks, strict=True)]
     bits_per_cycle = sum(P.frame_bits(f) for f in frames_)
     assert bits_per_cycle * 1000 < 0.5 * 1_000_000
 

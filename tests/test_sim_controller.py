@@ -510,7 +510,7 @@ def test_lease_ends_after_two_syncs_without_a_command_and_a_new_command_applies_
 def test_lease_length_is_the_hold_cycles_parameter(hold: int) -> None:
     b = Bench()
     b.enable()
-    reply = [m for m in b.send(P.ParamSet(1, Param.HOLD_CYCLES, hold)) if isinstance(m, P.ParamReply)][0]
+    reply = next(m for m in b.send(P.ParamSet(1, Param.HOLD_CYCLES, hold)) if isinstance(m, P.ParamReply))
     assert reply.ok and reply.value == hold
     b.step(0.05)
     held = 0
@@ -526,7 +526,7 @@ def test_hold_cycles_must_stay_below_the_watchdog() -> None:
     b = Bench(watchdog_cycles=5)
     b.boot()
     for param, value in ((Param.HOLD_CYCLES, 5), (Param.HOLD_CYCLES, 9)):
-        reply = [m for m in b.send(P.ParamSet(1, param, value)) if isinstance(m, P.ParamReply)][0]
+        reply = next(m for m in b.send(P.ParamSet(1, param, value)) if isinstance(m, P.ParamReply))
         assert not reply.ok and reply.value == 2
     reply = [m for m in b.send(P.ParamSet(1, Param.HOLD_CYCLES, 4)) if isinstance(m, P.ParamReply)]
     assert reply[0].ok

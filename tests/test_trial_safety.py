@@ -5,6 +5,7 @@ the COMMAND that answers it carries zero torque, never a limit."""
 from __future__ import annotations
 
 import asyncio
+import itertools
 import math
 from pathlib import Path
 from typing import Any
@@ -86,7 +87,7 @@ def _incomplete(r: CycleResult) -> bool:
 def commands_answering_incomplete_cycles(results: list[CycleResult]) -> list[tuple[float, float]]:
     """The torques sent in answer to each cycle whose data was missing."""
     out = []
-    for prev, nxt in zip(results, results[1:], strict=False):
+    for prev, nxt in itertools.pairwise(results):
         if _incomplete(prev) and nxt.command is not None and nxt.command.sent:
             out.append((nxt.command.tau_sun_nm, nxt.command.tau_ring_nm))
     return out

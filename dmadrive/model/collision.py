@@ -487,7 +487,7 @@ def simulate_collision(
         times.append(sol.t)
         states.append(sol.y.T)
         touch_flags.append(np.full(sol.t.shape, int(touching[0])))
-        for t_ev, y_ev in zip(sol.t_events[-1], sol.y_events[-1]):  # the plate turning forward → back
+        for t_ev, y_ev in zip(sol.t_events[-1], sol.y_events[-1], strict=True):  # the plate turning forward → back
             if target.k_h * y_ev[2] > peak:
                 peak, t_peak = target.k_h * y_ev[2], float(t_ev)
         if sol.status == -1:

@@ -33,6 +33,7 @@ resolved rather than smeared and Coulomb friction never chatters.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -581,7 +582,7 @@ class DmaDynamics:
         for s in samples:
             if not (t0 - _TIME_EPS_S < s <= t_end + _TIME_EPS_S):
                 raise ValueError(f"sample time {s} is outside the step ({t0}, {t_end}]")
-        if any(b < a for a, b in zip(samples, samples[1:])):
+        if any(b < a for a, b in itertools.pairwise(samples)):
             raise ValueError("sample_times_s must be ascending")
         self._w[_U[0]], self._w[_U[1]] = tau_sun_nm, tau_ring_nm
         if shaft_torques_nm is not None:

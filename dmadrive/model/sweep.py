@@ -144,7 +144,7 @@ def sweep_collisions(
     n = g.m_r.size
     peak, t_peak, contacts = np.empty(n), np.empty(n), np.empty(n, dtype=np.int64)
     bounds = np.linspace(0, n, -(-n // chunk_size) + 1).astype(int)  # equal chunks
-    for start, stop in zip(bounds[:-1], bounds[1:]):
+    for start, stop in itertools.pairwise(bounds):
         part = slice(start, stop)
         report = None
         if progress is not None:
@@ -179,7 +179,7 @@ def closed_form_sweep(
     m_eff = g.m_r + g.m_h
     push = m_eff * gravity_m_s2(gravity) if weight_n is None else _broadcast(weight_n, g)
     x_g = (push - g.coulomb) / k_eff
-    out = np.array([one_mass_peak(m, k, c, v, x) for m, k, c, v, x in zip(m_eff, k_eff, c_eff, g.v0, x_g)])
+    out = np.array([one_mass_peak(m, k, c, v, x) for m, k, c, v, x in zip(m_eff, k_eff, c_eff, g.v0, x_g, strict=True)])
     return (k_eff * out[:, 0]).reshape(g.shape), out[:, 1].reshape(g.shape)
 
 
@@ -215,7 +215,7 @@ def sweep_traces(
     if times.ndim == 0 or not np.all(np.isfinite(times)):
         raise ValueError("t_s: must be an array of finite times")
     m = times.shape[-1]
-    times = np.broadcast_to(times, g.shape + (m,)).reshape(-1, m)
+    times = np.broadcast_to(times, (*g.shape, m)).reshape(-1, m)
     k_c, c_c = padded_layer(g.k_d, g.c_d, padding)
     accel = _accel(g, gravity, weight_n)
     model = LinearContactModel(g.m_r, g.k_h, g.m_h, k_c, c_c, g.c_act, accel, g.coulomb)
@@ -224,13 +224,13 @@ def sweep_traces(
     n = g.m_r.size
     out = np.empty((n, m))
     bounds = np.linspace(0, n, -(-n // chunk_size) + 1).astype(int)
-    for start, stop in zip(bounds[:-1], bounds[1:], strict=True):
+    for start, stop in itertools.pairwise(bounds):
         part = slice(start, stop)
         engine = _Engine(_take(model, part), duration[part], steps_per_period, record=True)
         engine.run(g.v0[part])
         plate, h = engine.plate_trace()
         out[part] = g.k_h[part, None] * _hermite(plate, h, times[part])
-    return out.reshape(g.shape + (m,))
+    return out.reshape((*g.shape, m))
 
 
 def _hermite(plate: np.ndarray, h: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -285,7 +285,7 @@ def _expm(a: np.ndarray) -> np.ndarray:
 def _at(coefficients: np.ndarray, tau: np.ndarray) -> np.ndarray:
     """Σ_k c_k τ^k for coefficients (n, K, f) at τ of shape (n,) or (n, m): (n, [m,] f)."""
     t = tau if tau.ndim == 2 else tau[:, None]
-    powers = np.empty(t.shape + (coefficients.shape[1],))
+    powers = np.empty((*t.shape, coefficients.shape[1]))
     powers[..., 0] = 1.0
     for k in range(1, coefficients.shape[1]):
         np.multiply(powers[..., k - 1], t, out=powers[..., k])
@@ -504,7 +504,9 @@ class _Engine:
                         return
                     sub = _take(self.model, idx)
             roots, found = _first_rise(
-                lambda x: _event_columns(sub, touching, fric, poly, x), np.repeat(rest[:, None], 3, axis=1)
+                # _first_rise calls it before the loop moves on, so the loop variables are the current ones.
+                lambda x: _event_columns(sub, touching, fric, poly, x),  # noqa: B023
+                np.repeat(rest[:, None], 3, axis=1),
             )
             kinds = [CONTACT_EVENT, FRICTION_EVENT]  # the first two columns, in this order
             hit = found[:, kinds]

@@ -15,11 +15,11 @@ import time
 
 import can
 
+from sim_backend.socketcand import encode_frame, run_in_thread
+
 # python-can's client logs a warning each time a TCP read ends inside a message (bursts
 # over 1024 bytes); that is its chatter, not an error.
 logging.getLogger("can.interfaces.socketcand").setLevel(logging.ERROR)
-
-from sim_backend.socketcand import encode_frame, run_in_thread
 
 FRAMES = 5_000
 REPEATS = 5
