@@ -272,7 +272,8 @@ class TorqueCutoff:
     def __init__(self, trajectory: ApproachTrajectory, period_s: float, *,
                  before_contact_s: float | None = None) -> None:
         if before_contact_s is not None and not (0.0 <= before_contact_s < trajectory.t_contact_s):
-            raise UserError(f"cutoff time before contact: must be within [0, {trajectory.t_contact_s:.3f}) s, got {before_contact_s!r}")
+            raise UserError(f"cutoff time before contact: must be within [0, {trajectory.t_contact_s:.3f}) s, "
+                f"got {before_contact_s!r}")
         self.period_s = period_s
         if before_contact_s is None:
             self.cutoff_angle_rad = trajectory.cutoff_angle_rad

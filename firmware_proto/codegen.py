@@ -88,7 +88,8 @@ def _protocol_header(db: cantools.database.can.Database) -> str:
         "#define DMADRIVE_BROADCAST_NODE_ID (0u)",
         "",
         "/* Identifier of a node-addressed frame: base id | node id. */",
-        "#define DMADRIVE_NODE_FRAME_ID(base_id, node_id) ((uint32_t)(base_id) | ((uint32_t)(node_id) & DMADRIVE_NODE_ID_MASK))",
+        "#define DMADRIVE_NODE_FRAME_ID(base_id, node_id) ((uint32_t)(base_id) "
+            "| ((uint32_t)(node_id) & DMADRIVE_NODE_ID_MASK))",
         "/* Base id (node id 0) of a received identifier. */",
         "#define DMADRIVE_BASE_FRAME_ID(frame_id) ((uint32_t)(frame_id) & ~DMADRIVE_NODE_ID_MASK)",
         "",
@@ -158,7 +159,8 @@ def _test_program(db: cantools.database.can.Database, vectors: dict[str, Any]) -
             f'#include "{DATABASE_NAME}.h"',
             '#include "dmadrive_protocol.h"',
             "",
-            "#define CHECK(cond, what) do { if (!(cond)) { fprintf(stderr, \"FAIL %s\\n\", what); failures++; } } while (0)",
+            "#define CHECK(cond, what) do { if (!(cond)) { fprintf(stderr, \"FAIL %s\\n\", what); "
+            "failures++; } } while (0)",
             "",
             "static void print_frame(const char *name, const uint8_t *data, int size)",
             "{",

@@ -173,9 +173,11 @@ def scan_cmd(
 def timing_cmd(
     rate: float = typer.Option(1000.0, "--rate", help="cycle rate, Hz"),
     duration: float = typer.Option(10.0, "--duration", help="how long to run the loop, s (each baseline takes about as long again)"),
-    fifo: bool = typer.Option(True, "--fifo/--no-fifo", help="request SCHED_FIFO for the host loop (the bench process always asks for it; the output says what each got)"),
+    fifo: bool = typer.Option(True, "--fifo/--no-fifo", help="request SCHED_FIFO for the host loop (the bench process always asks for it; "
+        "the output says what each got)"),
     gc_pause: bool = typer.Option(True, "--gc-pause/--no-gc-pause", help="keep garbage collection out of the loop"),
-    bench: str = typer.Option("process", "--bench", help="where the simulated controllers run: 'process' (their own, as the sim backend runs them) or 'thread' (a thread of this process)"),
+    bench: str = typer.Option("process", "--bench", help="where the simulated controllers run: 'process' (their own, as the sim backend runs them) "
+        "or 'thread' (a thread of this process)"),
     config: Path = CONFIG_OPTION,
     json_out: bool = JSON_OPTION,
 ) -> None:

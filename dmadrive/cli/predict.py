@@ -293,9 +293,11 @@ def _print_prediction(out: dict[str, Any]) -> None:
     if out["gamma"] is not None:
         robot += f", γ = {out['gamma']:.3f}"
     lines = [
-        f"robot      {robot}, m_r = {out['robot_mass_kg']:.2f} kg, {out['speed_m_s']:g} m/s, gravity {'on' if out['gravity'] else 'off'}",
+        f"robot      {robot}, m_r = {out['robot_mass_kg']:.2f} kg, {out['speed_m_s']:g} m/s, "
+            f"gravity {'on' if out['gravity'] else 'off'}",
         f"friction   c_act = {out['tip_damping_n_s_per_m']:.1f} N·s/m, F_c = {out['tip_coulomb_n']:.1f} N at the tip",
-        f"target     k_h = {t['k_h_n_per_m']:g} N/m, m_h = {t['m_h_kg']:g} kg, k_d = {t['k_d_n_per_m']:g} N/m, c_d = {t['c_d_n_s_per_m']:g} N·s/m",
+        f"target     k_h = {t['k_h_n_per_m']:g} N/m, m_h = {t['m_h_kg']:g} kg, "
+            f"k_d = {t['k_d_n_per_m']:g} N/m, c_d = {t['c_d_n_s_per_m']:g} N·s/m",
     ]
     if out["padding"] is not None:
         c_r = out["padding"]["c_r_n_s_per_m"]
@@ -454,7 +456,8 @@ def _print_sweep(out: dict[str, Any]) -> None:
 
     table = Table(
         title="closed form vs switching simulation: peak of the PRMS spring force F_s",
-        caption="m_r kg, k_h kN/m, v m/s, F N, t ms from first contact; Δ = closed form − simulation, in % of the simulation",
+        caption="m_r kg, k_h kN/m, v m/s, F N, t ms from first contact; "
+            "Δ = closed form − simulation, in % of the simulation",
         box=box.SIMPLE_HEAD,
     )
     for col in ("m_r", "k_h", "v", "F closed", "t closed", "F sim", "t sim", "contacts", "ΔF %", "Δt %"):
@@ -479,7 +482,8 @@ def _print_sweep(out: dict[str, Any]) -> None:
     console.print(table)
     console.print(
         f"mean |ΔF| {out['mae_force_pct']:.2f} % (max {out['max_force_diff_pct']:.1f} %), "
-        f"mean |Δt| {out['mae_time_pct']:.2f} % (max {out['max_time_diff_pct']:.1f} %); gravity {'on' if out['gravity'] else 'off'}"
+        f"mean |Δt| {out['mae_time_pct']:.2f} % (max {out['max_time_diff_pct']:.1f} %); "
+            f"gravity {'on' if out['gravity'] else 'off'}"
     )
 
 
@@ -603,7 +607,8 @@ def safe_speed(
     typer.echo(
         "\n".join(
             [
-                f"region     {reg.name} ({reg.description}): K = {reg.stiffness_n_per_m / 1e3:g} N/mm, m_H = {reg.effective_mass_kg:g} kg",
+                f"region     {reg.name} ({reg.description}): K = {reg.stiffness_n_per_m / 1e3:g} N/mm, "
+                    f"m_H = {reg.effective_mass_kg:g} kg",
                 f"limit      {reg.transient_limit_n:.0f} N transient ({reg.quasi_static_limit_n:.0f} N quasi-static)",
                 f"robot      m_R = {mass:g} kg, μ = {out['reduced_mass_kg']:.3f} kg",
                 f"ISO        {iso:.3f} m/s  (v = F_max / √(μ K))",

@@ -34,9 +34,11 @@ US = 1e6
 def show(report: TimingReport, rate_hz: float) -> None:
     r = report
     print(f"--- {rate_hz:g} Hz, {r.duration_s:.1f} s  ({r.scheduling}; gc {'paused' if r.gc_paused else 'on'})")
-    print(f"cycles {r.cycles}  rate {r.rate_hz:.1f} Hz  missed {r.missed}  baseline_late_ticks {r.baseline_late_ticks}  bench_overruns {r.bench_overruns}")
+    print(f"cycles {r.cycles}  rate {r.rate_hz:.1f} Hz  missed {r.missed}  "
+        f"baseline_late_ticks {r.baseline_late_ticks}  bench_overruns {r.bench_overruns}")
     print(
-        f"latency p50 {r.latency_p50_s * US:.0f} µs  p99 {r.latency_p99_s * US:.0f} µs  max {r.latency_max_s * US:.0f} µs;"
+        f"latency p50 {r.latency_p50_s * US:.0f} µs  p99 {r.latency_p99_s * US:.0f} µs  "
+            f"max {r.latency_max_s * US:.0f} µs;"
         f"  baseline echo p50 {r.baseline_latency_p50_s * US:.0f} µs  p99 {r.baseline_latency_p99_s * US:.0f} µs"
     )
     print(f"bus load {r.bus_load * 100:.1f} %")
