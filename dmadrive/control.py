@@ -272,7 +272,8 @@ class TorqueCutoff:
     def __init__(self, trajectory: ApproachTrajectory, period_s: float, *,
                  before_contact_s: float | None = None) -> None:
         if before_contact_s is not None and not (0.0 <= before_contact_s < trajectory.t_contact_s):
-            raise UserError(f"cutoff time before contact: must be within [0, {trajectory.t_contact_s:.3f}) s, got {before_contact_s!r}")
+            raise UserError(f"cutoff time before contact: must be within [0, {trajectory.t_contact_s:.3f}) s, "
+                f"got {before_contact_s!r}")
         self.period_s = period_s
         if before_contact_s is None:
             self.cutoff_angle_rad = trajectory.cutoff_angle_rad
@@ -533,7 +534,7 @@ class SoftLimits:
     def from_plan(cls, cfg: Config, trajectory: ApproachTrajectory, mode: Mode | str, *,
                   speed_factor: float = 1.2, speed_margin_m_s: float = 0.05, lag_m: float = 0.01,
                   start_margin_m: float = 0.02, compression_factor: float = 1.5,
-                  compression_margin_m: float = 0.005, table_points: int = 400) -> "SoftLimits":
+                  compression_margin_m: float = 0.005, table_points: int = 400) -> SoftLimits:
         """The limits for ``trajectory`` (the trial's plan) in ``mode``, on this bench."""
         e, tg = cfg.experiment, cfg.target
         length = trajectory.link_length_m

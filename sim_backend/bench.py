@@ -24,8 +24,8 @@ from typing import Any, Literal
 import can
 
 from dmadrive.config import Config, SimFaultsConfig
-from dmadrive.protocol import Fault, FunctionCode, frame_id
 from dmadrive.model.params import Mode
+from dmadrive.protocol import Fault, FunctionCode, frame_id
 
 from .axis import FreeAxis
 from .controller import ControllerParams, SimController
@@ -41,7 +41,8 @@ Locked = Literal["sun", "ring"] | None
 def locked_for_mode(mode: Mode | str) -> Locked:
     """SDA-sun locks the ring drive train, SDA-ring the sun; DMA locks nothing."""
     mode = Mode(mode)
-    return {"sda-sun": "ring", "sda-ring": "sun"}.get(mode.value)
+    locked: dict[str, Locked] = {"sda-sun": "ring", "sda-ring": "sun"}
+    return locked.get(mode.value)
 
 
 def controller_params(cfg: Config, role: str) -> ControllerParams:
@@ -132,7 +133,7 @@ class PrmsForceSink:
 
     def push(self, times_s: Sequence[float], forces_n: Sequence[float]) -> None:
         rate = self.source.rate_hz
-        for t, f in zip(times_s, forces_n):
+        for t, f in zip(times_s, forces_n, strict=True):
             k = round(t * rate)
             i = k % self.RING
             self._f[i] = f
@@ -202,7 +203,7 @@ class SimBench:
         return reader
 
     # -- real time -----------------------------------------------------------------------
-    def start_realtime(self, bus: can.BusABC, prms_port: int = 0) -> "RealtimeHandle":
+    def start_realtime(self, bus: can.BusABC, prms_port: int = 0) -> RealtimeHandle:
         """Run the bench on ``bus`` in a thread and serve the PRMS stream on 127.0.0.1.
 
         The PRMS frames of each period are written by the bench's own thread as its plant

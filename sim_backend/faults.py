@@ -114,11 +114,11 @@ class WireFaults:
         held back after them, one cycle late)."""
         if self.inactive:
             # No wire fault configured (the usual bench): every frame goes out now.
-            out = list(frames)
+            out: list[can.Message] = list(frames)
             for f in out:
                 f.timestamp = now_s
             return out
-        out: list[can.Message] = []
+        out = []
         # what an earlier tick held back: sent after this tick's own frames (not what this one holds)
         carried, self._carry = (self._carry, []) if tick else ([], self._carry)
         if self.bus_off and not self._bus_off_reported:

@@ -26,8 +26,8 @@ import select
 import socket
 import threading
 import time
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Iterable
 
 from firmware_proto.prms_format import (
     FRAME_LEN,
@@ -88,7 +88,7 @@ class PrmsFaults:
 
     seed: int = 0
     corrupt_probability: float = 0.0
-    corrupt_bytes: Iterable[int] = ()
+    corrupt_bytes: Sequence[int] = ()
     corrupt_xor: int = 0x01
     drop_probability: float = 0.0
     drop_frames: Iterable[int] = ()
@@ -147,10 +147,10 @@ class PrmsFaults:
         self._emitted = end
         out = None
         positions = self.corrupt_bytes
-        i = bisect.bisect_left(positions, start)  # type: ignore[arg-type]
-        while i < len(positions) and positions[i] < end:  # type: ignore[arg-type]
+        i = bisect.bisect_left(positions, start)
+        while i < len(positions) and positions[i] < end:
             out = out or bytearray(frame)
-            out[positions[i] - start] ^= self.corrupt_xor  # type: ignore[index]
+            out[positions[i] - start] ^= self.corrupt_xor
             i += 1
         if self.corrupt_probability and self._rng.random() < self.corrupt_probability:
             out = out or bytearray(frame)
@@ -291,7 +291,7 @@ class _PacedDevice:
         with self.lock:
             self.source.faults.add_disconnect(self.now_s(), duration_s)
 
-    def start(self) -> "_PacedDevice":
+    def start(self) -> _PacedDevice:
         self._open()
         self._t0 = time.perf_counter()
         self._thread = threading.Thread(target=self._run, name=type(self).__name__, daemon=True)
@@ -305,7 +305,7 @@ class _PacedDevice:
             self._thread = None
         self._close()
 
-    def __enter__(self) -> "_PacedDevice":
+    def __enter__(self) -> _PacedDevice:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:

@@ -68,7 +68,6 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Union
 
 import can
 
@@ -167,9 +166,9 @@ class CommandSplitter:
         self._pending = ""
         self._max_chars = max_chars
 
-    def feed(self, data: bytes) -> list[Union[Command, Garbage]]:
+    def feed(self, data: bytes) -> list[Command | Garbage]:
         buf = self._pending + data.decode("ascii", errors="replace")
-        out: list[Union[Command, Garbage]] = []
+        out: list[Command | Garbage] = []
         pos = 0
         while True:
             start = buf.find("<", pos)
@@ -195,7 +194,7 @@ class CommandSplitter:
             pos = end + 1
 
     @staticmethod
-    def _add_garbage(out: list[Union[Command, Garbage]], text: str) -> None:
+    def _add_garbage(out: list[Command | Garbage], text: str) -> None:
         if text.strip():
             out.append(Garbage(text.strip()))
 
@@ -244,7 +243,7 @@ class BenchQuery:
     expected: dict[str, str]
 
 
-Event = Union[Reply, FrameReceived, Malformed, ModeChanged, Close, BenchQuery]
+Event = Reply | FrameReceived | Malformed | ModeChanged | Close | BenchQuery
 
 #: the verb of the bench check (see the module docstring)
 BENCH_QUERY_VERB = "dmadrive_bench"
@@ -710,7 +709,7 @@ class SocketcandServer:
     async def _wait_changed(self, timeout_s: float) -> None:
         try:
             await asyncio.wait_for(self._changed.wait(), max(timeout_s, 0.0))
-        except asyncio.TimeoutError:
+        except TimeoutError:
             pass
 
 
