@@ -28,8 +28,8 @@ from typing import Any
 
 __all__ = [
     "CHANNELS",
-    "ChannelSpec",
     "LOG_LEVEL",
+    "ChannelSpec",
     "encode",
     "finite",
 ]

@@ -55,7 +55,7 @@ from .mcap_log import McapLog
 
 log = logging.getLogger(__name__)
 
-__all__ = ["CYCLE_COLUMNS", "FORCE_COLUMNS", "FLUSH_PERIOD_S", "TrialRecorder"]
+__all__ = ["CYCLE_COLUMNS", "FLUSH_PERIOD_S", "FORCE_COLUMNS", "TrialRecorder"]
 
 #: the writer thread's period: formats, writes and flushes everything queued this often, s
 FLUSH_PERIOD_S = 0.05

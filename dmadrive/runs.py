@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import math
 import os
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -181,7 +181,7 @@ def recover_run(path: Path) -> dict[str, Any]:
         status.update({
             "status": "recovered",
             "previous_status": status.get("previous_status", previous) if previous == "recovered" else previous,
-            "recovered_at": datetime.now(timezone.utc).isoformat(),
+            "recovered_at": datetime.now(UTC).isoformat(),
             "recovery": {"mcap_messages": out["mcap"]["messages"] if out["mcap"] else None,
                          "trimmed_bytes": out["trimmed_bytes"]},
         })
@@ -215,5 +215,5 @@ def export_run(path: Path, dest: Path | None = None) -> dict[str, Any]:
         tmp = target.with_name(target.name + ".tmp")
         pd.DataFrame({k: v for k, v in cols.items()}).to_parquet(tmp, index=False)
         os.replace(tmp, target)
-        files.append({"table": name, "path": str(target), "rows": int(len(next(iter(cols.values()), [])))})
+        files.append({"table": name, "path": str(target), "rows": len(next(iter(cols.values()), []))})
     return {"run": path.name, "path": str(path), "dest": str(dest), "files": files}

@@ -22,9 +22,9 @@ import pytest
 
 from dmadrive.backend import open_backend
 from dmadrive.config import Config
+from dmadrive.control import Controller, mode_gamma
 from dmadrive.errors import UserError
 from dmadrive.experiments import TrialSpec, run_trial
-from dmadrive.control import Controller, mode_gamma
 from dmadrive.experiments import trial as trial_module
 from dmadrive.experiments.analysis import model_peak_force_n
 from dmadrive.experiments.fault_matrix import motors_safe_at_the_end

@@ -14,14 +14,14 @@ import pytest
 
 pytest.importorskip("textual", reason="textual is not installed")
 
-from textual.widgets import Label, RichLog, Static  # noqa: E402
+from textual.widgets import Label, RichLog, Static
 
-from dmadrive.cli import main  # noqa: E402
-from dmadrive.config import Config  # noqa: E402
-from dmadrive.console.app import ConsoleApp, Plot  # noqa: E402
-from dmadrive.console.sources import ReplaySource, TelemetrySource  # noqa: E402
-from dmadrive.experiments import TrialSpec, run_trial  # noqa: E402
-from dmadrive.model import Mode  # noqa: E402
+from dmadrive.cli import main
+from dmadrive.config import Config
+from dmadrive.console.app import ConsoleApp, Plot
+from dmadrive.console.sources import ReplaySource, TelemetrySource
+from dmadrive.experiments import TrialSpec, run_trial
+from dmadrive.model import Mode
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,7 @@ from textual.widgets import Footer, Header, Label, RichLog, Static
 
 from .state import ConsoleState
 
-__all__ = ["ConsoleApp", "REFRESH_HZ"]
+__all__ = ["REFRESH_HZ", "ConsoleApp"]
 
 REFRESH_HZ = 10.0
 _PLOT_POINTS = 120  # about a plot's width in columns: more points only cost time
@@ -49,7 +49,7 @@ class Plot(Static):
 
     DEFAULT_CSS = "Plot { height: 3; }"
 
-    def __init__(self, *, id: str, min_span: float, rows: int = 3) -> None:  # noqa: A002 (textual's name)
+    def __init__(self, *, id: str, min_span: float, rows: int = 3) -> None:
         super().__init__(id=id)
         self.rows = rows
         self.min_span = min_span  # the scale never zooms below this: noise at rest stays small

@@ -817,7 +817,7 @@ async def run_row(spec: RowSpec, out: Path) -> Row:
     t0 = time.monotonic()
     try:
         row = await asyncio.wait_for(spec.run(out), spec.timeout_s)
-    except asyncio.TimeoutError:
+    except TimeoutError:
         row = Row(spec.name, spec.expected, observed=f"no result within {spec.timeout_s:g} s (a hang)")
     except Exception as exc:  # a row's failure is a result: the matrix goes on
         row = Row(spec.name, spec.expected, observed=f"the row raised {type(exc).__name__}: {exc}")
