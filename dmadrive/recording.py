@@ -28,6 +28,18 @@ waits for time, and never blocks: there those hand-backs would starve the writer
 get the interpreter back only every switch interval), so it keeps the interpreter's own
 fair switching.
 
+On a bus in real time whose period is known (``attach(link, period_s=...)``), the writer
+works only in the cycle's idle time: each COMMAND the host sends opens a window, and the
+writer writes for at most ``_SLICE_SHARE`` of a period after it, then waits for the next
+one, so it never holds the interpreter when the next SYNC and FEEDBACKs arrive. It then
+runs SCHED_FIFO one priority below the cycle's thread (when the cycle has SCHED_FIFO), so
+that no normal process preempts it while it holds the interpreter. Without the windows,
+its bursts of formatting (about 25 µs a message, a round every 50 ms) took the
+interpreter from the cycle at any moment: on this loaded two-core machine 1 ms trials
+missed 75-131 cycles each and 1 to 2 in 5 ended on the firmware's watchdog, against
+0-13 missed with the writer's work removed. No COMMAND for ten periods (start-up, a
+stall, the end of the trial): the writer writes as before; every round still ends in a flush.
+
 All files are opened when the recorder is made (before the backend opens), so a run
 killed at once still has every file, each with its header.
 """
@@ -70,6 +82,9 @@ _BACKLOG_LIMIT = 64  # about 10 cycles: in lockstep the cycle does nearly all th
 #: about 20 µs of work each (0.3 ms a slice); every 4 made the writer lag by up to 0.4 s on this
 #: loaded machine (each sched_yield can give the core away), a SIGKILL then lost that much
 _YIELD_EVERY = 16
+#: real time with a known period: the share of each period after a COMMAND the writer may use
+#: (the next SYNC comes a period after the last; the cycle's own work comes before its COMMAND)
+_SLICE_SHARE = 0.4
 
 CYCLE_COLUMNS = (
     "t_s", "cycle", "sun_position_rad", "sun_velocity_rad_s", "sun_current_a",
@@ -124,6 +139,20 @@ def _jsonable(obj: Any) -> Any:
     return str(obj)
 
 
+def _fifo_below_caller(thread: threading.Thread) -> None:
+    """Give ``thread`` SCHED_FIFO one priority below the calling thread's, if the caller
+    has SCHED_FIFO (a real-time cycle) and the system allows it; otherwise leave it."""
+    if not hasattr(os, "sched_setscheduler") or thread.native_id is None:
+        return
+    try:
+        if os.sched_getscheduler(0) != os.SCHED_FIFO:
+            return
+        priority = max(os.sched_getparam(0).sched_priority - 1, os.sched_get_priority_min(os.SCHED_FIFO))
+        os.sched_setscheduler(thread.native_id, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as exc:  # not permitted, or the thread has ended: it keeps the normal scheduler
+        log.debug("recorder thread stays on the normal scheduler: %s", exc)
+
+
 def _event_fields(ev: Any) -> dict[str, Any]:
     if dataclasses.is_dataclass(ev) and not isinstance(ev, type):
         return {f.name: getattr(ev, f.name) for f in dataclasses.fields(ev)}
@@ -164,6 +193,12 @@ class TrialRecorder:
         self._publishers = list(publishers or [])
         self.yield_every = _YIELD_EVERY  # 0: never hand the GIL back explicitly (see attach)
         self._backlog_limit = 0  # 0: the producer never waits (see attach)
+        self._slice_s = 0.0  # > 0: write only in the cycle's idle windows, this long each (see attach)
+        self._window_timeout_s = flush_period_s  # no COMMAND this long: no cycle is running
+        self._window = threading.Event()  # set by the COMMAND that opens a window
+        self._window_open_s = 0.0  # monotonic time of the last COMMAND sent, s
+        self._want_window = False  # the writer waits for a window (so only then is the event set)
+        self.windows = 0  # idle windows the writer wrote in
         self._files: list[IO[str]] = []
         self._cycles_f = self._open("cycles.csv")
         self._cycles = csv.writer(self._cycles_f)
@@ -184,11 +219,20 @@ class TrialRecorder:
         self._thread = threading.Thread(target=self._run, name=f"recorder-{folder.name}", daemon=True)
         self._thread.start()
 
-    def attach(self, link: Any) -> Callable[[], None]:
+    def attach(self, link: Any, period_s: float | None = None) -> Callable[[], None]:
         """Record every frame of ``link`` (a :class:`~dmadrive.canbus.CanLink`): both
-        directions and error frames. Returns the function that stops it."""
+        directions and error frames. Returns the function that stops it.
+
+        ``period_s``: the cycle's period, s. On a real-time link it makes the writer work
+        only in the idle time after each COMMAND (see the module docstring); call this from
+        the cycle's thread, after its scheduling is set, so the writer can take the priority
+        just below it."""
         self.yield_every = 0 if link.stepped else _YIELD_EVERY
         self._backlog_limit = _BACKLOG_LIMIT if link.stepped else 0
+        if not link.stepped and period_s is not None and period_s > 0:
+            self._slice_s = _SLICE_SHARE * period_s
+            self._window_timeout_s = min(self.flush_period_s, 10 * period_s)
+            _fifo_below_caller(self._thread)
         remove: Callable[[], None] = link.add_tap(self.tap)
         return remove
 
@@ -250,6 +294,11 @@ class TrialRecorder:
         self._put((_FRAME, time.time_ns(), outgoing, frame.timestamp, frame.arbitration_id, frame.is_extended_id,
                    frame.is_error_frame, frame.is_remote_frame, frame.is_fd, frame.bitrate_switch,
                    frame.error_state_indicator, frame.dlc, bytes(frame.data)))
+        if outgoing and self._slice_s:
+            # the host has sent its frame and will wait for the next SYNC: the writer's turn
+            self._window_open_s = time.monotonic()
+            if self._want_window:
+                self._window.set()
 
     def event(self, kind: str, data: dict[str, Any]) -> None:
         """A trial event (``kind``, and its fields; ``t_s`` on the cycle's clock if known)."""
@@ -270,7 +319,10 @@ class TrialRecorder:
                 with self._io_lock:
                     self._thread_waiting = False
                     if self.error is None:
-                        self._drain(time.monotonic() + self.flush_period_s)
+                        if self._slice_s and not stopping:
+                            self._drain_in_windows(time.monotonic() + self.flush_period_s)
+                        else:
+                            self._drain(time.monotonic() + self.flush_period_s)
                         self._flush()
                     else:
                         self._q.clear()
@@ -282,7 +334,29 @@ class TrialRecorder:
                 self.writer_cpu_s = time.thread_time()
                 return
 
-    def _drain(self, deadline: float) -> None:
+    def _wait_window(self) -> float:
+        """Wait for the next COMMAND; the end of the slice it opens (monotonic s). No
+        COMMAND for ten cycles (no cycle is running): a whole flush period to write in."""
+        self._window.clear()
+        self._want_window = True
+        opened = self._window.wait(self._window_timeout_s)
+        self._want_window = False
+        if not opened:
+            return time.monotonic() + self.flush_period_s
+        return self._window_open_s + self._slice_s
+
+    def _drain_in_windows(self, round_end: float) -> None:
+        """Real time: write the queue in the cycle's idle windows until it is empty, the
+        round ends (``round_end``, monotonic s) or the recorder stops."""
+        while self._q and not self._stop.is_set():
+            end = min(self._wait_window(), round_end)
+            if time.monotonic() < end:  # woken too late for this window: wait for the next
+                self.windows += 1
+                self._drain(end, check_every=1)
+            if time.monotonic() >= round_end:
+                return
+
+    def _drain(self, deadline: float, check_every: int = 64) -> None:
         """Write what was queued when the round began, or until ``deadline``
         (monotonic s), whichever comes first: the producers keep appending meanwhile,
         and a round must end in a flush however fast they are."""
@@ -301,7 +375,7 @@ class TrialRecorder:
                 self._write_event(item[1], item[2], item[3], None)
             if n % every == 0:
                 os.sched_yield()  # hand the GIL to the cycle if it waits for it (no timer, unlike sleep(0))
-            if n % 64 == 0 and time.monotonic() >= deadline:
+            if n % check_every == 0 and time.monotonic() >= deadline:
                 return
 
     def _flush(self) -> None:

@@ -300,3 +300,73 @@ def test_sigkill_mid_trial_keeps_data_to_the_last_flush_and_recover_makes_it_who
     again = subprocess.run([sys.executable, "-m", "dmadrive", "runs", "recover", str(run)],
                            capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert again.returncode == 0 and "nothing to recover" in again.stdout
+
+
+# ------------------------------------------------------------------ real time: the cycle's idle windows
+
+
+class _RealtimeLink:
+    """What :meth:`TrialRecorder.attach` reads of a real-time :class:`CanLink`."""
+
+    stepped = False
+
+    def add_tap(self, tap: object) -> object:
+        return lambda: None
+
+
+def _command() -> can.Message:
+    return can.Message(arbitration_id=COMMAND_ID, data=bytes(8), is_extended_id=False)
+
+
+def test_in_real_time_the_writer_writes_only_in_the_window_after_a_command(tmp_path: Path) -> None:
+    period_s = 0.04  # a slow cycle, so that a window (0.4 x 40 ms) and the gap after it are far apart
+    rec = TrialRecorder(tmp_path)
+    rec.attach(_RealtimeLink(), period_s=period_s)
+    written: list[float] = []
+    write_force = rec._write_force
+
+    def timed(item: tuple[object, ...]) -> None:
+        written.append(time.monotonic())
+        write_force(item)
+
+    rec._write_force = timed  # type: ignore[method-assign]
+    opened: list[float] = []
+    try:
+        for k in range(12):
+            for i in range(40):  # the cycle's data: more than one window can hold on a slow machine
+                rec.force((k * 40 + i) * 0.001, _sample(k * 40 + i))
+            opened.append(time.monotonic())
+            rec.tap(_command(), True)
+            time.sleep(period_s)
+        during = len(written)
+    finally:
+        stats = rec.close()
+    assert stats["force"] == 12 * 40 and stats["error"] is None  # all of it, by close at the latest
+    assert during > 0 and rec.windows > 0  # the writer wrote while the cycle ran
+    slice_s = 0.4 * period_s
+    late = []
+    for t in written[:during]:
+        last_open = max((o for o in opened if o <= t), default=None)
+        # none before the first COMMAND, none after its window (a few ms for a preempted writer)
+        if last_open is None or t > last_open + slice_s + 0.005:
+            late.append(None if last_open is None else round((t - last_open) * 1e3, 1))
+    print(f"{during} of {stats['force']} rows written during the cycles, in {rec.windows} windows")
+    assert late == [], f"rows written outside a window (ms after its COMMAND): {late}"
+
+
+def test_in_real_time_without_commands_the_writer_still_flushes_in_time(tmp_path: Path) -> None:
+    rec = TrialRecorder(tmp_path)
+    rec.attach(_RealtimeLink(), period_s=0.001)  # the cycle has not started (or has stalled)
+    try:
+        t0 = time.monotonic()
+        rec.force(0.001, _sample(1))
+        seen_after = None
+        while time.monotonic() - t0 < 1.0:
+            if len(read_csv(tmp_path / "force.csv").get("force_n", [])) == 1:
+                seen_after = time.monotonic() - t0
+                break
+            time.sleep(0.005)
+        print(f"on disk {seen_after} s after the last row")
+        assert seen_after is not None and seen_after <= 0.1
+    finally:
+        rec.close()

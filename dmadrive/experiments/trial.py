@@ -201,7 +201,7 @@ async def run_trial(
     try:
         async with backend:
             assert backend.link is not None
-            remove_tap = rec.attach(backend.link)  # both directions and error frames
+            remove_tap = rec.attach(backend.link, period_s=spec.period_s)  # both directions, error frames
             force_task = asyncio.create_task(_read_force(backend, trace, rec))
             async with backend.actuator() as act:
                 res = act.last
