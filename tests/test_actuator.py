@@ -46,12 +46,9 @@ from .test_canbus_benches import Bench, bus_kind, open_bench
 ENABLED = ControllerState.ENABLED
 
 
-def robust_config() -> Config:
-    """The default bench, with a watchdog long enough that a pause of this shared machine
-    does not fault the real-time benches (the watchdog itself is the firmware's test)."""
-    cfg = Config()
-    cfg.controller.watchdog_cycles = 100
-    return cfg
+def default_config() -> Config:
+    """The default bench at the default safety settings (watchdog 20 ms), in real time too."""
+    return Config()
 
 
 async def assert_made_safe(bench: Bench) -> None:
@@ -75,13 +72,14 @@ async def assert_made_safe(bench: Bench) -> None:
 
 @bus_kind
 async def test_start_writes_parameters_and_enables_both(kind: str) -> None:
-    cfg = robust_config()
+    cfg = default_config()
     cfg.actuator.sun.current_limit_a = 6.5
     cfg.actuator.ring.velocity_limit_rad_s = 900.0
     async with open_bench(kind, cfg) as bench:
         async with bench.actuator() as act:
             assert bench.sun.state is ENABLED and bench.ring.state is ENABLED
-            assert bench.sun.params.watchdog_cycles == 100
+            # the default 20 ms, in cycles of this bench's period (1 ms lockstep, 2 ms real time)
+            assert bench.sun.params.watchdog_cycles == act.watchdog_cycles == round(0.020 / bench.period_s)
             assert bench.sun.params.current_limit_a == pytest.approx(6.5)
             assert bench.ring.params.velocity_limit_rad_s == pytest.approx(900.0)
             assert act.last.sun is not None and act.last.ring is not None
@@ -208,7 +206,7 @@ async def test_cycles_run_across_the_counter_wrap_and_positions_unwrap() -> None
 
 @bus_kind
 async def test_a_silent_controller_gives_missing_feedback_by_the_deadline(kind: str) -> None:
-    async with open_bench(kind, robust_config()) as bench:
+    async with open_bench(kind, default_config()) as bench:
         async with bench.actuator() as act:
             bench.ring.set_silent(True)
             missing: list[CycleResult] = []
@@ -419,7 +417,7 @@ async def test_subscribers_see_every_result_and_cannot_break_the_cycle() -> None
 
 @bus_kind
 async def test_exit_on_return_zeroes_and_disables(kind: str) -> None:
-    async with open_bench(kind, robust_config()) as bench:
+    async with open_bench(kind, default_config()) as bench:
         async with bench.actuator() as act:
             for _ in range(3):
                 await act.cycle(0.05, 0.05)
@@ -428,7 +426,7 @@ async def test_exit_on_return_zeroes_and_disables(kind: str) -> None:
 
 @bus_kind
 async def test_exit_on_exception_zeroes_and_disables(kind: str) -> None:
-    async with open_bench(kind, robust_config()) as bench:
+    async with open_bench(kind, default_config()) as bench:
         with pytest.raises(RuntimeError, match="experiment bug"):
             async with bench.actuator() as act:
                 await act.cycle(0.05, 0.05)
@@ -438,7 +436,7 @@ async def test_exit_on_exception_zeroes_and_disables(kind: str) -> None:
 
 @bus_kind
 async def test_cancellation_mid_cycle_zeroes_and_disables(kind: str) -> None:
-    async with open_bench(kind, robust_config()) as bench:
+    async with open_bench(kind, default_config()) as bench:
         act = bench.actuator()
         cycles = 0
 
