@@ -25,6 +25,7 @@ refuses with the reason, which the host reports as a set-up error (exit 2).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import queue
 import signal
 import threading
@@ -38,6 +39,7 @@ import can
 from dmadrive import protocol
 from dmadrive.config import Config
 from dmadrive.model.params import Mode
+from dmadrive.rt import fifo_scheduling
 
 from .bench import SimBench, TickedPrmsTcp
 from .prms_device import PrmsTcpDevice
@@ -200,7 +202,21 @@ class ServedBench:
 
 async def serve(cfg: Config, opts: ServeOptions, ready: Callable[[dict[str, Any]], None] | None = None,
                 stop_event: asyncio.Event | None = None) -> None:
-    """Run the bench until ``stop_event`` is set (or SIGINT/SIGTERM/SIGHUP)."""
+    """Run the bench until ``stop_event`` is set (or SIGINT/SIGTERM/SIGHUP).
+
+    In real time the loop's thread asks for SCHED_FIFO first (where the system grants it),
+    so that every thread started after it inherits it: the bench's clock, the socketcand
+    server's forwarding and the PRMS device, as the child of a real-time ``run`` has it.
+    ``ready``'s ``scheduling`` says what it got."""
+    with contextlib.ExitStack() as rt:
+        scheduling = "normal scheduler (lockstep clock)"
+        if opts.clock != "lockstep":
+            scheduling = rt.enter_context(fifo_scheduling()).message
+        await _serve(cfg, opts, ready, stop_event, scheduling)
+
+
+async def _serve(cfg: Config, opts: ServeOptions, ready: Callable[[dict[str, Any]], None] | None,
+                 stop_event: asyncio.Event | None, scheduling: str) -> None:
     cfg = cfg.model_copy(deep=True)
     cfg.sim.clock = "lockstep" if opts.clock == "lockstep" else "realtime"
     stop_event = stop_event or asyncio.Event()
@@ -231,7 +247,8 @@ async def serve(cfg: Config, opts: ServeOptions, ready: Callable[[dict[str, Any]
         server.on_session_end = served.reset
     info = {"can": can_url, "can_port": server.port if server else None, "prms_url": device.url,
             "prms_port": device.port, "clock": opts.clock, "mode": Mode(opts.mode).value,
-            "period_ms": cfg.experiment.period_ms, "start_angle_rad": cfg.bench.start_angle_rad}
+            "period_ms": cfg.experiment.period_ms, "start_angle_rad": cfg.bench.start_angle_rad,
+            "scheduling": scheduling}
     if ready:
         ready(info)
     try:

@@ -5,6 +5,7 @@ stream``); clean shutdown on SIGTERM; a client that leaves and comes back."""
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -85,3 +86,26 @@ def test_serve_refuses_a_bad_clock() -> None:
                          capture_output=True, text=True, timeout=30)
     assert out.returncode == 2
     assert "--clock" in out.stderr
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_getscheduler"), reason="no scheduling policies on this platform")
+def test_a_real_time_server_runs_its_threads_under_the_scheduling_it_reports() -> None:
+    proc, info = start_serve("--clock", "realtime")
+    try:
+        policies = []
+        for tid in os.listdir(f"/proc/{proc.pid}/task"):
+            try:
+                policies.append(os.sched_getscheduler(int(tid)))
+            except OSError:  # a thread that ended meanwhile
+                pass
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(10) == 0
+    scheduling = str(info["scheduling"])
+    print(scheduling, policies)
+    if scheduling.startswith("running SCHED_FIFO"):
+        # the loop (socketcand forwarding, PRMS bytes) and the bench's clock; threads that
+        # hold no interpreter (a numeric library's pool, started at import) may not be
+        assert policies.count(os.SCHED_FIFO) >= 2
+    else:  # not granted here: it says why, and nothing runs real-time
+        assert "SCHED_FIFO" in scheduling and os.SCHED_FIFO not in policies
