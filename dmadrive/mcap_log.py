@@ -15,13 +15,14 @@ readable by a non-seeking (streaming) read, and only the summary is missing.
 from __future__ import annotations
 
 import os
+import struct
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
-from mcap.records import Channel, Footer, Message, Schema
+from mcap.records import Channel, Footer, Message, MessageIndex, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
@@ -34,6 +35,27 @@ PROFILE = ""  # JSON messages: no ROS profile
 LIBRARY = f"dmadrive {__version__}"
 #: small chunks: a flush closes the chunk anyway; this bounds one chunk of a fast stream
 CHUNK_SIZE_BYTES = 64 * 1024
+#: a Message record: opcode 0x05, record length, channel id, sequence, log time, publish time (then the data)
+_MESSAGE_RECORD = struct.Struct("<BQHIQQ")
+_MESSAGE_FIELDS_BYTES = 22
+
+
+def _chunk_internals(writer: Writer) -> tuple[Any, Any, Any] | None:
+    """The writer's statistics, chunk builder and chunk-closing method, or None when this
+    ``mcap`` version does not have them as 1.x does (then every message goes through
+    :meth:`Writer.add_message`)."""
+    try:
+        stats = writer._Writer__statistics  # type: ignore[attr-defined]
+        chunk = writer._Writer__chunk_builder  # type: ignore[attr-defined]
+        finalize = writer._Writer__maybe_finalize_chunk  # type: ignore[attr-defined]
+        chunk.record_writer._buffer.tell  # noqa: B018  (present: the chunk is a BytesIO)
+        chunk.message_indices.get  # noqa: B018
+        stats.channel_message_counts  # noqa: B018
+    except AttributeError:
+        return None
+    if chunk is None:
+        return None
+    return stats, chunk, finalize
 
 
 class McapLog:
@@ -60,12 +82,49 @@ class McapLog:
             self._writer.add_metadata("dmadrive.run", metadata)
         self.messages = 0
         self._closed = False
+        self._fast = _chunk_internals(self._writer)
         self.flush()  # header, schemas and channels on disk before the first message
 
     def write(self, topic: str, log_time_ns: int, publish_time_ns: int, data: bytes, sequence: int = 0) -> None:
-        """Add one message (times in ns, >= 0)."""
-        self._writer.add_message(self._ids[topic], log_time=log_time_ns, data=data,
-                                 publish_time=publish_time_ns, sequence=sequence)
+        """Add one message (times in ns, >= 0).
+
+        The same bytes, statistics and indexes as :meth:`Writer.add_message` (a test
+        compares the files), at about a fifth of its cost: the library builds a
+        ``Message`` dataclass and packs its record field by field (about 5 µs a message,
+        ten messages a cycle); this packs the record with one precompiled ``struct``.
+        """
+        fast = self._fast
+        channel_id = self._ids[topic]
+        if fast is None:
+            self._writer.add_message(channel_id, log_time=log_time_ns, data=data,
+                                     publish_time=publish_time_ns, sequence=sequence)
+            self.messages += 1
+            return
+        stats, chunk, finalize = fast
+        # the file's statistics, as Writer.add_message keeps them
+        if stats.message_count == 0 or log_time_ns < stats.message_start_time:
+            stats.message_start_time = log_time_ns
+        if log_time_ns > stats.message_end_time:
+            stats.message_end_time = log_time_ns
+        stats.channel_message_counts[channel_id] += 1
+        stats.message_count += 1
+        # the chunk's time range and message index, as ChunkBuilder.add_message keeps them
+        if chunk.num_messages == 0 or log_time_ns < chunk.message_start_time:
+            chunk.message_start_time = log_time_ns
+        if log_time_ns > chunk.message_end_time:
+            chunk.message_end_time = log_time_ns
+        index = chunk.message_indices.get(channel_id)
+        if index is None:
+            index = chunk.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+        buf = chunk.record_writer._buffer  # replaced by a new BytesIO whenever a chunk closes
+        offset = buf.tell()
+        index.records.append((log_time_ns, offset))
+        chunk.num_messages += 1
+        buf.write(_MESSAGE_RECORD.pack(0x05, _MESSAGE_FIELDS_BYTES + len(data), channel_id, sequence,
+                                       log_time_ns, publish_time_ns))
+        buf.write(data)
+        if offset + _MESSAGE_RECORD.size + len(data) > CHUNK_SIZE_BYTES:
+            finalize()
         self.messages += 1
 
     def flush(self) -> None:
