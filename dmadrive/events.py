@@ -152,7 +152,7 @@ CycleEvent = (
 # --------------------------------------------------------------------------- results
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # not frozen: built every cycle (0.24 vs 1.0 us); nothing mutates it
 class MotorFeedback:
     """One controller's sample of one cycle.
 
@@ -169,7 +169,7 @@ class MotorFeedback:
     received_s: float
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # not frozen: built every cycle (0.24 vs 1.0 us); nothing mutates it
 class CommandRecord:
     """The COMMAND one ``cycle()`` call sent: answering ``cycle``, the torques as applied
     (after limits), when it left, and whether python-can accepted it."""
@@ -181,7 +181,7 @@ class CommandRecord:
     sent: bool
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # not frozen: built every cycle (0.24 vs 1.0 us); nothing mutates it
 class CycleTiming:
     """When things happened, s on the link clock (NaN = did not happen).
 
@@ -200,7 +200,7 @@ class CycleTiming:
     returned_s: float
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # not frozen: built every cycle (0.24 vs 1.0 us); nothing mutates it
 class CycleResult:
     """What one ``cycle()`` call saw: the new cycle's feedback, the command it sent, timing
     and events. ``sun`` / ``ring`` are ``None`` when that FEEDBACK is missing."""

@@ -381,14 +381,14 @@ def signal_range(message: str, signal: str) -> tuple[float, float, str]:
 # --------------------------------------------------------------------------- messages
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # not frozen: built every cycle (0.24 vs 1.0 us); nothing mutates it
 class Sync:
     """Start of a cycle. ``cycle`` in [0, CYCLE_MODULUS)."""
 
     cycle: int
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # not frozen: built every cycle (0.24 vs 1.0 us); nothing mutates it
 class Command:
     """Both motor torques for the cycle ``cycle`` (the latest SYNC's counter), N·m at the motor shaft."""
 
@@ -397,7 +397,7 @@ class Command:
     tau_ring_nm: float
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # not frozen: built every cycle (0.24 vs 1.0 us); nothing mutates it
 class Feedback:
     """One controller's sample at SYNC ``cycle``; ``position_rad`` wraps at POSITION_PERIOD_RAD."""
 
