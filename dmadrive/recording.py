@@ -370,14 +370,23 @@ class TrialRecorder:
 
     def _write_frame(self, item: tuple[Any, ...]) -> None:
         _, wall_ns, outgoing, ts, can_id, ext, err, rtr, fd, brs, esi, dlc, data = item
+        hex_data = data.hex()
+        line = None
+        if not (ext or err or rtr or fd) and 0 <= can_id <= 0x7FF and ts >= 0.0:
+            # Every frame of a trial is a classical 11-bit data frame: its candump line
+            # here, as format_candump_fields writes it (a test compares the two), without
+            # its eleven-argument call and second hex() (4 frames a cycle).
+            seconds, micros = divmod(round(ts * 1_000_000), 1_000_000)
+            line = f"({seconds:010d}.{micros:06d}) {self.channel} {can_id:03X}#{hex_data.upper()}\n"
         try:
-            self._can.write(format_candump_fields(ts, can_id, ext, err, rtr, fd, brs, esi, dlc, data, self.channel))
+            self._can.write(line or format_candump_fields(ts, can_id, ext, err, rtr, fd, brs, esi, dlc, data,
+                                                          self.channel))
         except ValueError:  # a frame candump cannot print (a negative time): MCAP still has it
             pass
         self.rows["frames"] += 1
         self._message("/can/tx" if outgoing else "/can/rx", _ns(ts, self._last_ns), wall_ns, (
             f'{{"id":{can_id},"extended":{_TF[ext]},"error":{_TF[err]},"remote":{_TF[rtr]},'
-            f'"fd":{_TF[fd]},"dlc":{dlc},"data":"{data.hex()}"}}').encode())
+            f'"fd":{_TF[fd]},"dlc":{dlc},"data":"{hex_data}"}}').encode())
 
     def _write_event(self, wall_ns: int, kind: str, data: dict[str, Any], level: str | None) -> None:
         body = _jsonable({"kind": kind, **data})
