@@ -1,0 +1,58 @@
+"""Process CPU time per cycle of whole lockstep trials: every thread (the cycle, the bench
+inside it, the recorder's writer), from the trial's start to its status.json.
+
+On a shared machine the wall-clock ratios of ``lockstep.py`` move with the load (another
+process takes the core between two cycles); the CPU this process used moves much less, so
+this is the figure to compare two versions of the code by (run each in turn, several
+times, and compare medians). ``x real time`` here is what the trial would reach with a
+core of its own: simulated seconds / CPU seconds.
+
+    python scripts/benchmarks/trial_cpu.py [--repeats 7]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+from dmadrive.config import Config
+from dmadrive.experiments import TrialSpec, run_trial
+from dmadrive.model import Mode
+
+
+def cpu_per_cycle_s(repeats: int, mode: Mode, gamma: float | None, *, period_s: float = 0.001) -> list[float]:
+    """Process CPU seconds per cycle of ``repeats`` complete trials, one figure per trial."""
+    out = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for r in range(repeats):
+            folder = Path(tmp) / str(r)
+            folder.mkdir()
+            c0 = time.process_time()
+            res = asyncio.run(run_trial(Config(), TrialSpec(mode, gamma, period_s), folder))
+            cpu = time.process_time() - c0
+            if res.status != "completed":
+                raise SystemExit(f"error: trial {mode.value} did not complete: {res.reason}")
+            out.append(cpu / res.cycles)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=7)
+    args = ap.parse_args()
+    if args.repeats < 1:
+        raise SystemExit("error: --repeats: must be >= 1")
+    for mode, gamma in ((Mode.SDA_SUN, None), (Mode.DMA, 0.2)):
+        r = cpu_per_cycle_s(args.repeats, mode, gamma)
+        med = statistics.median(r)
+        print(f"{mode.value:8s} trial: process CPU per cycle median {med * 1e6:6.1f} µs "
+              f"(min {min(r) * 1e6:.1f}, max {max(r) * 1e6:.1f} over {len(r)}): "
+              f"{0.001 / med:4.1f}x real time on a core of its own")
+
+
+if __name__ == "__main__":
+    main()
