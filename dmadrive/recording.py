@@ -108,6 +108,34 @@ def _j(x: float) -> str:
     return repr(x) if x - x == 0.0 else "null"
 
 
+class _Null:
+    """What ``%r`` prints as JSON null."""
+
+    def __repr__(self) -> str:
+        return "null"
+
+
+_NULL = _Null()
+
+
+def _finite_or_null(*values: float) -> tuple[Any, ...]:
+    """``values`` with each NaN or infinity replaced by :data:`_NULL`, for a ``%r`` body."""
+    return tuple(x if x - x == 0.0 else _NULL for x in values)
+
+
+# The cycle's JSON bodies as %-templates: one formatting operation each, every float by
+# %r (its repr, as _j gives). A finite sum means every term is finite (a NaN or an infinity
+# makes the sum NaN or infinite), so the usual cycle needs no per-value check; otherwise
+# _finite_or_null puts null in the non-finite places. The same bytes as _j per value.
+_FEEDBACK_BODY = ('{"cycle":%d,"position_rad":%r,"velocity_rad_s":%r,"current_a":%r,"status":%d,'
+                  '"received_s":%r}')
+_COMMAND_BODY = '{"cycle":%d,"tau_sun_nm":%r,"tau_ring_nm":%r,"sent":%s}'
+_OBSERVER_BODY = ('{"cycle":%d,"estimate_n":%r,"tau_sun_nm":%r,"tau_ring_nm":%r,"link_angle_rad":%r,'
+                  '"link_speed_rad_s":%r}')
+_TIMING_BODY = ('{"cycle":%d,"sync_s":%r,"feedback_s":%r,"command_s":%r,"latency_s":%r,"deadline_s":%r,'
+                '"returned_s":%r,"events":%d}')
+
+
 def _jsonable(obj: Any) -> Any:
     if isinstance(obj, float):
         return finite(obj)
@@ -338,23 +366,30 @@ class TrialRecorder:
         message = self._message
         for topic, fb in (("/sun/feedback", res.sun), ("/ring/feedback", res.ring)):
             if fb is not None:
-                message(topic, log_ns, wall_ns, (
-                    f'{{"cycle":{fb.cycle},"position_rad":{_j(fb.position_rad)},'
-                    f'"velocity_rad_s":{_j(fb.velocity_rad_s)},"current_a":{_j(fb.current_a)},'
-                    f'"status":{int(fb.status)},"received_s":{_j(fb.received_s)}}}').encode())
+                pos, vel, cur, rec = fb.position_rad, fb.velocity_rad_s, fb.current_a, fb.received_s
+                total = pos + vel + cur + rec
+                if total - total != 0.0:
+                    pos, vel, cur, rec = _finite_or_null(pos, vel, cur, rec)
+                message(topic, log_ns, wall_ns,
+                        (_FEEDBACK_BODY % (fb.cycle, pos, vel, cur, int(fb.status), rec)).encode())
         cmd = res.command
         if cmd is not None:
-            message("/command", _ns(cmd.sent_s, log_ns), wall_ns, (
-                f'{{"cycle":{cmd.cycle},"tau_sun_nm":{_j(cmd.tau_sun_nm)},"tau_ring_nm":{_j(cmd.tau_ring_nm)},'
-                f'"sent":{"true" if cmd.sent else "false"}}}').encode())
-        message("/observer", log_ns, wall_ns, (
-            f'{{"cycle":{cycle},"estimate_n":{_j(est)},"tau_sun_nm":{_j(tau[0])},"tau_ring_nm":{_j(tau[1])},'
-            f'"link_angle_rad":{_j(theta)},"link_speed_rad_s":{_j(omega)}}}').encode())
-        message("/cycle/timing", log_ns, wall_ns, (
-            f'{{"cycle":{cycle},"sync_s":{_j(t)},"feedback_s":{_j(timing.feedback_s)},'
-            f'"command_s":{_j(timing.command_s)},"latency_s":{_j(timing.latency_s)},'
-            f'"deadline_s":{_j(timing.deadline_s)},"returned_s":{_j(timing.returned_s)},'
-            f'"events":{len(res.events)}}}').encode())
+            sun_nm, ring_nm = cmd.tau_sun_nm, cmd.tau_ring_nm
+            total = sun_nm + ring_nm
+            if total - total != 0.0:
+                sun_nm, ring_nm = _finite_or_null(sun_nm, ring_nm)
+            message("/command", _ns(cmd.sent_s, log_ns), wall_ns,
+                    (_COMMAND_BODY % (cmd.cycle, sun_nm, ring_nm, "true" if cmd.sent else "false")).encode())
+        obs = (est, tau[0], tau[1], theta, omega)
+        total = est + tau[0] + tau[1] + theta + omega
+        if total - total != 0.0:
+            obs = _finite_or_null(*obs)
+        message("/observer", log_ns, wall_ns, (_OBSERVER_BODY % (cycle, *obs)).encode())
+        times = (t, timing.feedback_s, timing.command_s, timing.latency_s, timing.deadline_s, timing.returned_s)
+        total = t + timing.feedback_s + timing.command_s + timing.latency_s + timing.deadline_s + timing.returned_s
+        if total - total != 0.0:
+            times = _finite_or_null(*times)
+        message("/cycle/timing", log_ns, wall_ns, (_TIMING_BODY % (cycle, *times, len(res.events))).encode())
         for ev in res.events:
             fields = _event_fields(ev)
             self._write_event(wall_ns, type(ev).__name__, {"t_s": t, "cycle": cycle, **fields}, "warning")
