@@ -34,7 +34,7 @@ def _messages(n: int) -> list[tuple[str, int, int, bytes, int]]:
         # times mostly rising, sometimes back in time (a frame stamped before the cycle's
         # SYNC): the statistics' and chunks' start/end times must follow both ways
         t_ns += rng.choice((0, 250_000, 1_000_000)) if rng.random() > 0.05 else -3_000_000
-        body = ('{"i":%d,"pad":"%s"}' % (i, "x" * rng.randrange(0, 300))).encode()
+        body = f'{{"i":{i},"pad":"{"x" * rng.randrange(0, 300)}"}}'.encode()
         out.append((rng.choice(topics), max(t_ns, 0), 1_700_000_000_000_000_000 + i, body, rng.randrange(0, 3)))
     return out
 
