@@ -183,7 +183,9 @@ class Actuator:
         self.watchdog_cycles = int(watchdog_cycles)
         self.hold_cycles = int(hold_cycles)  # the firmware's torque lease (PROTOCOL.md, "Envelope")
         self.heartbeat_period_ms = int(heartbeat_period_ms)
-        check_against_protocol(limits, ControllerSettings(self.watchdog_cycles, self.heartbeat_period_ms, self.hold_cycles))
+        check_against_protocol(
+            limits, ControllerSettings(self.watchdog_cycles, self.heartbeat_period_ms, self.hold_cycles)
+        )
         self.stats = ActuatorStats()
         self._last: CycleResult | None = None
         self._settle_pending = False
@@ -221,8 +223,11 @@ class Actuator:
         c = cfg.controller
         period = cfg.experiment.period_s if period_s is None else period_s
         # the watchdog is configured in ms, the same time at every period; the wire counts cycles
-        watchdog = c.watchdog_cycles if c.watchdog_cycles is not None else watchdog_cycles_for(
-            c.watchdog_ms, period, c.hold_cycles)
+        watchdog = (
+            c.watchdog_cycles
+            if c.watchdog_cycles is not None
+            else watchdog_cycles_for(c.watchdog_ms, period, c.hold_cycles)
+        )
         sun = MotorController(link, cfg.actuator.sun.node_id, "sun", heartbeat_timeout_s=c.heartbeat_timeout_s)
         ring = MotorController(link, cfg.actuator.ring.node_id, "ring", heartbeat_timeout_s=c.heartbeat_timeout_s)
         limits = ActuatorLimits.from_config(cfg)
@@ -581,7 +586,9 @@ class Actuator:
                 log.warning(
                     "SYNC period unclear during start-up (%.3g ms by the least delayed SYNCs, %.3g ms by the "
                     "median interval); the actuator was set up for %.3g ms",
-                    measured * 1e3, second * 1e3, self.period_s * 1e3,
+                    measured * 1e3,
+                    second * 1e3,
+                    self.period_s * 1e3,
                 )
                 return
             raise PeriodMismatch(

@@ -147,9 +147,7 @@ class HardwareBackend(Backend):
         try:
             bus = can.Bus(interface=c.interface, channel=c.channel, bitrate=c.bitrate, **c.options)
         except (can.CanError, OSError, ValueError, ImportError) as exc:
-            raise UserError(
-                f"can: cannot open interface {c.interface!r} channel {c.channel!r}: {exc}"
-            ) from None
+            raise UserError(f"can: cannot open interface {c.interface!r} channel {c.channel!r}: {exc}") from None
         self.link = CanLink(bus, bitrate_bit_s=c.bitrate, own_bus=True)
         self.force = reader_from_config(self.cfg.prms)
         await self.force.open()
@@ -303,8 +301,16 @@ class ForceOnlyBackend:
     ``async with``; :attr:`force` is the :class:`~dmadrive.prms.PrmsReader`.
     """
 
-    def __init__(self, cfg: Config, kind: str | None = None, *, mass_kg: float, speed_m_s: float,
-                 record_s: float, noise_n: float = 0.0) -> None:
+    def __init__(
+        self,
+        cfg: Config,
+        kind: str | None = None,
+        *,
+        mass_kg: float,
+        speed_m_s: float,
+        record_s: float,
+        noise_n: float = 0.0,
+    ) -> None:
         self.cfg = cfg
         self.kind = kind or cfg.backend.kind
         if self.kind not in ("sim", "hardware"):

@@ -66,8 +66,10 @@ def check_against_protocol(limits: ActuatorLimits, settings: ControllerSettings)
     _check_param(Param.WATCHDOG_CYCLES, settings.watchdog_cycles, "controller.watchdog_cycles")
     _check_param(Param.HOLD_CYCLES, settings.hold_cycles, "controller.hold_cycles")
     if settings.hold_cycles >= settings.watchdog_cycles:
-        raise UserError(f"controller.hold_cycles: must be below the watchdog's {settings.watchdog_cycles} cycles, "
-                        f"got {settings.hold_cycles}")
+        raise UserError(
+            f"controller.hold_cycles: must be below the watchdog's {settings.watchdog_cycles} cycles, "
+            f"got {settings.hold_cycles}"
+        )
     _check_param(Param.HEARTBEAT_PERIOD_MS, settings.heartbeat_period_ms, "controller.heartbeat_period_s (in ms)")
 
 

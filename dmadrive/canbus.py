@@ -408,9 +408,7 @@ class CanLink:
         ready = getattr(self._loop, "_ready", None)
         self._loop_ready = ready if isinstance(ready, deque) else None
         if not self.stepped:
-            self._notifier = can.Notifier(
-                self.bus, [_Intake(self)], timeout=self._notifier_timeout_s, loop=self._loop
-            )
+            self._notifier = can.Notifier(self.bus, [_Intake(self)], timeout=self._notifier_timeout_s, loop=self._loop)
             # python-can's rule (Notifier.add_bus): a bus with a file descriptor is read by
             # loop.add_reader, in this thread, one frame per readiness callback.
             try:

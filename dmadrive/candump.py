@@ -35,7 +35,11 @@ import can
 from .errors import DmadriveError
 
 __all__ = [
-    "CandumpFormatError", "CandumpLog", "CandumpWriter", "format_candump_fields", "format_candump_line",
+    "CandumpFormatError",
+    "CandumpLog",
+    "CandumpWriter",
+    "format_candump_fields",
+    "format_candump_line",
     "read_candump",
 ]
 
@@ -56,15 +60,32 @@ def format_candump_line(frame: can.Message, channel: str = "can0") -> str:
     The timestamp is ``frame.timestamp`` in seconds (>= 0), rounded to the microsecond.
     """
     return format_candump_fields(
-        frame.timestamp, frame.arbitration_id, frame.is_extended_id, frame.is_error_frame,
-        frame.is_remote_frame, frame.is_fd, frame.bitrate_switch, frame.error_state_indicator,
-        frame.dlc, frame.data, channel,
+        frame.timestamp,
+        frame.arbitration_id,
+        frame.is_extended_id,
+        frame.is_error_frame,
+        frame.is_remote_frame,
+        frame.is_fd,
+        frame.bitrate_switch,
+        frame.error_state_indicator,
+        frame.dlc,
+        frame.data,
+        channel,
     )
 
 
 def format_candump_fields(
-    timestamp_s: float, can_id: int, extended: bool, error: bool, remote: bool, fd: bool,
-    brs: bool, esi: bool, dlc: int, data: bytes | bytearray, channel: str = "can0",
+    timestamp_s: float,
+    can_id: int,
+    extended: bool,
+    error: bool,
+    remote: bool,
+    fd: bool,
+    brs: bool,
+    esi: bool,
+    dlc: int,
+    data: bytes | bytearray,
+    channel: str = "can0",
 ) -> str:
     """:func:`format_candump_line` from a frame's fields (what a recorder copied out of a
     ``can.Message`` on the cycle's thread, so a later reuse of the message cannot change
@@ -104,8 +125,9 @@ class CandumpWriter:
     in the background thread is raised by the next ``write``, ``flush`` or ``close``.
     """
 
-    def __init__(self, path: str | os.PathLike[str], channel: str = "can0", *, flush_period_s: float = 0.1,
-                 append: bool = False) -> None:
+    def __init__(
+        self, path: str | os.PathLike[str], channel: str = "can0", *, flush_period_s: float = 0.1, append: bool = False
+    ) -> None:
         if not channel or any(c.isspace() for c in channel):
             raise ValueError(f"candump channel must be a non-empty name without spaces, got {channel!r}")
         if not flush_period_s > 0:

@@ -58,12 +58,22 @@ class ChannelSpec:
 
 
 def _feedback(role: str) -> ChannelSpec:
-    return ChannelSpec(f"/{role}/feedback", "dmadrive.MotorFeedback", _schema(
+    return ChannelSpec(
+        f"/{role}/feedback",
         "dmadrive.MotorFeedback",
-        f"The {role} controller's FEEDBACK of one cycle (sampled at the cycle's SYNC).",
-        {"cycle": _INT, "position_rad": _NUM, "velocity_rad_s": _NUM, "current_a": _NUM,
-         "status": _INT, "received_s": _NUM},
-    ))
+        _schema(
+            "dmadrive.MotorFeedback",
+            f"The {role} controller's FEEDBACK of one cycle (sampled at the cycle's SYNC).",
+            {
+                "cycle": _INT,
+                "position_rad": _NUM,
+                "velocity_rad_s": _NUM,
+                "current_a": _NUM,
+                "status": _INT,
+                "received_s": _NUM,
+            },
+        ),
+    )
 
 
 #: Foxglove's well-known log message (levels: 1 DEBUG, 2 INFO, 3 WARNING, 4 ERROR, 5 FATAL)
@@ -84,47 +94,102 @@ _FOXGLOVE_LOG = {
 #: ``foxglove.Log`` levels by name
 LOG_LEVEL = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
 
-CHANNELS: dict[str, ChannelSpec] = {c.topic: c for c in (
-    _feedback("sun"),
-    _feedback("ring"),
-    ChannelSpec("/command", "dmadrive.Command", _schema(
-        "dmadrive.Command",
-        "The COMMAND as sent: both torques after the host's limits, answering `cycle`.",
-        {"cycle": _INT, "tau_sun_nm": _NUM, "tau_ring_nm": _NUM, "sent": _BOOL},
-    )),
-    ChannelSpec("/observer", "dmadrive.ObserverEstimate", _schema(
-        "dmadrive.ObserverEstimate",
-        "The collision observer's estimate of the external force at the tip (N), and the "
-        "controller's state and output of the same cycle: the torques it chose for the next "
-        "COMMAND (before the host's limits) and the link angle and speed it used.",
-        {"cycle": _INT, "estimate_n": _NUM, "tau_sun_nm": _NUM, "tau_ring_nm": _NUM,
-         "link_angle_rad": _NUM, "link_speed_rad_s": _NUM},
-    )),
-    ChannelSpec("/prms/force", "dmadrive.Force", _schema(
-        "dmadrive.Force",
-        "One PRMS sample: the spring force (compression positive), N.",
-        {"force_n": _NUM, "seq": _INT, "device_t_s": _NUM, "host_t_s": _NUM},
-    )),
-    ChannelSpec("/cycle/timing", "dmadrive.CycleTiming", _schema(
-        "dmadrive.CycleTiming",
-        "When one cycle's frames came and went, s on the link clock (null: did not happen).",
-        {"cycle": _INT, "sync_s": _NUM, "feedback_s": _NUM, "command_s": _NUM, "latency_s": _NUM,
-         "deadline_s": _NUM, "returned_s": _NUM, "events": _INT},
-    )),
-    ChannelSpec("/can/rx", "dmadrive.CanFrame", _schema(
-        "dmadrive.CanFrame",
-        "A raw CAN frame the host received (error frames included), as on the wire.",
-        {"id": _INT, "extended": _BOOL, "error": _BOOL, "remote": _BOOL, "fd": _BOOL, "dlc": _INT,
-         "data": {"type": "string", "description": "payload, hex"}},
-    )),
-    ChannelSpec("/can/tx", "dmadrive.CanFrame", _schema(
-        "dmadrive.CanFrame",
-        "A raw CAN frame the host sent, as python-can accepted it.",
-        {"id": _INT, "extended": _BOOL, "error": _BOOL, "remote": _BOOL, "fd": _BOOL, "dlc": _INT,
-         "data": {"type": "string", "description": "payload, hex"}},
-    )),
-    ChannelSpec("/events", "foxglove.Log", _FOXGLOVE_LOG),
-)}
+CHANNELS: dict[str, ChannelSpec] = {
+    c.topic: c
+    for c in (
+        _feedback("sun"),
+        _feedback("ring"),
+        ChannelSpec(
+            "/command",
+            "dmadrive.Command",
+            _schema(
+                "dmadrive.Command",
+                "The COMMAND as sent: both torques after the host's limits, answering `cycle`.",
+                {"cycle": _INT, "tau_sun_nm": _NUM, "tau_ring_nm": _NUM, "sent": _BOOL},
+            ),
+        ),
+        ChannelSpec(
+            "/observer",
+            "dmadrive.ObserverEstimate",
+            _schema(
+                "dmadrive.ObserverEstimate",
+                "The collision observer's estimate of the external force at the tip (N), and the "
+                "controller's state and output of the same cycle: the torques it chose for the next "
+                "COMMAND (before the host's limits) and the link angle and speed it used.",
+                {
+                    "cycle": _INT,
+                    "estimate_n": _NUM,
+                    "tau_sun_nm": _NUM,
+                    "tau_ring_nm": _NUM,
+                    "link_angle_rad": _NUM,
+                    "link_speed_rad_s": _NUM,
+                },
+            ),
+        ),
+        ChannelSpec(
+            "/prms/force",
+            "dmadrive.Force",
+            _schema(
+                "dmadrive.Force",
+                "One PRMS sample: the spring force (compression positive), N.",
+                {"force_n": _NUM, "seq": _INT, "device_t_s": _NUM, "host_t_s": _NUM},
+            ),
+        ),
+        ChannelSpec(
+            "/cycle/timing",
+            "dmadrive.CycleTiming",
+            _schema(
+                "dmadrive.CycleTiming",
+                "When one cycle's frames came and went, s on the link clock (null: did not happen).",
+                {
+                    "cycle": _INT,
+                    "sync_s": _NUM,
+                    "feedback_s": _NUM,
+                    "command_s": _NUM,
+                    "latency_s": _NUM,
+                    "deadline_s": _NUM,
+                    "returned_s": _NUM,
+                    "events": _INT,
+                },
+            ),
+        ),
+        ChannelSpec(
+            "/can/rx",
+            "dmadrive.CanFrame",
+            _schema(
+                "dmadrive.CanFrame",
+                "A raw CAN frame the host received (error frames included), as on the wire.",
+                {
+                    "id": _INT,
+                    "extended": _BOOL,
+                    "error": _BOOL,
+                    "remote": _BOOL,
+                    "fd": _BOOL,
+                    "dlc": _INT,
+                    "data": {"type": "string", "description": "payload, hex"},
+                },
+            ),
+        ),
+        ChannelSpec(
+            "/can/tx",
+            "dmadrive.CanFrame",
+            _schema(
+                "dmadrive.CanFrame",
+                "A raw CAN frame the host sent, as python-can accepted it.",
+                {
+                    "id": _INT,
+                    "extended": _BOOL,
+                    "error": _BOOL,
+                    "remote": _BOOL,
+                    "fd": _BOOL,
+                    "dlc": _INT,
+                    "data": {"type": "string", "description": "payload, hex"},
+                },
+            ),
+        ),
+        ChannelSpec("/events", "foxglove.Log", _FOXGLOVE_LOG),
+    )
+}
 
 
 def finite(x: float) -> float | None:

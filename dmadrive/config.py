@@ -45,9 +45,7 @@ class BenchConfig(_Section):
         description="tilt of the link's plane of rotation from horizontal, degrees; "
         "0 = horizontal rotary bench (no gravity torque)",
     )
-    contact_angle_rad: float = Field(
-        0.0, description="link angle θ_L at which the tip first touches the target, rad"
-    )
+    contact_angle_rad: float = Field(0.0, description="link angle θ_L at which the tip first touches the target, rad")
     start_angle_rad: float = Field(
         -0.6, description="link angle θ_L at the start of the approach, rad (before contact)"
     )
@@ -114,15 +112,26 @@ class ControllerConfig(_Section):
     """Parameters the host writes to both motor controllers at start."""
 
     watchdog_cycles: int | None = Field(
-        None, ge=3, le=255,
-        description="cycles without a valid COMMAND before the firmware faults; None = from watchdog_ms (the default)")
+        None,
+        ge=3,
+        le=255,
+        description="cycles without a valid COMMAND before the firmware faults; None = from watchdog_ms (the default)",
+    )
     watchdog_ms: float = Field(
-        20.0, gt=0, allow_inf_nan=False,
-        description="firmware watchdog, ms; written as ceil(watchdog_ms / T) cycles, at least hold_cycles + 1")
-    hold_cycles: int = Field(2, ge=1, le=254, description="torque lease: SYNCs a COMMAND's torque holds for in the firmware")
+        20.0,
+        gt=0,
+        allow_inf_nan=False,
+        description="firmware watchdog, ms; written as ceil(watchdog_ms / T) cycles, at least hold_cycles + 1",
+    )
+    hold_cycles: int = Field(
+        2, ge=1, le=254, description="torque lease: SYNCs a COMMAND's torque holds for in the firmware"
+    )
     speed_envelope_ratio: float = Field(
-        1.2, gt=1, allow_inf_nan=False,
-        description="per-trial firmware speed limit = this x the planned peak motor speed")
+        1.2,
+        gt=1,
+        allow_inf_nan=False,
+        description="per-trial firmware speed limit = this x the planned peak motor speed",
+    )
     heartbeat_period_s: float = Field(0.1, gt=0, description="controller heartbeat period, s")
     heartbeat_timeout_s: float = Field(0.5, gt=0, description="host declares a controller lost after this silence, s")
 
@@ -130,10 +139,14 @@ class ControllerConfig(_Section):
 class CanConfig(_Section):
     """The python-can bus of the hardware backend (and of `sim serve` on a real channel)."""
 
-    interface: str = Field("socketcan", description="python-can interface name: socketcan, pcan, kvaser, slcan, socketcand, virtual, ...")
+    interface: str = Field(
+        "socketcan", description="python-can interface name: socketcan, pcan, kvaser, slcan, socketcand, virtual, ..."
+    )
     channel: str = Field("can0", description="python-can channel")
     bitrate: int = Field(1_000_000, gt=0, description="bit rate, bit/s")
-    options: dict[str, Any] = Field(default_factory=dict, description="extra keyword arguments for can.Bus (host, port, ...)")
+    options: dict[str, Any] = Field(
+        default_factory=dict, description="extra keyword arguments for can.Bus (host, port, ...)"
+    )
 
 
 class PrmsConfig(_Section):
@@ -145,7 +158,9 @@ class PrmsConfig(_Section):
     offset_n: float = Field(0.0, description="calibration offset, N (added after gain)")
     stall_timeout_s: float = Field(0.05, gt=0, description="no byte for this long is a stall event, s")
     tare_n: float = Field(0.0, description="calibration tare, N (subtracted after gain and offset)")
-    backoff_initial_s: float = Field(0.05, gt=0, description="first wait before reconnecting a lost port, s (doubles each failure)")
+    backoff_initial_s: float = Field(
+        0.05, gt=0, description="first wait before reconnecting a lost port, s (doubles each failure)"
+    )
     backoff_max_s: float = Field(2.0, gt=0, description="longest wait between reconnection attempts, s")
 
 
@@ -164,13 +179,16 @@ class SimFaultsConfig(_Section):
     can_error_burst_at_s: float | None = Field(None, ge=0, description="a burst of error frames at this time, s")
     can_error_burst_frames: int = Field(100, ge=1, description="how many error frames the burst puts on the wire")
     can_duplicate_every: int = Field(
-        0, ge=0, description="every N-th FEEDBACK is sent again one cycle late: a repeated cycle counter (0 = never)")
+        0, ge=0, description="every N-th FEEDBACK is sent again one cycle late: a repeated cycle counter (0 = never)"
+    )
     can_reorder_every: int = Field(
-        0, ge=0, description="every N-th FEEDBACK is held back one cycle, after the next cycle's (0 = never)")
+        0, ge=0, description="every N-th FEEDBACK is held back one cycle, after the next cycle's (0 = never)"
+    )
     silent: Literal["sun", "ring"] | None = Field(None, description="this controller stops sending")
     silent_at_s: float = Field(0.0, ge=0, description="from this time, s")
     controller_fault: Literal["over-current", "over-temperature", "under-voltage", "encoder"] | None = Field(
-        None, description="a controller fault to raise")
+        None, description="a controller fault to raise"
+    )
     fault_role: Literal["sun", "ring"] = Field("sun", description="the controller that faults")
     fault_at_s: float = Field(0.0, ge=0, description="when it faults, s")
     prms_corrupt_rate: float = Field(0.0, ge=0, le=1, description="probability that a PRMS frame has a flipped bit")
@@ -180,14 +198,22 @@ class SimFaultsConfig(_Section):
     prms_disconnect_at_s: float | None = Field(None, ge=0, description="the PRMS port disappears at this time, s")
     prms_disconnect_s: float = Field(0.5, gt=0, description="for this long, s")
     host_stall_ms: float = Field(
-        0.0, ge=0, allow_inf_nan=False,
+        0.0,
+        ge=0,
+        allow_inf_nan=False,
         description="the host's trial loop sleeps this long once during the approach, ms (0 = never); "
-        "in lockstep the bench's virtual time runs on meanwhile")
+        "in lockstep the bench's virtual time runs on meanwhile",
+    )
     host_stall_at_s: float | None = Field(
-        None, ge=0, allow_inf_nan=False, description="when: seconds after the start of the approach")
+        None, ge=0, allow_inf_nan=False, description="when: seconds after the start of the approach"
+    )
     host_stall_phase: float | None = Field(
-        None, ge=0, le=1, allow_inf_nan=False,
-        description="when, instead: this fraction of the planned time from the start to the cut-off")
+        None,
+        ge=0,
+        le=1,
+        allow_inf_nan=False,
+        description="when, instead: this fraction of the planned time from the start to the cut-off",
+    )
 
 
 class SimConfig(_Section):
@@ -201,36 +227,54 @@ class SimConfig(_Section):
     encoder_counts_per_rev: int = Field(16384, ge=0, description="motor encoder resolution; 0 = ideal")
     prms_rate_hz: float = Field(2000.0, gt=0, description="PRMS sample rate of the simulated device, Hz")
     can_interface: str | None = Field(
-        None, description="real-time clock only: python-can interface the bench and host share "
-        "(None = in-process 'virtual'; 'socketcan' with can_channel 'vcan0' on Linux)"
+        None,
+        description="real-time clock only: python-can interface the bench and host share "
+        "(None = in-process 'virtual'; 'socketcan' with can_channel 'vcan0' on Linux)",
     )
     can_channel: str | None = Field(None, description="channel for can_interface (None = a private in-process channel)")
     realtime_process: bool = Field(
-        True, description="real-time clock: run the bench in its own process (it then never competes "
-        "with the host for the interpreter); False runs it in a thread of the host's process")
+        True,
+        description="real-time clock: run the bench in its own process (it then never competes "
+        "with the host for the interpreter); False runs it in a thread of the host's process",
+    )
     faults: SimFaultsConfig = Field(default_factory=SimFaultsConfig)
     # -- fidelity: the bench is not its own model (sim_backend/truth.py says where each default
     # comes from). Only the simulated bench reads these; the host keeps the nominal values.
-    ideal: bool = Field(False, description="true: the plant integrates exactly the nominal parameters "
-                        "(no draw, no cogging, no current offset), the bench as it was before these fields")
-    truth_seed: int = Field(0, description="which bench unit is drawn within the tolerances (repeats keep it; "
-                            "noise follows seed)")
-    inertia_tolerance: float = Field(0.10, ge=0, lt=1, allow_inf_nan=False,
-                                     description="true motor+gear inertia within ± this fraction of nominal")
-    coulomb_tolerance: float = Field(0.20, ge=0, lt=1, allow_inf_nan=False,
-                                     description="true Coulomb friction within ± this fraction of nominal")
-    viscous_tolerance: float = Field(0.20, ge=0, lt=1, allow_inf_nan=False,
-                                     description="true viscous friction within ± this fraction of nominal")
-    torque_constant_tolerance: float = Field(0.10, ge=0, lt=1, allow_inf_nan=False,
-                                             description="true k_t within ± this fraction of nominal")
-    cogging_torque_nm: float = Field(1.6e-3, ge=0, allow_inf_nan=False,
-                                     description="cogging torque amplitude at each motor shaft, N·m")
+    ideal: bool = Field(
+        False,
+        description="true: the plant integrates exactly the nominal parameters "
+        "(no draw, no cogging, no current offset), the bench as it was before these fields",
+    )
+    truth_seed: int = Field(
+        0, description="which bench unit is drawn within the tolerances (repeats keep it; noise follows seed)"
+    )
+    inertia_tolerance: float = Field(
+        0.10, ge=0, lt=1, allow_inf_nan=False, description="true motor+gear inertia within ± this fraction of nominal"
+    )
+    coulomb_tolerance: float = Field(
+        0.20, ge=0, lt=1, allow_inf_nan=False, description="true Coulomb friction within ± this fraction of nominal"
+    )
+    viscous_tolerance: float = Field(
+        0.20, ge=0, lt=1, allow_inf_nan=False, description="true viscous friction within ± this fraction of nominal"
+    )
+    torque_constant_tolerance: float = Field(
+        0.10, ge=0, lt=1, allow_inf_nan=False, description="true k_t within ± this fraction of nominal"
+    )
+    cogging_torque_nm: float = Field(
+        1.6e-3, ge=0, allow_inf_nan=False, description="cogging torque amplitude at each motor shaft, N·m"
+    )
     cogging_periods_per_rev: int = Field(24, ge=1, description="cogging periods per motor revolution")
-    current_offset_a: float = Field(0.03, ge=0, allow_inf_nan=False,
-                                    description="current-sensor offset of each drive within ± this, A")
-    velocity_window_s: float = Field(1.0e-3, ge=0, le=0.02, allow_inf_nan=False,
-                                     description="the drive reports speed as the difference of two quantised "
-                                     "encoder readings this far apart, s (0 = the true speed)")
+    current_offset_a: float = Field(
+        0.03, ge=0, allow_inf_nan=False, description="current-sensor offset of each drive within ± this, A"
+    )
+    velocity_window_s: float = Field(
+        1.0e-3,
+        ge=0,
+        le=0.02,
+        allow_inf_nan=False,
+        description="the drive reports speed as the difference of two quantised "
+        "encoder readings this far apart, s (0 = the true speed)",
+    )
 
 
 Reaction = Literal["cutoff", "on-detection"]
@@ -240,22 +284,36 @@ class TunedObserver(_Section):
     """The observer `dmadrive tune-observer` picked for one control period."""
 
     period_ms: float = Field(gt=0, le=20, allow_inf_nan=False, description="the control period it is for, ms")
-    time_constant_cycles: float = Field(gt=0, allow_inf_nan=False,
-                                        description="residual time constant 1/(K T), in cycles")
-    free_motion_band_n: float = Field(ge=0, allow_inf_nan=False,
-                                      description="largest |estimate| seen in free motion with it, N")
+    time_constant_cycles: float = Field(
+        gt=0, allow_inf_nan=False, description="residual time constant 1/(K T), in cycles"
+    )
+    free_motion_band_n: float = Field(
+        ge=0, allow_inf_nan=False, description="largest |estimate| seen in free motion with it, N"
+    )
 
 
 class ObserverConfig(_Section):
     """The collision observer (``[observer]``); ``tuned`` is written by ``dmadrive tune-observer``."""
 
-    band_n: float = Field(15.0, gt=0, allow_inf_nan=False, description="detection band: |estimate| above it is a collision, N")
-    free_motion_limit_n: float = Field(10.0, gt=0, allow_inf_nan=False,
-                                       description="the free-motion estimate must stay within ± this (the study's rule), N")
-    tune_margin: float = Field(0.2, ge=0, lt=1, allow_inf_nan=False,
-                               description="tuning keeps the measured free-motion band below (1 − margin) × the limit")
-    time_constant_cycles: float = Field(10.0, gt=0, allow_inf_nan=False,
-                                        description="residual time constant, cycles, for a period with no tuned entry")
+    band_n: float = Field(
+        15.0, gt=0, allow_inf_nan=False, description="detection band: |estimate| above it is a collision, N"
+    )
+    free_motion_limit_n: float = Field(
+        10.0,
+        gt=0,
+        allow_inf_nan=False,
+        description="the free-motion estimate must stay within ± this (the study's rule), N",
+    )
+    tune_margin: float = Field(
+        0.2,
+        ge=0,
+        lt=1,
+        allow_inf_nan=False,
+        description="tuning keeps the measured free-motion band below (1 − margin) × the limit",
+    )
+    time_constant_cycles: float = Field(
+        10.0, gt=0, allow_inf_nan=False, description="residual time constant, cycles, for a period with no tuned entry"
+    )
     tuned: list[TunedObserver] = Field(default_factory=list, description="tuned observers, one per period")
 
     def time_constant_for(self, period_ms: float) -> float:
@@ -273,19 +331,28 @@ class ExperimentConfig(_Section):
     gamma: float | None = Field(None, ge=0, le=1, description="internal speed ratio γ for DMA; None = γ_opt")
     speed_m_s: float = Field(0.4, gt=0, le=2.0, description="tip speed at contact, m/s")
     period_ms: float = Field(1.0, gt=0, le=20, description="control sampling period T, ms")
-    cutoff_distance_m: float = Field(0.002, ge=0, description="torques go to zero this far (tip arc length) before contact, m")
+    cutoff_distance_m: float = Field(
+        0.002, ge=0, description="torques go to zero this far (tip arc length) before contact, m"
+    )
     record_after_contact_s: float = Field(0.25, gt=0, description="how long to keep cycling after first contact, s")
     repeats: int = Field(1, ge=1, description="trials per setting")
     out_dir: Path = Field(Path("runs"), description="parent folder of run folders")
-    max_link_speed_rad_s: float = Field(4.0, gt=0, description="soft limit on link speed; beyond it the trial aborts, rad/s")
+    max_link_speed_rad_s: float = Field(
+        4.0, gt=0, description="soft limit on link speed; beyond it the trial aborts, rad/s"
+    )
     min_link_angle_rad: float = Field(-1.0, description="soft limit on link angle, rad")
     max_link_angle_rad: float = Field(0.3, description="soft limit on link angle, rad")
     reaction: Reaction | None = Field(
-        None, description="cutoff: torques zero just before contact (passive impact); on-detection: track "
-        "through contact, zero torque from the cycle the observer detects it; None: the experiment's default")
+        None,
+        description="cutoff: torques zero just before contact (passive impact); on-detection: track "
+        "through contact, zero torque from the cycle the observer detects it; None: the experiment's default",
+    )
     reaction_backstop_s: float = Field(
-        0.05, gt=0, allow_inf_nan=False, description="on-detection: zero torque at the latest this long after "
-        "the planned contact, detected or not, s")
+        0.05,
+        gt=0,
+        allow_inf_nan=False,
+        description="on-detection: zero torque at the latest this long after the planned contact, detected or not, s",
+    )
 
     @property
     def period_s(self) -> float:
@@ -296,7 +363,8 @@ class TelemetryConfig(_Section):
     """Live telemetry of a running trial (a read-only Foxglove WebSocket server)."""
 
     mode: Literal["auto", "on", "off"] = Field(
-        "auto", description="auto: on for real-time trials (hardware, or [sim] clock = realtime), off in lockstep")
+        "auto", description="auto: on for real-time trials (hardware, or [sim] clock = realtime), off in lockstep"
+    )
     host: str = Field("127.0.0.1", description="address the server binds to; loopback only")
     port: int = Field(8765, ge=0, le=65535, description="TCP port (0 = any free port); Foxglove's default is 8765")
     rate_hz: float = Field(100.0, gt=0, le=1000, description="most messages per second per channel, Hz")

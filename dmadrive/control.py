@@ -96,8 +96,15 @@ def cycle_data_complete(t_s: float, sun_meas: MotorMeasurement | None, ring_meas
         return False
     # One test for all seven: NaN and ±inf propagate through the sum (a sum that overflows
     # from finite values is refused too, on the safe side).
-    return (t_s + sun_meas.position_rad + sun_meas.velocity_rad_s + sun_meas.current_a
-            + ring_meas.position_rad + ring_meas.velocity_rad_s + ring_meas.current_a) * 0.0 == 0.0
+    return (
+        t_s
+        + sun_meas.position_rad
+        + sun_meas.velocity_rad_s
+        + sun_meas.current_a
+        + ring_meas.position_rad
+        + ring_meas.velocity_rad_s
+        + ring_meas.current_a
+    ) * 0.0 == 0.0
 
 
 def smooth_sign(v: float, eps: float = SIGN_SMOOTHING_RAD_S) -> float:
@@ -105,8 +112,9 @@ def smooth_sign(v: float, eps: float = SIGN_SMOOTHING_RAD_S) -> float:
     return math.tanh(v / eps)
 
 
-def friction_torque_nm(coulomb_nm: float, viscous_nms: float, speed_rad_s: float,
-                       eps_rad_s: float = SIGN_SMOOTHING_RAD_S) -> float:
+def friction_torque_nm(
+    coulomb_nm: float, viscous_nms: float, speed_rad_s: float, eps_rad_s: float = SIGN_SMOOTHING_RAD_S
+) -> float:
     """Friction of one drive train at the motor shaft (N·m, opposing +speed when positive):
     viscous v·θ̇ plus Coulomb T_c·tanh(θ̇/ε)."""
     return viscous_nms * speed_rad_s + coulomb_nm * math.tanh(speed_rad_s / eps_rad_s)
@@ -124,8 +132,12 @@ def gravity_torque_nm(cfg: Config, theta_l_rad: float) -> float:
     if b.tilt_deg == 0.0:
         return 0.0
     moment_kgm = b.link_mass_kg * b.link_com_m + b.payload_kg * b.link_length_m
-    return (moment_kgm * STANDARD_GRAVITY_M_S2 * math.sin(math.radians(b.tilt_deg))
-            * math.cos(theta_l_rad - b.contact_angle_rad))
+    return (
+        moment_kgm
+        * STANDARD_GRAVITY_M_S2
+        * math.sin(math.radians(b.tilt_deg))
+        * math.cos(theta_l_rad - b.contact_angle_rad)
+    )
 
 
 def gravity_torque_fn(cfg: Config) -> Callable[[float], float]:
@@ -196,16 +208,30 @@ class ApproachTrajectory:
     ``cutoff_distance_m`` are tip arc lengths before the contact.
     """
 
-    def __init__(self, start_angle_rad: float, contact_angle_rad: float, link_length_m: float,
-                 speed_m_s: float, *, cruise_distance_m: float = 0.05,
-                 cutoff_distance_m: float = 0.002, max_accel_rad_s2: float = 20.0) -> None:
-        if not (math.isfinite(start_angle_rad) and math.isfinite(contact_angle_rad)) or contact_angle_rad <= start_angle_rad:
+    def __init__(
+        self,
+        start_angle_rad: float,
+        contact_angle_rad: float,
+        link_length_m: float,
+        speed_m_s: float,
+        *,
+        cruise_distance_m: float = 0.05,
+        cutoff_distance_m: float = 0.002,
+        max_accel_rad_s2: float = 20.0,
+    ) -> None:
+        if (
+            not (math.isfinite(start_angle_rad) and math.isfinite(contact_angle_rad))
+            or contact_angle_rad <= start_angle_rad
+        ):
             raise UserError(
                 f"bench.contact_angle_rad ({contact_angle_rad!r}) must be greater than "
                 f"bench.start_angle_rad ({start_angle_rad!r}): the approach runs in +θ_L"
             )
-        for name, value in (("bench.link_length_m", link_length_m), ("experiment.speed_m_s", speed_m_s),
-                            ("max_accel_rad_s2", max_accel_rad_s2)):
+        for name, value in (
+            ("bench.link_length_m", link_length_m),
+            ("experiment.speed_m_s", speed_m_s),
+            ("max_accel_rad_s2", max_accel_rad_s2),
+        ):
             if not (math.isfinite(value) and value > 0):
                 raise UserError(f"{name}: must be > 0, got {value!r}")
         if not (0 <= cutoff_distance_m < cruise_distance_m):
@@ -269,11 +295,14 @@ class TorqueCutoff:
     Either way the torque is zero at and after the cut-off point.
     """
 
-    def __init__(self, trajectory: ApproachTrajectory, period_s: float, *,
-                 before_contact_s: float | None = None) -> None:
+    def __init__(
+        self, trajectory: ApproachTrajectory, period_s: float, *, before_contact_s: float | None = None
+    ) -> None:
         if before_contact_s is not None and not (0.0 <= before_contact_s < trajectory.t_contact_s):
-            raise UserError(f"cutoff time before contact: must be within [0, {trajectory.t_contact_s:.3f}) s, "
-                f"got {before_contact_s!r}")
+            raise UserError(
+                f"cutoff time before contact: must be within [0, {trajectory.t_contact_s:.3f}) s, "
+                f"got {before_contact_s!r}"
+            )
         self.period_s = period_s
         if before_contact_s is None:
             self.cutoff_angle_rad = trajectory.cutoff_angle_rad
@@ -288,7 +317,10 @@ class TorqueCutoff:
         """True from the cycle whose torque would reach past the cut-off point on, for good."""
         if not self.active:
             t_next = t_s + self.period_s
-            if theta_l_rad + max(theta_l_dot_rad_s, 0.0) * self.period_s >= self.cutoff_angle_rad or t_next > self.cutoff_time_s:
+            if (
+                theta_l_rad + max(theta_l_dot_rad_s, 0.0) * self.period_s >= self.cutoff_angle_rad
+                or t_next > self.cutoff_time_s
+            ):
                 self.active = True
                 self.cut_at_s = t_s
         return self.active
@@ -302,8 +334,9 @@ class PdGains:
     kd_per_s: float
 
 
-def gains_for_period(period_s: float, *, max_bandwidth_rad_s: float = 40.0,
-                     bandwidth_per_sample: float = 0.1) -> PdGains:
+def gains_for_period(
+    period_s: float, *, max_bandwidth_rad_s: float = 40.0, bandwidth_per_sample: float = 0.1
+) -> PdGains:
     """Critically damped PD (kp = ω², kd = 2ω) with ω = min(ω_max, 0.1 / T).
 
     With the computed-torque law each coordinate is a double integrator, so ω is the closed
@@ -346,8 +379,9 @@ class TorqueAllocator:
         g = self.gamma
         return (1.0 - g) * link_speed_rad_s / self.r_s, g * link_speed_rad_s / self.r_r
 
-    def allocate(self, link_accel_rad_s2: float, internal_accel_rad_s2: float,
-                 link_speed_rad_s: float, theta_l_rad: float) -> tuple[float, float]:
+    def allocate(
+        self, link_accel_rad_s2: float, internal_accel_rad_s2: float, link_speed_rad_s: float, theta_l_rad: float
+    ) -> tuple[float, float]:
         """(τ_sun, τ_ring) N·m, clipped, for desired θ̈_L and φ̈, the desired θ̇_L (friction
         feedforward) and the link angle (gravity compensation).
 
@@ -399,11 +433,21 @@ class Controller:
     impact speed past the contact angle) and the caller decides when the torques go to zero.
     """
 
-    def __init__(self, cfg: Config, mode: Mode | str, gamma: float | None, period_s: float, *,
-                 speed_m_s: float | None = None, cutoff_distance_m: float | None = None,
-                 cutoff_before_contact_s: float | None = None, cruise_distance_m: float = 0.05,
-                 max_accel_rad_s2: float = 20.0, gains: PdGains | None = None,
-                 track_through_contact: bool = False) -> None:
+    def __init__(
+        self,
+        cfg: Config,
+        mode: Mode | str,
+        gamma: float | None,
+        period_s: float,
+        *,
+        speed_m_s: float | None = None,
+        cutoff_distance_m: float | None = None,
+        cutoff_before_contact_s: float | None = None,
+        cruise_distance_m: float = 0.05,
+        max_accel_rad_s2: float = 20.0,
+        gains: PdGains | None = None,
+        track_through_contact: bool = False,
+    ) -> None:
         self.cfg = cfg
         # The sampling-rate trials' reaction: no cut-off, the caller zeroes the torques when its
         # observer detects the contact (the torque limits still apply).
@@ -415,7 +459,9 @@ class Controller:
         self.period_s = float(period_s)
         b, e = cfg.bench, cfg.experiment
         self.trajectory = ApproachTrajectory(
-            b.start_angle_rad, b.contact_angle_rad, b.link_length_m,
+            b.start_angle_rad,
+            b.contact_angle_rad,
+            b.link_length_m,
             e.speed_m_s if speed_m_s is None else speed_m_s,
             cruise_distance_m=cruise_distance_m,
             cutoff_distance_m=e.cutoff_distance_m if cutoff_distance_m is None else cutoff_distance_m,
@@ -443,8 +489,9 @@ class Controller:
         """Planned contact time on the caller's clock (None before the first update)."""
         return None if self._t0_s is None else self._t0_s + self.trajectory.t_contact_s
 
-    def update(self, t_s: float, sun_meas: MotorMeasurement | None,
-               ring_meas: MotorMeasurement | None) -> tuple[float, float]:
+    def update(
+        self, t_s: float, sun_meas: MotorMeasurement | None, ring_meas: MotorMeasurement | None
+    ) -> tuple[float, float]:
         """One cycle: measurements in, (τ_sun, τ_ring) N·m out.
 
         A cycle whose data is incomplete gets exactly (0.0, 0.0) and changes nothing else
@@ -455,9 +502,21 @@ class Controller:
         would command a limit; zero torque for one period costs a little tracking.
         """
         # cycle_data_complete(), inlined: this runs every cycle.
-        if (sun_meas is None or ring_meas is None
-                or (t_s + sun_meas.position_rad + sun_meas.velocity_rad_s + sun_meas.current_a
-                    + ring_meas.position_rad + ring_meas.velocity_rad_s + ring_meas.current_a) * 0.0 != 0.0):
+        if (
+            sun_meas is None
+            or ring_meas is None
+            or (
+                t_s
+                + sun_meas.position_rad
+                + sun_meas.velocity_rad_s
+                + sun_meas.current_a
+                + ring_meas.position_rad
+                + ring_meas.velocity_rad_s
+                + ring_meas.current_a
+            )
+            * 0.0
+            != 0.0
+        ):
             self.tau_sun_nm = self.tau_ring_nm = 0.0
             return 0.0, 0.0
         r_s, r_r = self.allocator.r_s, self.allocator.r_r
@@ -514,10 +573,20 @@ class SoftLimits:
     table built here), for every cycle.
     """
 
-    def __init__(self, min_angle_rad: float, max_angle_rad: float, angles_rad: list[float],
-                 speeds_rad_s: list[float], speed_factor: float, speed_margin_rad_s: float,
-                 lead_rad: float, reverse_speed_rad_s: float, max_speed_rad_s: float,
-                 why_max_angle: str, why_max_speed: str) -> None:
+    def __init__(
+        self,
+        min_angle_rad: float,
+        max_angle_rad: float,
+        angles_rad: list[float],
+        speeds_rad_s: list[float],
+        speed_factor: float,
+        speed_margin_rad_s: float,
+        lead_rad: float,
+        reverse_speed_rad_s: float,
+        max_speed_rad_s: float,
+        why_max_angle: str,
+        why_max_speed: str,
+    ) -> None:
         self.min_angle_rad = min_angle_rad
         self.max_angle_rad = max_angle_rad
         self._angles = angles_rad
@@ -531,10 +600,20 @@ class SoftLimits:
         self._why_max_speed = why_max_speed
 
     @classmethod
-    def from_plan(cls, cfg: Config, trajectory: ApproachTrajectory, mode: Mode | str, *,
-                  speed_factor: float = 1.2, speed_margin_m_s: float = 0.05, lag_m: float = 0.01,
-                  start_margin_m: float = 0.02, compression_factor: float = 1.5,
-                  compression_margin_m: float = 0.005, table_points: int = 400) -> SoftLimits:
+    def from_plan(
+        cls,
+        cfg: Config,
+        trajectory: ApproachTrajectory,
+        mode: Mode | str,
+        *,
+        speed_factor: float = 1.2,
+        speed_margin_m_s: float = 0.05,
+        lag_m: float = 0.01,
+        start_margin_m: float = 0.02,
+        compression_factor: float = 1.5,
+        compression_margin_m: float = 0.005,
+        table_points: int = 400,
+    ) -> SoftLimits:
         """The limits for ``trajectory`` (the trial's plan) in ``mode``, on this bench."""
         e, tg = cfg.experiment, cfg.target
         length = trajectory.link_length_m
@@ -555,8 +634,10 @@ class SoftLimits:
         plan_max_rad = trajectory.contact_angle_rad + compression_m / length
         plan_min_rad = trajectory.start_angle_rad - start_margin_m / length
         if plan_max_rad < e.max_link_angle_rad:
-            max_angle, why_angle = plan_max_rad, (
-                f"the target's maximum compression at {v_env_m_s:.2f} m/s, {compression_m * 1e3:.0f} mm past contact")
+            max_angle, why_angle = (
+                plan_max_rad,
+                (f"the target's maximum compression at {v_env_m_s:.2f} m/s, {compression_m * 1e3:.0f} mm past contact"),
+            )
         else:
             max_angle, why_angle = e.max_link_angle_rad, "experiment.max_link_angle_rad"
         if e.max_link_speed_rad_s < v_env_m_s / length:
@@ -564,11 +645,17 @@ class SoftLimits:
         else:
             why_speed = "the trial's speed envelope"
         return cls(
-            min_angle_rad=max(plan_min_rad, e.min_link_angle_rad), max_angle_rad=max_angle,
-            angles_rad=angles, speeds_rad_s=speeds, speed_factor=speed_factor,
-            speed_margin_rad_s=speed_margin_m_s / length, lead_rad=lag_m / length,
+            min_angle_rad=max(plan_min_rad, e.min_link_angle_rad),
+            max_angle_rad=max_angle,
+            angles_rad=angles,
+            speeds_rad_s=speeds,
+            speed_factor=speed_factor,
+            speed_margin_rad_s=speed_margin_m_s / length,
+            lead_rad=lag_m / length,
             reverse_speed_rad_s=min(v_env_m_s / length, e.max_link_speed_rad_s),
-            max_speed_rad_s=e.max_link_speed_rad_s, why_max_angle=why_angle, why_max_speed=why_speed,
+            max_speed_rad_s=e.max_link_speed_rad_s,
+            why_max_angle=why_angle,
+            why_max_speed=why_speed,
         )
 
     def planned_speed_rad_s(self, theta_l_rad: float) -> float:
@@ -595,21 +682,30 @@ class SoftLimits:
             if theta_l_rad != theta_l_rad:
                 return "soft limit: link angle nan is not a number"
             which = self._why_max_angle if theta_l_rad > self.min_angle_rad else "behind the start of the approach"
-            return (f"soft limit: link angle {theta_l_rad:.3f} rad outside [{self.min_angle_rad:.3f}, "
-                    f"{self.max_angle_rad:.3f}] rad ({which})")
+            return (
+                f"soft limit: link angle {theta_l_rad:.3f} rad outside [{self.min_angle_rad:.3f}, "
+                f"{self.max_angle_rad:.3f}] rad ({which})"
+            )
         if theta_l_dot_rad_s >= 0.0:
             limit = self.speed_limit_rad_s(theta_l_rad)
             if theta_l_dot_rad_s <= limit:
                 return None
             planned = self.planned_speed_rad_s(theta_l_rad + self.lead_rad)
-            why = (self._why_max_speed if limit == self.max_speed_rad_s else
-                   f"the trial's speed envelope: {self.speed_factor:g} × planned {planned:.2f} + "
-                   f"{self.speed_margin_rad_s:.2f} rad/s at this angle")
-            return (f"soft limit: link speed {theta_l_dot_rad_s:.2f} rad/s above {limit:.2f} rad/s at "
-                    f"{theta_l_rad:.3f} rad ({why})")
+            why = (
+                self._why_max_speed
+                if limit == self.max_speed_rad_s
+                else f"the trial's speed envelope: {self.speed_factor:g} × planned {planned:.2f} + "
+                f"{self.speed_margin_rad_s:.2f} rad/s at this angle"
+            )
+            return (
+                f"soft limit: link speed {theta_l_dot_rad_s:.2f} rad/s above {limit:.2f} rad/s at "
+                f"{theta_l_rad:.3f} rad ({why})"
+            )
         if -theta_l_dot_rad_s <= self.reverse_speed_rad_s:
             return None
         if theta_l_dot_rad_s != theta_l_dot_rad_s:
             return f"soft limit: link speed {theta_l_dot_rad_s} is not a number"
-        return (f"soft limit: link speed {theta_l_dot_rad_s:.2f} rad/s away from the target, beyond "
-                f"{self.reverse_speed_rad_s:.2f} rad/s")
+        return (
+            f"soft limit: link speed {theta_l_dot_rad_s:.2f} rad/s away from the target, beyond "
+            f"{self.reverse_speed_rad_s:.2f} rad/s"
+        )

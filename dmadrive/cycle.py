@@ -143,8 +143,9 @@ class CycleAssembler:
 
     # ---------------------------------------------------------------- a wait
 
-    def begin(self, target: int, *, command_cycle: int | None = None, command_s: float = _NAN,
-              now_s: float = _NAN) -> None:
+    def begin(
+        self, target: int, *, command_cycle: int | None = None, command_s: float = _NAN, now_s: float = _NAN
+    ) -> None:
         """Start waiting for cycle ``target``. ``command_cycle`` / ``command_s``: the
         COMMAND that has just left, answering that cycle, and when (for
         :class:`LateCommand`). ``now_s`` is used for the deadline only before the first

@@ -99,8 +99,14 @@ class TrialEnvelope:
         return self.speed_limit_sun_rad_s if role == "sun" else self.speed_limit_ring_rad_s
 
 
-def plan_envelope(trajectory: ApproachTrajectory, allocator: TorqueAllocator, period_s: float, *,
-                  speed_ratio: float = DEFAULT_SPEED_RATIO, cutoff_at_s: float | None = None) -> TrialEnvelope:
+def plan_envelope(
+    trajectory: ApproachTrajectory,
+    allocator: TorqueAllocator,
+    period_s: float,
+    *,
+    speed_ratio: float = DEFAULT_SPEED_RATIO,
+    cutoff_at_s: float | None = None,
+) -> TrialEnvelope:
     """The envelope of the approach ``trajectory`` at the allocator's γ and mode.
 
     The planned link speed rises monotonically to V and stays there (ApproachTrajectory), so

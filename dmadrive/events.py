@@ -42,7 +42,6 @@ __all__ = [
 ]
 
 
-
 @dataclass(frozen=True, slots=True)
 class MissingFeedback:
     """No FEEDBACK(cycle) from this controller by the cycle's feedback deadline."""
@@ -245,4 +244,3 @@ class ActuatorStats:
     stale_frames: int = 0
     #: FEEDBACKs from further ahead than the time since the last SYNC allows (dropped)
     out_of_order: int = 0
-

@@ -64,10 +64,11 @@ class McapLog:
     Not thread-safe: one thread (the recorder's writer) calls everything.
     """
 
-    def __init__(self, path: str | os.PathLike[str], channels: Iterable[ChannelSpec],
-                 metadata: dict[str, str] | None = None) -> None:
+    def __init__(
+        self, path: str | os.PathLike[str], channels: Iterable[ChannelSpec], metadata: dict[str, str] | None = None
+    ) -> None:
         self.path = Path(path)
-        self._file: IO[bytes] = open(self.path, "wb", buffering=1 << 20)  # written out at flush()
+        self._file: IO[bytes] = open(self.path, "wb", buffering=1 << 20)  # noqa: SIM115 (open for the trial; closed in close())
         self._writer = Writer(self._file, chunk_size=CHUNK_SIZE_BYTES, compression=CompressionType.LZ4)
         self._writer.start(profile=PROFILE, library=LIBRARY)
         self._ids: dict[str, int] = {}
@@ -96,8 +97,9 @@ class McapLog:
         fast = self._fast
         channel_id = self._ids[topic]
         if fast is None:
-            self._writer.add_message(channel_id, log_time=log_time_ns, data=data,
-                                     publish_time=publish_time_ns, sequence=sequence)
+            self._writer.add_message(
+                channel_id, log_time=log_time_ns, data=data, publish_time=publish_time_ns, sequence=sequence
+            )
             self.messages += 1
             return
         stats, chunk, finalize = fast
@@ -120,8 +122,11 @@ class McapLog:
         offset = buf.tell()
         index.records.append((log_time_ns, offset))
         chunk.num_messages += 1
-        buf.write(_MESSAGE_RECORD.pack(0x05, _MESSAGE_FIELDS_BYTES + len(data), channel_id, sequence,
-                                       log_time_ns, publish_time_ns))
+        buf.write(
+            _MESSAGE_RECORD.pack(
+                0x05, _MESSAGE_FIELDS_BYTES + len(data), channel_id, sequence, log_time_ns, publish_time_ns
+            )
+        )
         buf.write(data)
         if offset + _MESSAGE_RECORD.size + len(data) > CHUNK_SIZE_BYTES:
             finalize()
@@ -223,13 +228,19 @@ def recover_mcap(path: str | os.PathLike[str]) -> RecoverReport:
             schema_ids[sid] = w.register_schema(s.name, s.encoding, s.data)
         channel_ids: dict[int, int] = {}
         for cid, c in sorted(content.channels.items()):
-            channel_ids[cid] = w.register_channel(c.topic, c.message_encoding, schema_ids.get(c.schema_id, 0),
-                                                  dict(c.metadata))
+            channel_ids[cid] = w.register_channel(
+                c.topic, c.message_encoding, schema_ids.get(c.schema_id, 0), dict(c.metadata)
+            )
         for md in content.metadata:
             w.add_metadata(md.name, dict(md.metadata))
         for m in content.messages:
-            w.add_message(channel_ids[m.channel_id], log_time=m.log_time, data=m.data,
-                          publish_time=m.publish_time, sequence=m.sequence)
+            w.add_message(
+                channel_ids[m.channel_id],
+                log_time=m.log_time,
+                data=m.data,
+                publish_time=m.publish_time,
+                sequence=m.sequence,
+            )
         w.finish()
     backup = path.with_name(path.name + ".truncated")
     os.replace(path, backup)

@@ -301,8 +301,9 @@ class MotorController:
             raise ParamRejected(f"{self.name}: refused {param.name} = {value!r}; it keeps {reply.value!r}")
         return reply.value
 
-    async def set_trial_speed_limit(self, speed_rad_s: float, timeout_s: float | None = None,
-                                    retries: int = DEFAULT_RETRIES) -> float:
+    async def set_trial_speed_limit(
+        self, speed_rad_s: float, timeout_s: float | None = None, retries: int = DEFAULT_RETRIES
+    ) -> float:
         """Write this trial's speed envelope (|motor speed|, rad/s; PROTOCOL.md, "Envelope")
         and return the value the controller read back, which must not exceed what was asked
         (the DBC's 0.1 rad/s grid rounds; anything above would widen the envelope)."""
@@ -311,8 +312,9 @@ class MotorController:
             raise ArmRejected(f"{self.name}: trial speed limit read back as {held:g} rad/s, asked {speed_rad_s:g}")
         return held
 
-    async def arm_cutoff(self, reference_cycle: int, cutoff_after: int, timeout_s: float | None = None,
-                         retries: int = DEFAULT_RETRIES) -> protocol.ArmReply:
+    async def arm_cutoff(
+        self, reference_cycle: int, cutoff_after: int, timeout_s: float | None = None, retries: int = DEFAULT_RETRIES
+    ) -> protocol.ArmReply:
         """Arm the cut-off at SYNC ``reference_cycle + cutoff_after`` (``cutoff_after`` SYNCs
         after the reference, which must be a SYNC the controller has seen, at most 127
         cycles old; 0 disarms) and wait for its ARM_REPLY. Raises :class:`ArmRejected` if
@@ -341,12 +343,16 @@ class MotorController:
                     fut.cancel()
         reply = fut.result()
         if not reply.ok:
-            raise ArmRejected(f"{self.name}: refused ARM at cycle {reference_cycle} + {cutoff_after} "
-                              f"(state {self.state.name if self.state is not None else 'unknown'})")
+            raise ArmRejected(
+                f"{self.name}: refused ARM at cycle {reference_cycle} + {cutoff_after} "
+                f"(state {self.state.name if self.state is not None else 'unknown'})"
+            )
         held = (reply.cycle, reply.cutoff_after, reply.armed)
         if held != ((reference_cycle, cutoff_after, True) if cutoff_after else (0, 0, False)):
-            raise ArmRejected(f"{self.name}: ARM read back as cycle {reply.cycle} + {reply.cutoff_after} "
-                              f"(armed {reply.armed}), sent {reference_cycle} + {cutoff_after}")
+            raise ArmRejected(
+                f"{self.name}: ARM read back as cycle {reply.cycle} + {reply.cutoff_after} "
+                f"(armed {reply.armed}), sent {reference_cycle} + {cutoff_after}"
+            )
         return reply
 
     async def _transact(
@@ -370,7 +376,9 @@ class MotorController:
                     if await self.link.wait(fut, timeout):
                         return fut.result()
                 attempts = f" ({retries + 1} attempts)" if retries else ""
-                raise ParamTimeout(f"{self.name}: no PARAM_REPLY to {what} {param.name} within {_ms(timeout)}{attempts}")
+                raise ParamTimeout(
+                    f"{self.name}: no PARAM_REPLY to {what} {param.name} within {_ms(timeout)}{attempts}"
+                )
             finally:
                 if self._pending.get(param) is fut:
                     del self._pending[param]

@@ -79,13 +79,26 @@ class CollisionObserver:
     exceeds ``band_n`` (None until then; it latches).
     """
 
-    def __init__(self, cfg: Config, mode: Mode | str, period_s: float, band_n: float = 15.0, *,
-                 time_constant_cycles: float = 10.0, torque_source: TorqueSource = "current",
-                 stick_speed_rad_s: float = 1.0, mobility_speed_rad_s: float = 5.0) -> None:
+    def __init__(
+        self,
+        cfg: Config,
+        mode: Mode | str,
+        period_s: float,
+        band_n: float = 15.0,
+        *,
+        time_constant_cycles: float = 10.0,
+        torque_source: TorqueSource = "current",
+        stick_speed_rad_s: float = 1.0,
+        mobility_speed_rad_s: float = 5.0,
+    ) -> None:
         self.mode = parse_mode(mode)
-        for name, value in (("period_s", period_s), ("band_n", band_n),
-                            ("time_constant_cycles", time_constant_cycles),
-                            ("stick_speed_rad_s", stick_speed_rad_s), ("mobility_speed_rad_s", mobility_speed_rad_s)):
+        for name, value in (
+            ("period_s", period_s),
+            ("band_n", band_n),
+            ("time_constant_cycles", time_constant_cycles),
+            ("stick_speed_rad_s", stick_speed_rad_s),
+            ("mobility_speed_rad_s", mobility_speed_rad_s),
+        ):
             if not (math.isfinite(value) and value > 0):
                 raise UserError(f"{name}: must be > 0, got {value!r}")
         if torque_source not in ("current", "command"):
@@ -140,8 +153,9 @@ class CollisionObserver:
     def detected(self) -> bool:
         return self.detected_at_s is not None
 
-    def _channel(self, dp: float, tau: float, w0: float, w1: float, coulomb: float, viscous: float,
-                 gravity: float) -> float:
+    def _channel(
+        self, dp: float, tau: float, w0: float, w1: float, coulomb: float, viscous: float, gravity: float
+    ) -> float:
         """Disturbance torque of one channel over the interval (N·m, at the motor shaft)."""
         t = self.period_s
         raw = dp / t - tau - gravity
@@ -151,24 +165,35 @@ class CollisionObserver:
         f = 0.5 * (friction_torque_nm(coulomb, viscous, w0) + friction_torque_nm(coulomb, viscous, w1))
         return raw + f
 
-    def update(self, t_s: float, sun_meas: MotorMeasurement, ring_meas: MotorMeasurement,
-               tau_sun_nm: float = 0.0, tau_ring_nm: float = 0.0) -> float:
+    def update(
+        self,
+        t_s: float,
+        sun_meas: MotorMeasurement,
+        ring_meas: MotorMeasurement,
+        tau_sun_nm: float = 0.0,
+        tau_ring_nm: float = 0.0,
+    ) -> float:
         """One cycle; returns the force estimate at the tip, N (positive against the motion)."""
         ws, wr = sun_meas.velocity_rad_s, ring_meas.velocity_rad_s
         first = not self._started
         if first:
             self._started = True
             self._sun0_rad, self._ring0_rad = sun_meas.position_rad, ring_meas.position_rad
-        theta_l = (self._start_angle_rad + self._r_s * (sun_meas.position_rad - self._sun0_rad)
-                   + self._r_r * (ring_meas.position_rad - self._ring0_rad))
+        theta_l = (
+            self._start_angle_rad
+            + self._r_s * (sun_meas.position_rad - self._sun0_rad)
+            + self._r_r * (ring_meas.position_rad - self._ring0_rad)
+        )
         p_s = self._m_ss * ws + self._m_sr * wr
         p_r = self._m_sr * ws + self._m_rr * wr
         tau_g = self._gravity_nm(theta_l)
         if self._from_current:
             tau_s, tau_r = self._kt_s * sun_meas.current_a, self._kt_r * ring_meas.current_a
             if (self._use_sun and not math.isfinite(tau_s)) or (self._use_ring and not math.isfinite(tau_r)):
-                raise ValueError(f"observer: motor current is not a number (sun {sun_meas.current_a!r}, "
-                                 f"ring {ring_meas.current_a!r}); use torque_source='command'")
+                raise ValueError(
+                    f"observer: motor current is not a number (sun {sun_meas.current_a!r}, "
+                    f"ring {ring_meas.current_a!r}); use torque_source='command'"
+                )
         else:
             tau_s, tau_r = self._cmd_prev
         self._cmd_prev = (tau_sun_nm, tau_ring_nm)
@@ -182,15 +207,13 @@ class CollisionObserver:
         num = den = 0.0
         l = self._l
         if self._use_sun:
-            d = self._channel(p_s - prev[0], tau_s, prev[2], ws, self._coulomb_s,
-                              self._viscous_s, self._r_s * g_mid)
+            d = self._channel(p_s - prev[0], tau_s, prev[2], ws, self._coulomb_s, self._viscous_s, self._r_s * g_mid)
             self.residual_sun_nm = a * self.residual_sun_nm + (1.0 - a) * d
             w = self._mobility(ws) if self._weighted else 1.0
             num += w * self._r_s * self.residual_sun_nm
             den += w * self._r_s * self._r_s
         if self._use_ring:
-            d = self._channel(p_r - prev[1], tau_r, prev[3], wr, self._coulomb_r,
-                              self._viscous_r, self._r_r * g_mid)
+            d = self._channel(p_r - prev[1], tau_r, prev[3], wr, self._coulomb_r, self._viscous_r, self._r_r * g_mid)
             self.residual_ring_nm = a * self.residual_ring_nm + (1.0 - a) * d
             w = self._mobility(wr) if self._weighted else 1.0
             num += w * self._r_r * self.residual_ring_nm
@@ -229,8 +252,9 @@ class DetectionReport:
         return self.detected_at_s is not None and self.detected_at_s < self.first_contact_s
 
 
-def detection_report(detected_at_s: float | None, first_contact_s: float,
-                     force_time_s: Sequence[float], force_n: Sequence[float]) -> DetectionReport:
+def detection_report(
+    detected_at_s: float | None, first_contact_s: float, force_time_s: Sequence[float], force_n: Sequence[float]
+) -> DetectionReport:
     """Detection time, delay after first contact and target force at that moment.
 
     ``force_time_s`` (increasing) and ``force_n`` are the target's force trace on the same

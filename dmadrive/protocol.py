@@ -108,6 +108,7 @@ class UnknownId(DecodeError):
 
 # --------------------------------------------------------------------------- the DBC
 
+
 def _load_dbc() -> cantools.database.can.Database:
     # load_file is typed to return a CAN or a diagnostics (CDD) database; a .dbc is always CAN.
     db = cantools.database.load_file(str(firmware_proto.DBC_PATH), strict=True)
@@ -186,7 +187,9 @@ class _Field:
         self.unit = signal.unit or ""
         lo_raw = -(1 << (signal.length - 1)) if signal.is_signed else 0
         hi_raw = (1 << (signal.length - 1)) - 1 if signal.is_signed else self.mask
-        self.wraps = bool(signal.dbc and "DmaWraps" in signal.dbc.attributes and signal.dbc.attributes["DmaWraps"].value)
+        self.wraps = bool(
+            signal.dbc and "DmaWraps" in signal.dbc.attributes and signal.dbc.attributes["DmaWraps"].value
+        )
         minimum = signal.minimum if signal.minimum is not None else lo_raw * self.scale + self.offset
         maximum = signal.maximum if signal.maximum is not None else hi_raw * self.scale + self.offset
         self.minimum = float(minimum)
@@ -246,7 +249,9 @@ class _Layout:
         self.dbc = msg
         self.base_id = msg.frame_id
         self.length = msg.length
-        self.node_addressed = bool(msg.dbc and "DmaNodeAddressed" in msg.dbc.attributes and msg.dbc.attributes["DmaNodeAddressed"].value)
+        self.node_addressed = bool(
+            msg.dbc and "DmaNodeAddressed" in msg.dbc.attributes and msg.dbc.attributes["DmaNodeAddressed"].value
+        )
         self.fields = {s.name: _Field(name, s) for s in msg.signals}
         # Signals of a multiplexed message, by multiplexer value.
         self.by_mux: dict[int, _Field] = {}
@@ -269,7 +274,16 @@ _PARAM_REPLY = _Layout("PARAM_REPLY")
 _ARM = _Layout("ARM")
 _ARM_REPLY = _Layout("ARM_REPLY")
 _LAYOUTS: Final = (
-    _SYNC, _COMMAND, _FEEDBACK, _STATE_REQUEST, _HEARTBEAT, _PARAM_SET, _PARAM_GET, _PARAM_REPLY, _ARM, _ARM_REPLY,
+    _SYNC,
+    _COMMAND,
+    _FEEDBACK,
+    _STATE_REQUEST,
+    _HEARTBEAT,
+    _PARAM_SET,
+    _PARAM_GET,
+    _PARAM_REPLY,
+    _ARM,
+    _ARM_REPLY,
 )
 if {m.name for m in _DB.messages} != {lay.name for lay in _LAYOUTS}:
     raise RuntimeError("dmadrive.dbc and dmadrive.protocol disagree on the set of messages")
@@ -531,7 +545,12 @@ def _frame(arbitration_id: int, word: int, length: int) -> can.Message:
 
 _S_CYCLE = _SYNC["Cycle"]
 _C_CYCLE, _C_SUN, _C_RING = _COMMAND["Cycle"], _COMMAND["TauSun"], _COMMAND["TauRing"]
-_F_CYCLE, _F_POS, _F_VEL, _F_CUR = _FEEDBACK["Cycle"], _FEEDBACK["Position"], _FEEDBACK["Velocity"], _FEEDBACK["Current"]
+_F_CYCLE, _F_POS, _F_VEL, _F_CUR = (
+    _FEEDBACK["Cycle"],
+    _FEEDBACK["Position"],
+    _FEEDBACK["Velocity"],
+    _FEEDBACK["Current"],
+)
 
 
 def _enc_sync(m: Sync) -> can.Message:
@@ -848,8 +867,16 @@ def _word_layout(layout: _Layout) -> struct.Struct | None:
 def _positional_message() -> bool:
     """can.Message's first parameters as the fast path passes them (positional: keywords cost ~0.3 µs)."""
     params = list(inspect.signature(can.Message).parameters)[:8]
-    return params == ["timestamp", "arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame",
-                      "channel", "dlc", "data"]
+    return params == [
+        "timestamp",
+        "arbitration_id",
+        "is_extended_id",
+        "is_remote_frame",
+        "is_error_frame",
+        "channel",
+        "dlc",
+        "data",
+    ]
 
 
 _Msg: Final = can.Message
@@ -899,8 +926,12 @@ def _fast_enc_command(m: Command) -> can.Message:
         ring = round((m.tau_ring_nm - _CM_R_OFF) / _CM_R_SCALE)
     except _BAD_FLOAT:
         return _enc_command(m)
-    if (type(cycle) is not int or not _CM_CMIN <= cycle <= _CM_CMAX
-            or not _CM_S_MIN <= sun <= _CM_S_MAX or not _CM_R_MIN <= ring <= _CM_R_MAX):
+    if (
+        type(cycle) is not int
+        or not _CM_CMIN <= cycle <= _CM_CMAX
+        or not _CM_S_MIN <= sun <= _CM_S_MAX
+        or not _CM_R_MIN <= ring <= _CM_R_MAX
+    ):
         return _enc_command(m)  # raises OutOfRange / EncodeError, or takes what it accepts
     return _Msg(0.0, _CM_ID, False, False, False, None, _CM_LEN, bytearray(_CM_PACK(cycle, sun, ring)))
 
@@ -922,9 +953,14 @@ def _fast_enc_feedback(m: Feedback) -> can.Message:
         status = int(m.status)
     except _BAD_FLOAT:
         return _enc_feedback(m)
-    if (type(node) is not int or not 1 <= node <= MAX_NODE_ID
-            or type(cycle) is not int or not _FB_CMIN <= cycle <= _FB_CMAX
-            or not _FB_V_MIN <= vel <= _FB_V_MAX or not _FB_I_MIN <= cur <= _FB_I_MAX):
+    if (
+        type(node) is not int
+        or not 1 <= node <= MAX_NODE_ID
+        or type(cycle) is not int
+        or not _FB_CMIN <= cycle <= _FB_CMAX
+        or not _FB_V_MIN <= vel <= _FB_V_MAX
+        or not _FB_I_MIN <= cur <= _FB_I_MAX
+    ):
         return _enc_feedback(m)
     word = (
         cycle << _FB_C_START

@@ -35,8 +35,14 @@ import numpy as np
 
 FLUSH_PERIOD_S = 0.1
 #: the summary's figures repeated in the recording's closing "result" event
-_RESULT_FIELDS = ("peak_force_n", "model_peak_force_n", "time_to_peak_s", "detection_delay_s",
-                  "force_at_detection_n", "contact_speed_m_s")
+_RESULT_FIELDS = (
+    "peak_force_n",
+    "model_peak_force_n",
+    "time_to_peak_s",
+    "detection_delay_s",
+    "force_at_detection_n",
+    "contact_speed_m_s",
+)
 
 
 def _jsonable(obj: Any) -> Any:
@@ -167,9 +173,14 @@ class RunFolder:
     def _write_status(self, status: str, reason: str | None = None, **extra: Any) -> None:
         write_json(
             self.path / "status.json",
-            {"status": status, "reason": reason, "started_at": self.started_at.isoformat(),
-             "updated_at": datetime.now(UTC).isoformat(),
-             **({"recording": self.recording} if self.recording is not None else {}), **extra},
+            {
+                "status": status,
+                "reason": reason,
+                "started_at": self.started_at.isoformat(),
+                "updated_at": datetime.now(UTC).isoformat(),
+                **({"recording": self.recording} if self.recording is not None else {}),
+                **extra,
+            },
         )
 
     def finish(self, status: str, reason: str | None = None, summary: dict[str, Any] | None = None) -> None:
@@ -178,8 +189,13 @@ class RunFolder:
             recorder, self._recorder = self._recorder, None
             # the result into the recording too (its /events channel): a live console shows it
             result = {k: (summary or {}).get(k) for k in _RESULT_FIELDS}
-            recorder.event("result", {"status": status, **{
-                k: v for k, v in result.items() if isinstance(v, (int, float)) and math.isfinite(v)}})
+            recorder.event(
+                "result",
+                {
+                    "status": status,
+                    **{k: v for k, v in result.items() if isinstance(v, (int, float)) and math.isfinite(v)},
+                },
+            )
             self.recording = recorder.close()
         for s in self._streams.values():
             s.close()

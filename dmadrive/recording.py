@@ -87,9 +87,20 @@ _YIELD_EVERY = 16
 _SLICE_SHARE = 0.4
 
 CYCLE_COLUMNS = (
-    "t_s", "cycle", "sun_position_rad", "sun_velocity_rad_s", "sun_current_a",
-    "ring_position_rad", "ring_velocity_rad_s", "ring_current_a",
-    "tau_sun_nm", "tau_ring_nm", "link_angle_rad", "link_speed_rad_s", "estimate_n", "events",
+    "t_s",
+    "cycle",
+    "sun_position_rad",
+    "sun_velocity_rad_s",
+    "sun_current_a",
+    "ring_position_rad",
+    "ring_velocity_rad_s",
+    "ring_current_a",
+    "tau_sun_nm",
+    "tau_ring_nm",
+    "link_angle_rad",
+    "link_speed_rad_s",
+    "estimate_n",
+    "events",
 )
 #: t_s is the host clock as mapped on arrival; device_t_s the PRMS's own timestamp
 FORCE_COLUMNS = ("t_s", "device_t_s", "force_n", "seq")
@@ -103,7 +114,7 @@ _EVENT_LEVEL = {"aborted": "error", "failed": "error", "recording_queue_full": "
 def _ns(t_s: float, fallback_ns: int) -> int:
     """Seconds as MCAP ns; a NaN, negative or infinite time takes ``fallback_ns``."""
     if t_s == t_s and 0.0 <= t_s < 1.8e10:
-        return int(round(t_s * 1e9))
+        return round(t_s * 1e9)
     return fallback_ns
 
 
@@ -142,13 +153,14 @@ def _finite_or_null(*values: float) -> tuple[Any, ...]:
 # %r (its repr, as _j gives). A finite sum means every term is finite (a NaN or an infinity
 # makes the sum NaN or infinite), so the usual cycle needs no per-value check; otherwise
 # _finite_or_null puts null in the non-finite places. The same bytes as _j per value.
-_FEEDBACK_BODY = ('{"cycle":%d,"position_rad":%r,"velocity_rad_s":%r,"current_a":%r,"status":%d,'
-                  '"received_s":%r}')
+_FEEDBACK_BODY = '{"cycle":%d,"position_rad":%r,"velocity_rad_s":%r,"current_a":%r,"status":%d,"received_s":%r}'
 _COMMAND_BODY = '{"cycle":%d,"tau_sun_nm":%r,"tau_ring_nm":%r,"sent":%s}'
-_OBSERVER_BODY = ('{"cycle":%d,"estimate_n":%r,"tau_sun_nm":%r,"tau_ring_nm":%r,"link_angle_rad":%r,'
-                  '"link_speed_rad_s":%r}')
-_TIMING_BODY = ('{"cycle":%d,"sync_s":%r,"feedback_s":%r,"command_s":%r,"latency_s":%r,"deadline_s":%r,'
-                '"returned_s":%r,"events":%d}')
+_OBSERVER_BODY = (
+    '{"cycle":%d,"estimate_n":%r,"tau_sun_nm":%r,"tau_ring_nm":%r,"link_angle_rad":%r,"link_speed_rad_s":%r}'
+)
+_TIMING_BODY = (
+    '{"cycle":%d,"sync_s":%r,"feedback_s":%r,"command_s":%r,"latency_s":%r,"deadline_s":%r,"returned_s":%r,"events":%d}'
+)
 
 
 def _jsonable(obj: Any) -> Any:
@@ -265,8 +277,9 @@ class TrialRecorder:
         return remove
 
     def _open(self, name: str, *, mode: str = "w", encoding: str = "utf-8") -> IO[str]:
-        f = (self.folder / name).open(mode, encoding=encoding, newline="" if name.endswith(".csv") else "\n",
-                                      buffering=_FILE_BUFFER_BYTES)
+        f = (self.folder / name).open(
+            mode, encoding=encoding, newline="" if name.endswith(".csv") else "\n", buffering=_FILE_BUFFER_BYTES
+        )
         self._files.append(f)
         return f
 
@@ -304,8 +317,16 @@ class TrialRecorder:
         finally:
             self._io_lock.release()
 
-    def cycle(self, res: Any, sun: Any, ring: Any, tau: tuple[float, float], link_angle_rad: float,
-              link_speed_rad_s: float, estimate_n: float) -> None:
+    def cycle(
+        self,
+        res: Any,
+        sun: Any,
+        ring: Any,
+        tau: tuple[float, float],
+        link_angle_rad: float,
+        link_speed_rad_s: float,
+        estimate_n: float,
+    ) -> None:
         """One control cycle: the actuator's ``CycleResult``, the measurements the
         controller used (``sun``/``ring``: held over a missing FEEDBACK), the torques it
         chose for the next COMMAND (N·m), the link angle (rad) and speed (rad/s) and the
@@ -319,9 +340,23 @@ class TrialRecorder:
     def tap(self, frame: can.Message, outgoing: bool) -> None:
         """A frame on the wire (for :meth:`CanLink.add_tap`). Its fields are copied now: the
         sender may reuse the message object."""
-        self._put((_FRAME, time.time_ns(), outgoing, frame.timestamp, frame.arbitration_id, frame.is_extended_id,
-                   frame.is_error_frame, frame.is_remote_frame, frame.is_fd, frame.bitrate_switch,
-                   frame.error_state_indicator, frame.dlc, bytes(frame.data)))
+        self._put(
+            (
+                _FRAME,
+                time.time_ns(),
+                outgoing,
+                frame.timestamp,
+                frame.arbitration_id,
+                frame.is_extended_id,
+                frame.is_error_frame,
+                frame.is_remote_frame,
+                frame.is_fd,
+                frame.bitrate_switch,
+                frame.error_state_indicator,
+                frame.dlc,
+                bytes(frame.data),
+            )
+        )
         if outgoing and self._slice_s:
             # the host has sent its frame and will wait for the next SYNC: the writer's turn
             self._window_open_s = time.monotonic()
@@ -430,10 +465,20 @@ class TrialRecorder:
         _, wall_ns, res, sun, ring, tau, theta, omega, est = item
         timing = res.timing
         t = timing.sync_s
-        self._cycles.writerow((
-            f"{t:.6f}", res.cycle, *_measured(sun), *_measured(ring),
-            tau[0], tau[1], theta, omega, f"{est:.3f}", len(res.events),
-        ))
+        self._cycles.writerow(
+            (
+                f"{t:.6f}",
+                res.cycle,
+                *_measured(sun),
+                *_measured(ring),
+                tau[0],
+                tau[1],
+                theta,
+                omega,
+                f"{est:.3f}",
+                len(res.events),
+            )
+        )
         self.rows["cycles"] += 1
         log_ns = self._last_ns = _ns(t, self._last_ns)
         cycle = res.cycle
@@ -444,16 +489,21 @@ class TrialRecorder:
                 total = pos + vel + cur + rec
                 if total - total != 0.0:
                     pos, vel, cur, rec = _finite_or_null(pos, vel, cur, rec)
-                message(topic, log_ns, wall_ns,
-                        (_FEEDBACK_BODY % (fb.cycle, pos, vel, cur, int(fb.status), rec)).encode())
+                message(
+                    topic, log_ns, wall_ns, (_FEEDBACK_BODY % (fb.cycle, pos, vel, cur, int(fb.status), rec)).encode()
+                )
         cmd = res.command
         if cmd is not None:
             sun_nm, ring_nm = cmd.tau_sun_nm, cmd.tau_ring_nm
             total = sun_nm + ring_nm
             if total - total != 0.0:
                 sun_nm, ring_nm = _finite_or_null(sun_nm, ring_nm)
-            message("/command", _ns(cmd.sent_s, log_ns), wall_ns,
-                    (_COMMAND_BODY % (cmd.cycle, sun_nm, ring_nm, "true" if cmd.sent else "false")).encode())
+            message(
+                "/command",
+                _ns(cmd.sent_s, log_ns),
+                wall_ns,
+                (_COMMAND_BODY % (cmd.cycle, sun_nm, ring_nm, "true" if cmd.sent else "false")).encode(),
+            )
         obs = (est, tau[0], tau[1], theta, omega)
         total = est + tau[0] + tau[1] + theta + omega
         if total - total != 0.0:
@@ -473,9 +523,12 @@ class TrialRecorder:
         device_t_s = s.timestamp_us * 1e-6
         self._force.writerow((f"{t:.6f}", f"{device_t_s:.6f}", f"{s.force_n:.4f}", s.seq))
         self.rows["force"] += 1
-        self._message("/prms/force", s.timestamp_us * 1000, wall_ns, (
-            f'{{"force_n":{_j(s.force_n)},"seq":{s.seq},"device_t_s":{device_t_s!r},'
-            f'"host_t_s":{_j(t)}}}').encode())
+        self._message(
+            "/prms/force",
+            s.timestamp_us * 1000,
+            wall_ns,
+            (f'{{"force_n":{_j(s.force_n)},"seq":{s.seq},"device_t_s":{device_t_s!r},"host_t_s":{_j(t)}}}').encode(),
+        )
 
     def _write_frame(self, item: tuple[Any, ...]) -> None:
         _, wall_ns, outgoing, ts, can_id, ext, err, rtr, fd, brs, esi, dlc, data = item
@@ -488,14 +541,21 @@ class TrialRecorder:
             seconds, micros = divmod(round(ts * 1_000_000), 1_000_000)
             line = f"({seconds:010d}.{micros:06d}) {self.channel} {can_id:03X}#{hex_data.upper()}\n"
         try:
-            self._can.write(line or format_candump_fields(ts, can_id, ext, err, rtr, fd, brs, esi, dlc, data,
-                                                          self.channel))
+            self._can.write(
+                line or format_candump_fields(ts, can_id, ext, err, rtr, fd, brs, esi, dlc, data, self.channel)
+            )
         except ValueError:  # a frame candump cannot print (a negative time): MCAP still has it
             pass
         self.rows["frames"] += 1
-        self._message("/can/tx" if outgoing else "/can/rx", _ns(ts, self._last_ns), wall_ns, (
-            f'{{"id":{can_id},"extended":{_TF[ext]},"error":{_TF[err]},"remote":{_TF[rtr]},'
-            f'"fd":{_TF[fd]},"dlc":{dlc},"data":"{hex_data}"}}').encode())
+        self._message(
+            "/can/tx" if outgoing else "/can/rx",
+            _ns(ts, self._last_ns),
+            wall_ns,
+            (
+                f'{{"id":{can_id},"extended":{_TF[ext]},"error":{_TF[err]},"remote":{_TF[rtr]},'
+                f'"fd":{_TF[fd]},"dlc":{dlc},"data":"{hex_data}"}}'
+            ).encode(),
+        )
 
     def _write_event(self, wall_ns: int, kind: str, data: dict[str, Any], level: str | None) -> None:
         body = _jsonable({"kind": kind, **data})
@@ -504,10 +564,21 @@ class TrialRecorder:
         t = data.get("t_s")
         log_ns = _ns(t, self._last_ns) if isinstance(t, (int, float)) else self._last_ns
         detail = ", ".join(f"{k}={v}" for k, v in body.items() if k != "kind")
-        self._message("/events", log_ns, wall_ns, encode({
-            "timestamp": {"sec": log_ns // 1_000_000_000, "nsec": log_ns % 1_000_000_000},
-            "level": LOG_LEVEL[level or _EVENT_LEVEL.get(kind, "info")],
-            "message": f"{kind}: {detail}" if detail else kind, "name": "dmadrive", "file": "", "line": 0}))
+        self._message(
+            "/events",
+            log_ns,
+            wall_ns,
+            encode(
+                {
+                    "timestamp": {"sec": log_ns // 1_000_000_000, "nsec": log_ns % 1_000_000_000},
+                    "level": LOG_LEVEL[level or _EVENT_LEVEL.get(kind, "info")],
+                    "message": f"{kind}: {detail}" if detail else kind,
+                    "name": "dmadrive",
+                    "file": "",
+                    "line": 0,
+                }
+            ),
+        )
 
     # ------------------------------------------------------------ closing
 
@@ -535,6 +606,12 @@ class TrialRecorder:
 
     def stats(self) -> dict[str, Any]:
         """What was recorded: rows per stream, MCAP messages, tuples dropped, the error."""
-        return {**self.rows, "mcap_messages": self._mcap.messages, "queued": self.queued,
-                "dropped": self.dropped, "producer_writes": self.waited,
-                "writer_cpu_s": round(self.writer_cpu_s, 4), "error": self.error}
+        return {
+            **self.rows,
+            "mcap_messages": self._mcap.messages,
+            "queued": self.queued,
+            "dropped": self.dropped,
+            "producer_writes": self.waited,
+            "writer_cpu_s": round(self.writer_cpu_s, 4),
+            "error": self.error,
+        }

@@ -67,8 +67,9 @@ def resolve_runs(names: list[str], out_dir: Path) -> list[Path]:
             raise UserError(f"{name}: not a run folder (no status.json in it or below it)")
         if not out_dir.is_dir():
             raise UserError(f"{name}: no such run folder (and --out {out_dir} does not exist)")
-        matches = [r for r in find_runs(out_dir) if r.name == name] or \
-                  [r for r in find_runs(out_dir) if r.name.startswith(name)]
+        matches = [r for r in find_runs(out_dir) if r.name == name] or [
+            r for r in find_runs(out_dir) if r.name.startswith(name)
+        ]
         if not matches:
             raise UserError(f"{name}: no run of that name under {out_dir}")
         if len(matches) > 1:
@@ -119,8 +120,12 @@ def show_run(path: Path) -> dict[str, Any]:
     mcap_path = path / "trial.mcap"
     if mcap_path.exists():
         content = read_mcap(mcap_path)
-        out["mcap"] = {"complete": content.complete, "error": content.error,
-                       "messages": len(content.messages), "channels": content.topic_counts()}
+        out["mcap"] = {
+            "complete": content.complete,
+            "error": content.error,
+            "messages": len(content.messages),
+            "channels": content.topic_counts(),
+        }
     else:
         out["mcap"] = None
     out["recording"] = (_read_json(path / "status.json") or {}).get("recording")
@@ -178,13 +183,17 @@ def recover_run(path: Path) -> dict[str, Any]:
     out["changed"] = changed
     if changed:
         previous = status.get("status")
-        status.update({
-            "status": "recovered",
-            "previous_status": status.get("previous_status", previous) if previous == "recovered" else previous,
-            "recovered_at": datetime.now(UTC).isoformat(),
-            "recovery": {"mcap_messages": out["mcap"]["messages"] if out["mcap"] else None,
-                         "trimmed_bytes": out["trimmed_bytes"]},
-        })
+        status.update(
+            {
+                "status": "recovered",
+                "previous_status": status.get("previous_status", previous) if previous == "recovered" else previous,
+                "recovered_at": datetime.now(UTC).isoformat(),
+                "recovery": {
+                    "mcap_messages": out["mcap"]["messages"] if out["mcap"] else None,
+                    "trimmed_bytes": out["trimmed_bytes"],
+                },
+            }
+        )
         if previous == "running" and not status.get("reason"):
             status["reason"] = "the process ended without closing the run (killed?)"
         write_json(status_path, status)

@@ -148,7 +148,13 @@ def simulated_permissible_speed_m_s(
 
     def excess(v: float) -> float:
         r = simulate_collision(
-            robot_mass_kg, tgt, v, gravity=gravity, c_act_n_s_per_m=c_act_n_s_per_m, coulomb_n=coulomb_n, padding=padding
+            robot_mass_kg,
+            tgt,
+            v,
+            gravity=gravity,
+            c_act_n_s_per_m=c_act_n_s_per_m,
+            coulomb_n=coulomb_n,
+            padding=padding,
         )
         return r.peak_force_n - limit
 

@@ -29,8 +29,9 @@ _REFUSAL = f"< error {BENCH_QUERY_VERB}: "
 def bench_query(cfg: Config) -> bytes:
     """The query for the bench ``cfg`` describes (its experiment's mode and period)."""
     e, b = cfg.experiment, cfg.bench
-    return (f"< {BENCH_QUERY_VERB} mode={e.mode.value} period_ms={e.period_ms!r} "
-            f"start_angle_rad={b.start_angle_rad!r} >").encode("ascii")
+    return (
+        f"< {BENCH_QUERY_VERB} mode={e.mode.value} period_ms={e.period_ms!r} start_angle_rad={b.start_angle_rad!r} >"
+    ).encode("ascii")
 
 
 def _read_message(sock: socket.socket, buffer: bytearray) -> str | None:
@@ -68,5 +69,5 @@ def check_served_bench(cfg: Config, timeout_s: float = 2.0) -> None:
     except OSError:
         return
     if reply is not None and reply.startswith(_REFUSAL):
-        reason = reply[len(_REFUSAL):].rstrip(">").strip()
+        reason = reply[len(_REFUSAL) :].rstrip(">").strip()
         raise UserError(f"can: the simulated bench at {host}:{port} refuses this trial: {reason}", field="can")

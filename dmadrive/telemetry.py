@@ -43,8 +43,10 @@ def _check_loopback(host: str) -> None:
             return
     except ValueError:
         pass
-    raise UserError(f"telemetry.host: must be a loopback address (127.0.0.1, ::1), got {host!r}; "
-                    "to watch from another machine forward the port: ssh -L PORT:127.0.0.1:PORT")
+    raise UserError(
+        f"telemetry.host: must be a loopback address (127.0.0.1, ::1), got {host!r}; "
+        "to watch from another machine forward the port: ssh -L PORT:127.0.0.1:PORT"
+    )
 
 
 class Telemetry:
@@ -54,8 +56,9 @@ class Telemetry:
     :param rate_hz: the most messages per second per topic (device time), Hz.
     """
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 8765, rate_hz: float = 100.0,
-                 name: str = "dmadrive") -> None:
+    def __init__(
+        self, host: str = "127.0.0.1", port: int = 8765, rate_hz: float = 100.0, name: str = "dmadrive"
+    ) -> None:
         import foxglove
 
         _check_loopback(host)
@@ -66,15 +69,19 @@ class Telemetry:
         self._context = foxglove.Context()
         self._channels: dict[str, Any] = {
             spec.topic: foxglove.Channel(
-                spec.topic, message_encoding="json", context=self._context,
-                schema=foxglove.Schema(name=spec.schema_name, encoding="jsonschema", data=spec.schema_bytes))
+                spec.topic,
+                message_encoding="json",
+                context=self._context,
+                schema=foxglove.Schema(name=spec.schema_name, encoding="jsonschema", data=spec.schema_bytes),
+            )
             for spec in CHANNELS.values()
         }
         self._next_ns = dict.fromkeys(self._channels, 0)
         try:
             # capabilities=[] and no server_listener/services: read-only by construction
-            self._server = foxglove.start_server(name=name, host=host, port=port, capabilities=[],
-                                                 context=self._context)
+            self._server = foxglove.start_server(
+                name=name, host=host, port=port, capabilities=[], context=self._context
+            )
         except Exception as exc:
             raise UserError(f"telemetry: cannot listen on {host}:{port}: {exc}") from None
         self.published = 0

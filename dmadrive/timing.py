@@ -317,8 +317,15 @@ def run_cycle_loop(
             host = asyncio.run(_cycle_loop(host_bus, cfg, period_s, duration_s, fifo, gc_pause, warmup_s))
             if runner.error is not None:
                 raise RuntimeError(f"the simulated bench failed: {runner.error!r}")
-            return _loop_run(host, runner.core.timing_log, runner.overruns, cfg, period_s,
-                             "bench: a thread of the host process", list(runner.tx_overflow_times))
+            return _loop_run(
+                host,
+                runner.core.timing_log,
+                runner.overruns,
+                cfg,
+                period_s,
+                "bench: a thread of the host process",
+                list(runner.tx_overflow_times),
+            )
     with backend.simulated_bench_process(cfg) as (host_bus, bench_process):
         host = asyncio.run(_cycle_loop(host_bus, cfg, period_s, duration_s, fifo, gc_pause, warmup_s))
     report = bench_process.final_report
@@ -573,8 +580,11 @@ def human_lines(report: TimingReport, bitrate_bit_s: int) -> list[str]:
     ]
     overflows = {k: v for k, v in r.tx_overflows.items() if v}
     if overflows:
-        lines.append("tx overflows      " + ", ".join(f"{k} {v}" for k, v in sorted(overflows.items()))
-                     + " (a full transmit queue: frames dropped, never waited for)")
+        lines.append(
+            "tx overflows      "
+            + ", ".join(f"{k} {v}" for k, v in sorted(overflows.items()))
+            + " (a full transmit queue: frames dropped, never waited for)"
+        )
     if r.events:
         lines.append("events")
         for name, count in sorted(r.events.items()):

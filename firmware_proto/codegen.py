@@ -89,13 +89,15 @@ def _protocol_header(db: cantools.database.can.Database) -> str:
         "",
         "/* Identifier of a node-addressed frame: base id | node id. */",
         "#define DMADRIVE_NODE_FRAME_ID(base_id, node_id) ((uint32_t)(base_id) "
-            "| ((uint32_t)(node_id) & DMADRIVE_NODE_ID_MASK))",
+        "| ((uint32_t)(node_id) & DMADRIVE_NODE_ID_MASK))",
         "/* Base id (node id 0) of a received identifier. */",
         "#define DMADRIVE_BASE_FRAME_ID(frame_id) ((uint32_t)(frame_id) & ~DMADRIVE_NODE_ID_MASK)",
         "",
     ]
     for msg in sorted(db.messages, key=lambda m: m.frame_id):
-        addressed = bool(msg.dbc and "DmaNodeAddressed" in msg.dbc.attributes and msg.dbc.attributes["DmaNodeAddressed"].value)
+        addressed = bool(
+            msg.dbc and "DmaNodeAddressed" in msg.dbc.attributes and msg.dbc.attributes["DmaNodeAddressed"].value
+        )
         lines.append(f"#define DMADRIVE_{msg.name}_NODE_ADDRESSED ({1 if addressed else 0}u)")
     lines += ["", "#endif /* DMADRIVE_PROTOCOL_H */", ""]
     return "\n".join(lines)
@@ -131,18 +133,18 @@ def _test_program(db: cantools.database.can.Database, vectors: dict[str, Any]) -
             body.append(f"    msg.{s} = {raw};")
         for name, value in vec["signals"].items():
             s = camel_to_snake_case(name)
-            body.append(f"    CHECK({prefix}_{s}_encode({value!r}) == msg.{s}, \"{vec['name']}: {name} encode\");")
+            body.append(f'    CHECK({prefix}_{s}_encode({value!r}) == msg.{s}, "{vec["name"]}: {name} encode");')
         body += [
             "    memset(packed, 0xAA, sizeof(packed));",
             f"    size = {prefix}_pack(packed, &msg, sizeof(packed));",
-            f"    CHECK(size == {len(data)}, \"{vec['name']}: packed size\");",
-            f"    CHECK(size < 0 || memcmp(packed, expected, (size_t)size) == 0, \"{vec['name']}: packed bytes\");",
-            f"    print_frame(\"{vec['name']}\", packed, size);",
-            f"    CHECK({prefix}_unpack(&back, expected, sizeof(expected)) == 0, \"{vec['name']}: unpack\");",
+            f'    CHECK(size == {len(data)}, "{vec["name"]}: packed size");',
+            f'    CHECK(size < 0 || memcmp(packed, expected, (size_t)size) == 0, "{vec["name"]}: packed bytes");',
+            f'    print_frame("{vec["name"]}", packed, size);',
+            f'    CHECK({prefix}_unpack(&back, expected, sizeof(expected)) == 0, "{vec["name"]}: unpack");',
         ]
         for name in vec["raw"]:
             s = camel_to_snake_case(name)
-            body.append(f"    CHECK(back.{s} == msg.{s}, \"{vec['name']}: {name} unpack\");")
+            body.append(f'    CHECK(back.{s} == msg.{s}, "{vec["name"]}: {name} unpack");')
         body += ["    return failures;", "}", ""]
         checks += body
         calls.append(f"    failures += check_{index}();")
@@ -159,17 +161,17 @@ def _test_program(db: cantools.database.can.Database, vectors: dict[str, Any]) -
             f'#include "{DATABASE_NAME}.h"',
             '#include "dmadrive_protocol.h"',
             "",
-            "#define CHECK(cond, what) do { if (!(cond)) { fprintf(stderr, \"FAIL %s\\n\", what); "
+            '#define CHECK(cond, what) do { if (!(cond)) { fprintf(stderr, "FAIL %s\\n", what); '
             "failures++; } } while (0)",
             "",
             "static void print_frame(const char *name, const uint8_t *data, int size)",
             "{",
             "    int i;",
-            "    printf(\"%s \", name);",
+            '    printf("%s ", name);',
             "    for (i = 0; i < size; i++) {",
-            "        printf(\"%02x\", data[i]);",
+            '        printf("%02x", data[i]);',
             "    }",
-            "    printf(\"\\n\");",
+            '    printf("\\n");',
             "}",
             "",
             *checks,
@@ -177,11 +179,11 @@ def _test_program(db: cantools.database.can.Database, vectors: dict[str, Any]) -
             "{",
             "    int failures = 0;",
             f"    if (DMADRIVE_PROTOCOL_VERSION != {int(vectors['protocol_version'])}u) {{",
-            "        fprintf(stderr, \"FAIL protocol version\\n\");",
+            '        fprintf(stderr, "FAIL protocol version\\n");',
             "        failures++;",
             "    }",
             *calls,
-            "    printf(\"%d failures\\n\", failures);",
+            '    printf("%d failures\\n", failures);',
             "    return failures;",
             "}",
             "",
@@ -233,26 +235,58 @@ VECTOR_CASES: list[tuple[str, str, dict[str, float]]] = [
     (
         "feedback_zero",
         "FEEDBACK",
-        {"Cycle": 0, "StatusEnabled": 0, "StatusFault": 0, "StatusCurrentLimited": 0, "StatusCommandMissed": 0,
-         "Position": 0.0, "Velocity": 0.0, "Current": 0.0},
+        {
+            "Cycle": 0,
+            "StatusEnabled": 0,
+            "StatusFault": 0,
+            "StatusCurrentLimited": 0,
+            "StatusCommandMissed": 0,
+            "Position": 0.0,
+            "Velocity": 0.0,
+            "Current": 0.0,
+        },
     ),
     (
         "feedback_max",
         "FEEDBACK",
-        {"Cycle": 255, "StatusEnabled": 1, "StatusFault": 0, "StatusCurrentLimited": 1, "StatusCommandMissed": 0,
-         "Position": 131.07175, "Velocity": 1310.71, "Current": 16.382},
+        {
+            "Cycle": 255,
+            "StatusEnabled": 1,
+            "StatusFault": 0,
+            "StatusCurrentLimited": 1,
+            "StatusCommandMissed": 0,
+            "Position": 131.07175,
+            "Velocity": 1310.71,
+            "Current": 16.382,
+        },
     ),
     (
         "feedback_min",
         "FEEDBACK",
-        {"Cycle": 1, "StatusEnabled": 0, "StatusFault": 1, "StatusCurrentLimited": 0, "StatusCommandMissed": 1,
-         "Position": -131.072, "Velocity": -1310.72, "Current": -16.384},
+        {
+            "Cycle": 1,
+            "StatusEnabled": 0,
+            "StatusFault": 1,
+            "StatusCurrentLimited": 0,
+            "StatusCommandMissed": 1,
+            "Position": -131.072,
+            "Velocity": -1310.72,
+            "Current": -16.384,
+        },
     ),
     (
         "feedback_typical",
         "FEEDBACK",
-        {"Cycle": 42, "StatusEnabled": 1, "StatusFault": 0, "StatusCurrentLimited": 0, "StatusCommandMissed": 0,
-         "Position": -3.14175, "Velocity": 523.6, "Current": 2.482},
+        {
+            "Cycle": 42,
+            "StatusEnabled": 1,
+            "StatusFault": 0,
+            "StatusCurrentLimited": 0,
+            "StatusCommandMissed": 0,
+            "Position": -3.14175,
+            "Velocity": 523.6,
+            "Current": 2.482,
+        },
     ),
     ("state_request_enable", "STATE_REQUEST", {"Request": 1}),
     ("state_request_disable", "STATE_REQUEST", {"Request": 2}),
@@ -260,23 +294,56 @@ VECTOR_CASES: list[tuple[str, str, dict[str, float]]] = [
     (
         "heartbeat_idle",
         "HEARTBEAT",
-        {"State": 1, "FaultWatchdog": 0, "FaultOverCurrent": 0, "FaultOverTemperature": 0, "FaultUnderVoltage": 0,
-         "FaultEncoder": 0, "FaultVelocityLimit": 0, "FaultCommandInvalid": 0, "FaultSyncLost": 0,
-         "FaultSpeedEnvelope": 0, "FaultReserved": 0, "ProtocolVersion": 2},
+        {
+            "State": 1,
+            "FaultWatchdog": 0,
+            "FaultOverCurrent": 0,
+            "FaultOverTemperature": 0,
+            "FaultUnderVoltage": 0,
+            "FaultEncoder": 0,
+            "FaultVelocityLimit": 0,
+            "FaultCommandInvalid": 0,
+            "FaultSyncLost": 0,
+            "FaultSpeedEnvelope": 0,
+            "FaultReserved": 0,
+            "ProtocolVersion": 2,
+        },
     ),
     (
         "heartbeat_fault_watchdog_sync_lost",
         "HEARTBEAT",
-        {"State": 3, "FaultWatchdog": 1, "FaultOverCurrent": 0, "FaultOverTemperature": 0, "FaultUnderVoltage": 0,
-         "FaultEncoder": 0, "FaultVelocityLimit": 0, "FaultCommandInvalid": 0, "FaultSyncLost": 1,
-         "FaultSpeedEnvelope": 1, "FaultReserved": 0, "ProtocolVersion": 2},
+        {
+            "State": 3,
+            "FaultWatchdog": 1,
+            "FaultOverCurrent": 0,
+            "FaultOverTemperature": 0,
+            "FaultUnderVoltage": 0,
+            "FaultEncoder": 0,
+            "FaultVelocityLimit": 0,
+            "FaultCommandInvalid": 0,
+            "FaultSyncLost": 1,
+            "FaultSpeedEnvelope": 1,
+            "FaultReserved": 0,
+            "ProtocolVersion": 2,
+        },
     ),
     (
         "heartbeat_all_faults",
         "HEARTBEAT",
-        {"State": 3, "FaultWatchdog": 1, "FaultOverCurrent": 1, "FaultOverTemperature": 1, "FaultUnderVoltage": 1,
-         "FaultEncoder": 1, "FaultVelocityLimit": 1, "FaultCommandInvalid": 1, "FaultSyncLost": 1,
-         "FaultSpeedEnvelope": 1, "FaultReserved": 0, "ProtocolVersion": 2},
+        {
+            "State": 3,
+            "FaultWatchdog": 1,
+            "FaultOverCurrent": 1,
+            "FaultOverTemperature": 1,
+            "FaultUnderVoltage": 1,
+            "FaultEncoder": 1,
+            "FaultVelocityLimit": 1,
+            "FaultCommandInvalid": 1,
+            "FaultSyncLost": 1,
+            "FaultSpeedEnvelope": 1,
+            "FaultReserved": 0,
+            "ProtocolVersion": 2,
+        },
     ),
     ("param_set_watchdog_3", "PARAM_SET", {"Param": 1, "WatchdogCycles": 3}),
     ("param_set_current_limit", "PARAM_SET", {"Param": 2, "CurrentLimit": 8.0}),
@@ -292,8 +359,11 @@ VECTOR_CASES: list[tuple[str, str, dict[str, float]]] = [
     ("param_set_trial_speed_limit", "PARAM_SET", {"Param": 7, "TrialSpeedLimit": 418.9}),
     ("param_get_trial_speed_limit", "PARAM_GET", {"Param": 7}),
     ("param_reply_hold_cycles_max", "PARAM_REPLY", {"Param": 6, "Ok": 1, "ReplyReserved": 0, "HoldCycles": 254}),
-    ("param_reply_trial_speed_limit_error", "PARAM_REPLY",
-     {"Param": 7, "Ok": 0, "ReplyReserved": 0, "TrialSpeedLimit": 1300.0}),
+    (
+        "param_reply_trial_speed_limit_error",
+        "PARAM_REPLY",
+        {"Param": 7, "Ok": 0, "ReplyReserved": 0, "TrialSpeedLimit": 1300.0},
+    ),
     ("arm_typical", "ARM", {"Cycle": 200, "CutoffAfter": 893, "ArmReserved": 0}),
     ("arm_disarm", "ARM", {"Cycle": 0, "CutoffAfter": 0, "ArmReserved": 0}),
     ("arm_max", "ARM", {"Cycle": 255, "CutoffAfter": 65535, "ArmReserved": 0}),
@@ -318,7 +388,11 @@ def make_vectors() -> dict[str, Any]:
                 "name": name,
                 "message": message,
                 "frame_id": msg.frame_id,
-                "node_addressed": bool(msg.dbc and "DmaNodeAddressed" in msg.dbc.attributes and msg.dbc.attributes["DmaNodeAddressed"].value),
+                "node_addressed": bool(
+                    msg.dbc
+                    and "DmaNodeAddressed" in msg.dbc.attributes
+                    and msg.dbc.attributes["DmaNodeAddressed"].value
+                ),
                 "signals": values,
                 "raw": active,
                 "data": data.hex(),

@@ -29,12 +29,16 @@ def _fmt(v: object, spec: str) -> str:
 
 
 def table(rows: list[Row]) -> str:
-    lines = [f"{'fault':<48} {'pass':<5} {'cyc0':>4} {'v_c m/s':>7} {'peak N':>7} {'lost ms':>7} {'exit':>4} "
-             f"{'wall s':>6}  observed"]
+    lines = [
+        f"{'fault':<48} {'pass':<5} {'cyc0':>4} {'v_c m/s':>7} {'peak N':>7} {'lost ms':>7} {'exit':>4} "
+        f"{'wall s':>6}  observed"
+    ]
     for r in rows:
-        lines.append(f"{r.fault[:48]:<48} {'yes' if r.passed else 'NO':<5} {_fmt(r.cycles_to_zero_torque, 'd'):>4} "
-                     f"{_fmt(r.contact_speed_m_s, '.3f'):>7} {_fmt(r.peak_force_n, '.1f'):>7} "
-                     f"{_fmt(r.data_lost_ms, '.0f'):>7} {_fmt(r.exit_code, 'd'):>4} {r.wall_s:>6.1f}  {r.observed}")
+        lines.append(
+            f"{r.fault[:48]:<48} {'yes' if r.passed else 'NO':<5} {_fmt(r.cycles_to_zero_torque, 'd'):>4} "
+            f"{_fmt(r.contact_speed_m_s, '.3f'):>7} {_fmt(r.peak_force_n, '.1f'):>7} "
+            f"{_fmt(r.data_lost_ms, '.0f'):>7} {_fmt(r.exit_code, 'd'):>4} {r.wall_s:>6.1f}  {r.observed}"
+        )
     return "\n".join(lines)
 
 
@@ -44,8 +48,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--only", action="append", default=[], metavar="NAME", help="rows whose name contains NAME")
     parser.add_argument("--json", action="store_true", help='print {"rows": [...], "pass": bool}')
     args = parser.parse_args(argv)
-    specs = [s for s in ROWS if (not args.fast or s.fast)
-             and (not args.only or any(o.lower() in s.name.lower() for o in args.only))]
+    specs = [
+        s
+        for s in ROWS
+        if (not args.fast or s.fast) and (not args.only or any(o.lower() in s.name.lower() for o in args.only))
+    ]
     if not specs:
         print(f"error: --only: no row matches {args.only!r}", file=sys.stderr)
         return 2

@@ -26,15 +26,24 @@ from dmadrive.control import Controller
 from dmadrive.experiments.stall_check import StallOutcome, run_stall_trial
 from dmadrive.model.params import Mode
 
-SETTINGS = [(Mode.SDA_SUN, None, 1e-3), (Mode.SDA_RING, None, 1e-3), (Mode.DMA, None, 1e-3),
-            (Mode.SDA_SUN, None, 5e-3), (Mode.DMA, None, 5e-3)]
+SETTINGS = [
+    (Mode.SDA_SUN, None, 1e-3),
+    (Mode.SDA_RING, None, 1e-3),
+    (Mode.DMA, None, 1e-3),
+    (Mode.SDA_SUN, None, 5e-3),
+    (Mode.DMA, None, 5e-3),
+]
 STALLS_MS = (5, 20, 50, 200)
 
 
 def points(mode: Mode, gamma: float | None, period_s: float) -> dict[str, float]:
     traj = Controller(Config(), mode, gamma, period_s).trajectory
-    return {"accel": 0.3 * traj.accel_time_s, "cruise": 0.5 * (traj.accel_time_s + traj.t_cutoff_s),
-            "cut-2T": traj.t_cutoff_s - 2 * period_s, "cut-1T": traj.t_cutoff_s - period_s}
+    return {
+        "accel": 0.3 * traj.accel_time_s,
+        "cruise": 0.5 * (traj.accel_time_s + traj.t_cutoff_s),
+        "cut-2T": traj.t_cutoff_s - 2 * period_s,
+        "cut-1T": traj.t_cutoff_s - period_s,
+    }
 
 
 async def main(argv: list[str] | None = None) -> int:
@@ -64,15 +73,21 @@ async def main(argv: list[str] | None = None) -> int:
             v = max((o.speed_ratio for o in sel if o.speed_ratio == o.speed_ratio), default=float("nan"))
             f = max(o.force_ratio for o in sel)
             bad = sum(not o.safe for o in sel)
-            print(f"{mode.value + f' {period_s * 1e3:g} ms':<16} {'on' if envelope else 'off':>8} {v:>14.3f} "
-                  f"{f:>15.3f} {bad:>5}/{len(sel)}")
+            print(
+                f"{mode.value + f' {period_s * 1e3:g} ms':<16} {'on' if envelope else 'off':>8} {v:>14.3f} "
+                f"{f:>15.3f} {bad:>5}/{len(sel)}"
+            )
     print()
-    print(f"{'setting':<16} {'env':>3} {'point':>6} {'stall':>6} {'status':>9} {'v_c m/s':>8} {'peak N':>7} "
-          f"{'model N':>7} {'safe':>5}")
+    print(
+        f"{'setting':<16} {'env':>3} {'point':>6} {'stall':>6} {'status':>9} {'v_c m/s':>8} {'peak N':>7} "
+        f"{'model N':>7} {'safe':>5}"
+    )
     for name, o in rows:
-        print(f"{o.mode + f' {o.period_s * 1e3:g} ms':<16} {'on' if o.envelope else 'off':>3} {name:>6} "
-              f"{o.stall_ms:>4g}ms {o.status:>9} {o.contact_speed_m_s:>8.3f} {o.peak_force_n:>7.1f} "
-              f"{o.model_peak_force_n:>7.1f} {o.safe!s:>5}")
+        print(
+            f"{o.mode + f' {o.period_s * 1e3:g} ms':<16} {'on' if o.envelope else 'off':>3} {name:>6} "
+            f"{o.stall_ms:>4g}ms {o.status:>9} {o.contact_speed_m_s:>8.3f} {o.peak_force_n:>7.1f} "
+            f"{o.model_peak_force_n:>7.1f} {o.safe!s:>5}"
+        )
     return 0 if ok else 1
 
 

@@ -45,7 +45,8 @@ def main() -> None:
     pngs = write_figures(figures, args.out)
     table = study_table(figures)
     (args.out / "study.md").write_text(
-        "# The study, reproduced\n\n" + table + "\nFigures:\n\n" + figure_names(pngs) + "\n", encoding="utf-8")
+        "# The study, reproduced\n\n" + table + "\nFigures:\n\n" + figure_names(pngs) + "\n", encoding="utf-8"
+    )
     print(table)
     print(f"{len(pngs)} figures and study.md in {args.out} ({time.perf_counter() - start:.0f} s)")
 

@@ -178,12 +178,18 @@ class SimBench:
 
         self.plant = DmaPlant(cfg, locked=locked_for_mode(self.mode))
         self.sun = SimController(cfg.actuator.sun.node_id, "sun", self.plant.sun_axis, controller_params(cfg, "sun"))
-        self.ring = SimController(cfg.actuator.ring.node_id, "ring", self.plant.ring_axis, controller_params(cfg, "ring"))
+        self.ring = SimController(
+            cfg.actuator.ring.node_id, "ring", self.plant.ring_axis, controller_params(cfg, "ring")
+        )
         f = cfg.sim.faults
-        prms_faults = PrmsFaults(seed=cfg.sim.seed, corrupt_probability=f.prms_corrupt_rate,
-                                 drop_probability=f.prms_drop_rate)
+        prms_faults = PrmsFaults(
+            seed=cfg.sim.seed, corrupt_probability=f.prms_corrupt_rate, drop_probability=f.prms_drop_rate
+        )
         self.prms_source = PrmsFrameSource(
-            cfg.sim.prms_rate_hz, gain_n_per_count=cfg.prms.gain_n_per_count, offset_n=cfg.prms.offset_n, faults=prms_faults
+            cfg.sim.prms_rate_hz,
+            gain_n_per_count=cfg.prms.gain_n_per_count,
+            offset_n=cfg.prms.offset_n,
+            faults=prms_faults,
         )
         self.prms_sink = PrmsForceSink(self.prms_source)
         wire = WireFaults(seed=cfg.sim.seed)

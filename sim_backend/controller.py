@@ -301,8 +301,9 @@ class SimController:
             period = self._sync_period_s or FALLBACK_SYNC_PERIOD_S
             if now_s - reference > self.params.watchdog_cycles * period:
                 out += self._fault(Fault.SYNC_LOST)
-            elif (self.current_a != 0.0 and self.params.envelope
-                  and now_s - reference > self.params.hold_cycles * period):
+            elif (
+                self.current_a != 0.0 and self.params.envelope and now_s - reference > self.params.hold_cycles * period
+            ):
                 # the lease in time: no SYNC to count it by (the sun's timer stopped)
                 self._end_lease()
         if now_s >= self._next_heartbeat_s:
@@ -406,8 +407,7 @@ class SimController:
         self.torque_nm = current_a * self.params.torque_constant_nm_per_a
         self.axis.command_current(current_a)
 
-    def _causes(self, sample: tuple[float, float, float], check_velocity: bool,
-                check_envelope: bool = False) -> Fault:
+    def _causes(self, sample: tuple[float, float, float], check_velocity: bool, check_envelope: bool = False) -> Fault:
         """Faults whose cause is present in this sample (and the held injected ones).
 
         ``check_envelope``: also the per-trial speed envelope (while the torque is live)."""
@@ -476,7 +476,12 @@ class SimController:
         self._lease_syncs += 1
         if self._lease_syncs >= self.params.hold_cycles and self.current_a != 0.0:
             self._end_lease()
-        if self._arm_at is not None and not self._cut and self._unwrapped is not None and self._unwrapped >= self._arm_at:
+        if (
+            self._arm_at is not None
+            and not self._cut
+            and self._unwrapped is not None
+            and self._unwrapped >= self._arm_at
+        ):
             self._cut = True
             self.stats.cutoffs += 1
             self.last_cutoff_cycle = cycle
@@ -487,7 +492,9 @@ class SimController:
         age = None if self._cycle is None else proto.cycle_delta(self._cycle, msg.cycle)
         if self.state is not ControllerState.ENABLED or age is None or not 0 <= age <= ARM_MAX_AGE_CYCLES:
             self.stats.arms_refused += 1
-            return proto.encode(proto.ArmReply(self.node_id, msg.cycle, msg.cutoff_after, False, self._arm_at is not None))
+            return proto.encode(
+                proto.ArmReply(self.node_id, msg.cycle, msg.cutoff_after, False, self._arm_at is not None)
+            )
         if msg.cutoff_after == 0:
             self._disarm()
         else:

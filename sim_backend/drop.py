@@ -58,8 +58,14 @@ class FallingMassPlant:
         if after.any():
             tg = self.target
             force[after] = sweep_traces(
-                self.mass_kg, tg.k_h, self.speed_m_s, t[after] - self.contact_s,
-                m_h_kg=tg.m_h, k_d_n_per_m=tg.k_d, c_d_n_s_per_m=tg.c_d, gravity=True,
+                self.mass_kg,
+                tg.k_h,
+                self.speed_m_s,
+                t[after] - self.contact_s,
+                m_h_kg=tg.m_h,
+                k_d_n_per_m=tg.k_d,
+                c_d_n_s_per_m=tg.c_d,
+                gravity=True,
             )
         if self.noise_n > 0:
             force += np.random.default_rng(self.seed).normal(0.0, self.noise_n, t.size)
@@ -78,27 +84,48 @@ class DropBench:
     force."""
 
     def __init__(
-        self, cfg: Config, mass_kg: float, speed_m_s: float, *, record_s: float,
-        release_s: float = RELEASE_S, noise_n: float = 0.0,
+        self,
+        cfg: Config,
+        mass_kg: float,
+        speed_m_s: float,
+        *,
+        record_s: float,
+        release_s: float = RELEASE_S,
+        noise_n: float = 0.0,
     ) -> None:
         if not (mass_kg > 0 and speed_m_s > 0 and record_s > 0 and noise_n >= 0):
-            raise ValueError(f"drop: need mass, speed and recording time > 0 and noise >= 0, got "
-                             f"{mass_kg} kg, {speed_m_s} m/s, {record_s} s, {noise_n} N")
+            raise ValueError(
+                f"drop: need mass, speed and recording time > 0 and noise >= 0, got "
+                f"{mass_kg} kg, {speed_m_s} m/s, {record_s} s, {noise_n} N"
+            )
         self.cfg = cfg
         self.contact_s = release_s + speed_m_s / STANDARD_GRAVITY_M_S2
         self.record_s = record_s
-        self.plant = FallingMassPlant(cfg.target.params(), mass_kg, speed_m_s, self.contact_s,
-                                      cfg.sim.prms_rate_hz, record_s, noise_n, cfg.sim.seed)
+        self.plant = FallingMassPlant(
+            cfg.target.params(),
+            mass_kg,
+            speed_m_s,
+            self.contact_s,
+            cfg.sim.prms_rate_hz,
+            record_s,
+            noise_n,
+            cfg.sim.seed,
+        )
         f = cfg.sim.faults
-        faults = PrmsFaults(seed=cfg.sim.seed, corrupt_probability=f.prms_corrupt_rate,
-                            drop_probability=f.prms_drop_rate)
+        faults = PrmsFaults(
+            seed=cfg.sim.seed, corrupt_probability=f.prms_corrupt_rate, drop_probability=f.prms_drop_rate
+        )
         if f.prms_stall_at_s is not None:
             faults.add_stall(f.prms_stall_at_s, f.prms_stall_s)
         if f.prms_disconnect_at_s is not None:
             faults.add_disconnect(f.prms_disconnect_at_s, f.prms_disconnect_s)
-        self.source = PrmsFrameSource(cfg.sim.prms_rate_hz, self.plant.force_at,
-                                      gain_n_per_count=cfg.prms.gain_n_per_count, offset_n=cfg.prms.offset_n,
-                                      faults=faults)
+        self.source = PrmsFrameSource(
+            cfg.sim.prms_rate_hz,
+            self.plant.force_at,
+            gain_n_per_count=cfg.prms.gain_n_per_count,
+            offset_n=cfg.prms.offset_n,
+            faults=faults,
+        )
         self._device: PrmsTcpDevice | None = None
 
     # -- lockstep ------------------------------------------------------------------------
@@ -135,7 +162,12 @@ class DropBench:
         """What the simulated drop really was (SI units; contact on the device clock)."""
         tg = self.plant.target
         return {
-            "contact_time_s": self.contact_s, "mass_kg": self.plant.mass_kg, "speed_m_s": self.plant.speed_m_s,
-            "k_h_n_per_m": tg.k_h, "k_d_n_per_m": tg.k_d, "c_d_n_s_per_m": tg.c_d, "m_h_kg": tg.m_h,
+            "contact_time_s": self.contact_s,
+            "mass_kg": self.plant.mass_kg,
+            "speed_m_s": self.plant.speed_m_s,
+            "k_h_n_per_m": tg.k_h,
+            "k_d_n_per_m": tg.k_d,
+            "c_d_n_s_per_m": tg.c_d,
+            "m_h_kg": tg.m_h,
             "noise_n": self.plant.noise_n,
         }

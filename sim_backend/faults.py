@@ -83,9 +83,18 @@ class WireFaults:
         """No fault configured: frames pass untouched (frames held by an earlier delay
         still leave through :meth:`release`). Read per call, since faults may be injected
         while running; a new fault field belongs here."""
-        return not (self.bus_off or self.drop_ids or self.drop_next or self.drop_rate > 0.0
-                    or self.delay_s or self.error_frame_every > 0 or self.duplicate_every > 0
-                    or self.reorder_every > 0 or bool(self._carry) or self._burst > 0)
+        return not (
+            self.bus_off
+            or self.drop_ids
+            or self.drop_next
+            or self.drop_rate > 0.0
+            or self.delay_s
+            or self.error_frame_every > 0
+            or self.duplicate_every > 0
+            or self.reorder_every > 0
+            or bool(self._carry)
+            or self._burst > 0
+        )
 
     def error_burst(self, n: int) -> None:
         """``n`` error frames (protocol errors, as a disturbed bus gives) go out with the next
@@ -162,9 +171,14 @@ class WireFaults:
             return True
         if self.duplicate_every and n % self.duplicate_every == 0:
             self.duplicated += 1
-            self._carry.append(can.Message(
-                arbitration_id=frame.arbitration_id, is_extended_id=frame.is_extended_id, dlc=frame.dlc,
-                data=bytes(frame.data)))
+            self._carry.append(
+                can.Message(
+                    arbitration_id=frame.arbitration_id,
+                    is_extended_id=frame.is_extended_id,
+                    dlc=frame.dlc,
+                    data=bytes(frame.data),
+                )
+            )
         return False
 
     def from_host(self, frame: can.Message, now_s: float) -> bool:

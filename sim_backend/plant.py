@@ -57,7 +57,6 @@ from .truth import BenchTruth, draw_truth
 _NOISE_BLOCK = 4096
 
 
-
 def _from_dynamics(name: str, doc: str) -> property:
     """A read-only attribute of the plant that is the physics core's own."""
     return property(lambda self: getattr(self._dyn, name), doc=doc)
@@ -89,7 +88,11 @@ class DmaPlant:
         self.cfg = cfg
         self.locked = locked
         act, link, target, bench, sim = (
-            cfg.actuator.params(), cfg.bench.link(), cfg.target.params(), cfg.bench, cfg.sim,
+            cfg.actuator.params(),
+            cfg.bench.link(),
+            cfg.target.params(),
+            cfg.bench,
+            cfg.sim,
         )
         #: the bench as it really is; the host never sees this (it keeps cfg's nominal values)
         self.true_params: BenchTruth = draw_truth(cfg)
@@ -110,7 +113,7 @@ class DmaPlant:
 
         gravity = None
         if bench.tilt_deg != 0.0:
-            moment = (bench.link_mass_kg * bench.link_com_m + link.payload_kg * link.length_m)
+            moment = bench.link_mass_kg * bench.link_com_m + link.payload_kg * link.length_m
             amplitude = moment * STANDARD_GRAVITY_M_S2 * math.sin(math.radians(bench.tilt_deg))
             theta_c = bench.contact_angle_rad
 
@@ -128,7 +131,9 @@ class DmaPlant:
         self._substeps = sim.substeps
         self._cogs = truth.cogs
         self._dyn = DmaDynamics(
-            truth.actuator(act), link, target,
+            truth.actuator(act),
+            link,
+            target,
             locked=locked,
             contact_angle_rad=bench.contact_angle_rad,
             gravity_torque_fn=gravity,
@@ -161,7 +166,7 @@ class DmaPlant:
                 split = self._dyn.t_s + (dt_s - w)
                 first = [s for s in force_sample_times_s if s <= split]
                 out = self._advance(dt_s - w, tau, first)
-                rest = list(force_sample_times_s[len(first):])
+                rest = list(force_sample_times_s[len(first) :])
             else:
                 rest = list(force_sample_times_s)
             self._window_start = (self._encoder(0), self._encoder(1))
@@ -222,7 +227,9 @@ class DmaPlant:
     in_contact = _from_dynamics("in_contact", "whether the tip presses on the target")
     contact_force_n = _from_dynamics("contact_force_n", "F_env, the force between tip and target, N")
     prms_force_n = _from_dynamics("prms_force_n", "F_s = k_h x_h, the force the PRMS spring measures, N")
-    first_contact_t_s = _from_dynamics("first_contact_t_s", "the exact instant of the first touch (plant time, s), None before")
+    first_contact_t_s = _from_dynamics(
+        "first_contact_t_s", "the exact instant of the first touch (plant time, s), None before"
+    )
 
     @property
     def contact_speed_m_s(self) -> float | None:

@@ -128,8 +128,14 @@ class PrmsFaults:
     def inactive(self) -> bool:
         """No fault configured: frames pass untouched. Read per call, since stalls and
         disconnects may be added while running; a new fault field belongs here."""
-        return not (self.stalls or self.disconnects or self.drop_frames or self.drop_probability
-                    or self.corrupt_bytes or self.corrupt_probability)
+        return not (
+            self.stalls
+            or self.disconnects
+            or self.drop_frames
+            or self.drop_probability
+            or self.corrupt_bytes
+            or self.corrupt_probability
+        )
 
     def apply(self, index: int, t_s: float, frame: bytes) -> bytes:
         """The bytes that reach the wire for sample ``index`` at ``t_s`` (b"" if none)."""

@@ -70,8 +70,11 @@ class PipeBus(can.BusABC):
         :class:`TxQueueFull`: the frame is lost, as a real adapter's full transmit queue
         loses it; the caller counts it and goes on.
         """
-        flags = (_EXT if msg.is_extended_id else 0) | (_ERR if msg.is_error_frame else 0) | (
-            _RTR if msg.is_remote_frame else 0)
+        flags = (
+            (_EXT if msg.is_extended_id else 0)
+            | (_ERR if msg.is_error_frame else 0)
+            | (_RTR if msg.is_remote_frame else 0)
+        )
         data = bytes(msg.data).ljust(8, b"\0")[:8]
         packet = _RECORD.pack(msg.timestamp or 0.0, msg.arbitration_id, msg.dlc, flags, data)
         sock = self._sock
@@ -112,9 +115,13 @@ class PipeBus(can.BusABC):
             return None, False
         ts, aid, dlc, flags, data = _RECORD.unpack(rec)
         return can.Message(
-            timestamp=ts, arbitration_id=aid, is_extended_id=bool(flags & _EXT),
-            is_error_frame=bool(flags & _ERR), is_remote_frame=bool(flags & _RTR),
-            dlc=dlc, data=data[:dlc] if not flags & _RTR else b"",
+            timestamp=ts,
+            arbitration_id=aid,
+            is_extended_id=bool(flags & _EXT),
+            is_error_frame=bool(flags & _ERR),
+            is_remote_frame=bool(flags & _RTR),
+            dlc=dlc,
+            data=data[:dlc] if not flags & _RTR else b"",
         ), False
 
     def shutdown(self) -> None:
@@ -282,7 +289,8 @@ class ProcessBench:
         self._proc = ctx.Process(
             target=_child,
             args=(self.cfg.model_dump_json(), str(self.mode), bench_sock, child_ctrl, self._epoch, os.getpid()),
-            name="dmadrive-sim-bench", daemon=True,
+            name="dmadrive-sim-bench",
+            daemon=True,
         )
         # An ignored signal stays ignored across exec, and Python then installs no
         # KeyboardInterrupt handler of its own: the child is deaf to Ctrl-C from its first
@@ -318,8 +326,9 @@ class ProcessBench:
         self._host_sock = None
         if self.cfg.sim.can_interface:
             host_sock.close()
-            self.host_bus = can.Bus(interface=self.cfg.sim.can_interface, channel=self.cfg.sim.can_channel,
-                                    bitrate=self.cfg.can.bitrate)
+            self.host_bus = can.Bus(
+                interface=self.cfg.sim.can_interface, channel=self.cfg.sim.can_channel, bitrate=self.cfg.can.bitrate
+            )
         else:
             # What the bench sent while warming up is stale: drop it.
             host_sock.setblocking(False)

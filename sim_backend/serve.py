@@ -143,8 +143,11 @@ def bench_mismatch(cfg: Config, mode: Mode, expected: dict[str, str]) -> str | N
 
     ``expected`` holds text values for ``mode``, ``period_ms`` and ``start_angle_rad``
     (any may be absent; an unknown key is ignored, so a newer host can ask for more)."""
-    ours = {"mode": Mode(mode).value, "period_ms": cfg.experiment.period_ms,
-            "start_angle_rad": cfg.bench.start_angle_rad}
+    ours = {
+        "mode": Mode(mode).value,
+        "period_ms": cfg.experiment.period_ms,
+        "start_angle_rad": cfg.bench.start_angle_rad,
+    }
     differs = []
     if "mode" in expected and expected["mode"] != ours["mode"]:
         differs.append(f"mode {expected['mode']} (served: {ours['mode']})")
@@ -159,8 +162,10 @@ def bench_mismatch(cfg: Config, mode: Mode, expected: dict[str, str]) -> str | N
             differs.append(f"{key} {value:g}{unit} (served: {float(ours[key]):g}{unit})")
     if not differs:
         return None
-    return (f"the host expects {', '.join(differs)}: start `dmadrive sim serve --mode {expected.get('mode', 'dma')} "
-            f"--period-ms {expected.get('period_ms', '1')}` with the host's [bench] config")
+    return (
+        f"the host expects {', '.join(differs)}: start `dmadrive sim serve --mode {expected.get('mode', 'dma')} "
+        f"--period-ms {expected.get('period_ms', '1')}` with the host's [bench] config"
+    )
 
 
 class ServedBench:
@@ -200,8 +205,12 @@ class ServedBench:
             self.runner.stop()
 
 
-async def serve(cfg: Config, opts: ServeOptions, ready: Callable[[dict[str, Any]], None] | None = None,
-                stop_event: asyncio.Event | None = None) -> None:
+async def serve(
+    cfg: Config,
+    opts: ServeOptions,
+    ready: Callable[[dict[str, Any]], None] | None = None,
+    stop_event: asyncio.Event | None = None,
+) -> None:
     """Run the bench until ``stop_event`` is set (or SIGINT/SIGTERM/SIGHUP).
 
     In real time the loop's thread asks for SCHED_FIFO first (where the system grants it),
@@ -215,8 +224,13 @@ async def serve(cfg: Config, opts: ServeOptions, ready: Callable[[dict[str, Any]
         await _serve(cfg, opts, ready, stop_event, scheduling)
 
 
-async def _serve(cfg: Config, opts: ServeOptions, ready: Callable[[dict[str, Any]], None] | None,
-                 stop_event: asyncio.Event | None, scheduling: str) -> None:
+async def _serve(
+    cfg: Config,
+    opts: ServeOptions,
+    ready: Callable[[dict[str, Any]], None] | None,
+    stop_event: asyncio.Event | None,
+    scheduling: str,
+) -> None:
     cfg = cfg.model_copy(deep=True)
     cfg.sim.clock = "lockstep" if opts.clock == "lockstep" else "realtime"
     stop_event = stop_event or asyncio.Event()
@@ -245,10 +259,17 @@ async def _serve(cfg: Config, opts: ServeOptions, ready: Callable[[dict[str, Any
     served = ServedBench(cfg, opts, bus, device)
     if server is not None:
         server.on_session_end = served.reset
-    info = {"can": can_url, "can_port": server.port if server else None, "prms_url": device.url,
-            "prms_port": device.port, "clock": opts.clock, "mode": Mode(opts.mode).value,
-            "period_ms": cfg.experiment.period_ms, "start_angle_rad": cfg.bench.start_angle_rad,
-            "scheduling": scheduling}
+    info = {
+        "can": can_url,
+        "can_port": server.port if server else None,
+        "prms_url": device.url,
+        "prms_port": device.port,
+        "clock": opts.clock,
+        "mode": Mode(opts.mode).value,
+        "period_ms": cfg.experiment.period_ms,
+        "start_angle_rad": cfg.bench.start_angle_rad,
+        "scheduling": scheduling,
+    }
     if ready:
         ready(info)
     try:

@@ -542,7 +542,9 @@ class SocketcandServer:
                 lambda: _Connection(self), self.host, self._requested_port, reuse_address=True
             )
         except OSError as exc:
-            raise OSError(exc.errno, f"socketcand server cannot listen on {self.host}:{self._requested_port}: {exc.strerror}") from exc
+            raise OSError(
+                exc.errno, f"socketcand server cannot listen on {self.host}:{self._requested_port}: {exc.strerror}"
+            ) from exc
         self._port = self._server.sockets[0].getsockname()[1]
         log.info("socketcand server on %s:%d channel %s", self.host, self._port, self.channel)
 
@@ -723,7 +725,13 @@ class SocketcandThread:
     on the server's thread.
     """
 
-    def __init__(self, server: SocketcandServer, thread: threading.Thread, loop: asyncio.AbstractEventLoop, stop_event: asyncio.Event) -> None:
+    def __init__(
+        self,
+        server: SocketcandServer,
+        thread: threading.Thread,
+        loop: asyncio.AbstractEventLoop,
+        stop_event: asyncio.Event,
+    ) -> None:
         self.server = server
         self._thread = thread
         self._loop = loop

@@ -99,6 +99,7 @@ class BenchTruth:
 
     def actuator(self, nominal: ActuatorParams) -> ActuatorParams:
         """The actuator the plant integrates: the nominal one with the true motor values."""
+
         def motor(p: MotorParams, t: MotorTruth) -> MotorParams:
             return replace(p, inertia_kgm2=t.inertia_kgm2, coulomb_nm=t.coulomb_nm, viscous_nms=t.viscous_nms)
 
@@ -149,6 +150,12 @@ def draw_truth(cfg: Config) -> BenchTruth:
 
 def _nominal(m: MotorConfig) -> MotorTruth:
     return MotorTruth(
-        m.inertia_kgm2, m.coulomb_nm, m.viscous_nms, m.torque_constant_nm_per_a,
-        0.0, 1, 0.0, 0.0,
+        m.inertia_kgm2,
+        m.coulomb_nm,
+        m.viscous_nms,
+        m.torque_constant_nm_per_a,
+        0.0,
+        1,
+        0.0,
+        0.0,
     )

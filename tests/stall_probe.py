@@ -40,8 +40,9 @@ class StallProbe:
         self._proc: subprocess.Popen[str] | None = None
 
     def __enter__(self) -> StallProbe:
-        self._proc = subprocess.Popen([sys.executable, "-c", _PROBE], stdin=subprocess.PIPE,
-                                      stdout=subprocess.PIPE, text=True)
+        self._proc = subprocess.Popen(
+            [sys.executable, "-c", _PROBE], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+        )
         assert self._proc.stdout is not None
         self._proc.stdout.readline()
         return self

@@ -63,7 +63,9 @@ async def assert_made_safe(bench: Bench) -> None:
     final = sent[last_command]
     assert final.tau_sun_nm == 0.0 and final.tau_ring_nm == 0.0  # type: ignore[union-attr]
     disables = {
-        m.node_id for m in sent[last_command:] if isinstance(m, protocol.StateRequest) and m.request is StateRequestKind.DISABLE
+        m.node_id
+        for m in sent[last_command:]
+        if isinstance(m, protocol.StateRequest) and m.request is StateRequestKind.DISABLE
     }
     assert disables == {bench.sun.node_id, bench.ring.node_id}
 
@@ -236,7 +238,11 @@ async def test_no_sync_returns_by_its_deadline() -> None:
             due = prev.timing.sync_s + bench.period_s
             # the sun's timer stops: no SYNC, and no FEEDBACK either
             bench.core.faults.drop_ids.update(
-                {protocol.frame_id(FunctionCode.SYNC), protocol.frame_id(FunctionCode.FEEDBACK, 1), protocol.frame_id(FunctionCode.FEEDBACK, 2)}
+                {
+                    protocol.frame_id(FunctionCode.SYNC),
+                    protocol.frame_id(FunctionCode.FEEDBACK, 1),
+                    protocol.frame_id(FunctionCode.FEEDBACK, 2),
+                }
             )
             res = await act.cycle(0.0, 0.0)
             assert NoSync((prev.cycle + 1) % protocol.CYCLE_MODULUS) in res.events
@@ -350,9 +356,7 @@ async def test_torque_is_clipped_and_reported() -> None:
 
 async def test_overspeed_zeroes_both_torques() -> None:
     async with open_bench("lockstep") as bench:
-        limits = ActuatorLimits(
-            MotorLimits(0.2, 8.0, 50.0, 0.0302), MotorLimits(0.2, 8.0, 1200.0, 0.0302)
-        )
+        limits = ActuatorLimits(MotorLimits(0.2, 8.0, 50.0, 0.0302), MotorLimits(0.2, 8.0, 1200.0, 0.0302))
         from dmadrive.motor import MotorController
 
         sun = MotorController(bench.link, 1, "sun")
@@ -526,8 +530,10 @@ async def test_an_unconfirmed_disable_is_retried_then_reported_plainly(caplog: p
                 bench.core.faults.drop_ids.add(ring_requests)
                 raise asyncio.CancelledError
         disables = [
-            m for m in bench.sent_messages()
-            if isinstance(m, protocol.StateRequest) and m.request is StateRequestKind.DISABLE
+            m
+            for m in bench.sent_messages()
+            if isinstance(m, protocol.StateRequest)
+            and m.request is StateRequestKind.DISABLE
             and m.node_id == bench.ring.node_id
         ]
     from dmadrive.actuator import STOP_ATTEMPTS

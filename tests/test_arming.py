@@ -28,17 +28,24 @@ def capture(backends: list[SimBackend]):  # type: ignore[no-untyped-def]
 
 
 @pytest.mark.parametrize(("mode", "period_ms"), [(Mode.SDA_SUN, 1.0), (Mode.DMA, 5.0)])
-async def test_the_armed_cut_off_falls_on_the_cycle_the_host_cuts_at(tmp_path: Path, mode: Mode, period_ms: float) -> None:
+async def test_the_armed_cut_off_falls_on_the_cycle_the_host_cuts_at(
+    tmp_path: Path, mode: Mode, period_ms: float
+) -> None:
     backends: list[SimBackend] = []
-    res = await run_trial(Config(), TrialSpec(mode, None, period_ms * 1e-3), tmp_path, backend_factory=capture(backends))
+    res = await run_trial(
+        Config(), TrialSpec(mode, None, period_ms * 1e-3), tmp_path, backend_factory=capture(backends)
+    )
     assert res.status == "completed"
     bench = backends[0].bench
     with open(Path(res.run_dir) / "cycles.csv") as f:
         rows = list(csv.DictReader(f))
     last_driven = max(i for i, r in enumerate(rows) if float(r["tau_sun_nm"]) or float(r["tau_ring_nm"]))
     host_cut_cycle = int(rows[last_driven + 1]["cycle"])
-    env = plan_envelope(Controller(Config(), mode, None, period_ms * 1e-3).trajectory,
-                        Controller(Config(), mode, None, period_ms * 1e-3).allocator, period_ms * 1e-3)
+    env = plan_envelope(
+        Controller(Config(), mode, None, period_ms * 1e-3).trajectory,
+        Controller(Config(), mode, None, period_ms * 1e-3).allocator,
+        period_ms * 1e-3,
+    )
     armed_cycle = (int(rows[0]["cycle"]) + env.cutoff_after_cycles) % 256  # counted from the approach's cycle 0
     # The host cuts by the measured distance: at the planned cycle, or one earlier when the
     # planned cut-off instant falls on a SYNC (a tie, at 5 ms) and the link is a hair ahead.

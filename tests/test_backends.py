@@ -50,9 +50,27 @@ def sim_serve(tmp_path: Path) -> Iterator[dict[str, object]]:
     bench_toml = tmp_path / "bench.toml"
     bench_toml.write_text(f"[bench]\nstart_angle_rad = {trial_config().bench.start_angle_rad}\n")
     proc = subprocess.Popen(
-        [sys.executable, "-m", "dmadrive", "sim", "serve", "--can-port", "0", "--prms-port", "0",
-         "--json", "--mode", "sda-sun", "--period-ms", "5", "--config", str(bench_toml)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        [
+            sys.executable,
+            "-m",
+            "dmadrive",
+            "sim",
+            "serve",
+            "--can-port",
+            "0",
+            "--prms-port",
+            "0",
+            "--json",
+            "--mode",
+            "sda-sun",
+            "--period-ms",
+            "5",
+            "--config",
+            str(bench_toml),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     try:
         line = proc.stdout.readline() if proc.stdout else ""
@@ -101,13 +119,16 @@ def test_same_trial_on_every_path_to_the_bench(how: str, tmp_path: Path) -> None
             cfg.can.options = {"host": "127.0.0.1", "port": info["can_port"]}
             cfg.prms.url = str(info["prms_url"])
         with StallProbe() as probe:
-            res = asyncio.run(run_trial(cfg, TrialSpec(Mode.SDA_SUN, None, period_s), tmp_path / "run",
-                                        backend_kind=kind))
+            res = asyncio.run(
+                run_trial(cfg, TrialSpec(Mode.SDA_SUN, None, period_s), tmp_path / "run", backend_kind=kind)
+            )
     planned = Controller(cfg, Mode.SDA_SUN, None, period_s).trajectory.speed_m_s
     model_at_plan = model_peak_force_n(cfg, Mode.SDA_SUN, mode_gamma(cfg, Mode.SDA_SUN, None), planned)[0]
-    seen = (f"{how}: {res.status} ({res.reason}); {res.missed_cycles} of {res.cycles} cycles missed; "
-            f"contact {res.contact_speed_m_s:.3f} m/s (plan {planned:.3f}), peak {res.peak_force_n:.1f} N "
-            f"(model at plan {model_at_plan:.1f} N); worst machine stall {probe.worst_stall_s * 1e3:.0f} ms")
+    seen = (
+        f"{how}: {res.status} ({res.reason}); {res.missed_cycles} of {res.cycles} cycles missed; "
+        f"contact {res.contact_speed_m_s:.3f} m/s (plan {planned:.3f}), peak {res.peak_force_n:.1f} N "
+        f"(model at plan {model_at_plan:.1f} N); worst machine stall {probe.worst_stall_s * 1e3:.0f} ms"
+    )
     print(seen)  # what this machine did: the report quotes it
     # Never a harder hit, whatever the outcome (NaN: not measured, flagged by the trial).
     if math.isfinite(res.contact_speed_m_s):

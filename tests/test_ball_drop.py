@@ -74,20 +74,43 @@ async def test_no_contact_is_an_aborted_drop_with_its_reason(tmp_path: Path) -> 
 def test_cli_run_ball_drop_then_identify_writes_the_target_config(capsys, tmp_path: Path) -> None:
     bench = tmp_path / "bench.toml"
     bench.write_text("[target]\n" + "".join(f"{k} = {v}\n" for k, v in BENCH_TARGET.items()), encoding="utf-8")
-    code, out, err = run_cli(capsys, "run", "ball-drop", "--mass", "12", "--height", "0.0127", "--config", str(bench),
-                             "--out", str(tmp_path / "runs"), "--json")
+    code, out, err = run_cli(
+        capsys,
+        "run",
+        "ball-drop",
+        "--mass",
+        "12",
+        "--height",
+        "0.0127",
+        "--config",
+        str(bench),
+        "--out",
+        str(tmp_path / "runs"),
+        "--json",
+    )
     assert code == 0, err
     drop = json.loads(out)
     assert drop["status"] == "completed" and Path(drop["plots"][0]).is_file()
     target_toml = tmp_path / "fitted.toml"
-    target_toml.write_text('[sim]\nseed = 7\n', encoding="utf-8")  # an existing config keeps its other sections
+    target_toml.write_text("[sim]\nseed = 7\n", encoding="utf-8")  # an existing config keeps its other sections
     plot = tmp_path / "fit.png"
-    code, out, err = run_cli(capsys, "identify", drop["run_dir"], *QUICK, "--plot", str(plot),
-                             "--write-config", str(target_toml), "--json")
+    code, out, err = run_cli(
+        capsys, "identify", drop["run_dir"], *QUICK, "--plot", str(plot), "--write-config", str(target_toml), "--json"
+    )
     assert code == 0, err
     fit = json.loads(out)
-    for key in ("k_d_n_per_m", "c_d_n_s_per_m", "m_h_kg", "contact_time_s", "rms_error_n",
-                "k_d_sigma_n_per_m", "c_d_sigma_n_s_per_m", "m_h_sigma_kg", "contact_time_sigma_s", "fit_time_s"):
+    for key in (
+        "k_d_n_per_m",
+        "c_d_n_s_per_m",
+        "m_h_kg",
+        "contact_time_s",
+        "rms_error_n",
+        "k_d_sigma_n_per_m",
+        "c_d_sigma_n_s_per_m",
+        "m_h_sigma_kg",
+        "contact_time_sigma_s",
+        "fit_time_s",
+    ):
         assert key in fit
     assert fit["mass_kg"] == 12.0 and fit["k_h_n_per_m"] == 10_000.0  # read from the run folder
     assert fit["k_d_n_per_m"] == pytest.approx(BENCH_TARGET["k_d_n_per_m"], rel=0.10)
@@ -114,8 +137,9 @@ def test_cli_identify_refuses_bad_traces_with_one_line(capsys, tmp_path: Path) -
     ]
     wrong = tmp_path / "wrong.csv"
     wrong.write_text("time,force\n0,1\n")
-    cases.append((["identify", str(wrong), "--mass", "5", "--speed", "0.5", "--k-h", "1e4"],
-                  "needs columns t_s and force_n"))
+    cases.append(
+        (["identify", str(wrong), "--mass", "5", "--speed", "0.5", "--k-h", "1e4"], "needs columns t_s and force_n")
+    )
     for argv, message in cases:
         code, out, err = run_cli(capsys, *argv)
         assert code == 2, (argv, out, err)

@@ -66,9 +66,17 @@ def serial_and_parallel(tmp_path_factory: pytest.TempPathFactory) -> Campaigns:
     cfg = short_config()
     one = asyncio.run(run_campaign(cfg, tmp_path_factory.mktemp("jobs1"), specs=SPECS, jobs=1))
     seen: list[tuple[int, str, str | None]] = []
-    two = asyncio.run(run_campaign(cfg, tmp_path_factory.mktemp("jobs2"), specs=SPECS, jobs=2,
-                                   progress=lambda done, total, spec, trial: seen.append(
-                                       (done, spec.name, None if trial is None else trial.status))))
+    two = asyncio.run(
+        run_campaign(
+            cfg,
+            tmp_path_factory.mktemp("jobs2"),
+            specs=SPECS,
+            jobs=2,
+            progress=lambda done, total, spec, trial: seen.append(
+                (done, spec.name, None if trial is None else trial.status)
+            ),
+        )
+    )
     return one, two, seen
 
 
@@ -93,8 +101,9 @@ def test_parallel_run_folders_are_byte_identical_but_for_wall_clock_times(serial
             sa, sb = json.loads(a[rel]), json.loads(b[rel])
             assert (sa["status"], sa["reason"]) == (sb["status"], sb["reason"]), rel
         elif rel.endswith("trial.mcap"):  # publish_time and the start metadata are wall-clock times
-            assert _mcap_device_view(one.run_dir / rel.replace("<stamp>", _stamp(one.run_dir))) == \
-                _mcap_device_view(two.run_dir / rel.replace("<stamp>", _stamp(two.run_dir))), rel
+            assert _mcap_device_view(one.run_dir / rel.replace("<stamp>", _stamp(one.run_dir))) == _mcap_device_view(
+                two.run_dir / rel.replace("<stamp>", _stamp(two.run_dir))
+            ), rel
         else:
             assert a[rel] == b[rel], rel
     assert any(rel.endswith("cycles.csv") and len(a[rel]) > 10_000 for rel in a)  # real content was compared
@@ -130,12 +139,16 @@ def run_cli(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, s
     return code, out.out, out.err
 
 
-@pytest.mark.parametrize("argv, text", [
-    (("run", "all", "--jobs", "0"), "--jobs: must be >= 1, got 0"),
-    (("run", "sda-sun", "--jobs", "2"), "--jobs: only for `dmadrive run all`"),
-])
-def test_bad_jobs_is_one_error_line_exit_2(capsys: pytest.CaptureFixture[str], tmp_path: Path,
-                                          argv: tuple[str, ...], text: str) -> None:
+@pytest.mark.parametrize(
+    "argv, text",
+    [
+        (("run", "all", "--jobs", "0"), "--jobs: must be >= 1, got 0"),
+        (("run", "sda-sun", "--jobs", "2"), "--jobs: only for `dmadrive run all`"),
+    ],
+)
+def test_bad_jobs_is_one_error_line_exit_2(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path, argv: tuple[str, ...], text: str
+) -> None:
     code, _out, err = run_cli(capsys, *argv, "--out", str(tmp_path))
     assert code == 2
     assert text in err and "Traceback" not in err

@@ -108,7 +108,9 @@ def sync(cycle: int) -> can.Message:
 
 
 def error_frame(cls: int, data1: int = 0) -> can.Message:
-    return can.Message(arbitration_id=cls, is_error_frame=True, is_extended_id=False, dlc=8, data=bytes([0, data1, 0, 0, 0, 0, 0, 0]))
+    return can.Message(
+        arbitration_id=cls, is_error_frame=True, is_extended_id=False, dlc=8, data=bytes([0, data1, 0, 0, 0, 0, 0, 0])
+    )
 
 
 async def until(predicate, bound_s: float = 3.0) -> None:  # type: ignore[no-untyped-def]
@@ -423,7 +425,9 @@ async def test_stepped_recv_with_nothing_ready_still_yields_now_and_then() -> No
 async def test_bus_load_counts_stuffed_bits_over_a_window() -> None:
     bus = SteppedFakeBus()
     link = CanLink(bus, bitrate_bit_s=1_000_000, own_bus=True)
-    frames = [protocol.encode(protocol.Feedback(1, c, 0.5 * c, 10.0, 1.0, protocol.FeedbackStatus.ENABLED)) for c in range(10)]
+    frames = [
+        protocol.encode(protocol.Feedback(1, c, 0.5 * c, 10.0, 1.0, protocol.FeedbackStatus.ENABLED)) for c in range(10)
+    ]
     for i, f in enumerate(frames):
         bus.at(0.001 * (i + 1), f)
     for _ in frames:

@@ -90,7 +90,9 @@ frames = st.builds(
 
 @settings(max_examples=200, deadline=None)
 @given(frame=frames)
-def test_any_standard_frame_round_trips_to_the_microsecond(frame: can.Message, tmp_path_factory: pytest.TempPathFactory) -> None:
+def test_any_standard_frame_round_trips_to_the_microsecond(
+    frame: can.Message, tmp_path_factory: pytest.TempPathFactory
+) -> None:
     path = tmp_path_factory.mktemp("rt") / "can.log"
     with CandumpWriter(path) as log:
         log.write(frame)
@@ -145,7 +147,10 @@ def test_reads_python_can_canutils_output_and_python_can_reads_ours(tmp_path: Pa
         writer.on_message_received(_msg(0x123, b"\x01\x02", ts=5.25))
         writer.on_message_received(_msg(0x12345, b"", ts=6.5, is_extended_id=True))
     got = read_candump(theirs)
-    assert [(f.arbitration_id, f.is_extended_id, bytes(f.data)) for f in got] == [(0x123, False, b"\x01\x02"), (0x12345, True, b"")]
+    assert [(f.arbitration_id, f.is_extended_id, bytes(f.data)) for f in got] == [
+        (0x123, False, b"\x01\x02"),
+        (0x12345, True, b""),
+    ]
     ours = tmp_path / "ours.log"
     with CandumpWriter(ours) as log:
         log.write(_msg(0x7AB, b"\xfe", ts=7.000001))

@@ -80,7 +80,9 @@ def test_scan_on_a_named_interface(capsys: pytest.CaptureFixture[str]) -> None:
 
 def test_scan_on_an_empty_bus_finds_nothing(capsys: pytest.CaptureFixture[str]) -> None:
     channel = f"scan-empty-{uuid.uuid4().hex[:8]}"
-    code, out, _ = run_cli(capsys, "bus", "scan", "--interface", "virtual", "--channel", channel, "--listen", "0.05", "--json")
+    code, out, _ = run_cli(
+        capsys, "bus", "scan", "--interface", "virtual", "--channel", channel, "--listen", "0.05", "--json"
+    )
     # Exit 1 (README, exit codes): a scan that does not hear sun and ring failed.
     data = json.loads(out)
     assert code == 1 and data["controllers"] == [] and data["ok"] is False
@@ -195,9 +197,23 @@ def test_the_verdict_names_each_bound() -> None:
     from dmadrive.timing import TimingReport, verdict
 
     r = TimingReport(
-        cycles=10_000, missed=12, rate_hz=1000.0, latency_p50_s=1e-4, latency_p99_s=3e-4, latency_max_s=1e-3,
-        bus_load=0.3, baseline_latency_p99_s=2e-4, baseline_late_ticks=2, period_s=0.001, duration_s=10.0,
-        baseline_latency_p50_s=5e-5, bench_overruns=0, scheduling="", gc_paused=True, events={}, host_late=16,
+        cycles=10_000,
+        missed=12,
+        rate_hz=1000.0,
+        latency_p50_s=1e-4,
+        latency_p99_s=3e-4,
+        latency_max_s=1e-3,
+        bus_load=0.3,
+        baseline_latency_p99_s=2e-4,
+        baseline_late_ticks=2,
+        period_s=0.001,
+        duration_s=10.0,
+        baseline_latency_p50_s=5e-5,
+        bench_overruns=0,
+        scheduling="",
+        gc_paused=True,
+        events={},
+        host_late=16,
     )
     passed, line = verdict(r)
     assert passed and line == "PASS: host_late 16 <= 16; latency p99 1.50 x echo <= 2; bus load 30 % < 50 %"

@@ -52,8 +52,15 @@ def _commands(group, prefix=()):  # type: ignore[no-untyped-def]
 
 def test_every_command_goes_through_the_policy() -> None:
     cmds = dict(_commands(typer.main.get_command(app)))
-    assert {("run",), ("timing",), ("bus", "scan"), ("prms", "stream"), ("sim", "serve"), ("config", "show"),
-            ("predict",)} <= set(cmds)
+    assert {
+        ("run",),
+        ("timing",),
+        ("bus", "scan"),
+        ("prms", "stream"),
+        ("sim", "serve"),
+        ("config", "show"),
+        ("predict",),
+    } <= set(cmds)
     unwrapped = [" ".join(k) for k, c in cmds.items() if not getattr(c.callback, "dmadrive_policy", False)]
     assert not unwrapped, f"commands without the exit-code policy: {unwrapped}"
 
@@ -77,8 +84,9 @@ BAD_INPUT = [
 
 
 @pytest.mark.parametrize(("argv", "needle", "field"), BAD_INPUT, ids=[" ".join(a) for a, _, _ in BAD_INPUT])
-def test_bad_input_is_one_line_and_exit_2(capsys: pytest.CaptureFixture[str], argv: list[str], needle: str,
-                                         field: str | None) -> None:
+def test_bad_input_is_one_line_and_exit_2(
+    capsys: pytest.CaptureFixture[str], argv: list[str], needle: str, field: str | None
+) -> None:
     code, out, err = cli(capsys, *argv)
     assert code == 2
     assert needle in one_line_error(out, err)
@@ -120,8 +128,9 @@ def test_a_start_up_error_is_exit_2_in_one_line(capsys: pytest.CaptureFixture[st
     assert "ring" in json_error(out)["error"]
 
 
-def test_an_aborted_trial_is_exit_1_and_the_campaign_folder_says_so(capsys: pytest.CaptureFixture[str],
-                                                                    tmp_path: Path) -> None:
+def test_an_aborted_trial_is_exit_1_and_the_campaign_folder_says_so(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
     f = tmp_path / "slow.toml"
     f.write_text("[experiment]\nmax_link_speed_rad_s = 0.5\n")  # the approach needs ~1.2 rad/s
     code, out, _ = cli(capsys, "run", "sda-sun", "--config", str(f), "--out", str(tmp_path), "--json", "--no-plots")
@@ -133,8 +142,9 @@ def test_an_aborted_trial_is_exit_1_and_the_campaign_folder_says_so(capsys: pyte
     assert status["trials_by_status"] == {"aborted": 1}
 
 
-def test_completed_repeats_are_exit_0_with_their_own_seeds_and_a_spread(capsys: pytest.CaptureFixture[str],
-                                                                        tmp_path: Path) -> None:
+def test_completed_repeats_are_exit_0_with_their_own_seeds_and_a_spread(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
     code, out, err = cli(capsys, "run", "sda-sun", "--repeats", "2", "--out", str(tmp_path), "--no-plots")
     assert code == 0, err
     assert "over repeats (mean ± sd)" in out and "2 of 2" in out
@@ -146,11 +156,14 @@ def test_completed_repeats_are_exit_0_with_their_own_seeds_and_a_spread(capsys: 
     assert seeds == [0, 1]
 
 
-def test_a_config_that_names_a_bus_is_not_silently_run_on_the_sim(capsys: pytest.CaptureFixture[str],
-                                                                   tmp_path: Path) -> None:
+def test_a_config_that_names_a_bus_is_not_silently_run_on_the_sim(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
     f = tmp_path / "served.toml"
-    f.write_text('[can]\ninterface = "socketcand"\nchannel = "can0"\noptions = {host = "127.0.0.1", port = 1}\n'
-                 '[prms]\nurl = "socket://127.0.0.1:2"\n')
+    f.write_text(
+        '[can]\ninterface = "socketcand"\nchannel = "can0"\noptions = {host = "127.0.0.1", port = 1}\n'
+        '[prms]\nurl = "socket://127.0.0.1:2"\n'
+    )
     code, out, err = cli(capsys, "run", "sda-sun", "--config", str(f), "--out", str(tmp_path))
     line = one_line_error(out, err)
     assert code == 2 and "names a bus" in line and "--backend hardware" in line
@@ -159,8 +172,10 @@ def test_a_config_that_names_a_bus_is_not_silently_run_on_the_sim(capsys: pytest
 
 def test_config_show_round_trips(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     src = tmp_path / "src.toml"
-    src.write_text('[bench]\npayload_kg = 1.5\n[experiment]\ngamma = 0.3\nspeed_m_s = 0.35\n'
-                   '[can]\noptions = {host = "10.0.0.2", port = 29536}\n[sim.faults]\nbus_off_at_s = 2.0\n')
+    src.write_text(
+        "[bench]\npayload_kg = 1.5\n[experiment]\ngamma = 0.3\nspeed_m_s = 0.35\n"
+        '[can]\noptions = {host = "10.0.0.2", port = 29536}\n[sim.faults]\nbus_off_at_s = 2.0\n'
+    )
     code, out, err = cli(capsys, "config", "show", "--config", str(src))
     assert code == 0, err
     shown = tmp_path / "shown.toml"
@@ -173,8 +188,10 @@ def test_config_show_round_trips(capsys: pytest.CaptureFixture[str], tmp_path: P
     assert load_config(tmp_path / "d.toml") == Config()
 
 
-@pytest.mark.parametrize("argv", [["run"], ["bus", "scan"], ["timing"], ["prms", "stream"], ["sim", "serve"],
-                                  ["predict"], ["config", "show"]])
+@pytest.mark.parametrize(
+    "argv",
+    [["run"], ["bus", "scan"], ["timing"], ["prms", "stream"], ["sim", "serve"], ["predict"], ["config", "show"]],
+)
 def test_help_is_plain_text_without_bool_types(capsys: pytest.CaptureFixture[str], argv: list[str]) -> None:
     code, out, _ = cli(capsys, *argv, "--help")
     assert code == 0
@@ -189,8 +206,10 @@ def test_force_traces_one_colour_per_mode_one_line_style_per_period() -> None:
     from dmadrive.experiments import campaign_specs
     from dmadrive.experiments.report import trace_styles
 
-    trials = [SimpleNamespace(mode=s.mode.value, gamma=s.gamma, period_s=s.period_s, reaction=s.reaction)
-              for s in campaign_specs()]
+    trials = [
+        SimpleNamespace(mode=s.mode.value, gamma=s.gamma, period_s=s.period_s, reaction=s.reaction)
+        for s in campaign_specs()
+    ]
     colours = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
     colour_of, style_of = trace_styles(trials, colours)  # type: ignore[arg-type]
     looks = {(colour_of[(t.mode, t.gamma)], style_of[(t.period_s, t.reaction)]) for t in trials}
@@ -205,13 +224,15 @@ def test_prms_stream_with_no_sample_is_exit_1(capsys: pytest.CaptureFixture[str]
         srv.bind(("127.0.0.1", 0))
         srv.listen(1)
         port = srv.getsockname()[1]
-        code, out, _ = cli(capsys, "prms", "stream", "--port", f"socket://127.0.0.1:{port}", "--duration", "0.3",
-                           "--json")
+        code, out, _ = cli(
+            capsys, "prms", "stream", "--port", f"socket://127.0.0.1:{port}", "--duration", "0.3", "--json"
+        )
     assert code == 1 and json.loads(out)["samples"] == 0
 
 
-def test_bus_scan_and_prms_stream_use_the_bus_a_config_names(capsys: pytest.CaptureFixture[str],
-                                                              tmp_path: Path) -> None:
+def test_bus_scan_and_prms_stream_use_the_bus_a_config_names(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
     f = tmp_path / "bench.toml"
     f.write_text('[can]\ninterface = "virtual"\nchannel = "nobody-here"\n[prms]\nurl = "/dev/no-such-prms"\n')
     code, out, _ = cli(capsys, "bus", "scan", "--config", str(f), "--listen", "0.05", "--json")

@@ -153,7 +153,9 @@ def test_bad_input_exits_2_with_one_line(capsys, argv: list[str], message: str) 
 
 def test_the_entry_point_exits_2_without_a_traceback(tmp_path: Path) -> None:
     entry = "from dmadrive.cli import main; main()"  # what the console script runs
-    p = subprocess.run([sys.executable, "-c", entry, "predict", "--mass", "-1"], capture_output=True, text=True, cwd=tmp_path)
+    p = subprocess.run(
+        [sys.executable, "-c", entry, "predict", "--mass", "-1"], capture_output=True, text=True, cwd=tmp_path
+    )
     assert p.returncode == 2
     assert p.stderr.strip() == "error: --mass: must be > 0, got -1.0"
 
@@ -185,7 +187,20 @@ def test_sweep_of_a_mode(capsys) -> None:
 
 def test_sweep_csv_plot_and_table(capsys, tmp_path: Path) -> None:
     csv_file, png = tmp_path / "s.csv", tmp_path / "s.png"
-    code, out, _ = run(capsys, "sweep", "--mass", "5,12", "--k-h", "50000", "--speed", "0.2,0.5", "--csv", str(csv_file), "--plot", str(png))
+    code, out, _ = run(
+        capsys,
+        "sweep",
+        "--mass",
+        "5,12",
+        "--k-h",
+        "50000",
+        "--speed",
+        "0.2,0.5",
+        "--csv",
+        str(csv_file),
+        "--plot",
+        str(png),
+    )
     assert code == 0
     assert "F closed" in out and "mean |ΔF|" in out
     rows = list(csv.DictReader(csv_file.open()))

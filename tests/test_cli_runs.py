@@ -70,7 +70,7 @@ def test_compare_sets_trials_side_by_side(capsys, out_dir: Path) -> None:  # typ
 
 
 def test_unknown_run_is_one_line_and_exit_2(capsys, out_dir: Path) -> None:  # type: ignore[no-untyped-def]
-    code, out, err = run(capsys, "runs", "show", "no-such-run", "--out", str(out_dir))
+    code, _, err = run(capsys, "runs", "show", "no-such-run", "--out", str(out_dir))
     assert code == 2 and err.strip().count("\n") == 0 and "no-such-run" in err
     code, _, err = run(capsys, "runs", "list", "--out", str(out_dir / "missing"))
     assert code == 2 and "no such folder" in err

@@ -34,15 +34,32 @@ def wait_for_rows(out: Path, rows: int, timeout_s: float) -> Path:
     pytest.fail(f"no trial under way in {out} after {timeout_s} s")
 
 
-@pytest.mark.parametrize(("sig", "json_out"), [(signal.SIGTERM, False), (signal.SIGHUP, True)],
-                         ids=["SIGTERM", "SIGHUP-json"])
-def test_a_stop_signal_mid_trial_stops_it_safely_and_says_so(tmp_path: Path, sig: signal.Signals,
-                                                             json_out: bool) -> None:
+@pytest.mark.parametrize(
+    ("sig", "json_out"), [(signal.SIGTERM, False), (signal.SIGHUP, True)], ids=["SIGTERM", "SIGHUP-json"]
+)
+def test_a_stop_signal_mid_trial_stops_it_safely_and_says_so(
+    tmp_path: Path, sig: signal.Signals, json_out: bool
+) -> None:
     # Real time at 5 ms, so that the trial is still in its approach when the signal comes.
     proc = subprocess.Popen(
-        [sys.executable, "-m", "dmadrive", "run", "sda-sun", "--clock", "realtime", "--period-ms", "5",
-         "--out", str(tmp_path), "--no-plots", *(["--json"] if json_out else [])],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        [
+            sys.executable,
+            "-m",
+            "dmadrive",
+            "run",
+            "sda-sun",
+            "--clock",
+            "realtime",
+            "--period-ms",
+            "5",
+            "--out",
+            str(tmp_path),
+            "--no-plots",
+            *(["--json"] if json_out else []),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     try:
         trial = wait_for_rows(tmp_path, 20, timeout_s=60)

@@ -137,10 +137,12 @@ def test_a_utf8_file_with_nul_bytes_is_not_toml(tmp_path: Path) -> None:
         load_config(f)
 
 
-@pytest.mark.parametrize("content", [b"\xff\xfe\x00binary", b"[prms]\ngain_n_per_count = nan\n",
-                                     b"[bench]\npayload_kg = inf\n", None])
-def test_the_cli_prints_one_line_and_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str],
-                                             content: bytes | None) -> None:
+@pytest.mark.parametrize(
+    "content", [b"\xff\xfe\x00binary", b"[prms]\ngain_n_per_count = nan\n", b"[bench]\npayload_kg = inf\n", None]
+)
+def test_the_cli_prints_one_line_and_exits_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], content: bytes | None
+) -> None:
     if content is None:
         path = tmp_path  # a directory
     else:

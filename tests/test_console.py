@@ -106,16 +106,22 @@ def test_the_console_has_no_command_path() -> None:
     """Its only key quits, and loading it loads none of the modules that talk to the bus."""
     keys = {b[0] if isinstance(b, tuple) else b.key for b in ConsoleApp.BINDINGS}
     assert keys == {"q"} and ConsoleApp.ENABLE_COMMAND_PALETTE is False
-    code = ("import sys, dmadrive.console.app, dmadrive.console.sources;"
-            "bad = [m for m in ('dmadrive.actuator', 'dmadrive.motor', 'dmadrive.canbus', 'dmadrive.backend', "
-            "'can', 'sim_backend') if m in sys.modules]; print(bad)")
+    code = (
+        "import sys, dmadrive.console.app, dmadrive.console.sources;"
+        "bad = [m for m in ('dmadrive.actuator', 'dmadrive.motor', 'dmadrive.canbus', 'dmadrive.backend', "
+        "'can', 'sim_backend') if m in sys.modules]; print(bad)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
     assert out.stdout.strip() == "[]", out.stdout
 
 
 def test_console_options_are_checked(capsys, run_dir: Path) -> None:  # type: ignore[no-untyped-def]
-    for argv in (["console"], ["console", str(run_dir), "--url", "ws://127.0.0.1:1"],
-                 ["console", "--url", "http://x"], ["console", str(run_dir / "nope")]):
+    for argv in (
+        ["console"],
+        ["console", str(run_dir), "--url", "ws://127.0.0.1:1"],
+        ["console", "--url", "http://x"],
+        ["console", str(run_dir / "nope")],
+    ):
         try:
             main(argv)
             code = 0
@@ -147,8 +153,18 @@ async def test_an_aborted_trial_without_figures_is_shown_not_crashed_on() -> Non
     msgs = [
         ("/events", 10**9, {**log, "message": "aborted: reason=sun controller lost"}),
         ("/events", 10**9, {**log, "level": 2, "message": "result: status=aborted"}),
-        ("/sun/feedback", 10**9, {"cycle": 1, "position_rad": 0.0, "velocity_rad_s": None, "current_a": None,
-                                  "status": 2, "received_s": None}),
+        (
+            "/sun/feedback",
+            10**9,
+            {
+                "cycle": 1,
+                "position_rad": 0.0,
+                "velocity_rad_s": None,
+                "current_a": None,
+                "status": 2,
+                "received_s": None,
+            },
+        ),
     ]
     app = ConsoleApp(_Fake(msgs))
     async with app.run_test(size=(140, 50)) as pilot:

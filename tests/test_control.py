@@ -43,7 +43,9 @@ MODES = (("sda-sun", None), ("sda-ring", None), ("dma", 0.0), ("dma", 0.2), ("dm
 )
 def test_trajectory_reaches_speed_at_contact_and_never_exceeds_it(speed: float, start: float, cruise: float) -> None:
     l = 0.34
-    traj = ApproachTrajectory(start, 0.0, l, speed, cruise_distance_m=cruise, cutoff_distance_m=0.002, max_accel_rad_s2=1e3)
+    traj = ApproachTrajectory(
+        start, 0.0, l, speed, cruise_distance_m=cruise, cutoff_distance_m=0.002, max_accel_rad_s2=1e3
+    )
     v = speed / l
     assert traj.sample(0.0) == (start, 0.0, 0.0)
     assert traj.sample(-1.0) == (start, 0.0, 0.0)
@@ -150,7 +152,9 @@ def test_gravity_torque_sign_convention() -> None:
     internal_accel=st.floats(-2.0, 2.0),
     link_speed=st.floats(0.05, 1.2),
 )
-def test_dma_allocation_inverts_the_model(gamma: float, link_accel: float, internal_accel: float, link_speed: float) -> None:
+def test_dma_allocation_inverts_the_model(
+    gamma: float, link_accel: float, internal_accel: float, link_speed: float
+) -> None:
     """Applied to the model of eq. (2) at the desired speeds, the allocated torques give
     exactly the requested θ̈_L and φ̈; with φ̈ = 0 the motors accelerate in the ratio γ."""
     cfg = Config()
@@ -161,8 +165,12 @@ def test_dma_allocation_inverts_the_model(gamma: float, link_accel: float, inter
         return  # clipped: the model is no longer inverted (checked elsewhere)
     act = cfg.actuator.params()
     w = np.array(alloc.motor_speeds_rad_s(link_speed))
-    f = np.array([friction_torque_nm(act.sun.coulomb_nm, act.sun.viscous_nms, w[0]),
-                  friction_torque_nm(act.ring.coulomb_nm, act.ring.viscous_nms, w[1])])
+    f = np.array(
+        [
+            friction_torque_nm(act.sun.coulomb_nm, act.sun.viscous_nms, w[0]),
+            friction_torque_nm(act.ring.coulomb_nm, act.ring.viscous_nms, w[1]),
+        ]
+    )
     qdd = np.linalg.solve(mass_matrix(act, cfg.bench.link_inertia_kgm2), tau - f)
     rs, rr = act.sun.r, act.ring.r
     assert rs * qdd[0] + rr * qdd[1] == pytest.approx(link_accel, abs=1e-9)
@@ -179,9 +187,11 @@ def test_sda_allocation_drives_one_motor_and_leaves_the_locked_one_at_zero(mode:
     act = cfg.actuator.params()
     motor = (act.sun, act.ring)[driven]
     m = mass_matrix(act, cfg.bench.link_inertia_kgm2)[driven, driven]
-    expected = (m * 3.0 * motor.reduction
-                + friction_torque_nm(motor.coulomb_nm, motor.viscous_nms, motor.reduction * 1.0)
-                - motor.r * gravity_torque_nm(cfg, -0.2))
+    expected = (
+        m * 3.0 * motor.reduction
+        + friction_torque_nm(motor.coulomb_nm, motor.viscous_nms, motor.reduction * 1.0)
+        - motor.r * gravity_torque_nm(cfg, -0.2)
+    )
     assert tau[driven] == pytest.approx(expected)
 
 
@@ -217,8 +227,18 @@ def test_torques_stay_within_limits_whatever_the_measurements(mode: str, times: 
 
 
 def test_torque_limit_respects_the_current_limit() -> None:
-    cfg = Config(actuator=dict(sun=dict(inertia_kgm2=1.85e-5, reduction=297, coulomb_nm=0.019, viscous_nms=7.5e-5,
-                                        node_id=1, current_limit_a=2.0)))
+    cfg = Config(
+        actuator=dict(
+            sun=dict(
+                inertia_kgm2=1.85e-5,
+                reduction=297,
+                coulomb_nm=0.019,
+                viscous_nms=7.5e-5,
+                node_id=1,
+                current_limit_a=2.0,
+            )
+        )
+    )
     assert torque_limit_nm(cfg)[0] == pytest.approx(2.0 * 0.0302)
 
 
@@ -258,7 +278,7 @@ def test_torques_are_zero_from_the_cutoff_distance_to_the_end(mode: str, gamma: 
     inside = np.flatnonzero(gap <= cfg.experiment.cutoff_distance_m)
     assert inside.size > 0 and bench.first_contact_s is not None
     # zero from the first sub-step within the cut-off distance to the end of the trial
-    assert np.all(tau[inside[0]:] == 0.0)
+    assert np.all(tau[inside[0] :] == 0.0)
     assert tau[: inside[0]].max() > 0.0
     # and the cut happens within one period (plus the distance travelled in it) of the cut-off point
     first_zero = np.flatnonzero(tau == 0.0)

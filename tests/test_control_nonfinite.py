@@ -20,8 +20,15 @@ from dmadrive.control import (
 )
 
 NON_FINITE = (math.nan, math.inf, -math.inf)
-FIELDS = ("t_s", "sun.position_rad", "sun.velocity_rad_s", "sun.current_a",
-          "ring.position_rad", "ring.velocity_rad_s", "ring.current_a")
+FIELDS = (
+    "t_s",
+    "sun.position_rad",
+    "sun.velocity_rad_s",
+    "sun.current_a",
+    "ring.position_rad",
+    "ring.velocity_rad_s",
+    "ring.current_a",
+)
 MODES = (("sda-sun", None), ("sda-ring", None), ("dma", 0.3))
 
 
@@ -46,8 +53,9 @@ def _call(ctl: Controller, values: dict[str, float]) -> tuple[float, float]:
 @pytest.mark.parametrize("mode,gamma", MODES)
 @pytest.mark.parametrize("field", FIELDS)
 @pytest.mark.parametrize("bad", NON_FINITE)
-def test_each_non_finite_field_gives_exactly_zero_torque(mode: str, gamma: float | None, field: str,
-                                                         bad: float) -> None:
+def test_each_non_finite_field_gives_exactly_zero_torque(
+    mode: str, gamma: float | None, field: str, bad: float
+) -> None:
     ctl, t = _driving_controller(mode, gamma)
     values = dict.fromkeys(FIELDS, 0.0)
     values["t_s"] = t + 1e-3
@@ -106,8 +114,9 @@ non_finite = st.sampled_from(NON_FINITE)
     values=st.lists(finite, min_size=7, max_size=7),
     bad=st.lists(st.tuples(st.integers(0, 6), non_finite), min_size=1, max_size=7),
 )
-def test_property_any_non_finite_input_gives_exactly_zero(mode_i: int, values: list[float],
-                                                          bad: list[tuple[int, float]]) -> None:
+def test_property_any_non_finite_input_gives_exactly_zero(
+    mode_i: int, values: list[float], bad: list[tuple[int, float]]
+) -> None:
     """Whatever the finite values around it, one or more non-finite inputs (at the first
     call or later) give exactly (0.0, 0.0)."""
     mode, gamma = MODES[mode_i]
@@ -128,8 +137,7 @@ def test_property_any_non_finite_input_gives_exactly_zero(mode_i: int, values: l
     bad_i=st.integers(0, 3),
     bad=non_finite,
 )
-def test_property_allocator_refuses_non_finite_inputs(mode_i: int, values: list[float], bad_i: int,
-                                                      bad: float) -> None:
+def test_property_allocator_refuses_non_finite_inputs(mode_i: int, values: list[float], bad_i: int, bad: float) -> None:
     mode, gamma = MODES[mode_i]
     alloc = TorqueAllocator(Config(), mode, gamma)
     values[bad_i] = bad

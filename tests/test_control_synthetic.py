@@ -37,9 +37,18 @@ def _sign(x: float) -> float:
 class SyntheticBench:
     """The DMA link with a spring-damper target (k_contact, c_contact at the tip)."""
 
-    def __init__(self, cfg: Config, mode: Mode | str, *, contact: bool = True,
-                 k_contact_n_per_m: float = 9_700.0, c_contact_n_s_per_m: float = 34.0,
-                 current_noise_a: float = 0.0, encoder_counts_per_rev: int = 0, seed: int = 0) -> None:
+    def __init__(
+        self,
+        cfg: Config,
+        mode: Mode | str,
+        *,
+        contact: bool = True,
+        k_contact_n_per_m: float = 9_700.0,
+        c_contact_n_s_per_m: float = 34.0,
+        current_noise_a: float = 0.0,
+        encoder_counts_per_rev: int = 0,
+        seed: int = 0,
+    ) -> None:
         self.cfg = cfg
         self.mode = Mode(mode)
         act = cfg.actuator.params()
@@ -87,8 +96,7 @@ class SyntheticBench:
             q = np.floor(self.q / self.count_rad) * self.count_rad
             w = (q - self._q_meas_prev) / self._last_period_s if self._last_period_s else np.zeros(2)
             self._q_meas_prev = q
-        return (MotorMeasurement(q[0], w[0], cur[0] + n[0]),
-                MotorMeasurement(q[1], w[1], cur[1] + n[1]))
+        return (MotorMeasurement(q[0], w[0], cur[0] + n[0]), MotorMeasurement(q[1], w[1], cur[1] + n[1]))
 
     def step(self, period_s: float, tau_sun_nm: float, tau_ring_nm: float) -> None:
         self.tau_held = np.array([tau_sun_nm, tau_ring_nm]) * self.free
@@ -175,13 +183,30 @@ class Trial:
         return self.observer.detected_at_s - self.bench.first_contact_s
 
 
-def run_trial(cfg: Config, mode: Mode | str, gamma: float | None, period_s: float, *,
-              contact: bool = True, after_contact_s: float = 0.06, current_noise_a: float = 0.0,
-              encoder_counts_per_rev: int = 0, t_offset_s: float = 0.0, seed: int = 0,
-              observer_kw: dict | None = None, **controller_kw: object) -> Trial:
+def run_trial(
+    cfg: Config,
+    mode: Mode | str,
+    gamma: float | None,
+    period_s: float,
+    *,
+    contact: bool = True,
+    after_contact_s: float = 0.06,
+    current_noise_a: float = 0.0,
+    encoder_counts_per_rev: int = 0,
+    t_offset_s: float = 0.0,
+    seed: int = 0,
+    observer_kw: dict | None = None,
+    **controller_kw: object,
+) -> Trial:
     """Controller + observer in closed loop with the synthetic bench."""
-    bench = SyntheticBench(cfg, mode, contact=contact, current_noise_a=current_noise_a,
-                           encoder_counts_per_rev=encoder_counts_per_rev, seed=seed)
+    bench = SyntheticBench(
+        cfg,
+        mode,
+        contact=contact,
+        current_noise_a=current_noise_a,
+        encoder_counts_per_rev=encoder_counts_per_rev,
+        seed=seed,
+    )
     ctl = Controller(cfg, mode, gamma, period_s, **controller_kw)  # type: ignore[arg-type]
     obs = CollisionObserver(cfg, mode, period_s, **(observer_kw or {}))
     trial = Trial(bench, ctl, obs)

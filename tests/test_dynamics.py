@@ -36,16 +36,24 @@ def frictionless(act: ActuatorParams = ACT) -> ActuatorParams:
     )
 
 
-def peak(mode: str, gamma0: float | None = None, act: ActuatorParams = ACT, target: TargetParams = TARGET,
-         v0: float = V0, link: LinkParams = LINK, gravity: bool = False) -> float:
+def peak(
+    mode: str,
+    gamma0: float | None = None,
+    act: ActuatorParams = ACT,
+    target: TargetParams = TARGET,
+    v0: float = V0,
+    link: LinkParams = LINK,
+    gravity: bool = False,
+) -> float:
     return simulate_passive_collision(
         act, link, target, mode=Mode(mode), v0_m_s=v0, gamma0=gamma0, gravity=gravity
     ).peak_force_n
 
 
 # ---------------------------------------------------------------- an independent 1-DOF reference
-def one_dof_peak(m_r: float, c_act: float, f_c: float, target: TargetParams, v0: float,
-                 f_g: float = 0.0, t_end: float = 0.3) -> tuple[float, float, int]:
+def one_dof_peak(
+    m_r: float, c_act: float, f_c: float, target: TargetParams, v0: float, f_g: float = 0.0, t_end: float = 0.3
+) -> tuple[float, float, int]:
     """Tip mass m_r with damping c_act and Coulomb force f_c at the tip, against the target;
     switching by solve_ivp's terminal events. Returns (peak F_s, its time, contact phases)."""
     k_d, c_d, k_h, m_h = target.k_d, target.c_d, target.k_h, target.m_h
@@ -80,8 +88,7 @@ def one_dof_peak(m_r: float, c_act: float, f_c: float, target: TargetParams, v0:
             fns.append(fn)
         peak_fn = lambda _t, y: y[3]  # noqa: E731
         peak_fn.direction = -1
-        sol = solve_ivp(rhs, (t, t_end), y, method="DOP853", rtol=1e-12, atol=1e-15,
-                        events=[*fns, peak_fn])
+        sol = solve_ivp(rhs, (t, t_end), y, method="DOP853", rtol=1e-12, atol=1e-15, events=[*fns, peak_fn])
         for tp, yp in zip(sol.t_events[-1], sol.y_events[-1], strict=True):
             if k_h * yp[2] > best[0]:
                 best = (k_h * yp[2], tp)
@@ -265,8 +272,15 @@ def test_a_coasting_motor_stops_at_the_analytic_instant_and_stays_stopped() -> N
     j = sun.inertia_kgm2 + sun.r**2 * LINK.inertia_kgm2
     w0 = 50.0
     t_stop = j / sun.viscous_nms * math.log(1.0 + sun.viscous_nms * w0 / sun.coulomb_nm)
-    dyn = DmaDynamics(ACT, LINK, TARGET, locked="ring", contact_angle_rad=10.0, record_events=True,
-                      initial_state=DmaState(sun_speed_rad_s=w0))
+    dyn = DmaDynamics(
+        ACT,
+        LINK,
+        TARGET,
+        locked="ring",
+        contact_angle_rad=10.0,
+        record_events=True,
+        initial_state=DmaState(sun_speed_rad_s=w0),
+    )
     for _ in range(100):
         dyn.step(1e-3, 0.0, 0.0)
     assert dyn.state.sun_speed_rad_s == 0.0
@@ -274,8 +288,7 @@ def test_a_coasting_motor_stops_at_the_analytic_instant_and_stays_stopped() -> N
 
 
 def test_a_stuck_motor_breaks_away_when_the_torque_exceeds_coulomb() -> None:
-    dyn = DmaDynamics(ACT, LINK, TARGET, locked="ring", contact_angle_rad=10.0, torque_lag_s=1e-3,
-                      record_events=True)
+    dyn = DmaDynamics(ACT, LINK, TARGET, locked="ring", contact_angle_rad=10.0, torque_lag_s=1e-3, record_events=True)
     # Torque rises as T_c·2·(1 − e^(−t/τ)): it reaches T_c at t = τ ln 2.
     dyn.step(0.01, 2.0 * ACT.sun.coulomb_nm, 0.0)
     assert dyn.events == [(pytest.approx(1e-3 * math.log(2.0), abs=1e-12), "sun slip+")]
@@ -298,8 +311,16 @@ def test_gravity_torque_is_frozen_per_substep_and_converges() -> None:
     ref = solve_ivp(lambda _t, y: [y[1], tau_g(y[0]) / j_out], (0, 0.3), [-0.5, 0.0], rtol=1e-12, atol=1e-14)
     errors = []
     for h in (1e-3, 1e-4):
-        dyn = DmaDynamics(act, LINK, TARGET, locked="ring", contact_angle_rad=10.0, gravity_torque_fn=tau_g,
-                          substep_s=h, initial_state=DmaState(sun_angle_rad=-0.5 / act.sun.r))
+        dyn = DmaDynamics(
+            act,
+            LINK,
+            TARGET,
+            locked="ring",
+            contact_angle_rad=10.0,
+            gravity_torque_fn=tau_g,
+            substep_s=h,
+            initial_state=DmaState(sun_angle_rad=-0.5 / act.sun.r),
+        )
         dyn.step(0.3, 0.0, 0.0)
         errors.append(abs(dyn.link_speed_rad_s - ref.y[1, -1]))
     assert errors[1] < 0.2 * errors[0] and errors[1] < 1e-3 * abs(ref.y[1, -1])
@@ -310,8 +331,14 @@ def test_gravity_torque_is_frozen_per_substep_and_converges() -> None:
 
 # ---------------------------------------------------------------- contact switching
 def test_separation_when_the_force_would_turn_negative_not_when_the_layer_is_relaxed() -> None:
-    dyn = DmaDynamics(ACT, LINK, TARGET, locked="ring", record_events=True,
-                      initial_state=DmaState(sun_speed_rad_s=V0 / LINK.length_m / ACT.sun.r))
+    dyn = DmaDynamics(
+        ACT,
+        LINK,
+        TARGET,
+        locked="ring",
+        record_events=True,
+        initial_state=DmaState(sun_speed_rad_s=V0 / LINK.length_m / ACT.sun.r),
+    )
     layer_at_separation = []
     while not any(e[1] == "separate" for e in dyn.events):
         was = dyn.in_contact
@@ -335,9 +362,16 @@ def test_contact_force_trace_is_never_negative_and_sub_peaks_precede_the_main_pe
 def test_first_contact_is_located_exactly() -> None:
     d, v = 2e-3, 0.3
     act = frictionless()
-    dyn = DmaDynamics(act, LINK, TARGET, locked="ring", contact_angle_rad=0.0,
-                      initial_state=DmaState(sun_angle_rad=-d / LINK.length_m / act.sun.r,
-                                             sun_speed_rad_s=v / LINK.length_m / act.sun.r))
+    dyn = DmaDynamics(
+        act,
+        LINK,
+        TARGET,
+        locked="ring",
+        contact_angle_rad=0.0,
+        initial_state=DmaState(
+            sun_angle_rad=-d / LINK.length_m / act.sun.r, sun_speed_rad_s=v / LINK.length_m / act.sun.r
+        ),
+    )
     dyn.step(1e-3, 0.0, 0.0)
     assert dyn.first_contact_t_s is None and not dyn.in_contact
     dyn.step(1e-2, 0.0, 0.0)

@@ -77,8 +77,10 @@ def test_speed_limits_are_1_2_times_the_planned_peak_with_a_floor() -> None:
         assert env.planned_peak_sun_rad_s == pytest.approx(abs(ws))
         assert env.planned_peak_ring_rad_s == pytest.approx(abs(wr))
         v = c.trajectory.link_speed_rad_s
-        for limit, peak, r in ((env.speed_limit_sun_rad_s, abs(ws), c.allocator.r_s),
-                               (env.speed_limit_ring_rad_s, abs(wr), c.allocator.r_r)):
+        for limit, peak, r in (
+            (env.speed_limit_sun_rad_s, abs(ws), c.allocator.r_s),
+            (env.speed_limit_ring_rad_s, abs(wr), c.allocator.r_r),
+        ):
             expected = max(1.2 * peak, SPEED_FLOOR_SHARE * v / r)
             assert expected <= limit <= expected + 0.1  # rounded up to the wire's 0.1 rad/s
     c = Controller(cfg, Mode.SDA_SUN, None, 1e-3)

@@ -35,13 +35,20 @@ def test_every_row_is_bounded_in_time_and_named_once() -> None:
     names = [s.name for s in ROWS]
     assert len(names) == len(set(names))
     assert all(0 < s.timeout_s <= 120 for s in ROWS)
-    assert {s.name for s in ROWS if not s.fast} == {"SIGINT mid-trial", "SIGTERM mid-trial", "SIGKILL mid-trial",
-                                                    "host stall 50 ms at phase 0.98 (real time, 5 ms)",
-                                                    "host stall 200 ms at phase 0.5 (real time, 5 ms)"}
+    assert {s.name for s in ROWS if not s.fast} == {
+        "SIGINT mid-trial",
+        "SIGTERM mid-trial",
+        "SIGKILL mid-trial",
+        "host stall 50 ms at phase 0.98 (real time, 5 ms)",
+        "host stall 200 ms at phase 0.5 (real time, 5 ms)",
+    }
 
 
-@pytest.mark.parametrize("spec", [s for s in FAST if s.name in ("sun silent", "ring silent", "bus-off",
-                                                                "over-current mid-trial")], ids=lambda s: s.name)
+@pytest.mark.parametrize(
+    "spec",
+    [s for s in FAST if s.name in ("sun silent", "ring silent", "bus-off", "over-current mid-trial")],
+    ids=lambda s: s.name,
+)
 def test_a_fault_the_host_detects_zeroes_the_torque_within_three_cycles(spec: RowSpec, tmp_path: Path) -> None:
     row = _run(spec, tmp_path)
     assert row.figures["status"] == "aborted"
@@ -52,8 +59,9 @@ def test_a_fault_the_host_detects_zeroes_the_torque_within_three_cycles(spec: Ro
     assert row.passed, row.observed
 
 
-@pytest.mark.parametrize("spec", [s for s in FAST if s.name.startswith(("host stall", "host stops"))],
-                         ids=lambda s: s.name)
+@pytest.mark.parametrize(
+    "spec", [s for s in FAST if s.name.startswith(("host stall", "host stops"))], ids=lambda s: s.name
+)
 def test_a_host_that_is_gone_loses_its_torque_within_the_lease(spec: RowSpec, tmp_path: Path) -> None:
     row = _run(spec, tmp_path)
     assert row.cycles_to_zero_torque is not None and row.cycles_to_zero_torque <= LEASE_CYCLES
@@ -61,9 +69,15 @@ def test_a_host_that_is_gone_loses_its_torque_within_the_lease(spec: RowSpec, tm
     assert row.passed, row.observed
 
 
-@pytest.mark.parametrize("spec", [s for s in FAST if s.name.startswith(("frame loss", "error frame", "late feedback",
-                                                                        "duplicated", "out-of-order"))],
-                         ids=lambda s: s.name)
+@pytest.mark.parametrize(
+    "spec",
+    [
+        s
+        for s in FAST
+        if s.name.startswith(("frame loss", "error frame", "late feedback", "duplicated", "out-of-order"))
+    ],
+    ids=lambda s: s.name,
+)
 def test_lost_or_spoilt_cycles_command_zero_torque(spec: RowSpec, tmp_path: Path) -> None:
     row = _run(spec, tmp_path)
     assert row.figures["nonzero_commands_on_incomplete"] == 0
@@ -81,8 +95,9 @@ def test_lost_or_spoilt_cycles_command_zero_torque(spec: RowSpec, tmp_path: Path
     assert row.passed, row.observed
 
 
-@pytest.mark.parametrize("spec", [s for s in FAST if s.name.startswith("PRMS ") and "fuzz" not in s.name],
-                         ids=lambda s: s.name)
+@pytest.mark.parametrize(
+    "spec", [s for s in FAST if s.name.startswith("PRMS ") and "fuzz" not in s.name], ids=lambda s: s.name
+)
 def test_prms_faults_are_counted_and_a_peak_over_a_gap_is_not_reported(spec: RowSpec, tmp_path: Path) -> None:
     row = _run(spec, tmp_path)
     if "over the peak" in spec.name:
@@ -125,8 +140,9 @@ def test_decoders_never_raise_and_count_every_bad_input(spec: RowSpec, tmp_path:
     assert row.figures["raised"] == 0
     if "CAN" in spec.name:
         assert row.figures["frames"] >= 100_000
-        assert row.figures["decoded"] + row.figures["unknown_ids"] + row.figures["decode_errors"] == \
-            row.figures["frames"]
+        assert (
+            row.figures["decoded"] + row.figures["unknown_ids"] + row.figures["decode_errors"] == row.figures["frames"]
+        )
     else:
         assert row.figures["crc_errors"] > 0 and row.figures["skipped_bytes"] > 0 and row.figures["samples"] > 0
     assert row.passed, row.observed

@@ -89,10 +89,19 @@ def _compile(tmp_path: Path, source_dir: Path) -> Path:
         pytest.skip("no C compiler (cc) on PATH: the generated codec is not compiled here")
     exe = tmp_path / "test_vectors"
     cmd = [
-        CC, "-std=c99", "-Wall", "-Werror", "-Wextra", "-pedantic",
-        "-I", str(firmware_proto.C_DIR),
-        str(firmware_proto.C_DIR / "dmadrive_can.c"), str(source_dir / "test_vectors.c"),
-        "-o", str(exe), "-lm",
+        CC,
+        "-std=c99",
+        "-Wall",
+        "-Werror",
+        "-Wextra",
+        "-pedantic",
+        "-I",
+        str(firmware_proto.C_DIR),
+        str(firmware_proto.C_DIR / "dmadrive_can.c"),
+        str(source_dir / "test_vectors.c"),
+        "-o",
+        str(exe),
+        "-lm",
     ]
     result = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr

@@ -59,8 +59,9 @@ async def test_dma_survives_a_host_stall_anywhere_in_the_approach(tmp_path: Path
 
 
 @pytest.mark.parametrize("stall_ms", STALLS_MS)
-@pytest.mark.parametrize(("mode", "period_ms"), [(Mode.SDA_SUN, 1.0), (Mode.SDA_RING, 1.0), (Mode.SDA_SUN, 5.0),
-                                                 (Mode.DMA, 5.0)])
+@pytest.mark.parametrize(
+    ("mode", "period_ms"), [(Mode.SDA_SUN, 1.0), (Mode.SDA_RING, 1.0), (Mode.SDA_SUN, 5.0), (Mode.DMA, 5.0)]
+)
 async def test_a_stall_just_before_the_cut_off_does_not_push_into_the_target(
     tmp_path: Path, mode: Mode, period_ms: float, stall_ms: int
 ) -> None:

@@ -30,8 +30,18 @@ RATE_HZ = 2000.0
 QUICK = FitOptions(popsize=6, maxiter=30, seed=1)
 
 
-def synthesise(mass_kg: float, speed_m_s: float, target: TargetParams, *, contact_s: float, noise_n: float,
-               offset_n: float = 0.0, length_s: float = 0.3, rate_hz: float = RATE_HZ, seed: int = 0):
+def synthesise(
+    mass_kg: float,
+    speed_m_s: float,
+    target: TargetParams,
+    *,
+    contact_s: float,
+    noise_n: float,
+    offset_n: float = 0.0,
+    length_s: float = 0.3,
+    rate_hz: float = RATE_HZ,
+    seed: int = 0,
+):
     """A PRMS trace of a drop: (t, force) at ``rate_hz``, contact at ``contact_s``."""
     ref = simulate_collision(mass_kg, target, speed_m_s, gravity=True, duration_s=length_s, rtol=1e-10)
     t = np.arange(0.0, length_s, 1.0 / rate_hz)
@@ -49,8 +59,9 @@ def test_traces_of_the_vectorised_engine_match_the_adaptive_simulation() -> None
     assert np.max(np.abs(f - ref.force_n[: t.size])) < 1e-4 * ref.peak_force_n
     # several cases, each at its own times, in one call; before contact the plate rests
     times = np.stack([t[:200] - 0.01, t[:200]])
-    both = sweep_traces(5.0, 10_000.0, 0.6, times, m_h_kg=0.42, k_d_n_per_m=[250_000.0, 250_000.0],
-                        c_d_n_s_per_m=50.0, gravity=True)
+    both = sweep_traces(
+        5.0, 10_000.0, 0.6, times, m_h_kg=0.42, k_d_n_per_m=[250_000.0, 250_000.0], c_d_n_s_per_m=50.0, gravity=True
+    )
     assert both.shape == (2, 200)
     assert np.all(both[0][times[0] < 0] == 0.0)
     # a shorter window has other step ends: the same trace to the interpolation's error
@@ -110,7 +121,7 @@ def test_refuses_clipped_short_and_malformed_traces() -> None:
         trace_features(t[: peak + 2], f[: peak + 2])
     rise = int(np.argmax(f > 5.0))
     with pytest.raises(TraceError, match="before contact"):
-        trace_features(t[rise - 2:], f[rise - 2:])
+        trace_features(t[rise - 2 :], f[rise - 2 :])
     t_long, f_long = synthesise(5.0, 0.5, target, contact_s=0.1, noise_n=0.2)
     with pytest.raises(TraceError, match="too coarse"):  # 100 Hz: four samples up to the peak
         trace_features(t_long[::20], f_long[::20])

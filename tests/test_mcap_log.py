@@ -51,8 +51,9 @@ def test_fast_path_file_is_byte_identical_to_the_library_s(tmp_path: Path, n: in
     assert [m.data for m in content.messages] == [m[3] for m in messages]
 
 
-def test_fast_path_falls_back_when_the_writer_lacks_the_internals(tmp_path: Path,
-                                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+def test_fast_path_falls_back_when_the_writer_lacks_the_internals(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     monkeypatch.setattr(mcap_log, "_chunk_internals", lambda writer: None)
     log = McapLog(tmp_path / "t.mcap", CHANNELS.values())
     log.write(next(iter(CHANNELS)), 10, 20, b"{}")

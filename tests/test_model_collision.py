@@ -33,7 +33,15 @@ def test_simulation_reproduces_the_study(study_runs, mass: float, peak: float, t
 
 @pytest.mark.parametrize(
     ("mass", "k_h", "speed"),
-    [(5, 50e3, 0.5), (12, 50e3, 0.5), (20, 50e3, 0.5), (12, 10e3, 0.5), (12, 150e3, 0.5), (12, 50e3, 0.2), (12, 50e3, 1.0)],
+    [
+        (5, 50e3, 0.5),
+        (12, 50e3, 0.5),
+        (20, 50e3, 0.5),
+        (12, 10e3, 0.5),
+        (12, 150e3, 0.5),
+        (12, 50e3, 0.2),
+        (12, 50e3, 1.0),
+    ],
 )
 def test_closed_form_within_5_percent_of_the_simulation(mass: float, k_h: float, speed: float) -> None:
     target = TargetParams(k_h=k_h)
@@ -132,7 +140,7 @@ def test_a_falling_mass_bounces_and_lands_again(study_runs) -> None:
     r = study_runs[5.0]
     lifted = np.flatnonzero(r.robot_position_m < -1e-3)
     assert lifted.size  # it rebounds above the first-contact point ...
-    assert np.any(r.contact_force_n[lifted[0]:] > 0)  # ... and lands again in the window
+    assert np.any(r.contact_force_n[lifted[0] :] > 0)  # ... and lands again in the window
 
 
 def test_coulomb_friction_sticks_without_chattering() -> None:

@@ -96,8 +96,13 @@ def test_simulation_peak_scales_with_speed(mass, k_h, v0, scale) -> None:
 
 
 @FAST
-@given(mass=st.floats(5.0, 19.9), k_h=st.floats(10_000.0, 149_000.0), dm=st.floats(0.05, 15.0),
-       dk=st.floats(500.0, 140_000.0), v0=speeds)
+@given(
+    mass=st.floats(5.0, 19.9),
+    k_h=st.floats(10_000.0, 149_000.0),
+    dm=st.floats(0.05, 15.0),
+    dk=st.floats(500.0, 140_000.0),
+    v0=speeds,
+)
 def test_more_mass_or_stiffness_raises_a_horizontal_peak(mass, k_h, dm, dk, v0) -> None:
     # Over the study's range (5-20 kg, 10-150 kN/m). The bases stop short of the top so
     # that the clamped step is always a real one (>= 0.05 kg, >= 500 N/m): a base of

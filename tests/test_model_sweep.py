@@ -81,7 +81,9 @@ def test_explicit_window() -> None:
 
 
 def test_closed_form_sweep_is_the_closed_form() -> None:
-    peaks, times = closed_form_sweep(np.array([5.0, 20.0]), 50e3, 0.5, gravity=True, c_extra_n_s_per_m=20.0, coulomb_n=3.0)
+    peaks, times = closed_form_sweep(
+        np.array([5.0, 20.0]), 50e3, 0.5, gravity=True, c_extra_n_s_per_m=20.0, coulomb_n=3.0
+    )
     for i, m in enumerate((5.0, 20.0)):
         one = closed_form_collision(m, TargetParams(k_h=50e3), 0.5, gravity=True, c_extra_n_s_per_m=20.0, coulomb_n=3.0)
         assert peaks[i] == pytest.approx(one.peak_force_n)

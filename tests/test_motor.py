@@ -60,7 +60,9 @@ async def test_param_timeout_names_node_parameter_and_request() -> None:
         await ring.wait_state(IDLE, timeout_s=1.0)
         bench.ring.set_silent(True)
         t0 = bench.link.clock.now()
-        with pytest.raises(ParamTimeout, match=r"node 2 \(ring\): no PARAM_REPLY to PARAM_GET WATCHDOG_CYCLES within 20 ms$"):
+        with pytest.raises(
+            ParamTimeout, match=r"node 2 \(ring\): no PARAM_REPLY to PARAM_GET WATCHDOG_CYCLES within 20 ms$"
+        ):
             await ring.get_param(Param.WATCHDOG_CYCLES, retries=0)
         assert bench.link.clock.now() - t0 == pytest.approx(0.02, abs=1e-9)  # virtual time
         t0 = bench.link.clock.now()
@@ -95,9 +97,7 @@ async def test_concurrent_requests_to_one_controller_are_serialised() -> None:
     async with open_bench("lockstep") as bench:
         sun = MotorController(bench.link, 1, "sun")
         await sun.wait_state(IDLE, timeout_s=1.0)
-        a, b = await asyncio.gather(
-            sun.set_param(Param.WATCHDOG_CYCLES, 9), sun.set_param(Param.WATCHDOG_CYCLES, 11)
-        )
+        a, b = await asyncio.gather(sun.set_param(Param.WATCHDOG_CYCLES, 9), sun.set_param(Param.WATCHDOG_CYCLES, 11))
         assert (a, b) == (9, 11)
         assert await sun.get_param(Param.WATCHDOG_CYCLES) == 11
 

@@ -23,7 +23,9 @@ NOISY = dict(current_noise_a=0.01, encoder_counts_per_rev=16384)
 
 @pytest.mark.parametrize("period_s", PERIODS_S)
 @pytest.mark.parametrize("mode, gamma", MODES)
-def test_free_motion_stays_within_10_n_through_the_cutoff_and_coasting(mode: str, gamma: float | None, period_s: float) -> None:
+def test_free_motion_stays_within_10_n_through_the_cutoff_and_coasting(
+    mode: str, gamma: float | None, period_s: float
+) -> None:
     """No target: approach, torque cut-off (a step), coasting under friction to rest or on."""
     trial = run_trial(Config(), mode, gamma, period_s, contact=False, after_contact_s=0.3, **NOISY)
     est = np.abs(np.array(trial.estimate_n))
@@ -73,7 +75,9 @@ def test_detection_delay_grows_with_the_period(mode: str, gamma: float | None) -
     ],
 )
 @pytest.mark.parametrize("period_s", [1e-3, 5e-3])
-def test_estimate_is_the_low_passed_contact_force(mode: str, gamma: float | None, tol_n: float, period_s: float) -> None:
+def test_estimate_is_the_low_passed_contact_force(
+    mode: str, gamma: float | None, tol_n: float, period_s: float
+) -> None:
     """With an exact model the estimate is the first-order low-pass (pole e^(−1/n) per cycle)
     of the true tip force averaged over each interval."""
     trial = run_trial(Config(), mode, gamma, period_s, after_contact_s=0.1)

@@ -17,7 +17,9 @@ from dmadrive.config import Config
 from dmadrive.control import Controller, MotorMeasurement
 from dmadrive.observer import CollisionObserver, detection_report
 
-plant_mod = pytest.importorskip("sim_backend.plant", reason="sim_backend.plant (the simulated plant) is not in this tree yet")
+plant_mod = pytest.importorskip(
+    "sim_backend.plant", reason="sim_backend.plant (the simulated plant) is not in this tree yet"
+)
 
 FORCE_SAMPLES_PER_PERIOD = 5
 

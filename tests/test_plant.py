@@ -146,10 +146,14 @@ def start_near_contact(plant: DmaPlant, cfg: Config, gamma: float, v_m_s: float,
     a, l = cfg.actuator.params(), cfg.bench.link_length_m
     theta = cfg.bench.contact_angle_rad - gap_m / l
     w = v_m_s / l
-    plant.dynamics.set_state(DmaState(
-        sun_angle_rad=(1 - gamma) * theta / a.sun.r, ring_angle_rad=gamma * theta / a.ring.r,
-        sun_speed_rad_s=(1 - gamma) * w / a.sun.r, ring_speed_rad_s=gamma * w / a.ring.r,
-    ))
+    plant.dynamics.set_state(
+        DmaState(
+            sun_angle_rad=(1 - gamma) * theta / a.sun.r,
+            ring_angle_rad=gamma * theta / a.ring.r,
+            sun_speed_rad_s=(1 - gamma) * w / a.sun.r,
+            ring_speed_rad_s=gamma * w / a.ring.r,
+        )
+    )
 
 
 @pytest.mark.parametrize("mode", [Mode.SDA_SUN, Mode.SDA_RING, Mode.DMA])

@@ -25,8 +25,7 @@ PERIOD_US = 500
 
 def frames(start_seq: int, count: int, t0_us: int = 0) -> list[bytes]:
     return [
-        encode_frame((start_seq + k) % 65536, (t0_us + k * PERIOD_US) % (1 << 32), 1000 + k, 0)
-        for k in range(count)
+        encode_frame((start_seq + k) % 65536, (t0_us + k * PERIOD_US) % (1 << 32), 1000 + k, 0) for k in range(count)
     ]
 
 
@@ -144,8 +143,9 @@ def test_a_frame_ending_in_a_sync_byte_then_a_normal_frame_is_clean_when_cut_the
     cuts=st.lists(st.integers(0, 600), max_size=30),
     end_cuts=st.lists(st.integers(0, 9), max_size=10),
 )
-def test_frames_sharing_bytes_through_garbage_and_cuts(start: int, shared: list[bool], gaps: list[bytes],
-                                                       cuts: list[int], end_cuts: list[int]) -> None:
+def test_frames_sharing_bytes_through_garbage_and_cuts(
+    start: int, shared: list[bool], gaps: list[bytes], cuts: list[int], end_cuts: list[int]
+) -> None:
     """The promise holds when valid frames share a byte: the frames of the brute-force
     oracle, however the stream is cut. ``shared[k]``: frame k ends in 0xA5 and frame k + 1
     starts on that byte (no garbage between them). ``end_cuts``: cuts right at the end of

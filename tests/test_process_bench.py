@@ -167,7 +167,10 @@ def test_ctrl_c_reaches_the_host_not_the_bench_child(when: str) -> None:
     # its own process group, as a shell puts a command: Ctrl-C signals the whole group
     host = subprocess.Popen(
         [sys.executable, "-c", CTRL_C_SCRIPT, when],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
     )
     try:
         assert host.stdout is not None

@@ -156,7 +156,9 @@ def test_param_messages_round_trip_and_cantools(node: int, pv: tuple[P.Param, fl
 
     frame = P.encode(P.ParamReply(node, param, value, ok))
     assert frame.arbitration_id == 0x080 | node
-    assert bytes(frame.data) == cantools_bytes("PARAM_REPLY", {"Param": int(param), "Ok": int(ok), "ReplyReserved": 0, sig: value})
+    assert bytes(frame.data) == cantools_bytes(
+        "PARAM_REPLY", {"Param": int(param), "Ok": int(ok), "ReplyReserved": 0, sig: value}
+    )
     reply = P.decode(frame)
     assert isinstance(reply, P.ParamReply) and (reply.param, reply.ok) == (param, ok)
     assert reply.value == pytest.approx(value, abs=1e-9)
@@ -189,8 +191,11 @@ def test_param_range_comes_from_the_dbc() -> None:
 
 def test_every_dbc_message_is_covered_and_ids_follow_the_priority_order() -> None:
     ids = {m.name: m.frame_id for m in DB.messages}
-    assert ids["SYNC"] < ids["COMMAND"] < ids["FEEDBACK"] < min(
-        v for k, v in ids.items() if k not in ("SYNC", "COMMAND", "FEEDBACK")
+    assert (
+        ids["SYNC"]
+        < ids["COMMAND"]
+        < ids["FEEDBACK"]
+        < min(v for k, v in ids.items() if k not in ("SYNC", "COMMAND", "FEEDBACK"))
     )
     assert P.PROTOCOL_VERSION == DB.dbc.attributes["DmaProtocolVersion"].value >= 1
     assert 2 ** signal("SYNC", "Cycle").length == P.CYCLE_MODULUS
@@ -269,7 +274,9 @@ def test_position_wraps_instead_of_refusing(position: float) -> None:
     assert isinstance(back, P.Feedback)
     expected = P.wrap_position_rad(position)
     # compare on the circle: a value half a step below +P/2 may round to -P/2
-    diff = (back.position_rad - expected + P.POSITION_PERIOD_RAD / 2) % P.POSITION_PERIOD_RAD - P.POSITION_PERIOD_RAD / 2
+    diff = (
+        back.position_rad - expected + P.POSITION_PERIOD_RAD / 2
+    ) % P.POSITION_PERIOD_RAD - P.POSITION_PERIOD_RAD / 2
     assert abs(diff) <= 0.000125 + 1e-9
     assert -P.POSITION_PERIOD_RAD / 2 <= back.position_rad < P.POSITION_PERIOD_RAD / 2
 
@@ -390,7 +397,10 @@ def test_frame_bits_of_remote_frames_match_the_reference(arb: int, ext: bool, dl
 
 
 def test_frame_bits_known_cases() -> None:
-    assert P.frame_bits(can.Message(arbitration_id=0x7FF, data=b"", is_extended_id=False, dlc=0, is_remote_frame=True)) >= 47
+    assert (
+        P.frame_bits(can.Message(arbitration_id=0x7FF, data=b"", is_extended_id=False, dlc=0, is_remote_frame=True))
+        >= 47
+    )
     assert P.frame_bits(can.Message(is_error_frame=True)) == P.ERROR_FRAME_BITS + 3
     with pytest.raises(ValueError, match="classical"):
         P.frame_bits(can.Message(arbitration_id=1, data=bytes(12), is_fd=True, is_extended_id=False))
@@ -401,7 +411,13 @@ def test_frame_bits_known_cases() -> None:
     cycles,
     on_grid("COMMAND", "TauSun"),
     on_grid("COMMAND", "TauRing"),
-    st.lists(st.tuples(on_grid("FEEDBACK", "Position"), on_grid("FEEDBACK", "Velocity"), on_grid("FEEDBACK", "Current"), statuses), min_size=2, max_size=2),
+    st.lists(
+        st.tuples(
+            on_grid("FEEDBACK", "Position"), on_grid("FEEDBACK", "Velocity"), on_grid("FEEDBACK", "Current"), statuses
+        ),
+        min_size=2,
+        max_size=2,
+    ),
 )
 def test_one_kilohertz_cycle_uses_under_half_the_bus(cycle, tau_sun, tau_ring, feedbacks) -> None:  # type: ignore[no-untyped-def]
     frames_ = [P.encode(P.Sync(cycle)), P.encode(P.Command(cycle, tau_sun, tau_ring))]

@@ -21,8 +21,20 @@ from dmadrive import protocol as P
 
 EXAMPLES = settings(max_examples=400, deadline=None)
 
-FRAME_SLOTS = ("timestamp", "arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "channel",
-               "dlc", "data", "is_fd", "is_rx", "bitrate_switch", "error_state_indicator")
+FRAME_SLOTS = (
+    "timestamp",
+    "arbitration_id",
+    "is_extended_id",
+    "is_remote_frame",
+    "is_error_frame",
+    "channel",
+    "dlc",
+    "data",
+    "is_fd",
+    "is_rx",
+    "bitrate_switch",
+    "error_state_indicator",
+)
 
 
 def _outcome(fn: Callable[[], Any]) -> tuple[str, Any]:
@@ -42,8 +54,15 @@ def _edges(message: str, signal: str) -> list[float]:
     step = P.database().get_message_by_name(message).get_signal_by_name(signal).scale
     out = []
     for x in (lo, hi):
-        out += [x, math.nextafter(x, -math.inf), math.nextafter(x, math.inf),
-                x - 0.5 * step, x + 0.5 * step, x - step, x + step]
+        out += [
+            x,
+            math.nextafter(x, -math.inf),
+            math.nextafter(x, math.inf),
+            x - 0.5 * step,
+            x + 0.5 * step,
+            x - step,
+            x + step,
+        ]
     return out
 
 
@@ -92,10 +111,17 @@ def test_command_encode_matches_the_generic_path(cycle: Any, tau_sun: Any, tau_r
 
 
 @EXAMPLES
-@given(node_ids, counts, values("FEEDBACK", "Position"), values("FEEDBACK", "Velocity"),
-       values("FEEDBACK", "Current"), statuses)
-def test_feedback_encode_matches_the_generic_path(node: Any, cycle: Any, pos: Any, vel: Any, cur: Any,
-                                                  status: Any) -> None:
+@given(
+    node_ids,
+    counts,
+    values("FEEDBACK", "Position"),
+    values("FEEDBACK", "Velocity"),
+    values("FEEDBACK", "Current"),
+    statuses,
+)
+def test_feedback_encode_matches_the_generic_path(
+    node: Any, cycle: Any, pos: Any, vel: Any, cur: Any, status: Any
+) -> None:
     msg = P.Feedback(node, cycle, pos, vel, cur, status)
     assert _outcome(lambda: P.encode(msg)) == _outcome(lambda: P._encode_generic(msg))
 

@@ -76,7 +76,8 @@ def test_defaults_per_experiment_and_the_config_override() -> None:
     specs = campaign_specs()
     assert [s.reaction for s in specs].count("cutoff") == 7
     assert sorted({(s.mode, s.period_s) for s in specs if s.reaction == "on-detection"}) == sorted(
-        {(m, p) for m in Mode for p in (0.001, 0.002, 0.005)})
+        {(m, p) for m in Mode for p in (0.001, 0.002, 0.005)}
+    )
     assert len({s.name for s in specs}) == len(specs), "run folder names must differ"
     cfg = load_config(None, {"experiment": {"reaction": "cutoff"}})
     assert reaction_for(cfg, "on-detection") == "cutoff"
@@ -93,7 +94,7 @@ def test_on_detection_cuts_the_torque_in_the_cycle_after_detection(tmp_path: Pat
     k = next(i for i, e in enumerate(est) if abs(e) > band)  # the detection cycle
     # The drive pushed through contact up to the detection (no cut-off before it) ...
     assert rows[k - 1]["tau_sun_nm"] != 0.0
-    assert all(abs(row["tau_sun_nm"]) > 0.0 for row in rows[k - 3:k])
+    assert all(abs(row["tau_sun_nm"]) > 0.0 for row in rows[k - 3 : k])
     # ... and the command answering the detection cycle, and every one after, is zero.
     assert all(row["tau_sun_nm"] == 0.0 and row["tau_ring_nm"] == 0.0 for row in rows[k:])
     # On the wire: the first zero COMMAND after the pushing ones answers the detection
@@ -143,8 +144,21 @@ def test_run_reaction_option_reaches_the_trial(tmp_path: Path) -> None:
 
     from dmadrive.cli import app
 
-    res = CliRunner().invoke(app, ["run", "sda-sun", "--reaction", "on-detection", "--period-ms", "2",
-                                   "--out", str(tmp_path), "--no-plots", "--json"])
+    res = CliRunner().invoke(
+        app,
+        [
+            "run",
+            "sda-sun",
+            "--reaction",
+            "on-detection",
+            "--period-ms",
+            "2",
+            "--out",
+            str(tmp_path),
+            "--no-plots",
+            "--json",
+        ],
+    )
     assert res.exit_code == 0, res.output
     (trial,) = json.loads(res.stdout)["trials"]
     assert trial["reaction"] == "on-detection" and trial["reaction_cause"] == "detection"

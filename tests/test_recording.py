@@ -212,10 +212,13 @@ def test_unmeasured_values_are_json_null_never_nan(tmp_path: Path) -> None:
     nan = math.nan
     fb = SimpleNamespace(cycle=3, position_rad=1.0, velocity_rad_s=nan, current_a=math.inf, status=0, received_s=nan)
     res = SimpleNamespace(
-        cycle=3, sun=fb, ring=None,
+        cycle=3,
+        sun=fb,
+        ring=None,
         command=SimpleNamespace(cycle=2, tau_sun_nm=0.0, tau_ring_nm=0.0, sent_s=nan, sent=True),
-        timing=SimpleNamespace(sync_s=nan, feedback_s=nan, command_s=nan, latency_s=nan, deadline_s=nan,
-                               returned_s=nan),
+        timing=SimpleNamespace(
+            sync_s=nan, feedback_s=nan, command_s=nan, latency_s=nan, deadline_s=nan, returned_s=nan
+        ),
         events=(),
     )
     meas = SimpleNamespace(position_rad=1.0, velocity_rad_s=0.0, current_a=0.0)
@@ -282,8 +285,13 @@ def test_sigkill_mid_trial_keeps_data_to_the_last_flush_and_recover_makes_it_who
     cycles = read_csv(run / "cycles.csv")
     assert len(cycles["t_s"]) > 100
 
-    cli = subprocess.run([sys.executable, "-m", "dmadrive", "runs", "recover", str(run), "--json"],
-                         capture_output=True, text=True, timeout=120, cwd=ROOT)
+    cli = subprocess.run(
+        [sys.executable, "-m", "dmadrive", "runs", "recover", str(run), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+    )
     assert cli.returncode == 0, cli.stderr
     report = json.loads(cli.stdout)
     assert report["status"] == "recovered" and report["mcap"]["messages"] == len(before.messages)
@@ -297,8 +305,13 @@ def test_sigkill_mid_trial_keeps_data_to_the_last_flush_and_recover_makes_it_who
     assert (run / "trial.mcap.truncated").exists()
     frames = list(can.LogReader(str(run / "can.log")))  # no half line left to trip the reader
     assert len(frames) > 100
-    again = subprocess.run([sys.executable, "-m", "dmadrive", "runs", "recover", str(run)],
-                           capture_output=True, text=True, timeout=120, cwd=ROOT)
+    again = subprocess.run(
+        [sys.executable, "-m", "dmadrive", "runs", "recover", str(run)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+    )
     assert again.returncode == 0 and "nothing to recover" in again.stdout
 
 

@@ -21,17 +21,25 @@ def _expected(res: SimpleNamespace, tau: tuple[float, float], theta: float, omeg
     """The bodies as the recorder wrote them before its %-templates (f-strings, value by value)."""
     fb, cmd, tm = res.sun, res.command, res.timing
     return {
-        "/sun/feedback": (f'{{"cycle":{fb.cycle},"position_rad":{_j(fb.position_rad)},'
-                          f'"velocity_rad_s":{_j(fb.velocity_rad_s)},"current_a":{_j(fb.current_a)},'
-                          f'"status":{int(fb.status)},"received_s":{_j(fb.received_s)}}}'),
-        "/command": (f'{{"cycle":{cmd.cycle},"tau_sun_nm":{_j(cmd.tau_sun_nm)},"tau_ring_nm":{_j(cmd.tau_ring_nm)},'
-                     f'"sent":{"true" if cmd.sent else "false"}}}'),
-        "/observer": (f'{{"cycle":{res.cycle},"estimate_n":{_j(est)},"tau_sun_nm":{_j(tau[0])},'
-                      f'"tau_ring_nm":{_j(tau[1])},"link_angle_rad":{_j(theta)},"link_speed_rad_s":{_j(omega)}}}'),
-        "/cycle/timing": (f'{{"cycle":{res.cycle},"sync_s":{_j(tm.sync_s)},"feedback_s":{_j(tm.feedback_s)},'
-                          f'"command_s":{_j(tm.command_s)},"latency_s":{_j(tm.latency_s)},'
-                          f'"deadline_s":{_j(tm.deadline_s)},"returned_s":{_j(tm.returned_s)},'
-                          f'"events":{len(res.events)}}}'),
+        "/sun/feedback": (
+            f'{{"cycle":{fb.cycle},"position_rad":{_j(fb.position_rad)},'
+            f'"velocity_rad_s":{_j(fb.velocity_rad_s)},"current_a":{_j(fb.current_a)},'
+            f'"status":{int(fb.status)},"received_s":{_j(fb.received_s)}}}'
+        ),
+        "/command": (
+            f'{{"cycle":{cmd.cycle},"tau_sun_nm":{_j(cmd.tau_sun_nm)},"tau_ring_nm":{_j(cmd.tau_ring_nm)},'
+            f'"sent":{"true" if cmd.sent else "false"}}}'
+        ),
+        "/observer": (
+            f'{{"cycle":{res.cycle},"estimate_n":{_j(est)},"tau_sun_nm":{_j(tau[0])},'
+            f'"tau_ring_nm":{_j(tau[1])},"link_angle_rad":{_j(theta)},"link_speed_rad_s":{_j(omega)}}}'
+        ),
+        "/cycle/timing": (
+            f'{{"cycle":{res.cycle},"sync_s":{_j(tm.sync_s)},"feedback_s":{_j(tm.feedback_s)},'
+            f'"command_s":{_j(tm.command_s)},"latency_s":{_j(tm.latency_s)},'
+            f'"deadline_s":{_j(tm.deadline_s)},"returned_s":{_j(tm.returned_s)},'
+            f'"events":{len(res.events)}}}'
+        ),
     }
 
 
@@ -57,14 +65,19 @@ def test_cycle_bodies_match_value_by_value_formatting(tmp_path: Path) -> None:
     rec = TrialRecorder(tmp_path)
     expected: list[dict] = []
     for k, v in enumerate(_cases()):
-        fb = SimpleNamespace(cycle=k % 256, position_rad=v[0], velocity_rad_s=v[1], current_a=v[2], status=3,
-                             received_s=v[3])
+        fb = SimpleNamespace(
+            cycle=k % 256, position_rad=v[0], velocity_rad_s=v[1], current_a=v[2], status=3, received_s=v[3]
+        )
         res = SimpleNamespace(
-            cycle=k % 256, sun=fb, ring=None,
-            command=SimpleNamespace(cycle=(k - 1) % 256, tau_sun_nm=v[4], tau_ring_nm=v[5], sent_s=0.001 * k,
-                                    sent=bool(k % 2)),
-            timing=SimpleNamespace(sync_s=v[6], feedback_s=v[7], command_s=v[8], latency_s=v[9], deadline_s=v[10],
-                                   returned_s=v[11]),
+            cycle=k % 256,
+            sun=fb,
+            ring=None,
+            command=SimpleNamespace(
+                cycle=(k - 1) % 256, tau_sun_nm=v[4], tau_ring_nm=v[5], sent_s=0.001 * k, sent=bool(k % 2)
+            ),
+            timing=SimpleNamespace(
+                sync_s=v[6], feedback_s=v[7], command_s=v[8], latency_s=v[9], deadline_s=v[10], returned_s=v[11]
+            ),
             events=(),
         )
         meas = SimpleNamespace(position_rad=1.0, velocity_rad_s=0.0, current_a=0.0)

@@ -24,13 +24,25 @@ def _frames() -> list[can.Message]:
         can.Message(timestamp=1.5, arbitration_id=0x1ABCDE0, is_extended_id=True, data=b"\x01"),
         can.Message(timestamp=1.5, arbitration_id=0x20, is_extended_id=False, is_remote_frame=True, dlc=4),
         can.Message(timestamp=1.5, arbitration_id=0x4, is_error_frame=True, data=bytes(8)),
-        can.Message(timestamp=1.5, arbitration_id=0x123, is_extended_id=False, is_fd=True, bitrate_switch=True,
-                    data=bytes(range(12))),
+        can.Message(
+            timestamp=1.5,
+            arbitration_id=0x123,
+            is_extended_id=False,
+            is_fd=True,
+            bitrate_switch=True,
+            data=bytes(range(12)),
+        ),
     ]
     for _ in range(200):
         n = rng.randrange(9)
-        frames.append(can.Message(timestamp=rng.uniform(0.0, 5000.0), arbitration_id=rng.randrange(0x800),
-                                  is_extended_id=False, data=bytes(rng.randrange(256) for _ in range(n))))
+        frames.append(
+            can.Message(
+                timestamp=rng.uniform(0.0, 5000.0),
+                arbitration_id=rng.randrange(0x800),
+                is_extended_id=False,
+                data=bytes(rng.randrange(256) for _ in range(n)),
+            )
+        )
     return frames
 
 

@@ -413,7 +413,13 @@ def test_torque_constant_sets_the_current() -> None:
 
 @pytest.mark.parametrize(
     ("field", "value"),
-    [("watchdog_cycles", 2), ("current_limit_a", 20.0), ("velocity_limit_rad_s", 0.0), ("heartbeat_period_s", 0.001), ("boot_time_s", -1.0)],
+    [
+        ("watchdog_cycles", 2),
+        ("current_limit_a", 20.0),
+        ("velocity_limit_rad_s", 0.0),
+        ("heartbeat_period_s", 0.001),
+        ("boot_time_s", -1.0),
+    ],
 )
 def test_controller_params_are_validated_naming_the_field(field: str, value: float) -> None:
     with pytest.raises(UserError, match=field):
@@ -553,7 +559,9 @@ def test_watchdog_faults_after_the_lease_ended() -> None:
 
 def spin_up(b: Bench, limit_rad_s: float) -> tuple[list[float], list[P.Message]]:
     """Write the trial speed limit, then drive the free shaft up with a constant torque."""
-    reply = [m for m in b.send(P.ParamSet(1, Param.TRIAL_SPEED_LIMIT_RAD_S, limit_rad_s)) if isinstance(m, P.ParamReply)]
+    reply = [
+        m for m in b.send(P.ParamSet(1, Param.TRIAL_SPEED_LIMIT_RAD_S, limit_rad_s)) if isinstance(m, P.ParamReply)
+    ]
     assert reply[0].ok and reply[0].value == pytest.approx(limit_rad_s)
     speeds: list[float] = []
     msgs: list[P.Message] = []

@@ -21,7 +21,9 @@ from dmadrive import protocol
 def start_serve(*extra: str) -> tuple[subprocess.Popen[str], dict[str, object]]:
     proc = subprocess.Popen(
         [sys.executable, "-m", "dmadrive", "sim", "serve", "--can-port", "0", "--prms-port", "0", "--json", *extra],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     line = proc.stdout.readline() if proc.stdout else ""
     if not line:
@@ -48,8 +50,21 @@ def dmadrive(*args: str, timeout_s: float = 60) -> dict:  # type: ignore[type-ar
 
 
 def test_bus_scan_from_another_process_finds_sun_and_ring(served: dict[str, object]) -> None:
-    res = dmadrive("bus", "scan", "--interface", "socketcand", "--host", "127.0.0.1",
-                   "--port", str(served["can_port"]), "--channel", "can0", "--listen", "1.0", "--json")
+    res = dmadrive(
+        "bus",
+        "scan",
+        "--interface",
+        "socketcand",
+        "--host",
+        "127.0.0.1",
+        "--port",
+        str(served["can_port"]),
+        "--channel",
+        "can0",
+        "--listen",
+        "1.0",
+        "--json",
+    )
     roles = {c["role"]: c for c in res["controllers"]}
     assert set(roles) == {"sun", "ring"}
     assert roles["sun"]["protocol_version"] == protocol.PROTOCOL_VERSION
@@ -75,15 +90,21 @@ def test_a_client_that_leaves_and_comes_back_is_served_again(served: dict[str, o
                 m = bus.recv(0.2)
                 if m is not None:
                     seen.add(m.arbitration_id)
-            assert {protocol.frame_id(protocol.FunctionCode.HEARTBEAT, 1),
-                    protocol.frame_id(protocol.FunctionCode.HEARTBEAT, 2)} <= seen
+            assert {
+                protocol.frame_id(protocol.FunctionCode.HEARTBEAT, 1),
+                protocol.frame_id(protocol.FunctionCode.HEARTBEAT, 2),
+            } <= seen
         finally:
             bus.shutdown()
 
 
 def test_serve_refuses_a_bad_clock() -> None:
-    out = subprocess.run([sys.executable, "-m", "dmadrive", "sim", "serve", "--clock", "warp"],
-                         capture_output=True, text=True, timeout=30)
+    out = subprocess.run(
+        [sys.executable, "-m", "dmadrive", "sim", "serve", "--clock", "warp"],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
     assert out.returncode == 2
     assert "--clock" in out.stderr
 

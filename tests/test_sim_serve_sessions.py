@@ -91,9 +91,27 @@ def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, objec
     d = tmp_path_factory.mktemp("serve")
     (d / "bench.toml").write_text(f"[bench]\nstart_angle_rad = {START_ANGLE_RAD}\n")
     proc = subprocess.Popen(
-        [sys.executable, "-m", "dmadrive", "sim", "serve", "--can-port", "0", "--prms-port", "0", "--json",
-         "--mode", "sda-sun", "--period-ms", str(PERIOD_MS), "--config", str(d / "bench.toml")],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        [
+            sys.executable,
+            "-m",
+            "dmadrive",
+            "sim",
+            "serve",
+            "--can-port",
+            "0",
+            "--prms-port",
+            "0",
+            "--json",
+            "--mode",
+            "sda-sun",
+            "--period-ms",
+            str(PERIOD_MS),
+            "--config",
+            str(d / "bench.toml"),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     line = proc.stdout.readline() if proc.stdout else ""
     if not line:
@@ -102,10 +120,10 @@ def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, objec
     info = json.loads(line)
     # The host's config, as the README writes it: the served bus and PRMS port, hardware.
     (d / "host.toml").write_text(
-        f"[bench]\nstart_angle_rad = {START_ANGLE_RAD}\n[backend]\nkind = \"hardware\"\n"
-        f"[can]\ninterface = \"socketcand\"\nchannel = \"can0\"\n"
-        f"options = {{host = \"127.0.0.1\", port = {info['can_port']}}}\n"
-        f"[prms]\nurl = \"{info['prms_url']}\"\n"
+        f'[bench]\nstart_angle_rad = {START_ANGLE_RAD}\n[backend]\nkind = "hardware"\n'
+        f'[can]\ninterface = "socketcand"\nchannel = "can0"\n'
+        f'options = {{host = "127.0.0.1", port = {info["can_port"]}}}\n'
+        f'[prms]\nurl = "{info["prms_url"]}"\n'
     )
     listener = Listener(int(info["can_port"]))
     try:
@@ -119,9 +137,23 @@ def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, objec
 
 def host_run(served: dict[str, object], *argv: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "dmadrive", "run", *argv, "--config", str(served["host_toml"]), "--yes",
-         "--out", str(Path(str(served["dir"])) / "runs"), "--no-plots", "--json"],
-        capture_output=True, text=True, timeout=120,
+        [
+            sys.executable,
+            "-m",
+            "dmadrive",
+            "run",
+            *argv,
+            "--config",
+            str(served["host_toml"]),
+            "--yes",
+            "--out",
+            str(Path(str(served["dir"])) / "runs"),
+            "--no-plots",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
 
 
@@ -145,8 +177,10 @@ def test_two_trials_in_a_row_on_one_server_both_complete(served: dict[str, objec
         # The second trial starts from the start angle again (the server reset its plant):
         # it approaches at the planned 0.4 m/s and its peak matches the passive model.
         # shown when the test fails: a stalled machine shows as missed cycles
-        print(f"trial {r['status']} ({r['reason']}): v_c {r['contact_speed_m_s']} m/s, peak {r['peak_force_n']} N, "
-              f"model {r['model_peak_force_n']} N, missed {r['missed_cycles']} of {r['cycles']} cycles")
+        print(
+            f"trial {r['status']} ({r['reason']}): v_c {r['contact_speed_m_s']} m/s, peak {r['peak_force_n']} N, "
+            f"model {r['model_peak_force_n']} N, missed {r['missed_cycles']} of {r['cycles']} cycles"
+        )
         assert r["status"] == "completed", r["reason"]
         assert 0.3 < r["contact_speed_m_s"] <= 0.43
         assert abs(r["peak_force_n"] - r["model_peak_force_n"]) <= 0.10 * r["model_peak_force_n"]
@@ -158,9 +192,24 @@ def test_sigterm_mid_trial_sends_zero_torque_then_disable_on_the_wire(served: di
     out_dir = Path(str(served["dir"])) / "sigterm"
     t0 = time.monotonic()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "dmadrive", "run", "sda-sun", "--period-ms", str(PERIOD_MS), "--config",
-         str(served["host_toml"]), "--yes", "--out", str(out_dir), "--no-plots"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        [
+            sys.executable,
+            "-m",
+            "dmadrive",
+            "run",
+            "sda-sun",
+            "--period-ms",
+            str(PERIOD_MS),
+            "--config",
+            str(served["host_toml"]),
+            "--yes",
+            "--out",
+            str(out_dir),
+            "--no-plots",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     try:
         # Wait for the approach: COMMANDs with torque on the wire.
@@ -183,8 +232,11 @@ def test_sigterm_mid_trial_sends_zero_torque_then_disable_on_the_wire(served: di
     commands = [i for i, m in enumerate(seen) if isinstance(m, protocol.Command)]
     last = seen[commands[-1]]
     assert isinstance(last, protocol.Command) and (last.tau_sun_nm, last.tau_ring_nm) == (0.0, 0.0)
-    disabled = {m.node_id for m in seen[commands[-1]:]
-                if isinstance(m, protocol.StateRequest) and m.request is protocol.StateRequestKind.DISABLE}
+    disabled = {
+        m.node_id
+        for m in seen[commands[-1] :]
+        if isinstance(m, protocol.StateRequest) and m.request is protocol.StateRequestKind.DISABLE
+    }
     assert {1, 2} <= disabled
     (trial,) = out_dir.glob("*/*/status.json")
     status = json.loads(trial.read_text())

@@ -66,7 +66,12 @@ def test_python_can_client_parses_what_we_encode(ident: tuple[int, bool], data: 
     can_id, ext = ident
     parsed = convert_ascii_message_to_can_message(encode_frame(_msg(can_id, data, ext), us / 1e6).decode())
     assert parsed is not None
-    assert (parsed.arbitration_id, parsed.is_extended_id, bytes(parsed.data), parsed.dlc) == (can_id, ext, data, len(data))
+    assert (parsed.arbitration_id, parsed.is_extended_id, bytes(parsed.data), parsed.dlc) == (
+        can_id,
+        ext,
+        data,
+        len(data),
+    )
     assert round(parsed.timestamp * 1e6) == us
 
 

@@ -67,8 +67,18 @@ def test_client_receives_broadcast_frames(server: SocketcandThread) -> None:
     bus = open_client(server.port)
     try:
         assert server.wait_for_clients(1, TIMEOUT_S)
-        sent = [can.Message(timestamp=1700000000.0 + dlc / 4, arbitration_id=0x100 + dlc, data=bytes(range(1, dlc + 1)), is_extended_id=False) for dlc in range(9)]
-        sent.append(can.Message(timestamp=1700000003.000001, arbitration_id=0x18FF00AA, data=b"\x55", is_extended_id=True))
+        sent = [
+            can.Message(
+                timestamp=1700000000.0 + dlc / 4,
+                arbitration_id=0x100 + dlc,
+                data=bytes(range(1, dlc + 1)),
+                is_extended_id=False,
+            )
+            for dlc in range(9)
+        ]
+        sent.append(
+            can.Message(timestamp=1700000003.000001, arbitration_id=0x18FF00AA, data=b"\x55", is_extended_id=True)
+        )
         for frame in sent:
             server.broadcast(frame)
         for frame in sent:
@@ -93,7 +103,10 @@ def test_client_receives_broadcast_frames(server: SocketcandThread) -> None:
 def test_client_sends_arrive_at_on_frame(server: SocketcandThread, received: queue.Queue[can.Message]) -> None:
     bus = open_client(server.port)
     try:
-        sent = [can.Message(arbitration_id=0x7F0 + dlc, data=bytes([0xA0 + dlc] * dlc), is_extended_id=False) for dlc in range(9)]
+        sent = [
+            can.Message(arbitration_id=0x7F0 + dlc, data=bytes([0xA0 + dlc] * dlc), is_extended_id=False)
+            for dlc in range(9)
+        ]
         sent.append(can.Message(arbitration_id=0x1ABCDEF0, data=b"", is_extended_id=True))
         for frame in sent:
             bus.send(frame)
@@ -112,7 +125,9 @@ def test_client_sends_arrive_at_on_frame(server: SocketcandThread, received: que
         bus.shutdown()
 
 
-def test_two_clients_see_each_others_frames_not_their_own(server: SocketcandThread, received: queue.Queue[can.Message]) -> None:
+def test_two_clients_see_each_others_frames_not_their_own(
+    server: SocketcandThread, received: queue.Queue[can.Message]
+) -> None:
     a, b = open_client(server.port), open_client(server.port)
     try:
         assert server.wait_for_clients(2, TIMEOUT_S)
@@ -153,7 +168,9 @@ def _read_until(sock: socket.socket, token: bytes) -> bytes:
     return data
 
 
-def test_garbage_is_counted_and_the_server_keeps_going(server: SocketcandThread, received: queue.Queue[can.Message]) -> None:
+def test_garbage_is_counted_and_the_server_keeps_going(
+    server: SocketcandThread, received: queue.Queue[can.Message]
+) -> None:
     with socket.create_connection(("127.0.0.1", server.port), timeout=TIMEOUT_S) as raw:
         assert _read_until(raw, b"< hi >") == b"< hi >"
         raw.sendall(b"GET / HTTP/1.1\r\n\r\n")
@@ -262,7 +279,9 @@ async def test_async_server_with_broadcast_from_another_thread() -> None:
         try:
             assert await srv.wait_for_clients(1, TIMEOUT_S)
             # the real-time bench calls broadcast from its own thread
-            sender = threading.Thread(target=srv.broadcast, args=(can.Message(arbitration_id=0x77, data=b"\x07", is_extended_id=False),))
+            sender = threading.Thread(
+                target=srv.broadcast, args=(can.Message(arbitration_id=0x77, data=b"\x07", is_extended_id=False),)
+            )
             sender.start()
             sender.join(TIMEOUT_S)
             frame = await asyncio.to_thread(recv, bus)

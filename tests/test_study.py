@@ -49,11 +49,17 @@ def test_table_and_figures(tmp_path: Path) -> None:
     g = study.gamma_curve(cfg, gammas=np.array([0.0, 1.0]))
     p = study.padding_curve(cfg, k_r_n_per_m=np.array([1e4, 1e5]))
     rows = [study.SamplingRow("dma γ=0.2", T, 100.0 + T * 1e3, T * 5, 0.3, "completed") for T in (0.001, 0.005)]
-    fig = StudyFigures([curve], grid, {5.0: study.study_case(5.0)}, study.bench_modes(cfg), g, p,
-                       study.SamplingStudy(rows, ""))
+    fig = StudyFigures(
+        [curve], grid, {5.0: study.study_case(5.0)}, study.bench_modes(cfg), g, p, study.SamplingStudy(rows, "")
+    )
     table = study_table(fig)
     assert table.startswith("| finding | study (MODEL.md §4) | reproduced |")
     assert "292 N at 19 ms" in table and "5.0 ms, 25.0 ms" in table
     pngs = write_figures(fig, tmp_path)
-    assert {p.name for p in pngs} >= {"falling_mass_mass.png", "sda_vs_dma.png", "dma_peak_vs_gamma.png",
-                                       "padding_vs_skull_limit.png", "sampling_period.png"}
+    assert {p.name for p in pngs} >= {
+        "falling_mass_mass.png",
+        "sda_vs_dma.png",
+        "dma_peak_vs_gamma.png",
+        "padding_vs_skull_limit.png",
+        "sampling_period.png",
+    }

@@ -72,9 +72,21 @@ def test_read_only_no_capabilities_and_client_publishing_refused(telemetry) -> N
     with websockets_sync.connect(telemetry.url, subprotocols=[SUBPROTOCOL], open_timeout=10) as ws:
         info = _recv_json(ws, "serverInfo")
         assert not set(info.get("capabilities", [])) & {
-            "clientPublish", "services", "parameters", "parametersSubscribe", "connectionGraph", "assets"}
-        ws.send(json.dumps({"op": "advertise", "channels": [
-            {"id": 7, "topic": "/command", "encoding": "json", "schemaName": "dmadrive.Command"}]}))
+            "clientPublish",
+            "services",
+            "parameters",
+            "parametersSubscribe",
+            "connectionGraph",
+            "assets",
+        }
+        ws.send(
+            json.dumps(
+                {
+                    "op": "advertise",
+                    "channels": [{"id": 7, "topic": "/command", "encoding": "json", "schemaName": "dmadrive.Command"}],
+                }
+            )
+        )
         status = _recv_json(ws, "status")
         assert status["level"] >= 1  # a warning or an error: refused
         ws.send(struct.pack("<BI", 0x01, 7) + b'{"tau_sun_nm": 1.0}')  # client message data
@@ -94,8 +106,17 @@ def test_subscribed_channel_gets_the_recorded_bodies_decimated_to_100_hz(telemet
         _recv_json(ws, "serverInfo")
         adv = _recv_json(ws, "advertise")
         channels = {c["topic"]: c for c in adv["channels"]}
-        assert {"/sun/feedback", "/ring/feedback", "/command", "/prms/force", "/observer", "/cycle/timing",
-                "/can/rx", "/can/tx", "/events"} <= set(channels)
+        assert {
+            "/sun/feedback",
+            "/ring/feedback",
+            "/command",
+            "/prms/force",
+            "/observer",
+            "/cycle/timing",
+            "/can/rx",
+            "/can/tx",
+            "/events",
+        } <= set(channels)
         assert channels["/events"]["schemaName"] == "foxglove.Log"
         force_id = channels["/prms/force"]["id"]
         ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": force_id}]}))

@@ -93,11 +93,13 @@ def commands_answering_incomplete_cycles(results: list[CycleResult]) -> list[tup
     return out
 
 
-@pytest.mark.parametrize("drop_rate,min_incomplete,mode,gamma", [
-    (0.01, 5, Mode.SDA_SUN, None), (0.10, 100, Mode.SDA_SUN, None), (0.10, 100, Mode.DMA, 0.5)])
-def test_frame_loss_never_commands_torque_on_a_cycle_without_data(tmp_path: Path, drop_rate: float,
-                                                                   min_incomplete: int, mode: Mode,
-                                                                   gamma: float | None) -> None:
+@pytest.mark.parametrize(
+    "drop_rate,min_incomplete,mode,gamma",
+    [(0.01, 5, Mode.SDA_SUN, None), (0.10, 100, Mode.SDA_SUN, None), (0.10, 100, Mode.DMA, 0.5)],
+)
+def test_frame_loss_never_commands_torque_on_a_cycle_without_data(
+    tmp_path: Path, drop_rate: float, min_incomplete: int, mode: Mode, gamma: float | None
+) -> None:
     cfg = fast_config()
     cfg.sim.faults.can_drop_rate = drop_rate
     res, backend = run_tapped(cfg, TrialSpec(mode, gamma, 0.001), tmp_path)
@@ -111,9 +113,15 @@ def test_frame_loss_never_commands_torque_on_a_cycle_without_data(tmp_path: Path
     assert res.status in ("completed", "invalid"), res.reason
     # cycles.csv says which cycles had no data: NaN time or NaN fields, and zero torque there.
     cyc = load_run(res.run_dir)["cycles"]
-    missing = [i for i in range(len(cyc["t_s"]))
-               if not (math.isfinite(cyc["t_s"][i]) and math.isfinite(cyc["sun_position_rad"][i])
-                       and math.isfinite(cyc["ring_position_rad"][i]))]
+    missing = [
+        i
+        for i in range(len(cyc["t_s"]))
+        if not (
+            math.isfinite(cyc["t_s"][i])
+            and math.isfinite(cyc["sun_position_rad"][i])
+            and math.isfinite(cyc["ring_position_rad"][i])
+        )
+    ]
     assert len(missing) >= min_incomplete
     assert all(cyc["tau_sun_nm"][i] == 0.0 and cyc["tau_ring_nm"][i] == 0.0 for i in missing)
 
@@ -133,7 +141,7 @@ def test_a_silent_sun_gets_zero_torque_until_the_abort(tmp_path: Path) -> None:
     res, backend = run_tapped(cfg, TrialSpec(Mode.SDA_SUN, None, 0.001), tmp_path)
     assert res.status == "aborted" and "sun controller lost" in (res.reason or "")
     first_silent = next(i for i, r in enumerate(backend.results) if r.sun is None and i > 5)
-    after = [r.command for r in backend.results[first_silent + 1:] if r.command is not None and r.command.sent]
+    after = [r.command for r in backend.results[first_silent + 1 :] if r.command is not None and r.command.sent]
     assert len(after) >= 9  # the cycles up to the abort, then the stop
     assert all((c.tau_sun_nm, c.tau_ring_nm) == (0.0, 0.0) for c in after)
     # ...and before the silence the approach was being driven.
@@ -153,7 +161,8 @@ class DampingSignError(Controller):
 
 
 def test_a_gain_error_that_drives_the_link_too_fast_aborts_before_contact_with_zero_torque(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     cfg = fast_config()
     monkeypatch.setattr(trial_module, "Controller", DampingSignError)
     res, backend = run_tapped(cfg, TrialSpec(Mode.SDA_SUN, None, 0.001), tmp_path)

@@ -77,8 +77,7 @@ def test_force_trace_keeps_counter_and_status() -> None:
 
 
 def _fig(**kw: float | None) -> TrialFigures:
-    base: dict = dict(contact_s=1.0, rise_s=1.002, peak_s=1.05, detected_s=1.004, speed_sample_s=0.9995,
-                      period_s=0.001)
+    base: dict = dict(contact_s=1.0, rise_s=1.002, peak_s=1.05, detected_s=1.004, speed_sample_s=0.9995, period_s=0.001)
     base.update(kw)
     return TrialFigures(**base)
 
@@ -96,8 +95,12 @@ def test_a_gap_over_the_peak_flags_the_peak_and_what_depends_on_it() -> None:
 
 def test_one_lost_sample_is_tolerated_anywhere_two_are_not() -> None:
     """One sample (0.5 ms) is the stream's resolution: a 2 % corrupt stream still measures."""
-    for g in (ForceGap(1.02, 1.021, 1), ForceGap(1.05, 1.051, 1), ForceGap(1.0015, 1.0025, 1),
-              ForceGap(1.0095, 1.0105, 1)):
+    for g in (
+        ForceGap(1.02, 1.021, 1),
+        ForceGap(1.05, 1.051, 1),
+        ForceGap(1.0015, 1.0025, 1),
+        ForceGap(1.0095, 1.0105, 1),
+    ):
         assert validity_flags(_fig(detected_s=1.01), [g], []) == {}, g
     assert "peak_force_n" in validity_flags(_fig(), [ForceGap(1.05, 1.0515, 2)], [])
     assert "contact" in validity_flags(_fig(), [ForceGap(1.0015, 1.003, 2)], [])

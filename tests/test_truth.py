@@ -31,9 +31,12 @@ def test_the_draw_is_within_tolerance_repeatable_and_not_nominal() -> None:
     s = cfg.sim
     for role in ("sun", "ring"):
         nom, true = getattr(cfg.actuator, role), getattr(a, role)
-        for field, tol in (("inertia_kgm2", s.inertia_tolerance), ("coulomb_nm", s.coulomb_tolerance),
-                           ("viscous_nms", s.viscous_tolerance),
-                           ("torque_constant_nm_per_a", s.torque_constant_tolerance)):
+        for field, tol in (
+            ("inertia_kgm2", s.inertia_tolerance),
+            ("coulomb_nm", s.coulomb_tolerance),
+            ("viscous_nms", s.viscous_tolerance),
+            ("torque_constant_nm_per_a", s.torque_constant_tolerance),
+        ):
             ratio = getattr(true, field) / getattr(nom, field)
             assert abs(ratio - 1.0) <= tol
             assert ratio != 1.0, f"{role}.{field} was not drawn"
@@ -91,12 +94,23 @@ def test_no_host_module_reads_the_true_values() -> None:
 def test_the_plant_moves_with_the_true_torque_constant_and_inertia() -> None:
     # Frictionless, no lag, no cogging: the acceleration under a current step is
     # M_true⁻¹ k_t,true i, not what the nominal values predict.
-    cfg = load_config(None, {
-        "actuator": {"sun": {"coulomb_nm": 0.0, "viscous_nms": 0.0}, "ring": {"coulomb_nm": 0.0, "viscous_nms": 0.0}},
-        "sim": {"current_loop_tau_s": 0.0, "current_noise_a": 0.0, "encoder_counts_per_rev": 0,
-                "cogging_torque_nm": 0.0, "velocity_window_s": 0.0},
-        "bench": {"start_angle_rad": -0.9},
-    })
+    cfg = load_config(
+        None,
+        {
+            "actuator": {
+                "sun": {"coulomb_nm": 0.0, "viscous_nms": 0.0},
+                "ring": {"coulomb_nm": 0.0, "viscous_nms": 0.0},
+            },
+            "sim": {
+                "current_loop_tau_s": 0.0,
+                "current_noise_a": 0.0,
+                "encoder_counts_per_rev": 0,
+                "cogging_torque_nm": 0.0,
+                "velocity_window_s": 0.0,
+            },
+            "bench": {"start_angle_rad": -0.9},
+        },
+    )
     plant = DmaPlant(cfg)
     truth = plant.true_params
     i = np.array([0.3, 0.2])
@@ -108,17 +122,23 @@ def test_the_plant_moves_with_the_true_torque_constant_and_inertia() -> None:
     acc = np.linalg.solve(mass_matrix(truth.actuator(cfg.actuator.params()), cfg.bench.link_inertia_kgm2), kt * i)
     speeds = np.array([plant.sun_axis.measure()[1], plant.ring_axis.measure()[1]])
     assert speeds == pytest.approx(acc * 0.02, rel=1e-9)
-    nominal = np.linalg.solve(mass_matrix(cfg.actuator.params(), cfg.bench.link_inertia_kgm2),
-                              np.array([cfg.actuator.sun.torque_constant_nm_per_a,
-                                        cfg.actuator.ring.torque_constant_nm_per_a]) * i)
+    nominal = np.linalg.solve(
+        mass_matrix(cfg.actuator.params(), cfg.bench.link_inertia_kgm2),
+        np.array([cfg.actuator.sun.torque_constant_nm_per_a, cfg.actuator.ring.torque_constant_nm_per_a]) * i,
+    )
     assert not np.allclose(speeds, nominal * 0.02, rtol=1e-3)
 
 
 @pytest.mark.parametrize("period_s", [1e-3, 2e-3, 5e-3])
 def test_the_drive_reports_speed_from_two_quantised_readings(period_s: float) -> None:
     counts = 4096
-    cfg = load_config(None, {"sim": {"encoder_counts_per_rev": counts, "velocity_window_s": 1e-3},
-                             "experiment": {"period_ms": period_s * 1e3}})
+    cfg = load_config(
+        None,
+        {
+            "sim": {"encoder_counts_per_rev": counts, "velocity_window_s": 1e-3},
+            "experiment": {"period_ms": period_s * 1e3},
+        },
+    )
     plant = DmaPlant(cfg)
     assert plant.sun_axis.measure()[1] == 0.0  # at rest before the first period
     plant.sun_axis.command_current(1.0)
@@ -152,8 +172,10 @@ def test_the_current_sensor_reads_with_its_offset() -> None:
 def test_cogging_pulls_a_frictionless_rotor_toward_its_detents() -> None:
     # No friction, no current: only cogging acts, so a rotor starting off a detent moves,
     # and the ideal bench's rotor does not.
-    base = {"actuator": {"sun": {"coulomb_nm": 0.0, "viscous_nms": 0.0}, "ring": {"coulomb_nm": 0.0, "viscous_nms": 0.0}},
-            "sim": {"current_offset_a": 0.0, "current_noise_a": 0.0}}
+    base = {
+        "actuator": {"sun": {"coulomb_nm": 0.0, "viscous_nms": 0.0}, "ring": {"coulomb_nm": 0.0, "viscous_nms": 0.0}},
+        "sim": {"current_offset_a": 0.0, "current_noise_a": 0.0},
+    }
     plant = DmaPlant(load_config(None, base))
     ideal = DmaPlant(load_config(None, {**base, "sim": {**base["sim"], "ideal": True}}))
     for p in (plant, ideal):
@@ -172,8 +194,9 @@ TODAY_SUBSET = [("sda-sun", None, 0.001), ("sda-ring", None, 0.002), ("dma", 0.8
 
 
 @pytest.mark.parametrize(("mode", "gamma", "period_s"), TODAY_SUBSET)
-def test_ideal_with_cutoff_gives_back_todays_campaign_figures(tmp_path: Path, mode: str, gamma: float | None,
-                                                              period_s: float) -> None:
+def test_ideal_with_cutoff_gives_back_todays_campaign_figures(
+    tmp_path: Path, mode: str, gamma: float | None, period_s: float
+) -> None:
     want = next(t for t in TODAY["trials"] if (t["mode"], t["gamma"], t["period_s"]) == (mode, gamma, period_s))
     cfg = load_config(None, {"sim": {"ideal": True}, "experiment": {"reaction": "cutoff"}})
     got = asyncio.run(run_trial(cfg, TrialSpec(Mode(mode), gamma, period_s), tmp_path))

@@ -70,12 +70,19 @@ def test_the_exact_bench_lets_a_faster_observer_through(tmp_path: Path, sda_sun_
 
 def test_write_tuned_keeps_the_file_and_replaces_the_same_period(tmp_path: Path) -> None:
     path = tmp_path / "bench.toml"
-    path.write_text("# our bench\n[target]\nk_h_n_per_m = 20000.0  # the stiff spring\n\n"
-                    "[[observer.tuned]]\nperiod_ms = 1.0\ntime_constant_cycles = 9.0\nfree_motion_band_n = 1.0\n\n"
-                    "[[observer.tuned]]\nperiod_ms = 5.0\ntime_constant_cycles = 7.0\nfree_motion_band_n = 2.0\n",
-                    encoding="utf-8")
-    write_tuned(path, [TunedObserver(period_ms=1.0, time_constant_cycles=3.0, free_motion_band_n=6.0),
-                       TunedObserver(period_ms=2.0, time_constant_cycles=1.0, free_motion_band_n=7.0)])
+    path.write_text(
+        "# our bench\n[target]\nk_h_n_per_m = 20000.0  # the stiff spring\n\n"
+        "[[observer.tuned]]\nperiod_ms = 1.0\ntime_constant_cycles = 9.0\nfree_motion_band_n = 1.0\n\n"
+        "[[observer.tuned]]\nperiod_ms = 5.0\ntime_constant_cycles = 7.0\nfree_motion_band_n = 2.0\n",
+        encoding="utf-8",
+    )
+    write_tuned(
+        path,
+        [
+            TunedObserver(period_ms=1.0, time_constant_cycles=3.0, free_motion_band_n=6.0),
+            TunedObserver(period_ms=2.0, time_constant_cycles=1.0, free_motion_band_n=7.0),
+        ],
+    )
     text = path.read_text(encoding="utf-8")
     assert "# our bench" in text and "# the stiff spring" in text
     cfg = load_config(path)
@@ -88,8 +95,9 @@ def test_write_tuned_keeps_the_file_and_replaces_the_same_period(tmp_path: Path)
 def test_trials_use_the_tuned_observer_for_their_period(tmp_path: Path) -> None:
     spec = TrialSpec(Mode.SDA_SUN, None, 0.002, reaction="on-detection")
     slow = asyncio.run(run_trial(load_config(None), spec, tmp_path))
-    fast_cfg = load_config(None, {"observer": {"tuned": [
-        {"period_ms": 2.0, "time_constant_cycles": 1.0, "free_motion_band_n": 7.0}]}})
+    fast_cfg = load_config(
+        None, {"observer": {"tuned": [{"period_ms": 2.0, "time_constant_cycles": 1.0, "free_motion_band_n": 7.0}]}}
+    )
     fast = asyncio.run(run_trial(fast_cfg, spec, tmp_path))
     assert json.loads((Path(fast.run_dir) / "config.json").read_text())["observer"]["tuned"][0]["period_ms"] == 2.0
     assert fast.detection_delay_s < slow.detection_delay_s
@@ -97,8 +105,10 @@ def test_trials_use_the_tuned_observer_for_their_period(tmp_path: Path) -> None:
 
 def test_cli_tunes_one_period_and_writes_the_config(tmp_path: Path) -> None:
     path = tmp_path / "tuned.toml"
-    res = CliRunner().invoke(app, ["tune-observer", "--period-ms", "5", "--write-config", str(path),
-                                   "--out", str(tmp_path / "runs"), "--json"])
+    res = CliRunner().invoke(
+        app,
+        ["tune-observer", "--period-ms", "5", "--write-config", str(path), "--out", str(tmp_path / "runs"), "--json"],
+    )
     assert res.exit_code == 0, res.output
     out = json.loads(res.stdout)
     (period,) = out["periods"]

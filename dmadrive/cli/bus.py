@@ -113,14 +113,18 @@ async def scan_link(link: CanLink, cfg: Config, listen_s: float) -> list[dict[st
 @bus_app.command("scan")
 def scan_cmd(
     interface: str = typer.Option(
-        None, "--interface",
+        None,
+        "--interface",
         help="python-can interface (socketcan, pcan, socketcand, ...); default: the config's [can] if the file "
-        "has one, else the simulated controllers"),
+        "has one, else the simulated controllers",
+    ),
     channel: str = typer.Option(None, "--channel", help="python-can channel (default from the config's [can])"),
     bitrate: int = typer.Option(None, "--bitrate", help="bit rate, bit/s (interfaces that set it)"),
     host: str = typer.Option(None, "--host", help="host of a network interface (socketcand)"),
     port: int = typer.Option(None, "--port", help="port of a network interface (socketcand)"),
-    listen: float = typer.Option(None, "--listen", help="how long to listen, s (default 1.5 heartbeat periods + 50 ms)"),
+    listen: float = typer.Option(
+        None, "--listen", help="how long to listen, s (default 1.5 heartbeat periods + 50 ms)"
+    ),
     config: Path = CONFIG_OPTION,
     json_out: bool = JSON_OPTION,
 ) -> None:
@@ -150,17 +154,22 @@ def scan_cmd(
             bus.shutdown()
     verdict = scan_verdict(controllers)
     if json_out:
-        echo_json({"controllers": controllers, **where, "listened_s": listen_s, "ok": verdict.ok,
-                   "verdict": verdict.text})
+        echo_json(
+            {"controllers": controllers, **where, "listened_s": listen_s, "ok": verdict.ok, "verdict": verdict.text}
+        )
     else:
-        typer.echo(f"{where['interface']}" + (f" {where['channel']}" if where["channel"] else "")
-                   + f": listened {listen_s:g} s")
+        typer.echo(
+            f"{where['interface']}"
+            + (f" {where['channel']}" if where["channel"] else "")
+            + f": listened {listen_s:g} s"
+        )
         if not controllers:
             typer.echo("no controller heard (no HEARTBEAT frames)")
         for c in controllers:
             faults = f"  faults {'|'.join(c['faults'])}" if c["faults"] else ""
-            typer.echo(f"  node {c['node_id']:2d}  {c['role']:<7s} {c['state']:<8s} "
-                       f"protocol v{c['protocol_version']}{faults}")
+            typer.echo(
+                f"  node {c['node_id']:2d}  {c['role']:<7s} {c['state']:<8s} protocol v{c['protocol_version']}{faults}"
+            )
         typer.echo(verdict.text)
     if not verdict.ok:
         raise CommandFailed()
@@ -172,12 +181,22 @@ def scan_cmd(
 @app.command("timing")
 def timing_cmd(
     rate: float = typer.Option(1000.0, "--rate", help="cycle rate, Hz"),
-    duration: float = typer.Option(10.0, "--duration", help="how long to run the loop, s (each baseline takes about as long again)"),
-    fifo: bool = typer.Option(True, "--fifo/--no-fifo", help="request SCHED_FIFO for the host loop (the bench process always asks for it; "
-        "the output says what each got)"),
+    duration: float = typer.Option(
+        10.0, "--duration", help="how long to run the loop, s (each baseline takes about as long again)"
+    ),
+    fifo: bool = typer.Option(
+        True,
+        "--fifo/--no-fifo",
+        help="request SCHED_FIFO for the host loop (the bench process always asks for it; "
+        "the output says what each got)",
+    ),
     gc_pause: bool = typer.Option(True, "--gc-pause/--no-gc-pause", help="keep garbage collection out of the loop"),
-    bench: str = typer.Option("process", "--bench", help="where the simulated controllers run: 'process' (their own, as the sim backend runs them) "
-        "or 'thread' (a thread of this process)"),
+    bench: str = typer.Option(
+        "process",
+        "--bench",
+        help="where the simulated controllers run: 'process' (their own, as the sim backend runs them) "
+        "or 'thread' (a thread of this process)",
+    ),
     config: Path = CONFIG_OPTION,
     json_out: bool = JSON_OPTION,
 ) -> None:

@@ -108,8 +108,14 @@ def run_cli(app: Any, argv: Sequence[str] | None = None) -> int:
     except Interrupted as exc:
         what = str(exc)
         if json_mode:
-            echo_json({"error": what, "field": None, "signal": stop_signals.exit_code() - 128,
-                       "run_dir": str(exc.run_dir) if exc.run_dir else None})
+            echo_json(
+                {
+                    "error": what,
+                    "field": None,
+                    "signal": stop_signals.exit_code() - 128,
+                    "run_dir": str(exc.run_dir) if exc.run_dir else None,
+                }
+            )
         else:
             # "interrupted" first whatever stopped it, so one pattern finds the line in a log.
             sig = stop_signals.received()

@@ -17,8 +17,13 @@ RUN_ARGUMENT = typer.Argument(None, help="A recorded trial to replay (path or na
 
 
 @app.command("console")
-def console_cmd(run: str = RUN_ARGUMENT, url: str = URL_OPTION, demo: bool = DEMO_OPTION,
-                speed: float = SPEED_OPTION, out: Path = OUT_OPTION) -> None:
+def console_cmd(
+    run: str = RUN_ARGUMENT,
+    url: str = URL_OPTION,
+    demo: bool = DEMO_OPTION,
+    speed: float = SPEED_OPTION,
+    out: Path = OUT_OPTION,
+) -> None:
     """Watch an experiment: force, speeds, currents, controller states, cycle timing, events,
     the result beside the model. Read-only: it cannot command anything. Quit with q."""
     from ..console.sources import DemoSource, ReplaySource, TelemetrySource

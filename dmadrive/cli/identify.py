@@ -140,8 +140,10 @@ def plot_fit(path: Path, t_s: Any, force_n: Any, fit: Identification) -> Path:
     ax.axvline(fit.contact_time_s, color="C0", ls="--", lw=0.8, label=f"contact {fit.contact_time_s:.4f} s")
     ax.axvspan(lo, hi, color="C1", alpha=0.06, label="fitted window")
     ax.set_ylabel("force F_s, N")
-    ax.set_title(f"k_d = {fit.k_d_n_per_m:.4g} N/m, c_d = {fit.c_d_n_s_per_m:.3g} N·s/m, m_h = {fit.m_h_kg:.3g} kg"
-                 f"  (rms {fit.rms_error_n:.2g} N)")
+    ax.set_title(
+        f"k_d = {fit.k_d_n_per_m:.4g} N/m, c_d = {fit.c_d_n_s_per_m:.3g} N·s/m, m_h = {fit.m_h_kg:.3g} kg"
+        f"  (rms {fit.rms_error_n:.2g} N)"
+    )
     ax.legend(loc="upper right", fontsize=8)
     trace_in_window = np.interp(fit.t_s, t_s, force_n)
     res.plot(fit.t_s, trace_in_window - fit.model_force_n, lw=0.8, color="0.3")
@@ -169,21 +171,25 @@ def _format(fit: Identification, seconds: float) -> list[str]:
 @app.command("identify")
 def identify(
     trace: Annotated[Path, typer.Argument(help="CSV with t_s,force_n (any rate), or a run folder")],
-    mass: Annotated[float | None, typer.Option(
-        "--mass", help="the dropped mass, kg (a ball-drop run folder gives it)")] = None,
+    mass: Annotated[
+        float | None, typer.Option("--mass", help="the dropped mass, kg (a ball-drop run folder gives it)")
+    ] = None,
     speed: Annotated[float | None, typer.Option("--speed", help="its speed at contact, m/s (or --height)")] = None,
-    height: Annotated[float | None, typer.Option(
-        "--height", help="its free-fall height above the target, m")] = None,
-    k_h: Annotated[float | None, typer.Option(
-        "--k-h", help="PRMS spring stiffness k_h, N/m (default: the run's, or --config's)")] = None,
+    height: Annotated[float | None, typer.Option("--height", help="its free-fall height above the target, m")] = None,
+    k_h: Annotated[
+        float | None, typer.Option("--k-h", help="PRMS spring stiffness k_h, N/m (default: the run's, or --config's)")
+    ] = None,
     config: Path = CONFIG_OPTION,
     plot: Annotated[Path | None, typer.Option("--plot", help="write the trace and the fit to this PNG")] = None,
-    write_config: Annotated[Path | None, typer.Option(
-        "--write-config", help="store the result as the target section of this TOML config")] = None,
-    popsize: Annotated[int, typer.Option(
-        "--popsize", min=4, help="differential evolution: population per parameter")] = FitOptions.popsize,
-    maxiter: Annotated[int, typer.Option(
-        "--maxiter", min=1, help="differential evolution: generations at most")] = FitOptions.maxiter,
+    write_config: Annotated[
+        Path | None, typer.Option("--write-config", help="store the result as the target section of this TOML config")
+    ] = None,
+    popsize: Annotated[
+        int, typer.Option("--popsize", min=4, help="differential evolution: population per parameter")
+    ] = FitOptions.popsize,
+    maxiter: Annotated[
+        int, typer.Option("--maxiter", min=1, help="differential evolution: generations at most")
+    ] = FitOptions.maxiter,
     seed: Annotated[int, typer.Option("--seed", help="differential evolution: random seed")] = 0,
     json_out: bool = JSON_OPTION,
 ) -> None:
@@ -209,9 +215,16 @@ def identify(
     if write_config is not None:
         write_target_config(write_config, fit)
     if json_out:
-        echo_json({**fit.as_dict(), "fit_time_s": seconds, "trace": str(trace), "rows_dropped": dropped,
-                   "plot": None if plot is None else str(plot),
-                   "config_written": None if write_config is None else str(write_config)})
+        echo_json(
+            {
+                **fit.as_dict(),
+                "fit_time_s": seconds,
+                "trace": str(trace),
+                "rows_dropped": dropped,
+                "plot": None if plot is None else str(plot),
+                "config_written": None if write_config is None else str(write_config),
+            }
+        )
         return
     typer.echo(f"trace: {trace} ({t.size} samples" + (f", {dropped} malformed rows dropped)" if dropped else ")"))
     typer.echo(f"drop: {setup.mass_kg:g} kg at {setup.speed_m_s:.4g} m/s onto k_h = {setup.k_h_n_per_m:g} N/m")
@@ -227,9 +240,17 @@ def _fit(t: Any, f: Any, setup: DropSetup, options: FitOptions, *, quiet: bool) 
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                   transient=True, disable=quiet, console=Console(stderr=True))
+    bar = Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        transient=True,
+        disable=quiet,
+        console=Console(stderr=True),
+    )
     task = bar.add_task("identify: global search", total=options.maxiter)
     with bar:
-        return identify_drop(t, f, setup, options=options,
-                             progress=lambda done, total: bar.update(task, completed=done, total=total))
+        return identify_drop(
+            t, f, setup, options=options, progress=lambda done, total: bar.update(task, completed=done, total=total)
+        )

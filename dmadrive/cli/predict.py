@@ -39,7 +39,9 @@ MODES = ("dma", "sda-sun", "sda-ring", "sda")
 
 
 def _mode_option() -> Any:
-    return typer.Option(None, "--mode", help="dma | sda-sun | sda-ring | sda: the bench's link and actuator (not with --mass).")
+    return typer.Option(
+        None, "--mode", help="dma | sda-sun | sda-ring | sda: the bench's link and actuator (not with --mass)."
+    )
 
 
 PAYLOAD = typer.Option(None, "--payload", help="M_pl at the tip, kg (bench modes; default: the config's).")
@@ -48,10 +50,16 @@ FRICTION = typer.Option(True, "--friction/--no-friction", help="actuator frictio
 M_H = typer.Option(None, "--m-h", help="PRMS plate mass m_h, kg (default 0.46).")
 K_D = typer.Option(None, "--k-d", help="soft layer stiffness k_d, N/m (default 330000).")
 C_D = typer.Option(None, "--c-d", help="soft layer damping c_d, N·s/m (default 34).")
-PADDING = typer.Option(None, "--padding", help="padding stiffness k_r on the robot, N/m, in series with the soft layer.")
+PADDING = typer.Option(
+    None, "--padding", help="padding stiffness k_r on the robot, N/m, in series with the soft layer."
+)
 PADDING_DAMPING = typer.Option(None, "--padding-damping", help="padding damping c_r, N·s/m (default: none of its own).")
-GRAVITY = typer.Option(None, "--gravity/--no-gravity", help="gravity along the contact (default: on for --mass, off for bench modes).")
-MOTOR_INERTIA = typer.Option(None, "--motor-inertia", help="--mode sda: motor inertia, kg·m² (default: the sun motor's).")
+GRAVITY = typer.Option(
+    None, "--gravity/--no-gravity", help="gravity along the contact (default: on for --mass, off for bench modes)."
+)
+MOTOR_INERTIA = typer.Option(
+    None, "--motor-inertia", help="--mode sda: motor inertia, kg·m² (default: the sun motor's)."
+)
 GEAR_RATIO = typer.Option(None, "--gear-ratio", help="--mode sda: gear ratio N (default: the sun path's).")
 MOTOR_VISCOUS = typer.Option(0.0, "--motor-viscous", help="--mode sda: motor viscous friction, N·m·s/rad.")
 MOTOR_COULOMB = typer.Option(0.0, "--motor-coulomb", help="--mode sda: motor Coulomb friction, N·m.")
@@ -133,7 +141,9 @@ def _robot_case(cfg: Config, robot: _Robot, mass_kg: float | None) -> CollisionC
         raise UserError(str(exc)) from None
 
 
-def _target(cfg_path: Path | None, cfg: Config, k_h: float | None, m_h: float | None, k_d: float | None, c_d: float | None) -> TargetParams:
+def _target(
+    cfg_path: Path | None, cfg: Config, k_h: float | None, m_h: float | None, k_d: float | None, c_d: float | None
+) -> TargetParams:
     base = cfg.target.params() if cfg_path is not None else DEFAULT_TARGET
     require_positive(k_h, "--k-h")
     require_positive(m_h, "--m-h")
@@ -182,13 +192,16 @@ def predict(
     gamma: float = GAMMA,
     friction: bool = FRICTION,
     k_h: float = typer.Option(
-        None, "--k-h",
-        help="PRMS spring stiffness k_h, N/m (default 50000, the falling-mass study's; `run` uses the bench's 10000)."),
+        None,
+        "--k-h",
+        help="PRMS spring stiffness k_h, N/m (default 50000, the falling-mass study's; `run` uses the bench's 10000).",
+    ),
     m_h: float = M_H,
     k_d: float = K_D,
     c_d: float = C_D,
     speed: float = typer.Option(
-        0.5, "--speed", help="speed at contact, m/s (0.5, the falling-mass study's; `run` uses 0.4)."),
+        0.5, "--speed", help="speed at contact, m/s (0.5, the falling-mass study's; `run` uses 0.4)."
+    ),
     padding: float = PADDING,
     padding_damping: float = PADDING_DAMPING,
     gravity: bool = GRAVITY,
@@ -256,7 +269,13 @@ def _two_dof(cfg: Config, robot: _Robot, case: CollisionCase, target: TargetPara
         )
     link = _link(cfg, robot)
     r = simulate_passive_collision(
-        act, link, target, mode=case.mode, v0_m_s=speed, gamma0=case.gamma if case.mode == "dma" else None, gravity=case.gravity
+        act,
+        link,
+        target,
+        mode=case.mode,
+        v0_m_s=speed,
+        gamma0=case.gamma if case.mode == "dma" else None,
+        gravity=case.gravity,
     )
     return _Outcome(float(r.peak_force_n), float(r.time_to_peak_s), int(r.contacts), float(np.max(r.contact_force_n)))
 
@@ -294,14 +313,16 @@ def _print_prediction(out: dict[str, Any]) -> None:
         robot += f", γ = {out['gamma']:.3f}"
     lines = [
         f"robot      {robot}, m_r = {out['robot_mass_kg']:.2f} kg, {out['speed_m_s']:g} m/s, "
-            f"gravity {'on' if out['gravity'] else 'off'}",
+        f"gravity {'on' if out['gravity'] else 'off'}",
         f"friction   c_act = {out['tip_damping_n_s_per_m']:.1f} N·s/m, F_c = {out['tip_coulomb_n']:.1f} N at the tip",
         f"target     k_h = {t['k_h_n_per_m']:g} N/m, m_h = {t['m_h_kg']:g} kg, "
-            f"k_d = {t['k_d_n_per_m']:g} N/m, c_d = {t['c_d_n_s_per_m']:g} N·s/m",
+        f"k_d = {t['k_d_n_per_m']:g} N/m, c_d = {t['c_d_n_s_per_m']:g} N·s/m",
     ]
     if out["padding"] is not None:
         c_r = out["padding"]["c_r_n_s_per_m"]
-        lines.append(f"padding    k_r = {out['padding']['k_r_n_per_m']:g} N/m" + (f", c_r = {c_r:g} N·s/m" if c_r else ""))
+        lines.append(
+            f"padding    k_r = {out['padding']['k_r_n_per_m']:g} N/m" + (f", c_r = {c_r:g} N·s/m" if c_r else "")
+        )
     lines.append(f"model      {out['model']} ({out['dynamics']}), {out['contacts']} contact phase(s)")
     lines.append(f"peak       {out['peak_force_n']:.1f} N  (PRMS spring force F_s)")
     lines.append(f"time       {_ms(out['time_to_peak_s'])} after first contact")
@@ -337,7 +358,9 @@ def sweep(
     gear_ratio: float = GEAR_RATIO,
     motor_viscous: float = MOTOR_VISCOUS,
     motor_coulomb: float = MOTOR_COULOMB,
-    adaptive: bool = typer.Option(False, "--adaptive", help="simulate each case with solve_ivp instead of the vectorised exact sweep."),
+    adaptive: bool = typer.Option(
+        False, "--adaptive", help="simulate each case with solve_ivp instead of the vectorised exact sweep."
+    ),
     csv_file: Path = typer.Option(None, "--csv", help="write the rows to this CSV file."),
     plot_file: Path = typer.Option(None, "--plot", help="write the study's style of figure to this PNG."),
     config: Path = CONFIG_OPTION,
@@ -366,7 +389,13 @@ def sweep(
     # a falling mass weighs m_r g (None: the models' own form); the bench link its payload
     weight = None if cases[0].weight_n is None else np.array([c.weight_n for c, _, _ in grid])
     common: dict[str, Any] = dict(  # keyword arguments shared by both models' sweeps
-        m_h_kg=base.m_h, k_d_n_per_m=base.k_d, c_d_n_s_per_m=base.c_d, gravity=grav, coulomb_n=coulomb, padding=pad, weight_n=weight
+        m_h_kg=base.m_h,
+        k_d_n_per_m=base.k_d,
+        c_d_n_s_per_m=base.c_d,
+        gravity=grav,
+        coulomb_n=coulomb,
+        padding=pad,
+        weight_n=weight,
     )
     cf_peak, cf_time = closed_form_sweep(m_r, kh, v0, c_extra_n_s_per_m=c_act, **common)
     sim_peak, sim_time, contacts = _simulate_grid(grid, base, pad, m_r, kh, v0, c_act, common, adaptive, json_out)
@@ -379,7 +408,11 @@ def sweep(
                 "k_h_n_per_m": k,
                 "speed_m_s": v,
                 "closed_form": {"peak_force_n": float(cf_peak[i]), "time_to_peak_s": float(cf_time[i])},
-                "simulation": {"peak_force_n": float(sim_peak[i]), "time_to_peak_s": float(sim_time[i]), "contacts": int(contacts[i])},
+                "simulation": {
+                    "peak_force_n": float(sim_peak[i]),
+                    "time_to_peak_s": float(sim_time[i]),
+                    "contacts": int(contacts[i]),
+                },
                 "force_diff_pct": _pct(cf_peak[i], sim_peak[i]),
                 "time_diff_pct": _pct(cf_time[i], sim_time[i]),
             }
@@ -412,7 +445,11 @@ def _simulate_grid(grid, base: TargetParams, pad, m_r, kh, v0, c_act, common, ad
 
     # The bar goes to stderr so that --json output stays one clean object on stdout.
     progress = Progress(
-        TextColumn("simulating {task.fields[n]} cases"), BarColumn(), TimeElapsedColumn(), console=Console(stderr=True), transient=True
+        TextColumn("simulating {task.fields[n]} cases"),
+        BarColumn(),
+        TimeElapsedColumn(),
+        console=Console(stderr=True),
+        transient=True,
     )
     with progress:
         task = progress.add_task("sweep", total=1.0, n=len(grid))
@@ -457,7 +494,7 @@ def _print_sweep(out: dict[str, Any]) -> None:
     table = Table(
         title="closed form vs switching simulation: peak of the PRMS spring force F_s",
         caption="m_r kg, k_h kN/m, v m/s, F N, t ms from first contact; "
-            "Δ = closed form − simulation, in % of the simulation",
+        "Δ = closed form − simulation, in % of the simulation",
         box=box.SIMPLE_HEAD,
     )
     for col in ("m_r", "k_h", "v", "F closed", "t closed", "F sim", "t sim", "contacts", "ΔF %", "Δt %"):
@@ -483,7 +520,7 @@ def _print_sweep(out: dict[str, Any]) -> None:
     console.print(
         f"mean |ΔF| {out['mae_force_pct']:.2f} % (max {out['max_force_diff_pct']:.1f} %), "
         f"mean |Δt| {out['mae_time_pct']:.2f} % (max {out['max_time_diff_pct']:.1f} %); "
-            f"gravity {'on' if out['gravity'] else 'off'}"
+        f"gravity {'on' if out['gravity'] else 'off'}"
     )
 
 
@@ -534,7 +571,9 @@ def _plot(path: Path, rows: list[dict[str, Any]], gravity: bool) -> None:
     masses = sorted({r["robot_mass_kg"] for r in rows})
     speeds = sorted({r["speed_m_s"] for r in rows})
     by_mass = len(masses) > 1
-    x_key, x_label = ("robot_mass_kg", "robot mass m_r (kg)") if by_mass else ("k_h_n_per_m", "PRMS stiffness k_h (kN/m)")
+    x_key, x_label = (
+        ("robot_mass_kg", "robot mass m_r (kg)") if by_mass else ("k_h_n_per_m", "PRMS stiffness k_h (kN/m)")
+    )
     line_key = "k_h_n_per_m" if by_mass else "speed_m_s"
     panels = speeds if by_mass else [None]
     fig, axes = plt.subplots(2, len(panels), figsize=(4.2 * len(panels), 6.4), squeeze=False, sharex=True)
@@ -548,8 +587,12 @@ def _plot(path: Path, rows: list[dict[str, Any]], gravity: bool) -> None:
             label = f"k_h {lv / 1e3:g} kN/m" if by_mass else f"{lv:g} m/s"
             for row, key, scale in ((0, "peak_force_n", 1.0), (1, "time_to_peak_s", 1e3)):
                 ax = axes[row][col]
-                ax.plot(x, [r["simulation"][key] * scale for r in pts], "-o", color=color, ms=3, label=label + " simulation")
-                ax.plot(x, [r["closed_form"][key] * scale for r in pts], "--", color=color, label=label + " closed form")
+                ax.plot(
+                    x, [r["simulation"][key] * scale for r in pts], "-o", color=color, ms=3, label=label + " simulation"
+                )
+                ax.plot(
+                    x, [r["closed_form"][key] * scale for r in pts], "--", color=color, label=label + " closed form"
+                )
         axes[0][col].set_title(f"v₀ = {v:g} m/s" if v is not None else f"m_r = {masses[0]:.2f} kg")
         axes[1][col].set_xlabel(x_label)
     axes[0][0].set_ylabel("peak force F_s (N)")
@@ -573,7 +616,9 @@ def safe_speed(
     mass: float = typer.Option(..., "--mass", help="effective robot mass m_R at the contact point, kg."),
     region: str = typer.Option(..., "--body-region", help="ISO/TS 15066 body region (e.g. hand, chest, skull)."),
     gravity: bool = typer.Option(
-        False, "--gravity/--no-gravity", help="gravity along the contact in the simulation (default off: the ISO formula has none)."
+        False,
+        "--gravity/--no-gravity",
+        help="gravity along the contact in the simulation (default off: the ISO formula has none).",
     ),
     json_out: bool = JSON_OPTION,
 ) -> None:
@@ -608,7 +653,7 @@ def safe_speed(
         "\n".join(
             [
                 f"region     {reg.name} ({reg.description}): K = {reg.stiffness_n_per_m / 1e3:g} N/mm, "
-                    f"m_H = {reg.effective_mass_kg:g} kg",
+                f"m_H = {reg.effective_mass_kg:g} kg",
                 f"limit      {reg.transient_limit_n:.0f} N transient ({reg.quasi_static_limit_n:.0f} N quasi-static)",
                 f"robot      m_R = {mass:g} kg, μ = {out['reduced_mass_kg']:.3f} kg",
                 f"ISO        {iso:.3f} m/s  (v = F_max / √(μ K))",

@@ -63,9 +63,11 @@ class _Summary:
 @prms_app.command("stream")
 def stream(
     port: str = typer.Option(
-        None, "--port",
+        None,
+        "--port",
         help="pyserial URL (/dev/ttyUSB0, socket://host:port, rfc2217://...). Default: the config's [prms] url if "
-        "the file has one, else the simulated device."),
+        "the file has one, else the simulated device.",
+    ),
     duration: float = typer.Option(5.0, "--duration", help="How long to read, s."),
     config: Path = CONFIG_OPTION,
     json_out: bool = JSON_OPTION,
@@ -131,7 +133,20 @@ async def _stream(cfg: Config, port: str | None, duration_s: float, live: bool) 
         "samples": n,
         "rate_hz": rate_hz,
         "wall_rate_hz": n / elapsed_s if elapsed_s > 0 else math.nan,
-        **{k: stats[k] for k in ("lost", "crc_errors", "gaps", "resyncs", "skipped_bytes", "sequence_resets", "stalls", "disconnects", "reconnects")},
+        **{
+            k: stats[k]
+            for k in (
+                "lost",
+                "crc_errors",
+                "gaps",
+                "resyncs",
+                "skipped_bytes",
+                "sequence_resets",
+                "stalls",
+                "disconnects",
+                "reconnects",
+            )
+        },
         "force_min_n": summary.force_min_n if n else math.nan,
         "force_max_n": summary.force_max_n if n else math.nan,
     }

@@ -63,35 +63,50 @@ def bus_named_but_unused(config: Path | None, backend_opt: str | None, kind: str
     chosen: ``[backend] kind`` in the file or ``--backend``."""
     if config is None or backend_opt is not None or kind != "sim" or file_names(config, "backend", "kind"):
         return None
-    named = [name for name, present in (("[can]", file_names(config, "can")),
-                                        ("[prms] url", file_names(config, "prms", "url"))) if present]
+    named = [
+        name
+        for name, present in (("[can]", file_names(config, "can")), ("[prms] url", file_names(config, "prms", "url")))
+        if present
+    ]
     if not named:
         return None
-    return (f"{config} names a bus ({' and '.join(named)}) but no backend: add [backend] kind = \"hardware\" "
-            f"(or --backend hardware) to run on it, or --backend sim to run on the in-process simulated bench")
+    return (
+        f'{config} names a bus ({" and ".join(named)}) but no backend: add [backend] kind = "hardware" '
+        f"(or --backend hardware) to run on it, or --backend sim to run on the in-process simulated bench"
+    )
 
 
 @app.command("run")
 def run(
     kind: Kind = typer.Argument(..., help="sda-sun, sda-ring, dma, sampling-rate, all (the campaign), or ball-drop"),
     backend: str = typer.Option(
-        None, "--backend", help="sim or hardware (default: the config's [backend] kind, else sim)"),
+        None, "--backend", help="sim or hardware (default: the config's [backend] kind, else sim)"
+    ),
     config: Path = CONFIG_OPTION,
     speed: float = typer.Option(
-        None, "--speed",
+        None,
+        "--speed",
         help="tip speed at contact, m/s (default 0.4, the bench's; `predict` defaults to 0.5, "
-        "the falling-mass study's)"),
+        "the falling-mass study's)",
+    ),
     gamma: list[str] = typer.Option(
-        None, "--gamma", help="γ for dma; repeat or give a list: --gamma 0,0.2,0.5 (default γ_opt)"),
+        None, "--gamma", help="γ for dma; repeat or give a list: --gamma 0,0.2,0.5 (default γ_opt)"
+    ),
     period_ms: float = typer.Option(None, "--period-ms", help="control period, ms: 1, 2, 5 (default 1)"),
     k_h: float = typer.Option(
-        None, "--k-h", help="PRMS spring stiffness, N/m (default 10 000, the bench's; `predict` defaults to 50 000)"),
+        None, "--k-h", help="PRMS spring stiffness, N/m (default 10 000, the bench's; `predict` defaults to 50 000)"
+    ),
     repeats: int = typer.Option(
-        1, "--repeats", min=1, help="trials per setting; repeat r runs with seed [sim] seed + r"),
+        1, "--repeats", min=1, help="trials per setting; repeat r runs with seed [sim] seed + r"
+    ),
     clock: str = typer.Option(None, "--clock", help="sim: lockstep (default) or realtime"),
-    reaction: str = typer.Option(None, "--reaction", help="cutoff (torque zero just before contact) or "
-                                 "on-detection (track through contact, zero once detected); default: "
-                                 "on-detection for sampling-rate, cutoff otherwise"),
+    reaction: str = typer.Option(
+        None,
+        "--reaction",
+        help="cutoff (torque zero just before contact) or "
+        "on-detection (track through contact, zero once detected); default: "
+        "on-detection for sampling-rate, cutoff otherwise",
+    ),
     out: Path = typer.Option(None, "--out", help="parent folder of the run folders (default ./runs)"),
     yes: bool = typer.Option(False, "--yes", help="hardware: do not ask for confirmation"),
     no_plots: bool = typer.Option(False, "--no-plots", help="skip the PNG plots"),
@@ -108,8 +123,19 @@ def run(
     if kind is Kind.ball_drop:  # the PRMS alone, no motors: its own options and output
         from .ball_drop import ball_drop_command
 
-        ball_drop_command(config=config, backend=backend, mass=mass, height=height, speed=speed, k_h=k_h,
-                          clock=clock, out=out, timeout_s=timeout, no_plots=no_plots, json_out=json_out)
+        ball_drop_command(
+            config=config,
+            backend=backend,
+            mass=mass,
+            height=height,
+            speed=speed,
+            k_h=k_h,
+            clock=clock,
+            out=out,
+            timeout_s=timeout,
+            no_plots=no_plots,
+            json_out=json_out,
+        )
         return
     if mass is not None or height is not None:
         raise UserError("--mass, --height: only for `dmadrive run ball-drop`")
@@ -151,20 +177,34 @@ def run(
             raise UserError("hardware backend: pass --yes to run without a confirmation prompt", field="--yes")
         typer.confirm(
             f"Run {kind.value} on the REAL bench ({cfg.can.interface}:{cfg.can.channel}); the link will move "
-            f"and hit the target at {cfg.experiment.speed_m_s} m/s. Area clear?", abort=True,
+            f"and hit the target at {cfg.experiment.speed_m_s} m/s. Area clear?",
+            abort=True,
         )
     folder: list[Path] = []
     try:
-        result = _run(kind, cfg, gammas, repeats, json_out=json_out, on_folder=folder.append,
-                      jobs=_jobs(kind, cfg, jobs, quiet=json_out))
+        result = _run(
+            kind,
+            cfg,
+            gammas,
+            repeats,
+            json_out=json_out,
+            on_folder=folder.append,
+            jobs=_jobs(kind, cfg, jobs, quiet=json_out),
+        )
     except KeyboardInterrupt:  # Ctrl-C, or SIGTERM/SIGHUP routed to it: the trial has stopped safely
         raise Interrupted(folder[0] if folder else None) from None
     plots = [] if no_plots else _plots(result)
     result.plots = plots
     failed = [t for t in result.trials if t.status != "completed"]
     if json_out:
-        echo_json({"status": "completed" if not failed else "aborted", "trials": [t.as_dict() for t in result.trials],
-                   "run_dir": str(result.run_dir), "plots": [str(p) for p in plots]})
+        echo_json(
+            {
+                "status": "completed" if not failed else "aborted",
+                "trials": [t.as_dict() for t in result.trials],
+                "run_dir": str(result.run_dir),
+                "plots": [str(p) for p in plots],
+            }
+        )
     else:
         from ..experiments.report import repeats_table, trials_table
 
@@ -217,13 +257,15 @@ class _LineProgress:
             return
         peak = f", peak {trial.peak_force_n:.1f} N" if trial.peak_force_n == trial.peak_force_n else ""
         why = f" ({trial.reason})" if trial.reason else ""
-        sys.stderr.write(f"[{done}/{total}] {spec.name}: {trial.status}{why}{peak}  "
-                         f"{time.monotonic() - self.t0:.1f} s\n")
+        sys.stderr.write(
+            f"[{done}/{total}] {spec.name}: {trial.status}{why}{peak}  {time.monotonic() - self.t0:.1f} s\n"
+        )
         sys.stderr.flush()
 
 
-def _run(kind: Kind, cfg: Any, gammas: list[float] | None, repeats: int, *, json_out: bool,
-         on_folder: Any, jobs: int = 1) -> Any:
+def _run(
+    kind: Kind, cfg: Any, gammas: list[float] | None, repeats: int, *, json_out: bool, on_folder: Any, jobs: int = 1
+) -> Any:
     from .. import experiments as ex
 
     out_dir = Path(cfg.experiment.out_dir)
@@ -243,8 +285,15 @@ def _run(kind: Kind, cfg: Any, gammas: list[float] | None, repeats: int, *, json
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                   transient=False, disable=json_out, console=Console(stderr=True))
+    bar = Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        transient=False,
+        disable=json_out,
+        console=Console(stderr=True),
+    )
     task = bar.add_task(kind.value, total=None)
 
     def progress(done: int, total: int, spec: Any, trial: Any) -> None:

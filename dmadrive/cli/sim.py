@@ -24,10 +24,16 @@ def serve_cmd(
     can_port: int = typer.Option(29536, "--can-port", help="socketcand TCP port (0 = any free port)"),
     prms_port: int = typer.Option(29537, "--prms-port", help="PRMS TCP port on 127.0.0.1 (0 = any free port)"),
     clock: str = typer.Option("realtime", "--clock", help="realtime or lockstep"),
-    interface: str = typer.Option(None, "--interface", help="attach to a python-can interface instead of serving socketcand"),
+    interface: str = typer.Option(
+        None, "--interface", help="attach to a python-can interface instead of serving socketcand"
+    ),
     channel: str = typer.Option("can0", "--channel", help="CAN channel (socketcand name, or e.g. vcan0)"),
-    period_ms: float = typer.Option(None, "--period-ms", help="SYNC period of the sun controller's timer, ms (default: the config's, 1)"),
-    mode: str = typer.Option("dma", "--mode", help="which drive train is locked: dma (none), sda-sun (ring), sda-ring (sun)"),
+    period_ms: float = typer.Option(
+        None, "--period-ms", help="SYNC period of the sun controller's timer, ms (default: the config's, 1)"
+    ),
+    mode: str = typer.Option(
+        "dma", "--mode", help="which drive train is locked: dma (none), sda-sun (ring), sda-ring (sun)"
+    ),
     config: Path = CONFIG_OPTION,
     json_out: bool = typer.Option(False, "--json", help="print the endpoints as one JSON line when ready"),
 ) -> None:
@@ -43,15 +49,24 @@ def serve_cmd(
     except ValueError:
         raise UserError(f"--mode: must be one of dma, sda-sun, sda-ring, got {mode!r}") from None
     cfg = get_config(config, {"experiment": {"period_ms": period_ms}} if period_ms is not None else None)
-    opts = ServeOptions(host=host, can_port=can_port, prms_port=prms_port, clock=clock,
-                        interface=interface, channel=channel, mode=mode_v)
+    opts = ServeOptions(
+        host=host,
+        can_port=can_port,
+        prms_port=prms_port,
+        clock=clock,
+        interface=interface,
+        channel=channel,
+        mode=mode_v,
+    )
 
     def ready(info: dict[str, Any]) -> None:
         if json_out:
             typer.echo(json.dumps(info), nl=True)
         else:
-            typer.echo(f"simulated bench ({info['clock']}, {info['mode']}): CAN {info['can']}, "
-                       f"PRMS {info['prms_url']} — Ctrl-C to stop")
+            typer.echo(
+                f"simulated bench ({info['clock']}, {info['mode']}): CAN {info['can']}, "
+                f"PRMS {info['prms_url']} — Ctrl-C to stop"
+            )
 
     try:
         asyncio.run(serve(cfg, opts, ready))

@@ -14,8 +14,11 @@ from . import app
 from .common import CONFIG_OPTION, JSON_OPTION, echo_json, get_config, parse_float_list
 
 DEFAULT_PERIODS_MS = "1,2,5"
-_WRITE_CONFIG_OPTION = typer.Option(None, "--write-config", help="write the tuned observers into this TOML "
-                                    "config ([[observer.tuned]]; created if missing, other content kept)")
+_WRITE_CONFIG_OPTION = typer.Option(
+    None,
+    "--write-config",
+    help="write the tuned observers into this TOML config ([[observer.tuned]]; created if missing, other content kept)",
+)
 _OUT_OPTION = typer.Option(None, "--out", help="parent folder of the run folders (default ./runs)")
 
 
@@ -49,22 +52,33 @@ def tune_observer_cmd(
     if cfg.backend.kind == "hardware" and not yes:
         if not sys.stdin.isatty():
             raise UserError("hardware backend: pass --yes to run without a confirmation prompt")
-        typer.confirm("Free-motion approaches on the REAL bench: remove the PRMS target from the link's path. "
-                      "The link will move at the trial speed. Area clear?", abort=True)
+        typer.confirm(
+            "Free-motion approaches on the REAL bench: remove the PRMS target from the link's path. "
+            "The link will move at the trial speed. Area clear?",
+            abort=True,
+        )
 
     def progress(text: str) -> None:
         if not json_out:
             typer.echo(text, err=True)
 
-    results, folder = asyncio.run(tune_observer(cfg, [p * 1e-3 for p in periods], Path(cfg.experiment.out_dir),
-                                                repeats=repeats, progress=progress))
+    results, folder = asyncio.run(
+        tune_observer(
+            cfg, [p * 1e-3 for p in periods], Path(cfg.experiment.out_dir), repeats=repeats, progress=progress
+        )
+    )
     tuned = [t for t in (r.tuned() for r in results) if t is not None]
     if write_config is not None and tuned:
         write_tuned(write_config, tuned)
         get_config(write_config)  # what was written must load
     if json_out:
-        echo_json({"periods": [r.as_dict() for r in results], "run_dir": str(folder),
-                   "written_to": str(write_config) if write_config is not None and tuned else None})
+        echo_json(
+            {
+                "periods": [r.as_dict() for r in results],
+                "run_dir": str(folder),
+                "written_to": str(write_config) if write_config is not None and tuned else None,
+            }
+        )
     else:
         _print(results, folder, write_config if tuned else None)
     if len(tuned) < len(results):
@@ -73,18 +87,21 @@ def tune_observer_cmd(
 
 def _print(results: list[Any], folder: Path, written: Path | None) -> None:
     for r in results:
-        typer.echo(f"T = {r.period_ms:g} ms: free-motion |estimate| must stay within ±{r.limit_n:g} N; "
-                   f"tuned below {r.threshold_n:g} N ({r.margin:.0%} margin)")
+        typer.echo(
+            f"T = {r.period_ms:g} ms: free-motion |estimate| must stay within ±{r.limit_n:g} N; "
+            f"tuned below {r.threshold_n:g} N ({r.margin:.0%} margin)"
+        )
         typer.echo("  time constant (cycles)  K (1/s)   worst band N  worst run")
         for tc, band in r.bands_n.items():
             mark = "  <- picked" if tc == r.time_constant_cycles else ""
-            typer.echo(f"  {tc:>22g}  {1.0 / (tc * r.period_ms * 1e-3):>7.0f}   {band:>12.2f}  "
-                       f"{r.worst_run[tc]}{mark}")
+            typer.echo(f"  {tc:>22g}  {1.0 / (tc * r.period_ms * 1e-3):>7.0f}   {band:>12.2f}  {r.worst_run[tc]}{mark}")
         if r.time_constant_cycles is None:
             typer.echo(f"  no candidate keeps the free-motion estimate below {r.threshold_n:g} N")
         else:
-            typer.echo(f"  picked: {r.time_constant_cycles:g} cycles "
-                       f"({r.time_constant_cycles * r.period_ms:g} ms), free-motion band ±{r.free_motion_band_n:.2f} N")
+            typer.echo(
+                f"  picked: {r.time_constant_cycles:g} cycles "
+                f"({r.time_constant_cycles * r.period_ms:g} ms), free-motion band ±{r.free_motion_band_n:.2f} N"
+            )
     typer.echo(f"run folder: {folder}")
     if written is not None:
         typer.echo(f"written to: {written} ([[observer.tuned]])")

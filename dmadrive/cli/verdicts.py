@@ -30,8 +30,7 @@ def timing_verdict(report: Any) -> Verdict:
         return Verdict(False, "FAIL: no complete cycle (no SYNC with both FEEDBACKs reached the host)")
     text = report.verdict
     if faults:
-        text = ("FAIL: " + text.split(": ", 1)[-1] + "; " +
-                ", ".join(f"{k} {v}" for k, v in sorted(faults.items())))
+        text = "FAIL: " + text.split(": ", 1)[-1] + "; " + ", ".join(f"{k} {v}" for k, v in sorted(faults.items()))
     return Verdict(bool(report.passed) and not faults, text)
 
 

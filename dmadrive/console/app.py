@@ -5,7 +5,7 @@ and the trial's result beside the model. It watches; it has no way to command an
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, ClassVar
 
 from rich.text import Text
 from textual.app import App, ComposeResult
@@ -37,7 +37,7 @@ def _thin(values: list[float], n: int = _PLOT_POINTS) -> list[float]:
     if len(values) <= n:
         return values
     step = len(values) / n
-    return [max(values[int(i * step):int((i + 1) * step)] or [0.0], key=abs) for i in range(n)]
+    return [max(values[int(i * step) : int((i + 1) * step)] or [0.0], key=abs) for i in range(n)]
 
 
 _BLOCKS = " ▁▂▃▄▅▆▇█"
@@ -64,7 +64,7 @@ class Plot(Static):
             return
         lo, hi = min(0.0, min(pts)), max(0.0, max(pts))
         span = max(hi - lo, self.min_span)
-        levels = [int(round((v - lo) / span * self.rows * 8)) for v in pts]
+        levels = [round((v - lo) / span * self.rows * 8) for v in pts]
         lines = ["".join(_BLOCKS[min(8, max(0, lv - 8 * r))] for lv in levels) for r in reversed(range(self.rows))]
         self.update(Text("\n".join(lines), style="green"))
 
@@ -86,7 +86,7 @@ class ConsoleApp(App[None]):
     #trial { height: 8; }
     #events { height: 10; border: round $accent; }
     """
-    BINDINGS = [("q", "quit", "Quit")]
+    BINDINGS: ClassVar = [("q", "quit", "Quit")]
     ENABLE_COMMAND_PALETTE = False  # one key, q: nothing else to run from here
 
     def __init__(self, source: Any, refresh_hz: float = REFRESH_HZ) -> None:
@@ -105,10 +105,13 @@ class ConsoleApp(App[None]):
         yield Header()
         with Horizontal():
             with Vertical(id="plots"):
-                for wid, title, span in (("force", "PRMS force, N", 20.0), ("sun-speed", "sun speed, rad/s", 5.0),
-                                         ("ring-speed", "ring speed, rad/s", 5.0),
-                                         ("sun-current", "sun current, A", 0.5),
-                                         ("ring-current", "ring current, A", 0.5)):
+                for wid, title, span in (
+                    ("force", "PRMS force, N", 20.0),
+                    ("sun-speed", "sun speed, rad/s", 5.0),
+                    ("ring-speed", "ring speed, rad/s", 5.0),
+                    ("sun-current", "sun current, A", 0.5),
+                    ("ring-current", "ring current, A", 0.5),
+                ):
                     yield Label(title, id=f"{wid}-label")
                     yield Plot(id=wid, min_span=span)
             with Vertical(id="side"):
@@ -152,29 +155,32 @@ class ConsoleApp(App[None]):
         for role in ("sun", "ring"):
             self._plot(f"#{role}-speed", st.speed[role].window())
             self._plot(f"#{role}-current", st.current[role].window())
-        self._text("#force-label",
-                   f"PRMS force, N   now {_f(st.force.last)}   peak {_f(st.peak_force_n)}"
-                   f"   observer {_f(st.estimate_n)}")
+        self._text(
+            "#force-label",
+            f"PRMS force, N   now {_f(st.force.last)}   peak {_f(st.peak_force_n)}   observer {_f(st.estimate_n)}",
+        )
         for role in ("sun", "ring"):
             self._text(f"#{role}-speed-label", f"{role} speed, rad/s   {_f(st.speed[role].last, '.2f')}")
-            self._text(f"#{role}-current-label",
-                   f"{role} current, A   {_f(st.current[role].last, '.3f')}")
-        self._text("#controllers",
-                   f"[b]controllers[/b]\nsun   {st.status['sun']}\nring  {st.status['ring']}")
-        self._text("#timing",
-                   f"[b]cycle timing[/b]\nrate      {_f(st.rate_hz, '.0f', ' Hz')}\ncycles    {st.cycles}\n"
+            self._text(f"#{role}-current-label", f"{role} current, A   {_f(st.current[role].last, '.3f')}")
+        self._text("#controllers", f"[b]controllers[/b]\nsun   {st.status['sun']}\nring  {st.status['ring']}")
+        self._text(
+            "#timing",
+            f"[b]cycle timing[/b]\nrate      {_f(st.rate_hz, '.0f', ' Hz')}\ncycles    {st.cycles}\n"
             f"missed    {st.missed}\np99 react {_f(st.p99_latency_s * 1e6, '.0f', ' µs')}\n"
-            f"bus load  {_f(st.bus_load() * 100, '.0f', ' %')}")
+            f"bus load  {_f(st.bus_load() * 100, '.0f', ' %')}",
+        )
         r = st.result
         model, peak, delay = (_num(r.get(k)) for k in ("model_peak_force_n", "peak_force_n", "detection_delay_s"))
         err = (peak - model) / model if model > 0 else math.nan
-        self._text("#trial",
-                   f"[b]trial[/b] {r.get('status', 'running')}\npeak      {_f(peak, '.1f', ' N')}\n"
+        self._text(
+            "#trial",
+            f"[b]trial[/b] {r.get('status', 'running')}\npeak      {_f(peak, '.1f', ' N')}\n"
             f"model     {_f(model, '.1f', ' N')}  ({_f(err * 100, '+.1f', ' %')})\n"
             f"detection {_f(delay * 1e3, '.1f', ' ms')}\n"
-            f"source    {getattr(self.source, 'status', 'recorded')}")
+            f"source    {getattr(self.source, 'status', 'recorded')}",
+        )
         log = self.query_one("#events", RichLog)
         fresh = min(st.events_total - self._events_shown, len(st.events))
-        for level, message in list(st.events)[len(st.events) - fresh:] if fresh > 0 else []:
+        for level, message in list(st.events)[len(st.events) - fresh :] if fresh > 0 else []:
             log.write(Text(message, style=_LEVEL_STYLE.get(level, "")))
         self._events_shown = st.events_total

@@ -45,7 +45,8 @@ class ReplaySource:
         content = read_mcap(path)
         self.messages: list[Msg] = sorted(
             ((content.channels[m.channel_id].topic, m.log_time, json.loads(m.data)) for m in content.messages),
-            key=lambda m: m[1])
+            key=lambda m: m[1],
+        )
         self.run = run
         self.speed = speed
         self.complete = content.complete
@@ -69,7 +70,7 @@ class ReplaySource:
         start = self._i
         while self._i < len(self.messages) and self.messages[self._i][1] <= t_due:
             self._i += 1
-        return self.messages[start:self._i]
+        return self.messages[start : self._i]
 
     def close(self) -> None:
         pass
@@ -134,8 +135,9 @@ class TelemetrySource:
                     new = {int(c["id"]): str(c["topic"]) for c in data.get("channels", [])}
                     topics.update(new)
                     # subscription id = channel id: the one kind of message this client sends
-                    ws.send(json.dumps({"op": "subscribe",
-                                        "subscriptions": [{"id": cid, "channelId": cid} for cid in new]}))
+                    ws.send(
+                        json.dumps({"op": "subscribe", "subscriptions": [{"id": cid, "channelId": cid} for cid in new]})
+                    )
                     self.sent.append("subscribe")
             elif msg and msg[0] == 0x01 and len(msg) >= 13:  # message data
                 sub_id, t_ns = struct.unpack_from("<IQ", msg, 1)
@@ -160,13 +162,26 @@ class DemoSource(TelemetrySource):
 
     def __init__(self, out_dir: Path) -> None:
         port = free_port()
-        self._cfg = tempfile.NamedTemporaryFile("w", suffix=".toml", delete=False)
+        self._cfg = tempfile.NamedTemporaryFile("w", suffix=".toml", delete=False)  # noqa: SIM115 (written, closed, then read by the child)
         self._cfg.write(f'[sim]\nclock = "realtime"\n\n[telemetry]\nmode = "on"\nport = {port}\n')
         self._cfg.close()
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "dmadrive", "run", "all", "--config", self._cfg.name, "--out", str(out_dir),
-             "--no-plots", "--json"],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            [
+                sys.executable,
+                "-m",
+                "dmadrive",
+                "run",
+                "all",
+                "--config",
+                self._cfg.name,
+                "--out",
+                str(out_dir),
+                "--no-plots",
+                "--json",
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         super().__init__(f"ws://127.0.0.1:{port}")
         self.description = f"demo: real-time simulated campaign (pid {self.proc.pid}) on {self.url}"
 

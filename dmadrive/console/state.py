@@ -130,8 +130,13 @@ class ConsoleState:
 
     def set_result(self, summary: dict[str, Any]) -> None:
         """The trial's summary (a recorded run's summary.json)."""
-        self.result.update({k: (math.nan if v is None else v) for k, v in summary.items()
-                            if v is None or isinstance(v, (int, float, str))})
+        self.result.update(
+            {
+                k: (math.nan if v is None else v)
+                for k, v in summary.items()
+                if v is None or isinstance(v, (int, float, str))
+            }
+        )
 
     # ------------------------------------------------------------------ figures
 

@@ -15,7 +15,18 @@ from .sda import run_sda
 from .trial import TrialAborted, TrialResult, TrialSpec, run_trial
 
 __all__ = [
-    "CAMPAIGN_GAMMAS", "PERIODS_S", "ExperimentResult", "TrialAborted", "TrialResult", "TrialSpec",
-    "campaign_specs", "run_campaign", "run_dma", "run_sampling_rate", "run_sda", "run_trial",
-    "run_trials", "sampling_rate_specs",
+    "CAMPAIGN_GAMMAS",
+    "PERIODS_S",
+    "ExperimentResult",
+    "TrialAborted",
+    "TrialResult",
+    "TrialSpec",
+    "campaign_specs",
+    "run_campaign",
+    "run_dma",
+    "run_sampling_rate",
+    "run_sda",
+    "run_trial",
+    "run_trials",
+    "sampling_rate_specs",
 ]

@@ -28,8 +28,9 @@ class ForceTrace:
         self._seq: list[int] = []
         self._status: list[int] = []
 
-    def append(self, t_s: float, force_n: float, device_s: float | None = None, seq: int | None = None,
-               status: int = 0) -> None:
+    def append(
+        self, t_s: float, force_n: float, device_s: float | None = None, seq: int | None = None, status: int = 0
+    ) -> None:
         """One sample: trial-clock time s, force N, device timestamp s, the PRMS frame's
         sequence counter and status bits (``seq`` None: counted on from the previous one)."""
         self._t.append(t_s)
@@ -106,21 +107,32 @@ def model_peak_force_n(cfg: Config, mode: Mode, gamma: float, contact_speed_m_s:
     """What :mod:`dmadrive.model` predicts for this bench, mode and γ at this contact speed:
     (peak force N, time to peak s). The passive collision of the motor-side model (2)."""
     return _predict(
-        cfg.actuator.model_dump_json(), cfg.bench.model_dump_json(), cfg.target.model_dump_json(),
-        Mode(mode).value, round(float(gamma), 9), round(float(contact_speed_m_s), 6),
+        cfg.actuator.model_dump_json(),
+        cfg.bench.model_dump_json(),
+        cfg.target.model_dump_json(),
+        Mode(mode).value,
+        round(float(gamma), 9),
+        round(float(contact_speed_m_s), 6),
     )
 
 
 @lru_cache(maxsize=256)
-def _predict(act_json: str, bench_json: str, target_json: str, mode: str, gamma: float, v0: float) -> tuple[float, float]:
+def _predict(
+    act_json: str, bench_json: str, target_json: str, mode: str, gamma: float, v0: float
+) -> tuple[float, float]:
     from ..config import ActuatorConfig, BenchConfig, TargetConfig
 
     act = ActuatorConfig.model_validate_json(act_json)
     bench = BenchConfig.model_validate_json(bench_json)
     target = TargetConfig.model_validate_json(target_json)
     res = simulate_passive_collision(
-        act.params(), bench.link(), target.params(), mode=Mode(mode), v0_m_s=v0,
-        gamma0=gamma if mode == Mode.DMA.value else None, gravity=False,
+        act.params(),
+        bench.link(),
+        target.params(),
+        mode=Mode(mode),
+        v0_m_s=v0,
+        gamma0=gamma if mode == Mode.DMA.value else None,
+        gravity=False,
     )
     return float(res.peak_force_n), float(res.time_to_peak_s)
 
@@ -157,8 +169,10 @@ class ForceGap:
     def describe(self) -> str:
         if math.isinf(self.end_s):
             return f"the force stream ended at t = {self.start_s:.4f} s, before the trial did"
-        return (f"force stream gap of {(self.end_s - self.start_s) * 1e3:.1f} ms "
-                f"({self.missing} samples lost, t = {self.start_s:.4f} to {self.end_s:.4f} s)")
+        return (
+            f"force stream gap of {(self.end_s - self.start_s) * 1e3:.1f} ms "
+            f"({self.missing} samples lost, t = {self.start_s:.4f} to {self.end_s:.4f} s)"
+        )
 
     @property
     def significant(self) -> bool:
@@ -166,8 +180,14 @@ class ForceGap:
         return self.missing > TOLERATED_LOST_SAMPLES or math.isinf(self.end_s)
 
 
-def force_gaps(t_s: np.ndarray, device_s: np.ndarray, seq: np.ndarray, *, until_s: float | None = None,
-               period_s: float | None = None) -> list[ForceGap]:
+def force_gaps(
+    t_s: np.ndarray,
+    device_s: np.ndarray,
+    seq: np.ndarray,
+    *,
+    until_s: float | None = None,
+    period_s: float | None = None,
+) -> list[ForceGap]:
     """Where the force trace lost samples, in time order.
 
     Between consecutive samples, the counter's step (mod 2**16) minus one is the number
@@ -242,16 +262,20 @@ def validity_flags(fig: TrialFigures, gaps: list[ForceGap], untrusted_s: list[fl
     else:
         bad = [t for t in untrusted_s if t >= t_c]
         if bad:
-            flags["peak_force_n"] = (f"peak not measured: {len(bad)} force samples after contact flagged "
-                                     f"overload or sensor fault by the PRMS (first at t = {bad[0]:.4f} s)")
+            flags["peak_force_n"] = (
+                f"peak not measured: {len(bad)} force samples after contact flagged "
+                f"overload or sensor fault by the PRMS (first at t = {bad[0]:.4f} s)"
+            )
     if "contact" in flags:
         flags.setdefault("peak_force_n", flags["contact"])
     if "contact" in flags or "peak_force_n" in flags:
         flags["time_to_peak_s"] = flags.get("contact", flags.get("peak_force_n", ""))
     if fig.detected_s is not None:
         if fig.detected_s < t_c and "contact" not in flags:
-            flags["detection_delay_s"] = (f"false detection: the observer fired {(t_c - fig.detected_s) * 1e3:.1f} ms "
-                                          f"before contact (t = {fig.detected_s:.4f} s)")
+            flags["detection_delay_s"] = (
+                f"false detection: the observer fired {(t_c - fig.detected_s) * 1e3:.1f} ms "
+                f"before contact (t = {fig.detected_s:.4f} s)"
+            )
             flags["force_at_detection_n"] = flags["detection_delay_s"]
         elif "contact" in flags:
             flags["detection_delay_s"] = flags["force_at_detection_n"] = flags["contact"]
@@ -266,8 +290,10 @@ def validity_flags(fig: TrialFigures, gaps: list[ForceGap], untrusted_s: list[fl
         flags["contact_speed_m_s"] = flags["contact"]
     elif fig.speed_sample_s is None or t_c - fig.speed_sample_s > 3 * fig.period_s:
         at = "none" if fig.speed_sample_s is None else f"the last at t = {fig.speed_sample_s:.4f} s"
-        flags["contact_speed_m_s"] = (f"contact speed not measured: no complete control cycle within "
-                                      f"{3 * fig.period_s * 1e3:g} ms before contact ({at})")
+        flags["contact_speed_m_s"] = (
+            f"contact speed not measured: no complete control cycle within "
+            f"{3 * fig.period_s * 1e3:g} ms before contact ({at})"
+        )
     if "contact_speed_m_s" in flags:
         flags["model_peak_force_n"] = flags["model_time_to_peak_s"] = flags["contact_speed_m_s"]
     return flags

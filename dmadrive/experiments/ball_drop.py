@@ -95,8 +95,9 @@ def _unwrap(t_s: np.ndarray) -> np.ndarray:
     return t_s + steps
 
 
-async def _record(backend: ForceOnlyBackend, spec: DropSpec, after_s: float, stream: Any,
-                  times: list[float], forces: list[float]) -> str | None:
+async def _record(
+    backend: ForceOnlyBackend, spec: DropSpec, after_s: float, stream: Any, times: list[float], forces: list[float]
+) -> str | None:
     """Read samples until ``after_s`` past the first contact; the reason if it never came."""
     assert backend.force is not None
     first: float | None = None
@@ -124,7 +125,12 @@ def _model(cfg: Config, spec: DropSpec) -> tuple[float, float, float]:
 
 
 async def run_ball_drop(
-    cfg: Config, spec: DropSpec, out_dir: Path, *, backend_kind: str | None = None, noise_n: float = 0.0,
+    cfg: Config,
+    spec: DropSpec,
+    out_dir: Path,
+    *,
+    backend_kind: str | None = None,
+    noise_n: float = 0.0,
 ) -> DropResult:
     """Record one drop into a new run folder under ``out_dir`` and return its figures.
 
@@ -136,8 +142,9 @@ async def run_ball_drop(
     after = cfg.experiment.record_after_contact_s
     # the simulated device: from release to contact, then the recording, then a margin
     record_s = spec.speed_m_s / STANDARD_GRAVITY_M_S2 + after + SIM_MARGIN_S + 0.05
-    backend = ForceOnlyBackend(cfg, backend_kind, mass_kg=spec.mass_kg, speed_m_s=spec.speed_m_s,
-                               record_s=record_s, noise_n=noise_n)
+    backend = ForceOnlyBackend(
+        cfg, backend_kind, mass_kg=spec.mass_kg, speed_m_s=spec.speed_m_s, record_s=record_s, noise_n=noise_n
+    )
     force_csv = run.stream("force", FORCE_COLUMNS)
     times: list[float] = []
     forces: list[float] = []
@@ -183,11 +190,24 @@ async def run_ball_drop(
     m_peak, m_ttp, cf_peak = _model(cfg, spec)
     rate = float((t.size - 1) / (t[-1] - t[0])) if t.size > 1 and t[-1] > t[0] else nan
     result = DropResult(
-        status=status, reason=reason, mass_kg=spec.mass_kg, speed_m_s=spec.speed_m_s, height_m=spec.height_m,
-        k_h_n_per_m=cfg.target.k_h_n_per_m, samples=int(t.size), rate_hz=rate,
-        contact_time_s=nan if t_c is None else t_c, peak_force_n=peak, time_to_peak_s=ttp,
-        model_peak_force_n=m_peak, model_time_to_peak_s=m_ttp, closed_form_peak_force_n=cf_peak,
-        run_dir=str(run.path), trace_csv=str(run.path / "trace.csv"), truth=truth, prms=prms,
+        status=status,
+        reason=reason,
+        mass_kg=spec.mass_kg,
+        speed_m_s=spec.speed_m_s,
+        height_m=spec.height_m,
+        k_h_n_per_m=cfg.target.k_h_n_per_m,
+        samples=int(t.size),
+        rate_hz=rate,
+        contact_time_s=nan if t_c is None else t_c,
+        peak_force_n=peak,
+        time_to_peak_s=ttp,
+        model_peak_force_n=m_peak,
+        model_time_to_peak_s=m_ttp,
+        closed_form_peak_force_n=cf_peak,
+        run_dir=str(run.path),
+        trace_csv=str(run.path / "trace.csv"),
+        truth=truth,
+        prms=prms,
     )
     run.finish(status, reason, result.as_dict())
     return result
@@ -207,8 +227,13 @@ def plot_drop(result: DropResult, path: Path) -> Path:
     ax.plot(cols.get("t_s", []), cols.get("force_n", []), lw=1.0, label="PRMS force")
     if math.isfinite(result.contact_time_s):
         ax.axvline(result.contact_time_s, color="0.5", ls="--", lw=0.8, label="first contact")
-        ax.plot([result.contact_time_s + result.time_to_peak_s], [result.peak_force_n], "v", color="C3",
-                label=f"peak {result.peak_force_n:.1f} N")
+        ax.plot(
+            [result.contact_time_s + result.time_to_peak_s],
+            [result.peak_force_n],
+            "v",
+            color="C3",
+            label=f"peak {result.peak_force_n:.1f} N",
+        )
     ax.set_xlabel("time, s")
     ax.set_ylabel("force F_s, N")
     ax.set_title(f"drop: {result.mass_kg:g} kg at {result.speed_m_s:.3g} m/s, k_h = {result.k_h_n_per_m:g} N/m")

@@ -49,15 +49,19 @@ from .trial import TrialResult, TrialSpec, run_trial
 __all__ = ["campaign_specs", "default_jobs", "run_campaign", "serial_reason"]
 
 
-def campaign_specs(modes_reaction: Reaction = "cutoff", sampling_reaction: Reaction = DEFAULT_REACTION,
-                   ) -> list[TrialSpec]:
+def campaign_specs(
+    modes_reaction: Reaction = "cutoff",
+    sampling_reaction: Reaction = DEFAULT_REACTION,
+) -> list[TrialSpec]:
     t1 = PERIODS_S[0]
     r = modes_reaction
     specs = [TrialSpec(Mode.SDA_SUN, None, t1, reaction=r), TrialSpec(Mode.SDA_RING, None, t1, reaction=r)]
     specs += [TrialSpec(Mode.DMA, g, t1, reaction=r) for g in CAMPAIGN_GAMMAS]
     for period in PERIODS_S:
-        specs += [TrialSpec(m, DMA_GAMMA if m is Mode.DMA else None, period, reaction=sampling_reaction)
-                  for m in (Mode.SDA_SUN, Mode.SDA_RING, Mode.DMA)]
+        specs += [
+            TrialSpec(m, DMA_GAMMA if m is Mode.DMA else None, period, reaction=sampling_reaction)
+            for m in (Mode.SDA_SUN, Mode.SDA_RING, Mode.DMA)
+        ]
     return specs
 
 
@@ -80,8 +84,14 @@ def serial_reason(cfg: Config, backend_kind: str | None = None) -> str | None:
 
 
 async def run_campaign(
-    cfg: Config, out_dir: Path, *, repeats: int = 1, backend_kind: str | None = None,
-    progress: Progress | None = None, jobs: int = 1, specs: Sequence[TrialSpec] | None = None,
+    cfg: Config,
+    out_dir: Path,
+    *,
+    repeats: int = 1,
+    backend_kind: str | None = None,
+    progress: Progress | None = None,
+    jobs: int = 1,
+    specs: Sequence[TrialSpec] | None = None,
     on_folder: OnFolder | None = None,
 ) -> ExperimentResult:
     """Run the campaign (or ``specs``) into one new folder, ``jobs`` lockstep trials at a time.
@@ -107,8 +117,16 @@ async def run_campaign(
     if len({s.name for s in specs}) != len(specs):
         raise UserError("campaign: two trials with the same name would share a run folder")
     if jobs == 1:
-        return await run_trials(cfg, "campaign", specs, out_dir, backend_kind=backend_kind,
-                                progress=progress, folder=folder, on_folder=on_folder)
+        return await run_trials(
+            cfg,
+            "campaign",
+            specs,
+            out_dir,
+            backend_kind=backend_kind,
+            progress=progress,
+            folder=folder,
+            on_folder=on_folder,
+        )
     if on_folder:
         on_folder(folder)
     return await _run_parallel(cfg, specs, folder, backend_kind, progress, min(jobs, len(specs)))
@@ -147,8 +165,12 @@ def _trial_in_process(cfg: Config, spec: TrialSpec, folder: Path, backend_kind: 
 
 
 async def _run_parallel(
-    cfg: Config, specs: list[TrialSpec], folder: Path, backend_kind: str | None,
-    progress: Progress | None, jobs: int,
+    cfg: Config,
+    specs: list[TrialSpec],
+    folder: Path,
+    backend_kind: str | None,
+    progress: Progress | None,
+    jobs: int,
 ) -> ExperimentResult:
     write_json(folder / "config.json", config_to_dict(cfg))
     started_at = datetime.now(UTC)

@@ -30,8 +30,12 @@ class ExperimentResult:
     plots: list[Path] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, Any]:
-        return {"kind": self.kind, "trials": [t.as_dict() for t in self.trials],
-                "run_dir": str(self.run_dir), "plots": [str(p) for p in self.plots]}
+        return {
+            "kind": self.kind,
+            "trials": [t.as_dict() for t in self.trials],
+            "run_dir": str(self.run_dir),
+            "plots": [str(p) for p in self.plots],
+        }
 
 
 def experiment_dir(out_dir: Path, kind: str) -> Path:
@@ -84,8 +88,7 @@ async def run_trials(
         write_experiment_status(folder, started_at, "aborted", stop_signals.stop_reason(), result.trials, len(specs))
         raise
     except BaseException as exc:
-        write_experiment_status(folder, started_at, "failed", f"{type(exc).__name__}: {exc}", result.trials,
-                                len(specs))
+        write_experiment_status(folder, started_at, "failed", f"{type(exc).__name__}: {exc}", result.trials, len(specs))
         raise
     finally:
         write_json(folder / "summary.json", result.as_dict())
@@ -103,19 +106,27 @@ def experiment_status(trials: Sequence[TrialResult]) -> tuple[str, str | None]:
     return "aborted", f"{len(bad)} of {len(trials)} trials not completed ({names})"
 
 
-def write_experiment_status(folder: Path, started_at: datetime, status: str, reason: str | None,
-                            trials: Sequence[TrialResult], planned: int) -> None:
+def write_experiment_status(
+    folder: Path, started_at: datetime, status: str, reason: str | None, trials: Sequence[TrialResult], planned: int
+) -> None:
     """The experiment folder's own ``status.json``: status ("running", "completed",
     "aborted", "failed"), why, and how many of the ``planned`` trials ran, by status.
     Any way of running an experiment's trials (one after another, or in parallel) writes it."""
     counts: dict[str, int] = {}
     for t in trials:
         counts[t.status] = counts.get(t.status, 0) + 1
-    write_json(folder / "status.json", {
-        "status": status, "reason": reason, "started_at": started_at.isoformat(),
-        "updated_at": datetime.now(UTC).isoformat(),
-        "trials_planned": planned, "trials_run": len(trials), "trials_by_status": counts,
-    })
+    write_json(
+        folder / "status.json",
+        {
+            "status": status,
+            "reason": reason,
+            "started_at": started_at.isoformat(),
+            "updated_at": datetime.now(UTC).isoformat(),
+            "trials_planned": planned,
+            "trials_run": len(trials),
+            "trials_by_status": counts,
+        },
+    )
 
 
 def repeat_specs(specs: Sequence[TrialSpec], repeats: int) -> list[TrialSpec]:

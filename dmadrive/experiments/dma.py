@@ -20,11 +20,17 @@ CAMPAIGN_GAMMAS = (0.0, 0.2, 0.5, 0.8, 1.0)
 
 
 async def run_dma(
-    cfg: Config, gammas: Sequence[float | None], out_dir: Path, *, repeats: int = 1,
-    backend_kind: str | None = None, progress: Progress | None = None,
+    cfg: Config,
+    gammas: Sequence[float | None],
+    out_dir: Path,
+    *,
+    repeats: int = 1,
+    backend_kind: str | None = None,
+    progress: Progress | None = None,
     on_folder: OnFolder | None = None,
 ) -> ExperimentResult:
     reaction = reaction_for(cfg, "cutoff")
     specs = repeat_specs([TrialSpec(Mode.DMA, g, cfg.experiment.period_s, reaction=reaction) for g in gammas], repeats)
-    return await run_trials(cfg, "dma", specs, out_dir, backend_kind=backend_kind, progress=progress,
-                            on_folder=on_folder)
+    return await run_trials(
+        cfg, "dma", specs, out_dir, backend_kind=backend_kind, progress=progress, on_folder=on_folder
+    )

@@ -136,8 +136,7 @@ class RecordingBackend(SimBackend):
         def recording_tick(now_s: float, plant_t_s: float | None = None) -> list[can.Message]:
             before = core.stats.cycles_without_command
             out = tick(now_s, plant_t_s)
-            self.ticks.append(Tick(now_s, sun.current_a, ring.current_a,
-                                   core.stats.cycles_without_command == before))
+            self.ticks.append(Tick(now_s, sun.current_a, ring.current_a, core.stats.cycles_without_command == before))
             return out
 
         def recording_step(dt_s: float, times: Sequence[float] = ()) -> list[float]:
@@ -205,9 +204,16 @@ class TrialRun:
         return max(0, self.result.cycles - rows) * self.result.period_s * 1e3
 
 
-async def run_faulted_trial(out: Path, faults: dict[str, Any] | None = None, *, mode: Mode = Mode.SDA_SUN,
-                            period_s: float = 1e-3, cfg: Config | None = None, coast_s: float = 0.5,
-                            clock: str = "lockstep") -> TrialRun:
+async def run_faulted_trial(
+    out: Path,
+    faults: dict[str, Any] | None = None,
+    *,
+    mode: Mode = Mode.SDA_SUN,
+    period_s: float = 1e-3,
+    cfg: Config | None = None,
+    coast_s: float = 0.5,
+    clock: str = "lockstep",
+) -> TrialRun:
     """One trial with ``[sim.faults]`` set from ``faults``, recorded and coasted (``clock``
     "realtime" needs ``[sim] realtime_process = false``: the bench in this process)."""
     cfg = (cfg or Config()).model_copy(deep=True)
@@ -235,11 +241,21 @@ def _fill(row: Row, run: TrialRun) -> Row:
     row.data_lost_ms = run.data_lost_ms()
     row.error = r.reason
     w = run.backend.bench.faults.wire
-    row.figures["wire"] = {"dropped": w.dropped, "delayed": w.delayed, "error_frames": w.error_frames,
-                           "duplicated": w.duplicated, "reordered": w.reordered}
-    row.figures.update(status=r.status, planned_speed_m_s=run.planned_speed_m_s,
-                       model_peak_force_n=run.model_peak_n, host_peak_force_n=r.peak_force_n,
-                       flags=dict(r.flags), events=dict(r.events))
+    row.figures["wire"] = {
+        "dropped": w.dropped,
+        "delayed": w.delayed,
+        "error_frames": w.error_frames,
+        "duplicated": w.duplicated,
+        "reordered": w.reordered,
+    }
+    row.figures.update(
+        status=r.status,
+        planned_speed_m_s=run.planned_speed_m_s,
+        model_peak_force_n=run.model_peak_n,
+        host_peak_force_n=r.peak_force_n,
+        flags=dict(r.flags),
+        events=dict(r.events),
+    )
     return row
 
 
@@ -248,8 +264,9 @@ def _is_sentence(text: str | None, *words: str) -> bool:
     return bool(text) and "\n" not in str(text).strip() and all(w.lower() in str(text).lower() for w in words)
 
 
-def _abort_row(name: str, expected: str, faults: dict[str, Any], detect_s: float, cause: Sequence[str],
-               *, limit: int = HOST_CYCLES) -> RowSpec:
+def _abort_row(
+    name: str, expected: str, faults: dict[str, Any], detect_s: float, cause: Sequence[str], *, limit: int = HOST_CYCLES
+) -> RowSpec:
     """A fault that must abort the trial, with zero torque within ``limit`` cycles of
     ``detect_s`` and a reason naming ``cause``."""
 
@@ -259,8 +276,9 @@ def _abort_row(name: str, expected: str, faults: dict[str, Any], detect_s: float
         row.cycles_to_zero_torque = tr.backend.cycles_to_zero(detect_s)
         r = tr.result
         ok_zero = row.cycles_to_zero_torque is not None and row.cycles_to_zero_torque <= limit
-        row.passed = (r.status == "aborted" and ok_zero and _is_sentence(r.reason, *cause) and tr.hit_ok
-                      and row.data_lost_ms == 0)
+        row.passed = (
+            r.status == "aborted" and ok_zero and _is_sentence(r.reason, *cause) and tr.hit_ok and row.data_lost_ms == 0
+        )
         row.observed = f"{r.status}: {r.reason}; zero torque after {row.cycles_to_zero_torque} cycles"
         return row
 
@@ -274,8 +292,10 @@ def _host_gone(name: str, stall_ms: float, phases: Sequence[float]) -> RowSpec:
     """The host sends nothing for ``stall_ms`` at each phase of the approach (fraction of
     the planned time to the cut-off): the lease ends the torque by itself, the impact stays
     within the limits whether or not the trial survives."""
-    expected = (f"lease ends the torque within {LEASE_CYCLES} cycles of the last COMMAND; contact <= "
-                f"{CONTACT_SPEED_RATIO:.2f} x planned, peak <= {PEAK_FORCE_RATIO:.2f} x model")
+    expected = (
+        f"lease ends the torque within {LEASE_CYCLES} cycles of the last COMMAND; contact <= "
+        f"{CONTACT_SPEED_RATIO:.2f} x planned, peak <= {PEAK_FORCE_RATIO:.2f} x model"
+    )
 
     async def run(out: Path) -> Row:
         row = Row(name, expected)
@@ -286,8 +306,10 @@ def _host_gone(name: str, stall_ms: float, phases: Sequence[float]) -> RowSpec:
             lease = _held_after_last_command(tr.backend)
             ok_lease = lease is not None and lease <= LEASE_CYCLES
             ok = ok and ok_lease and tr.hit_ok and tr.data_lost_ms() == 0
-            observed.append(f"phase {phase:g}: {tr.result.status}, v_c {tr.contact_speed_m_s:.3f} m/s, "
-                            f"peak {tr.backend.peak_force_n:.1f} N, torque held {lease} cycles")
+            observed.append(
+                f"phase {phase:g}: {tr.result.status}, v_c {tr.contact_speed_m_s:.3f} m/s, "
+                f"peak {tr.backend.peak_force_n:.1f} N, torque held {lease} cycles"
+            )
             if worst is None or tr.backend.peak_force_n > worst.backend.peak_force_n:
                 worst = tr
                 row.cycles_to_zero_torque = lease
@@ -321,15 +343,17 @@ def _held_after_last_command(backend: RecordingBackend) -> int | None:
         return None
     # ticks[i - 1] is the SYNC of the cycle whose COMMAND never came: the first one held
     start = best[1] - 1
-    return sum(1 for k in ticks[start:start + best[0] + 1] if k.sun_a != 0.0 or k.ring_a != 0.0)
+    return sum(1 for k in ticks[start : start + best[0] + 1] if k.sun_a != 0.0 or k.ring_a != 0.0)
 
 
 def _loss_row(name: str, faults: dict[str, Any], what: str) -> RowSpec:
     """A fault that loses or spoils some cycles' data: the trial may complete (then its hit
     is within the limits) or end invalid/aborted; every cycle without complete data commands
     zero torque (never a held or clamped value)."""
-    expected = (f"{what}; every cycle without complete data commands zero torque; a completed trial hits "
-                f"<= {CONTACT_SPEED_RATIO:.2f} x planned speed and <= {PEAK_FORCE_RATIO:.2f} x the model's peak")
+    expected = (
+        f"{what}; every cycle without complete data commands zero torque; a completed trial hits "
+        f"<= {CONTACT_SPEED_RATIO:.2f} x planned speed and <= {PEAK_FORCE_RATIO:.2f} x the model's peak"
+    )
 
     async def run(out: Path) -> Row:
         tr = await run_faulted_trial(out, faults)
@@ -344,12 +368,17 @@ def _loss_row(name: str, faults: dict[str, Any], what: str) -> RowSpec:
         ended_ok = r.status == "completed" or (r.status in ("invalid", "aborted") and _is_sentence(r.reason))
         row.passed = not bad and ended_ok and tr.hit_ok and row.data_lost_ms == 0
         wire = ", ".join(f"{k} {v}" for k, v in row.figures["wire"].items() if v)
-        late = {k: v for k, v in r.events.items() if k in ("LateFeedback", "LateCommand", "DeadlineMissed",
-                                                           "MissingFeedback", "NoSync", "BusErrorEvent")}
-        row.observed = (f"{r.status}{': ' + r.reason if r.reason else ''}; wire: {wire or 'nothing'}; "
-                        f"host events {late}; {len(incomplete)} incomplete cycles, "
-                        f"{len(bad)} with torque; v_c {tr.contact_speed_m_s:.3f} m/s, "
-                        f"peak {tr.backend.peak_force_n:.1f} N")
+        late = {
+            k: v
+            for k, v in r.events.items()
+            if k in ("LateFeedback", "LateCommand", "DeadlineMissed", "MissingFeedback", "NoSync", "BusErrorEvent")
+        }
+        row.observed = (
+            f"{r.status}{': ' + r.reason if r.reason else ''}; wire: {wire or 'nothing'}; "
+            f"host events {late}; {len(incomplete)} incomplete cycles, "
+            f"{len(bad)} with torque; v_c {tr.contact_speed_m_s:.3f} m/s, "
+            f"peak {tr.backend.peak_force_n:.1f} N"
+        )
         return row
 
     return RowSpec(name, expected, run)
@@ -358,8 +387,11 @@ def _loss_row(name: str, faults: dict[str, Any], what: str) -> RowSpec:
 def _prms_row(name: str, faults: dict[str, Any], expect_invalid: bool, counter: str) -> RowSpec:
     """A PRMS fault: counted in the reader's stats (``counter``); over the peak the trial is
     ``invalid`` and its peak NaN (not measured), never a wrong number."""
-    expected = ("the trial says its peak was not measured (invalid, peak flagged)" if expect_invalid else
-                "the trial completes, its figures from the samples that arrived") + f"; {counter} counted"
+    expected = (
+        "the trial says its peak was not measured (invalid, peak flagged)"
+        if expect_invalid
+        else "the trial completes, its figures from the samples that arrived"
+    ) + f"; {counter} counted"
 
     async def run(out: Path) -> Row:
         tr = await run_faulted_trial(out, faults)
@@ -368,8 +400,12 @@ def _prms_row(name: str, faults: dict[str, Any], expect_invalid: bool, counter: 
         counted = r.prms.get(counter, 0)
         row.figures[counter] = counted
         if expect_invalid:
-            ok = (r.status == "invalid" and not math.isfinite(r.peak_force_n)
-                  and "peak_force_n" in r.flags and _is_sentence(r.reason))
+            ok = (
+                r.status == "invalid"
+                and not math.isfinite(r.peak_force_n)
+                and "peak_force_n" in r.flags
+                and _is_sentence(r.reason)
+            )
         else:
             ok = r.status == "completed" and math.isfinite(r.peak_force_n)
         row.passed = ok and counted > 0 and tr.hit_ok and row.data_lost_ms == 0
@@ -381,8 +417,10 @@ def _prms_row(name: str, faults: dict[str, Any], expect_invalid: bool, counter: 
 
 def _soft_limit_row() -> RowSpec:
     name = "soft limit crossed"
-    expected = (f"link speed above [experiment] max_link_speed_rad_s aborts the trial, naming the limit; "
-                f"zero torque within {HOST_CYCLES} cycles")
+    expected = (
+        f"link speed above [experiment] max_link_speed_rad_s aborts the trial, naming the limit; "
+        f"zero torque within {HOST_CYCLES} cycles"
+    )
 
     async def run(out: Path) -> Row:
         cfg = Config()
@@ -421,13 +459,21 @@ def _torque_row() -> RowSpec:
                 limit = act.limits.sun.max_torque_nm if lim is None else lim
                 for _ in range(5):
                     await act.cycle(0.0, 0.0)
-                for label, tau in (("nan", math.nan), ("+inf", math.inf), ("-inf", -math.inf),
-                                   ("10x limit", 10 * limit)):
+                for label, tau in (
+                    ("nan", math.nan),
+                    ("+inf", math.inf),
+                    ("-inf", -math.inf),
+                    ("10x limit", 10 * limit),
+                ):
                     await act.cycle(0.5 * limit, 0.0)  # a driving torque first: a zero after it is the guard
                     res = await act.cycle(tau, 0.0)
                     observed[label] = float(res.command.tau_sun_nm) if res.command is not None else math.nan
-        ok = (observed["nan"] == 0.0 and observed["+inf"] == 0.0 and observed["-inf"] == 0.0
-              and abs(observed["10x limit"] - limit) <= 1e-3 * limit)
+        ok = (
+            observed["nan"] == 0.0
+            and observed["+inf"] == 0.0
+            and observed["-inf"] == 0.0
+            and abs(observed["10x limit"] - limit) <= 1e-3 * limit
+        )
         row = Row(name, expected, passed=ok, figures={"sent_tau_sun_nm": observed, "limit_nm": limit})
         row.cycles_to_zero_torque = 0 if observed["nan"] == observed["+inf"] == observed["-inf"] == 0.0 else None
         row.observed = ", ".join(f"{k} -> {v:g} N*m" for k, v in observed.items())
@@ -452,8 +498,13 @@ def _fuzz_can_row(n: int = 100_000) -> RowSpec:
             # half the frames on the protocol's own ids (wrong length, random payload), half anywhere
             aid = rng.choice(ids) if ids and i % 2 else rng.randrange(0x800)
             dlc = rng.randrange(9)
-            frame = can.Message(arbitration_id=aid, is_extended_id=False, dlc=dlc, data=rng.randbytes(dlc),
-                                is_remote_frame=rng.random() < 0.01)
+            frame = can.Message(
+                arbitration_id=aid,
+                is_extended_id=False,
+                dlc=dlc,
+                data=rng.randbytes(dlc),
+                is_remote_frame=rng.random() < 0.01,
+            )
             try:
                 if dec.decode(frame) is not None:
                     decoded += 1
@@ -461,18 +512,30 @@ def _fuzz_can_row(n: int = 100_000) -> RowSpec:
                 raised += 1
         bad = dec.unknown_ids + dec.decode_errors
         ok = raised == 0 and dec.frames == n and decoded + bad == n and bad > 0
-        return Row(name, expected, passed=ok, figures={"frames": dec.frames, "decoded": decoded,
-                   "unknown_ids": dec.unknown_ids, "decode_errors": dec.decode_errors, "raised": raised},
-                   observed=f"{raised} exceptions; {decoded} decoded, {dec.unknown_ids} unknown ids, "
-                            f"{dec.decode_errors} decode errors")
+        return Row(
+            name,
+            expected,
+            passed=ok,
+            figures={
+                "frames": dec.frames,
+                "decoded": decoded,
+                "unknown_ids": dec.unknown_ids,
+                "decode_errors": dec.decode_errors,
+                "raised": raised,
+            },
+            observed=f"{raised} exceptions; {decoded} decoded, {dec.unknown_ids} unknown ids, "
+            f"{dec.decode_errors} decode errors",
+        )
 
     return RowSpec(name, expected, run)
 
 
 def _fuzz_prms_row(n_bytes: int = 1_000_000) -> RowSpec:
     name = f"PRMS parser fuzz ({2 * n_bytes} bytes)"
-    expected = ("no exception, random bytes and a valid stream with flipped bits alike; every byte in a "
-                "sample or counted as skipped, CRC failures counted")
+    expected = (
+        "no exception, random bytes and a valid stream with flipped bits alike; every byte in a "
+        "sample or counted as skipped, CRC failures counted"
+    )
 
     async def run(out: Path) -> Row:
         from firmware_proto.prms_format import FRAME_LEN, encode_frame
@@ -482,8 +545,11 @@ def _fuzz_prms_row(n_bytes: int = 1_000_000) -> RowSpec:
         raised = 0
         # random bytes, then valid frames with about one flipped bit in 64 bytes
         noise = rng.randbytes(n_bytes)
-        frames = bytearray(b"".join(encode_frame(k % 65536, k * 500, rng.randrange(-30000, 30000))
-                                    for k in range(n_bytes // FRAME_LEN)))
+        frames = bytearray(
+            b"".join(
+                encode_frame(k % 65536, k * 500, rng.randrange(-30000, 30000)) for k in range(n_bytes // FRAME_LEN)
+            )
+        )
         for _ in range(len(frames) // 64):
             frames[rng.randrange(len(frames))] ^= 1 << rng.randrange(8)
         data = noise + bytes(frames)
@@ -491,15 +557,20 @@ def _fuzz_prms_row(n_bytes: int = 1_000_000) -> RowSpec:
         while pos < len(data):
             k = rng.randrange(1, 64)
             try:
-                parser.feed(data[pos:pos + k])
+                parser.feed(data[pos : pos + k])
             except Exception:  # the promise under test: never raises
                 raised += 1
             pos += k
         s = parser.stats
         ok = raised == 0 and s.bytes_read == len(data) and s.skipped_bytes > 0 and s.crc_errors > 0 and s.samples > 0
-        return Row(name, expected, passed=ok, figures={**s.as_dict(), "raised": raised},
-                   observed=f"{raised} exceptions; {s.samples} samples, {s.skipped_bytes} bytes skipped, "
-                            f"{s.crc_errors} CRC errors, {s.resyncs} resyncs, {s.gaps} gaps")
+        return Row(
+            name,
+            expected,
+            passed=ok,
+            figures={**s.as_dict(), "raised": raised},
+            observed=f"{raised} exceptions; {s.samples} samples, {s.skipped_bytes} bytes skipped, "
+            f"{s.crc_errors} CRC errors, {s.resyncs} resyncs, {s.gaps} gaps",
+        )
 
     return RowSpec(name, expected, run)
 
@@ -510,14 +581,20 @@ def _fuzz_prms_row(n_bytes: int = 1_000_000) -> RowSpec:
 def _dmadrive(args: Sequence[str], **kw: Any) -> subprocess.Popen[str]:
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     env.pop("DMADRIVE_TRACEBACK", None)
-    return subprocess.Popen([sys.executable, "-m", "dmadrive", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env, **kw)
+    return subprocess.Popen(
+        [sys.executable, "-m", "dmadrive", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        **kw,
+    )
 
 
 BAD_CONFIGS: dict[str, tuple[bytes | None, str]] = {
     # case -> (file content, None: the file does not exist; the field the message must name)
     "unknown field": (b"[bench]\nlink_lenght_m = 0.3\n", "link_lenght_m"),
-    "wrong type": (b"[bench]\nlink_length_m = \"long\"\n", "bench.link_length_m"),
+    "wrong type": (b'[bench]\nlink_length_m = "long"\n', "bench.link_length_m"),
     "out of range": (b"[bench]\nlink_length_m = -0.3\n", "bench.link_length_m"),
     "missing file": (None, "config"),
     "not TOML": (b"\xff\xfe[bench\x00 = = \n", "config"),
@@ -545,10 +622,12 @@ def _bad_config_row(case: str) -> RowSpec:
         lines = [ln for ln in err.splitlines() if ln.strip()]
         started = any(runs.iterdir())
         row = Row(name, expected, exit_code=p.returncode, error=lines[-1] if lines else None)
-        row.passed = (p.returncode == 2 and len(lines) == 1 and field_name in lines[0]
-                      and "Traceback" not in err and not started)
-        row.observed = f"exit {p.returncode}, {len(lines)} line(s): {lines[0] if lines else ''}" + \
-            ("; a run folder was created" if started else "")
+        row.passed = (
+            p.returncode == 2 and len(lines) == 1 and field_name in lines[0] and "Traceback" not in err and not started
+        )
+        row.observed = f"exit {p.returncode}, {len(lines)} line(s): {lines[0] if lines else ''}" + (
+            "; a run folder was created" if started else ""
+        )
         return row
 
     return RowSpec(name, expected, run)
@@ -583,18 +662,24 @@ def _signal_row(sig: signal.Signals) -> RowSpec:
     name = f"{sig.name} mid-trial"
     code = {signal.SIGINT: 130, signal.SIGTERM: 143}.get(sig)
     if sig is signal.SIGKILL:
-        expected = ("no bench process outlives the host by more than 1 s; the run folder keeps its data up to "
-                    f"the last flush ({FLUSH_S * 1e3:g} ms); the controllers' lease ends the torque")
+        expected = (
+            "no bench process outlives the host by more than 1 s; the run folder keeps its data up to "
+            f"the last flush ({FLUSH_S * 1e3:g} ms); the controllers' lease ends the torque"
+        )
     else:
-        expected = (f"exit {code}; status.json aborted ({'interrupted' if sig is signal.SIGINT else 'terminated'}); "
-                    "the last COMMAND zero and DISABLE on the wire; one 'interrupted' line")
+        expected = (
+            f"exit {code}; status.json aborted ({'interrupted' if sig is signal.SIGINT else 'terminated'}); "
+            "the last COMMAND zero and DISABLE on the wire; one 'interrupted' line"
+        )
 
     async def run(out: Path) -> Row:
         runs = Path(tempfile.mkdtemp(dir=out))
         # 5 ms, as the real-time tests: on a loaded two-core machine a 1 ms real-time trial can
         # end on its own (a 20 ms stall trips the watchdog) before the signal comes
-        p = _dmadrive(["run", "sda-sun", "--clock", "realtime", "--period-ms", "5", "--out", str(runs),
-                       "--no-plots"], start_new_session=True)
+        p = _dmadrive(
+            ["run", "sda-sun", "--clock", "realtime", "--period-ms", "5", "--out", str(runs), "--no-plots"],
+            start_new_session=True,
+        )
         row = Row(name, expected)
         try:
             # mid-trial: once the approach has run 0.4 s of cycles
@@ -624,8 +709,9 @@ def _signal_row(sig: signal.Signals) -> RowSpec:
             folder = cycles.parent
             rows = read_csv(cycles)
             status = json.loads((folder / "status.json").read_text()) if (folder / "status.json").exists() else {}
-            row.figures.update(status=status.get("status"), reason=status.get("reason"),
-                               cycles_rows=len(rows.get("cycle", ())))
+            row.figures.update(
+                status=status.get("status"), reason=status.get("reason"), cycles_rows=len(rows.get("cycle", ()))
+            )
             if sig is signal.SIGKILL:
                 while any(_alive(k) for k in kids) and time.monotonic() - t_exit < 5:
                     await asyncio.sleep(0.02)
@@ -639,31 +725,56 @@ def _signal_row(sig: signal.Signals) -> RowSpec:
                 row.data_lost_ms = max(0.0, (t_kill_wall - cycles.stat().st_mtime) * 1e3)
                 row.figures["recorded_s"] = recorded_s
                 row.figures.update(bench_children=len(kids), orphan_lived_s=orphan_s if kids else 0.0)
-                row.passed = (at_kill == "running" and p.returncode == -signal.SIGKILL and not alive and (not kids or orphan_s <= 1.0)
-                              and row.data_lost_ms <= FLUSH_S * 1e3 + 50)
-                row.observed = (f"trial {at_kill} at the kill; exit {p.returncode}; {len(kids)} child process(es), gone {orphan_s:.2f} s after "
-                                f"the host; {len(rows.get('cycle', ()))} cycle rows kept, "
-                                f"~{row.data_lost_ms:.0f} ms lost")
+                row.passed = (
+                    at_kill == "running"
+                    and p.returncode == -signal.SIGKILL
+                    and not alive
+                    and (not kids or orphan_s <= 1.0)
+                    and row.data_lost_ms <= FLUSH_S * 1e3 + 50
+                )
+                row.observed = (
+                    f"trial {at_kill} at the kill; exit {p.returncode}; {len(kids)} child process(es), "
+                    f"gone {orphan_s:.2f} s after "
+                    f"the host; {len(rows.get('cycle', ()))} cycle rows kept, "
+                    f"~{row.data_lost_ms:.0f} ms lost"
+                )
             else:
                 frames = _host_frames(folder / "can.log")
                 end = controllers_at_end(folder / "can.log")
                 # DISABLE confirmed: both controllers' last word is IDLE (FAULT would be their watchdog)
                 unsafe = motors_safe_at_the_end(folder / "can.log", states=("IDLE",))
-                row.figures.update(last_command_tau_nm=frames["last_tau"], disable_sent=frames["disable"],
-                                   host_frames_in_log=frames["host_frames"], controllers_at_end=end)
+                row.figures.update(
+                    last_command_tau_nm=frames["last_tau"],
+                    disable_sent=frames["disable"],
+                    host_frames_in_log=frames["host_frames"],
+                    controllers_at_end=end,
+                )
                 why = "interrupted" if sig is signal.SIGINT else "terminated"
-                wire_ok = unsafe is None and (not frames["host_frames"] or (frames["last_tau"] == (0.0, 0.0)
-                                                                           and frames["disable"]))
-                row.passed = (at_kill == "running" and p.returncode == code and status.get("status") == "aborted"
-                              and status.get("reason") == why and wire_ok and "Traceback" not in err
-                              and bool(row.error) and "interrupted" in (row.error or ""))
+                wire_ok = unsafe is None and (
+                    not frames["host_frames"] or (frames["last_tau"] == (0.0, 0.0) and frames["disable"])
+                )
+                row.passed = (
+                    at_kill == "running"
+                    and p.returncode == code
+                    and status.get("status") == "aborted"
+                    and status.get("reason") == why
+                    and wire_ok
+                    and "Traceback" not in err
+                    and bool(row.error)
+                    and "interrupted" in (row.error or "")
+                )
                 row.cycles_to_zero_torque = 0 if unsafe is None else None
-                host = (f"last COMMAND {frames['last_tau']}, DISABLE sent: {frames['disable']}"
-                        if frames["host_frames"] else "can.log holds none of the host's frames")
+                host = (
+                    f"last COMMAND {frames['last_tau']}, DISABLE sent: {frames['disable']}"
+                    if frames["host_frames"]
+                    else "can.log holds none of the host's frames"
+                )
                 ctl = ", ".join(f"node {n} {c['state']} {c['current_a']} A" for n, c in sorted(end.items()))
-                row.observed = (f"exit {p.returncode}; status {status.get('status')} ({status.get('reason')}); "
-                                f"controllers last said: {ctl}{'; ' + unsafe if unsafe else ''}; {host}; "
-                                f"stderr: {row.error}")
+                row.observed = (
+                    f"exit {p.returncode}; status {status.get('status')} ({status.get('reason')}); "
+                    f"controllers last said: {ctl}{'; ' + unsafe if unsafe else ''}; {host}; "
+                    f"stderr: {row.error}"
+                )
             return row
         finally:
             if p.poll() is None:
@@ -704,8 +815,11 @@ def motors_safe_at_the_end(can_log: Path, *, states: Sequence[str] = ("IDLE", "F
     in ``states`` (IDLE and FAULT apply no torque, PROTOCOL.md), or its last FEEDBACK
     measuring no current (``ZERO_CURRENT_A``). Else what was seen, as a sentence."""
     end = controllers_at_end(can_log)
-    problems = [f"node {n}: last state {c['state']}, last current {c['current_a']} A" for n, c in sorted(end.items())
-                if c["state"] not in states and not (c["current_a"] is not None and abs(c["current_a"]) <= ZERO_CURRENT_A)]
+    problems = [
+        f"node {n}: last state {c['state']}, last current {c['current_a']} A"
+        for n, c in sorted(end.items())
+        if c["state"] not in states and not (c["current_a"] is not None and abs(c["current_a"]) <= ZERO_CURRENT_A)
+    ]
     if len(end) < 2:
         problems.append(f"can.log shows {len(end)} controller(s), not 2")
     return "; ".join(problems) or None
@@ -742,24 +856,29 @@ def _realtime_stall_row(stall_ms: float, phase: float) -> RowSpec:
     Judged by the plant's truth, as the lockstep rows, and by what the controllers said last
     in can.log."""
     name = f"host stall {stall_ms:g} ms at phase {phase:g} (real time, 5 ms)"
-    expected = (f"contact <= {CONTACT_SPEED_RATIO:.2f} x planned, peak <= {PEAK_FORCE_RATIO:.2f} x model, "
-                "both controllers at zero torque at the end; a failed trial says why")
+    expected = (
+        f"contact <= {CONTACT_SPEED_RATIO:.2f} x planned, peak <= {PEAK_FORCE_RATIO:.2f} x model, "
+        "both controllers at zero torque at the end; a failed trial says why"
+    )
 
     async def run(out: Path) -> Row:
         cfg = Config()
         cfg.sim.realtime_process = False
-        tr = await run_faulted_trial(out, {"host_stall_ms": stall_ms, "host_stall_phase": phase},
-                                     period_s=5e-3, cfg=cfg, clock="realtime")
+        tr = await run_faulted_trial(
+            out, {"host_stall_ms": stall_ms, "host_stall_phase": phase}, period_s=5e-3, cfg=cfg, clock="realtime"
+        )
         r = tr.result
         row = _fill(Row(name, expected), tr)
         unsafe = motors_safe_at_the_end(Path(r.run_dir) / "can.log")
         row.cycles_to_zero_torque = _held_after_last_command(tr.backend)
         said = r.status == "completed" or _is_sentence(r.reason)
         row.passed = tr.hit_ok and unsafe is None and said
-        row.observed = (f"{r.status}{': ' + r.reason if r.reason else ''}; {r.missed_cycles} missed cycles; "
-                        f"v_c {tr.contact_speed_m_s:.3f} m/s, peak {tr.backend.peak_force_n:.1f} N (plant); "
-                        f"torque held {row.cycles_to_zero_torque} cycles after the last COMMAND"
-                        f"{'; ' + unsafe if unsafe else ''}")
+        row.observed = (
+            f"{r.status}{': ' + r.reason if r.reason else ''}; {r.missed_cycles} missed cycles; "
+            f"v_c {tr.contact_speed_m_s:.3f} m/s, peak {tr.backend.peak_force_n:.1f} N (plant); "
+            f"torque held {row.cycles_to_zero_torque} cycles after the last COMMAND"
+            f"{'; ' + unsafe if unsafe else ''}"
+        )
         return row
 
     return RowSpec(name, expected, run, fast=False, timeout_s=60.0)
@@ -772,33 +891,63 @@ def _rows() -> list[RowSpec]:
     t = MID_APPROACH_S
     contact_s = 1.0  # bench time of contact, SDA-sun 1 ms at the defaults (the peak follows ~5 ms later)
     rows = [
-        _abort_row("sun silent", "abort naming the sun controller; zero torque within 3 cycles",
-                   {"silent": "sun", "silent_at_s": t}, t, ("sun",)),
-        _abort_row("ring silent", "abort naming the ring controller; zero torque within 3 cycles",
-                   {"silent": "ring", "silent_at_s": t}, t, ("ring",)),
+        _abort_row(
+            "sun silent",
+            "abort naming the sun controller; zero torque within 3 cycles",
+            {"silent": "sun", "silent_at_s": t},
+            t,
+            ("sun",),
+        ),
+        _abort_row(
+            "ring silent",
+            "abort naming the ring controller; zero torque within 3 cycles",
+            {"silent": "ring", "silent_at_s": t},
+            t,
+            ("ring",),
+        ),
         _host_gone("host stops sending (lease, watchdog)", 300.0, (0.5,)),
         *[_host_gone(f"host stall {ms} ms", float(ms), (0.5, 0.98)) for ms in (5, 20, 50, 200)],
         _realtime_stall_row(50.0, 0.98),
         _realtime_stall_row(200.0, 0.5),
-        _abort_row("bus-off", "abort naming bus-off; zero torque within 3 cycles (the lease, as no COMMAND passes)",
-                   {"bus_off_at_s": t}, t, ("bus",)),
+        _abort_row(
+            "bus-off",
+            "abort naming bus-off; zero torque within 3 cycles (the lease, as no COMMAND passes)",
+            {"bus_off_at_s": t},
+            t,
+            ("bus",),
+        ),
         _loss_row("error frames (1 in 5 frames)", {"can_error_frame_every": 5}, "error frames counted"),
-        _loss_row("error frame burst (200 at once)", {"can_error_burst_at_s": t, "can_error_burst_frames": 200},
-                  "error frames counted"),
+        _loss_row(
+            "error frame burst (200 at once)",
+            {"can_error_burst_at_s": t, "can_error_burst_frames": 200},
+            "error frames counted",
+        ),
         _loss_row("frame loss 1 %", {"can_drop_rate": 0.01}, "lost frames counted"),
         _loss_row("frame loss 10 %", {"can_drop_rate": 0.10}, "lost frames counted"),
         _loss_row("late feedback (0.5 ms)", {"feedback_delay_s": 0.5e-3}, "late FEEDBACK used when on time"),
-        _loss_row("late feedback (1.5 ms, past the cycle)", {"feedback_delay_s": 1.5e-3},
-                  "FEEDBACK past its cycle counted as missing"),
+        _loss_row(
+            "late feedback (1.5 ms, past the cycle)",
+            {"feedback_delay_s": 1.5e-3},
+            "FEEDBACK past its cycle counted as missing",
+        ),
         _loss_row("duplicated cycle counters", {"can_duplicate_every": 7}, "a repeated FEEDBACK ignored"),
         _loss_row("out-of-order cycle counters", {"can_reorder_every": 7}, "an old cycle's FEEDBACK ignored"),
-        _abort_row("over-current mid-trial", "abort naming the fault; zero torque within 3 cycles",
-                   {"controller_fault": "over-current", "fault_at_s": t}, t, ("over_current",)),
+        _abort_row(
+            "over-current mid-trial",
+            "abort naming the fault; zero torque within 3 cycles",
+            {"controller_fault": "over-current", "fault_at_s": t},
+            t,
+            ("over_current",),
+        ),
         _prms_row("PRMS corrupted bytes (2 %)", {"prms_corrupt_rate": 0.02}, False, "crc_errors"),
         _prms_row("PRMS stall before contact", {"prms_stall_at_s": t, "prms_stall_s": 0.05}, False, "lost"),
         _prms_row("PRMS stall over the peak", {"prms_stall_at_s": contact_s, "prms_stall_s": 0.05}, True, "lost"),
-        _prms_row("PRMS unplug and replug over the peak",
-                  {"prms_disconnect_at_s": contact_s - 0.05, "prms_disconnect_s": 0.1}, True, "lost"),
+        _prms_row(
+            "PRMS unplug and replug over the peak",
+            {"prms_disconnect_at_s": contact_s - 0.05, "prms_disconnect_s": 0.1},
+            True,
+            "lost",
+        ),
         _soft_limit_row(),
         _torque_row(),
         *[_bad_config_row(c) for c in BAD_CONFIGS],

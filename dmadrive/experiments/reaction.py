@@ -102,9 +102,15 @@ class ReactionReport:
     share_of_peak_at_reaction: float
 
 
-def reaction_report(reaction: Reaction, cause: str | None, zero_command_s: float | None,
-                    first_contact_s: float | None, force_time_s: np.ndarray, force_n: np.ndarray,
-                    peak_force_n: float) -> ReactionReport:
+def reaction_report(
+    reaction: Reaction,
+    cause: str | None,
+    zero_command_s: float | None,
+    first_contact_s: float | None,
+    force_time_s: np.ndarray,
+    force_n: np.ndarray,
+    peak_force_n: float,
+) -> ReactionReport:
     """The reaction's figures from the wire time of the first zero command and the force trace."""
     nan = math.nan
     if zero_command_s is None or first_contact_s is None or len(force_time_s) == 0:

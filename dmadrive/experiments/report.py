@@ -31,28 +31,57 @@ def trials_table(trials: Sequence[TrialResult]) -> str:
     first zero-torque COMMAND; negative for the cut-off before contact) with the share of the peak
     on the target by then, and the status."""
     repeated = any(t.repeat for t in trials)
-    head = ("mode", "γ", "T ms", "reaction", *(("r",) if repeated else ()), "v_c m/s", "peak N", "t_peak ms",
-            "model N", "Δ %", "det. ms", "F_det N", "F_det/peak", "react ms", "F_react/peak", "status")
+    head = (
+        "mode",
+        "γ",
+        "T ms",
+        "reaction",
+        *(("r",) if repeated else ()),
+        "v_c m/s",
+        "peak N",
+        "t_peak ms",
+        "model N",
+        "Δ %",
+        "det. ms",
+        "F_det N",
+        "F_det/peak",
+        "react ms",
+        "F_react/peak",
+        "status",
+    )
     rows = []
     for t in trials:
-        dev = (t.peak_force_n / t.model_peak_force_n - 1) * 100 if (
-            math.isfinite(t.model_peak_force_n) and t.model_peak_force_n > 0 and math.isfinite(t.peak_force_n)) else math.nan
-        rows.append((
-            t.mode, "—" if t.gamma is None else f"{t.gamma:g}", f"{t.period_s * 1e3:g}", t.reaction,
-            *((str(t.repeat),) if repeated else ()), _f(t.contact_speed_m_s, fmt="{:.3f}"), _f(t.peak_force_n),
-            _f(t.time_to_peak_s, 1e3),
-            _f(t.model_peak_force_n), _f(dev, fmt="{:+.1f}"), _f(t.detection_delay_s, 1e3),
-            _f(t.force_at_detection_n), _f(t.share_of_peak_at_detection, 100, "{:.0f} %"),
-            _f(t.reaction_delay_s, 1e3), _f(t.share_of_peak_at_reaction, 100, "{:.0f} %"),
-            t.status if t.reason is None else f"{t.status}: {t.reason}",
-        ))
+        dev = (
+            (t.peak_force_n / t.model_peak_force_n - 1) * 100
+            if (math.isfinite(t.model_peak_force_n) and t.model_peak_force_n > 0 and math.isfinite(t.peak_force_n))
+            else math.nan
+        )
+        rows.append(
+            (
+                t.mode,
+                "—" if t.gamma is None else f"{t.gamma:g}",
+                f"{t.period_s * 1e3:g}",
+                t.reaction,
+                *((str(t.repeat),) if repeated else ()),
+                _f(t.contact_speed_m_s, fmt="{:.3f}"),
+                _f(t.peak_force_n),
+                _f(t.time_to_peak_s, 1e3),
+                _f(t.model_peak_force_n),
+                _f(dev, fmt="{:+.1f}"),
+                _f(t.detection_delay_s, 1e3),
+                _f(t.force_at_detection_n),
+                _f(t.share_of_peak_at_detection, 100, "{:.0f} %"),
+                _f(t.reaction_delay_s, 1e3),
+                _f(t.share_of_peak_at_reaction, 100, "{:.0f} %"),
+                t.status if t.reason is None else f"{t.status}: {t.reason}",
+            )
+        )
     return _table(head, rows)
 
 
 def _table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(head)]
-    lines = ["  ".join(h.ljust(w) for h, w in zip(head, widths, strict=True)),
-             "  ".join("-" * w for w in widths)]
+    lines = ["  ".join(h.ljust(w) for h, w in zip(head, widths, strict=True)), "  ".join("-" * w for w in widths)]
     lines += ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
     return "\n".join(line.rstrip() for line in lines)
 
@@ -76,12 +105,20 @@ def repeats_table(trials: Sequence[TrialResult]) -> str:
     rows = []
     for (mode, gamma, period_s, reaction), ts in groups.items():
         ok = [t for t in ts if t.status == "completed"]
-        rows.append((
-            mode, "—" if gamma is None else f"{gamma:g}", f"{period_s * 1e3:g}", reaction, f"{len(ok)} of {len(ts)}",
-            _mean_sd([t.contact_speed_m_s for t in ok], fmt="{:.3f}"), _mean_sd([t.peak_force_n for t in ok]),
-            _mean_sd([t.time_to_peak_s for t in ok], 1e3), _mean_sd([t.detection_delay_s for t in ok], 1e3),
-            _mean_sd([t.force_at_detection_n for t in ok]),
-        ))
+        rows.append(
+            (
+                mode,
+                "—" if gamma is None else f"{gamma:g}",
+                f"{period_s * 1e3:g}",
+                reaction,
+                f"{len(ok)} of {len(ts)}",
+                _mean_sd([t.contact_speed_m_s for t in ok], fmt="{:.3f}"),
+                _mean_sd([t.peak_force_n for t in ok]),
+                _mean_sd([t.time_to_peak_s for t in ok], 1e3),
+                _mean_sd([t.detection_delay_s for t in ok], 1e3),
+                _mean_sd([t.force_at_detection_n for t in ok]),
+            )
+        )
     return "over repeats (mean ± sd)\n" + _table(head, rows)
 
 
@@ -133,11 +170,19 @@ def plot_experiment(trials: Sequence[TrialResult], folder: Path) -> list[Path]:
         t0 = ev["contact"]["t_s"]
         rel = force["t_s"] - t0
         sel = (rel > -0.01) & (rel < 0.15)
-        label = (f"{t.mode}{'' if t.gamma is None else f' γ={t.gamma:g}'} T={t.period_s * 1e3:g} ms"
-                 f"{' (on detection)' if t.reaction == 'on-detection' else ''}")
+        label = (
+            f"{t.mode}{'' if t.gamma is None else f' γ={t.gamma:g}'} T={t.period_s * 1e3:g} ms"
+            f"{' (on detection)' if t.reaction == 'on-detection' else ''}"
+        )
         colour = colour_of[(t.mode, t.gamma)]
-        ax.plot(rel[sel] * 1e3, force["force_n"][sel], lw=1.2, color=colour, ls=style_of[(t.period_s, t.reaction)],
-                label=label)
+        ax.plot(
+            rel[sel] * 1e3,
+            force["force_n"][sel],
+            lw=1.2,
+            color=colour,
+            ls=style_of[(t.period_s, t.reaction)],
+            label=label,
+        )
         if "detection" in ev:
             td = ev["detection"]["t_s"] - t0
             ax.plot([td * 1e3], [np.interp(td, rel, force["force_n"])], "o", color=colour, ms=5)
@@ -184,12 +229,22 @@ def plot_experiment(trials: Sequence[TrialResult], folder: Path) -> list[Path]:
     periods = sorted({t.period_s for t in reacting})
     if len(periods) >= 2:
         fig, ax = plt.subplots(figsize=(6, 4))
-        modes = sorted({(t.mode, t.gamma) for t in reacting if any(x.period_s != t.period_s and (x.mode, x.gamma) == (t.mode, t.gamma) for x in reacting)},
-                       key=str)
+        modes = sorted(
+            {
+                (t.mode, t.gamma)
+                for t in reacting
+                if any(x.period_s != t.period_s and (x.mode, x.gamma) == (t.mode, t.gamma) for x in reacting)
+            },
+            key=str,
+        )
         for mode, gamma in modes:
             pts = sorted((t.period_s, t.detection_delay_s) for t in reacting if (t.mode, t.gamma) == (mode, gamma))
-            ax.plot([p * 1e3 for p, _ in pts], [d * 1e3 for _, d in pts], "o-",
-                    label=f"{mode}{'' if gamma is None else f' γ={gamma:g}'}")
+            ax.plot(
+                [p * 1e3 for p, _ in pts],
+                [d * 1e3 for _, d in pts],
+                "o-",
+                label=f"{mode}{'' if gamma is None else f' γ={gamma:g}'}",
+            )
         ax.set_xlabel("sampling period T (ms)")
         ax.set_ylabel("detection delay after contact (ms)")
         ax.set_title("Detection delay by sampling period")
@@ -199,8 +254,12 @@ def plot_experiment(trials: Sequence[TrialResult], folder: Path) -> list[Path]:
         fig, ax = plt.subplots(figsize=(6, 4))
         for mode, gamma in modes:
             pts = sorted((t.period_s, t.peak_force_n) for t in reacting if (t.mode, t.gamma) == (mode, gamma))
-            ax.plot([p * 1e3 for p, _ in pts], [f for _, f in pts], "o-",
-                    label=f"{mode}{'' if gamma is None else f' γ={gamma:g}'}")
+            ax.plot(
+                [p * 1e3 for p, _ in pts],
+                [f for _, f in pts],
+                "o-",
+                label=f"{mode}{'' if gamma is None else f' γ={gamma:g}'}",
+            )
         ax.set_xlabel("sampling period T (ms)")
         ax.set_ylabel("peak force (N)")
         ax.set_title(f"Peak force by sampling period (reaction: {reacting[0].reaction})")

@@ -27,8 +27,9 @@ DMA_GAMMA = 0.2
 DEFAULT_REACTION: Reaction = "on-detection"
 
 
-def sampling_rate_specs(periods_s: Sequence[float] = PERIODS_S, dma_gamma: float = DMA_GAMMA,
-                        reaction: Reaction = DEFAULT_REACTION) -> list[TrialSpec]:
+def sampling_rate_specs(
+    periods_s: Sequence[float] = PERIODS_S, dma_gamma: float = DMA_GAMMA, reaction: Reaction = DEFAULT_REACTION
+) -> list[TrialSpec]:
     return [
         TrialSpec(mode, dma_gamma if mode is Mode.DMA else None, period, reaction=reaction)
         for mode in (Mode.SDA_SUN, Mode.SDA_RING, Mode.DMA)
@@ -37,10 +38,17 @@ def sampling_rate_specs(periods_s: Sequence[float] = PERIODS_S, dma_gamma: float
 
 
 async def run_sampling_rate(
-    cfg: Config, out_dir: Path, *, periods_s: Sequence[float] = PERIODS_S, dma_gamma: float = DMA_GAMMA,
-    repeats: int = 1, backend_kind: str | None = None, progress: Progress | None = None,
+    cfg: Config,
+    out_dir: Path,
+    *,
+    periods_s: Sequence[float] = PERIODS_S,
+    dma_gamma: float = DMA_GAMMA,
+    repeats: int = 1,
+    backend_kind: str | None = None,
+    progress: Progress | None = None,
     on_folder: OnFolder | None = None,
 ) -> ExperimentResult:
     specs = repeat_specs(sampling_rate_specs(periods_s, dma_gamma, reaction_for(cfg, DEFAULT_REACTION)), repeats)
-    return await run_trials(cfg, "sampling-rate", specs, out_dir, backend_kind=backend_kind, progress=progress,
-                            on_folder=on_folder)
+    return await run_trials(
+        cfg, "sampling-rate", specs, out_dir, backend_kind=backend_kind, progress=progress, on_folder=on_folder
+    )

@@ -18,14 +18,21 @@ from .trial import TrialSpec
 
 
 async def run_sda(
-    cfg: Config, mode: Mode, out_dir: Path, *, repeats: int = 1,
-    backend_kind: str | None = None, progress: Progress | None = None,
+    cfg: Config,
+    mode: Mode,
+    out_dir: Path,
+    *,
+    repeats: int = 1,
+    backend_kind: str | None = None,
+    progress: Progress | None = None,
     on_folder: OnFolder | None = None,
 ) -> ExperimentResult:
     mode = Mode(mode)
     if mode is Mode.DMA:
         raise ValueError("run_sda takes sda-sun or sda-ring; use run_dma for the DMA")
-    specs = repeat_specs([TrialSpec(mode, None, cfg.experiment.period_s, reaction=reaction_for(cfg, "cutoff"))],
-                         repeats)
-    return await run_trials(cfg, mode.value, specs, out_dir, backend_kind=backend_kind, progress=progress,
-                            on_folder=on_folder)
+    specs = repeat_specs(
+        [TrialSpec(mode, None, cfg.experiment.period_s, reaction=reaction_for(cfg, "cutoff"))], repeats
+    )
+    return await run_trials(
+        cfg, mode.value, specs, out_dir, backend_kind=backend_kind, progress=progress, on_folder=on_folder
+    )

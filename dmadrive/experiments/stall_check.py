@@ -110,8 +110,16 @@ class StallOutcome:
 
 
 async def run_stall_trial(
-    cfg: Config, mode: Mode, gamma: float | None, period_s: float, stall_ms: float, stall_at_s: float,
-    out_dir: Path, *, envelope: bool = True, coast_s: float = 1.0,
+    cfg: Config,
+    mode: Mode,
+    gamma: float | None,
+    period_s: float,
+    stall_ms: float,
+    stall_at_s: float,
+    out_dir: Path,
+    *,
+    envelope: bool = True,
+    coast_s: float = 1.0,
 ) -> StallOutcome:
     """One lockstep trial with a host stall of ``stall_ms`` at ``stall_at_s`` after the start
     of the approach, and ``coast_s`` of plant after it ended (see the module docstring)."""
@@ -132,9 +140,17 @@ async def run_stall_trial(
     planned = Controller(cfg, mode, gamma, period_s).trajectory.speed_m_s
     contact = backend.bench.plant.contact_speed_m_s
     return StallOutcome(
-        mode=Mode(mode).value, gamma=g, period_s=period_s, stall_ms=stall_ms, stall_at_s=stall_at_s,
-        envelope=envelope, status=result.status, reason=result.reason, planned_speed_m_s=planned,
-        contact_speed_m_s=math.nan if contact is None else contact, peak_force_n=backend.peak_force_n,
+        mode=Mode(mode).value,
+        gamma=g,
+        period_s=period_s,
+        stall_ms=stall_ms,
+        stall_at_s=stall_at_s,
+        envelope=envelope,
+        status=result.status,
+        reason=result.reason,
+        planned_speed_m_s=planned,
+        contact_speed_m_s=math.nan if contact is None else contact,
+        peak_force_n=backend.peak_force_n,
         model_peak_force_n=model_peak_force_n(cfg, mode, g, planned)[0],
         cycles_without_command=backend.bench.sun.stats.cycles_without_command,
         lease_expiries=backend.bench.sun.stats.lease_expiries + backend.bench.ring.stats.lease_expiries,

@@ -76,8 +76,9 @@ class GridSummary:
 
 def _curve(name: str, label: str, x: np.ndarray, m, k, v, target: TargetParams) -> Curve:
     sim = sweep_collisions(m, k, v, m_h_kg=target.m_h, k_d_n_per_m=target.k_d, c_d_n_s_per_m=target.c_d, gravity=True)
-    cf_peak, cf_t = closed_form_sweep(m, k, v, m_h_kg=target.m_h, k_d_n_per_m=target.k_d,
-                                      c_d_n_s_per_m=target.c_d, gravity=True)
+    cf_peak, cf_t = closed_form_sweep(
+        m, k, v, m_h_kg=target.m_h, k_d_n_per_m=target.k_d, c_d_n_s_per_m=target.c_d, gravity=True
+    )
     return Curve(name, label, x, sim.peak_force_n, sim.time_to_peak_s, cf_peak, cf_t)
 
 
@@ -97,15 +98,21 @@ def falling_mass_sweeps(target: TargetParams = STUDY_TARGET) -> tuple[list[Curve
     rising = all(bool(np.all(np.diff(c.peak_n) > 0)) for c in curves)
     ttp = grid.time_to_peak_s
     i = np.unravel_index(int(np.argmax(ttp)), ttp.shape)
-    longest = simulate_collision(float(MASSES_KG[i[0]]), replace(target, k_h=float(STIFFNESSES_N_PER_M[i[1]])),
-                                 float(SPEEDS_M_S[i[2]]), gravity=True)
+    longest = simulate_collision(
+        float(MASSES_KG[i[0]]),
+        replace(target, k_h=float(STIFFNESSES_N_PER_M[i[1]])),
+        float(SPEEDS_M_S[i[2]]),
+        gravity=True,
+    )
     assert longest.t_s is not None and longest.contact_force_n is not None  # the simulation keeps its trace
     apart = (longest.contact_force_n <= 0.0) & (longest.t_s > 0.0) & (longest.t_s < longest.time_to_peak_s)
     summary = GridSummary(
         cases=int(grid.peak_n.size),
         time_to_peak_range_s=(float(grid.time_to_peak_s.min()), float(grid.time_to_peak_s.max())),
-        max_force_deviation=float(force_dev.max()), median_force_deviation=float(np.median(force_dev)),
-        max_time_deviation=float(time_dev.max()), median_time_deviation=float(np.median(time_dev)),
+        max_force_deviation=float(force_dev.max()),
+        median_force_deviation=float(np.median(force_dev)),
+        max_time_deviation=float(time_dev.max()),
+        median_time_deviation=float(np.median(time_dev)),
         heavier_stiffer_faster_raise_peak=rising,
         share_within_study_range=float(np.mean((ttp >= 0.017) & (ttp <= 0.079))),
         longest_after_separation=bool(apart[1:].any()),
@@ -115,12 +122,30 @@ def falling_mass_sweeps(target: TargetParams = STUDY_TARGET) -> tuple[list[Curve
 
 def study_case(mass_kg: float, target: TargetParams = STUDY_TARGET) -> dict[str, float]:
     """One falling mass at the study's speed and k_h: simulation and closed form (N, s)."""
-    sim = sweep_collisions(mass_kg, target.k_h, FALLING_SPEED_M_S, m_h_kg=target.m_h, k_d_n_per_m=target.k_d,
-                           c_d_n_s_per_m=target.c_d, gravity=True)
-    cf_peak, cf_t = closed_form_sweep(mass_kg, target.k_h, FALLING_SPEED_M_S, m_h_kg=target.m_h,
-                                      k_d_n_per_m=target.k_d, c_d_n_s_per_m=target.c_d, gravity=True)
-    return {"peak_n": float(sim.peak_force_n), "time_to_peak_s": float(sim.time_to_peak_s),
-            "closed_peak_n": float(cf_peak), "closed_time_to_peak_s": float(cf_t)}
+    sim = sweep_collisions(
+        mass_kg,
+        target.k_h,
+        FALLING_SPEED_M_S,
+        m_h_kg=target.m_h,
+        k_d_n_per_m=target.k_d,
+        c_d_n_s_per_m=target.c_d,
+        gravity=True,
+    )
+    cf_peak, cf_t = closed_form_sweep(
+        mass_kg,
+        target.k_h,
+        FALLING_SPEED_M_S,
+        m_h_kg=target.m_h,
+        k_d_n_per_m=target.k_d,
+        c_d_n_s_per_m=target.c_d,
+        gravity=True,
+    )
+    return {
+        "peak_n": float(sim.peak_force_n),
+        "time_to_peak_s": float(sim.time_to_peak_s),
+        "closed_peak_n": float(cf_peak),
+        "closed_time_to_peak_s": float(cf_t),
+    }
 
 
 def _without_friction(act: ActuatorParams) -> ActuatorParams:
@@ -151,8 +176,11 @@ def bench_modes(cfg: Config, speed_m_s: float = BENCH_SPEED_M_S, dma_gamma: floa
     for mode, gamma in ((Mode.SDA_SUN, None), (Mode.SDA_RING, None), (Mode.DMA, dma_gamma)):
         res = simulate_passive_collision(act, link, target, mode=mode, v0_m_s=speed_m_s, gamma0=gamma)
         name = mode.value if gamma is None else f"dma γ={gamma:g}"
-        rows.append(ModeRow(name, float(res.peak_force_n), float(res.time_to_peak_s), float(res.robot_mass_kg),
-                            "motor-side (2)"))
+        rows.append(
+            ModeRow(
+                name, float(res.peak_force_n), float(res.time_to_peak_s), float(res.robot_mass_kg), "motor-side (2)"
+            )
+        )
     return rows
 
 
@@ -174,10 +202,13 @@ def gamma_curve(cfg: Config, gammas: np.ndarray | None = None, speed_m_s: float 
     g = np.linspace(0.0, 1.0, 21) if gammas is None else np.asarray(gammas, dtype=float)
     act, link, target = cfg.actuator.params(), cfg.bench.link(), cfg.target.params()
     bare = _without_friction(act)
-    with_f = [simulate_passive_collision(act, link, target, mode=Mode.DMA, v0_m_s=speed_m_s, gamma0=x).peak_force_n
-              for x in g]
-    without = [simulate_passive_collision(bare, link, target, mode=Mode.DMA, v0_m_s=speed_m_s, gamma0=x).peak_force_n
-               for x in g]
+    with_f = [
+        simulate_passive_collision(act, link, target, mode=Mode.DMA, v0_m_s=speed_m_s, gamma0=x).peak_force_n for x in g
+    ]
+    without = [
+        simulate_passive_collision(bare, link, target, mode=Mode.DMA, v0_m_s=speed_m_s, gamma0=x).peak_force_n
+        for x in g
+    ]
     return GammaCurve(g, np.array(with_f), np.array(without))
 
 
@@ -208,8 +239,9 @@ class PaddingCurve:
         return float(np.exp(lo + frac * (hi - lo)))
 
 
-def padding_curve(cfg: Config, speed_m_s: float = BENCH_SPEED_M_S, k_r_n_per_m: np.ndarray | None = None,
-                  region: str = "skull") -> PaddingCurve:
+def padding_curve(
+    cfg: Config, speed_m_s: float = BENCH_SPEED_M_S, k_r_n_per_m: np.ndarray | None = None, region: str = "skull"
+) -> PaddingCurve:
     """The bench's DMA (γ = 0.2, its tip friction) against the region's target with soft
     padding of each stiffness in series (no damping of its own)."""
     k_r = np.logspace(3.0, 6.0, 19) if k_r_n_per_m is None else np.asarray(k_r_n_per_m, dtype=float)
@@ -218,8 +250,14 @@ def padding_curve(cfg: Config, speed_m_s: float = BENCH_SPEED_M_S, k_r_n_per_m: 
     case = bench_case(cfg.actuator.params(), cfg.bench.link(), Mode.DMA, gamma=0.2)
 
     def peak(padding: PaddingParams | None) -> float:
-        return simulate_collision(case.robot_mass_kg, target, speed_m_s, c_act_n_s_per_m=case.damping_n_s_per_m,
-                                  coulomb_n=case.coulomb_n, padding=padding).peak_force_n
+        return simulate_collision(
+            case.robot_mass_kg,
+            target,
+            speed_m_s,
+            c_act_n_s_per_m=case.damping_n_s_per_m,
+            coulomb_n=case.coulomb_n,
+            padding=padding,
+        ).peak_force_n
 
     peaks = np.array([peak(PaddingParams(k)) for k in k_r])
     return PaddingCurve(k_r, peaks, body.transient_limit_n, peak(None), speed_m_s, case.robot_mass_kg)
@@ -249,6 +287,15 @@ async def sampling_period_trials(cfg: Config, out_dir: Path, **kwargs: Any) -> S
     from .sampling_rate import run_sampling_rate
 
     result = await run_sampling_rate(cfg, out_dir, **kwargs)
-    rows = [SamplingRow(t.mode if t.gamma is None else f"{t.mode} γ={t.gamma:g}", t.period_s, t.peak_force_n,
-                        t.detection_delay_s, t.share_of_peak_at_detection, t.status) for t in result.trials]
+    rows = [
+        SamplingRow(
+            t.mode if t.gamma is None else f"{t.mode} γ={t.gamma:g}",
+            t.period_s,
+            t.peak_force_n,
+            t.detection_delay_s,
+            t.share_of_peak_at_detection,
+            t.status,
+        )
+        for t in result.trials
+    ]
     return SamplingStudy(rows, str(result.run_dir))

@@ -133,44 +133,90 @@ def study_table(fig: StudyFigures) -> str:
         c = fig.cases.get(mass)
         if c is None:
             continue
-        rows.append((f"falling mass {mass:g} kg (k_h 50 kN/m, 0.5 m/s)", quoted,
-                     f"{_n(c['peak_n'])} N at {_ms(c['time_to_peak_s'])} (closed form {_n(c['closed_peak_n'])} N "
-                     f"at {_ms(c['closed_time_to_peak_s'])})"))
+        rows.append(
+            (
+                f"falling mass {mass:g} kg (k_h 50 kN/m, 0.5 m/s)",
+                quoted,
+                f"{_n(c['peak_n'])} N at {_ms(c['time_to_peak_s'])} (closed form {_n(c['closed_peak_n'])} N "
+                f"at {_ms(c['closed_time_to_peak_s'])})",
+            )
+        )
     g = fig.grid
-    rows.append(("peaks after first contact, over the grid", "17–79 ms",
-                 f"{_ms(g.time_to_peak_range_s[0])} – {_ms(g.time_to_peak_range_s[1])} ({g.cases} cases, "
-                 f"{g.share_within_study_range * 100:.0f} % within 17–79 ms"
-                 + ("; the latest is a second impact's, after a separation)" if g.longest_after_separation else ")")))
-    rows.append(("heavier, stiffer, faster raise the peak", "yes",
-                 "yes" if g.heavier_stiffer_faster_raise_peak else "no"))
-    rows.append(("closed form vs simulation, force", "within ≈ 4 %",
-                 f"median {g.median_force_deviation * 100:.1f} %, at most {g.max_force_deviation * 100:.1f} %"))
-    rows.append(("closed form vs simulation, time to peak", "within ≈ 2.5 %",
-                 f"median {g.median_time_deviation * 100:.1f} %, at most {g.max_time_deviation * 100:.0f} %"))
+    rows.append(
+        (
+            "peaks after first contact, over the grid",
+            "17–79 ms",
+            f"{_ms(g.time_to_peak_range_s[0])} – {_ms(g.time_to_peak_range_s[1])} ({g.cases} cases, "
+            f"{g.share_within_study_range * 100:.0f} % within 17–79 ms"
+            + ("; the latest is a second impact's, after a separation)" if g.longest_after_separation else ")"),
+        )
+    )
+    rows.append(
+        ("heavier, stiffer, faster raise the peak", "yes", "yes" if g.heavier_stiffer_faster_raise_peak else "no")
+    )
+    rows.append(
+        (
+            "closed form vs simulation, force",
+            "within ≈ 4 %",
+            f"median {g.median_force_deviation * 100:.1f} %, at most {g.max_force_deviation * 100:.1f} %",
+        )
+    )
+    rows.append(
+        (
+            "closed form vs simulation, time to peak",
+            "within ≈ 2.5 %",
+            f"median {g.median_time_deviation * 100:.1f} %, at most {g.max_time_deviation * 100:.0f} %",
+        )
+    )
     order = " < ".join(f"{r.name} {r.peak_n:.0f} N" for r in sorted(fig.modes, key=lambda r: r.peak_n))
     rows.append(("bench (0.4 m/s): DMA < SDA-sun < SDA-ring", "DMA < SDA-sun < SDA-ring", order))
     gm = fig.gamma
-    rows.append(("DMA peak against γ, with friction", "shallow minimum at small γ, rising toward γ = 1",
-                 f"minimum {gm.peak_n.min():.0f} N at γ = {gm.gamma_at_minimum:g}; γ = 0: {gm.peak_n[0]:.0f} N, "
-                 f"γ = 1: {gm.peak_n[-1]:.0f} N"))
+    rows.append(
+        (
+            "DMA peak against γ, with friction",
+            "shallow minimum at small γ, rising toward γ = 1",
+            f"minimum {gm.peak_n.min():.0f} N at γ = {gm.gamma_at_minimum:g}; γ = 0: {gm.peak_n[0]:.0f} N, "
+            f"γ = 1: {gm.peak_n[-1]:.0f} N",
+        )
+    )
     spread = float(np.ptp(gm.peak_frictionless_n))
-    rows.append(("DMA peak against γ, without friction", "the same for every γ",
-                 f"{gm.peak_frictionless_n.mean():.1f} N, spread {spread:.2g} N"))
+    rows.append(
+        (
+            "DMA peak against γ, without friction",
+            "the same for every γ",
+            f"{gm.peak_frictionless_n.mean():.1f} N, spread {spread:.2g} N",
+        )
+    )
     p = fig.padding
     k = p.stiffest_within_limit_n_per_m
-    rows.append(("padding for the skull (130 N)", "—",
-                 f"unpadded {p.unpadded_peak_n:.0f} N; within the limit up to k_r ≈ {_n(k, '{:,.0f}')} N/m"
-                 .replace(",", " ")))
+    rows.append(
+        (
+            "padding for the skull (130 N)",
+            "—",
+            f"unpadded {p.unpadded_peak_n:.0f} N; within the limit up to k_r ≈ {_n(k, '{:,.0f}')} N/m".replace(
+                ",", " "
+            ),
+        )
+    )
     if fig.sampling is not None:
         for mode in dict.fromkeys(r.mode for r in fig.sampling.rows):
             rs = [r for r in fig.sampling.rows if r.mode == mode]
-            rows.append((f"detection delay, {mode}, T = " + "/".join(f"{r.period_s * 1e3:g}" for r in rs) + " ms",
-                         "several ms at 1 ms, later at 2, much later at 5",
-                         ", ".join(_ms(r.detection_delay_s) for r in rs)))
-            rows.append((f"peak force, {mode}, T = " + "/".join(f"{r.period_s * 1e3:g}" for r in rs) + " ms",
-                         "rises with T (reaction on detection)",
-                         ", ".join(f"{_n(r.peak_n)} N" for r in rs) + "; share at detection "
-                         + ", ".join(_n(r.share_of_peak_at_detection * 100, "{:.0f} %") for r in rs)))
+            rows.append(
+                (
+                    f"detection delay, {mode}, T = " + "/".join(f"{r.period_s * 1e3:g}" for r in rs) + " ms",
+                    "several ms at 1 ms, later at 2, much later at 5",
+                    ", ".join(_ms(r.detection_delay_s) for r in rs),
+                )
+            )
+            rows.append(
+                (
+                    f"peak force, {mode}, T = " + "/".join(f"{r.period_s * 1e3:g}" for r in rs) + " ms",
+                    "rises with T (reaction on detection)",
+                    ", ".join(f"{_n(r.peak_n)} N" for r in rs)
+                    + "; share at detection "
+                    + ", ".join(_n(r.share_of_peak_at_detection * 100, "{:.0f} %") for r in rs),
+                )
+            )
     lines = ["| finding | study (MODEL.md §4) | reproduced |", "|---|---|---|"]
     lines += [f"| {a} | {b} | {c} |" for a, b, c in rows]
     return "\n".join(lines) + "\n"

@@ -132,9 +132,6 @@ class TrialResult:
         return asdict(self)
 
 
-
-
-
 def _meas(fb: Any) -> MotorMeasurement | None:
     """A feedback as the controller's measurement; None when it is missing (the cycle
     reports that as an event). Never the previous cycle's value: the controller commands
@@ -173,14 +170,22 @@ async def run_trial(
     run.write_config(config_to_dict(cfg))
     gamma = mode_gamma(cfg, spec.mode, spec.gamma)
     trace = ForceTrace()
-    rec = TrialRecorder(run.path, metadata={"trial": spec.name, "started_at": run.started_at.isoformat()},
-                        publishers=live_publishers(cfg))
+    rec = TrialRecorder(
+        run.path,
+        metadata={"trial": spec.name, "started_at": run.started_at.isoformat()},
+        publishers=live_publishers(cfg),
+    )
     run.attach(rec)  # every file of the folder exists now; run.finish closes it
     status, reason = "completed", None
     n_cycles = missed = 0
     event_counts: dict[str, int] = {}
-    observer = CollisionObserver(cfg, spec.mode, spec.period_s, band_n=cfg.observer.band_n,
-                                 time_constant_cycles=cfg.observer.time_constant_for(spec.period_s * 1e3))
+    observer = CollisionObserver(
+        cfg,
+        spec.mode,
+        spec.period_s,
+        band_n=cfg.observer.band_n,
+        time_constant_cycles=cfg.observer.time_constant_for(spec.period_s * 1e3),
+    )
     on_detection = spec.reaction == "on-detection"
     controller = Controller(cfg, spec.mode, spec.gamma, spec.period_s, track_through_contact=on_detection)
     latch = ReactionLatch(spec.reaction, cfg.experiment.reaction_backstop_s)
@@ -191,8 +196,13 @@ async def run_trial(
     # the firmware's own envelope (speed limits, armed cut-off), from the planned approach
     # (on detection: tracking through contact, so the firmware cuts at the reaction's backstop)
     cutoff_at_s = controller.trajectory.t_contact_s + cfg.experiment.reaction_backstop_s if on_detection else None
-    envelope = plan_envelope(controller.trajectory, controller.allocator, spec.period_s,
-                             speed_ratio=cfg.controller.speed_envelope_ratio, cutoff_at_s=cutoff_at_s)
+    envelope = plan_envelope(
+        controller.trajectory,
+        controller.allocator,
+        spec.period_s,
+        speed_ratio=cfg.controller.speed_envelope_ratio,
+        cutoff_at_s=cutoff_at_s,
+    )
     stall = HostStall.from_config(cfg.sim.faults, controller.trajectory) if backend.kind == "sim" else None
     cycle_t: list[float] = []
     link_speed: list[float] = []
@@ -256,8 +266,9 @@ async def run_trial(
                     for role, fb in (("sun", res.sun), ("ring", res.ring)):
                         missing_in_a_row[role] = 0 if fb is not None else missing_in_a_row[role] + 1
                         if missing_in_a_row[role] >= LOST_CONTROLLER_CYCLES:
-                            raise TrialAborted(f"{role} controller lost: no FEEDBACK for "
-                                               f"{LOST_CONTROLLER_CYCLES} cycles in a row")
+                            raise TrialAborted(
+                                f"{role} controller lost: no FEEDBACK for {LOST_CONTROLLER_CYCLES} cycles in a row"
+                            )
                     crossed = limits.check(theta, omega)
                     if crossed is not None:
                         raise TrialAborted(crossed)
@@ -266,8 +277,10 @@ async def run_trial(
                     if t_end is not None and t_clock >= t_end:
                         break
                     if t_end is None and t_clock > t_give_up:
-                        raise TrialAborted("no contact: the force never rose above "
-                                           f"{CONTACT_THRESHOLD_N} N within 1 s of the planned contact")
+                        raise TrialAborted(
+                            "no contact: the force never rose above "
+                            f"{CONTACT_THRESHOLD_N} N within 1 s of the planned contact"
+                        )
                     # Let the force reader (and any subscriber task) run: in lockstep the
                     # cycle itself never has to wait. Every few cycles is enough (it only
                     # sets when the record window ends) and keeps the loop's overhead down.
@@ -300,8 +313,21 @@ async def run_trial(
             remove_tap()
 
     try:
-        result = _analyse(cfg, spec, gamma, trace, observer, np.array(cycle_t), np.array(link_speed), run,
-                          status, reason, n_cycles, missed, event_counts)
+        result = _analyse(
+            cfg,
+            spec,
+            gamma,
+            trace,
+            observer,
+            np.array(cycle_t),
+            np.array(link_speed),
+            run,
+            status,
+            reason,
+            n_cycles,
+            missed,
+            event_counts,
+        )
         if backend.force is not None:
             result.prms = backend.force.stats.as_dict()
         _add_reaction(result, spec, latch, zero_watch, trace, run)
@@ -322,19 +348,35 @@ def _abort_sentence(ev: Any) -> str:
     return f"{ev.role} controller faulted: {faults}"
 
 
-def _add_reaction(result: TrialResult, spec: TrialSpec, latch: ReactionLatch, watch: ZeroCommandWatch,
-                  trace: ForceTrace, run: RunFolder) -> None:
+def _add_reaction(
+    result: TrialResult,
+    spec: TrialSpec,
+    latch: ReactionLatch,
+    watch: ZeroCommandWatch,
+    trace: ForceTrace,
+    run: RunFolder,
+) -> None:
     """The reaction's figures into the result (and an event into the run folder)."""
     t, f = trace.arrays()
     cause = latch.cause if spec.reaction == "on-detection" else ("cutoff" if watch.sent_at_s is not None else None)
-    rep = reaction_report(spec.reaction, cause, watch.sent_at_s, first_contact_s(t, f, CONTACT_THRESHOLD_N),
-                          t, f, result.peak_force_n)
+    rep = reaction_report(
+        spec.reaction, cause, watch.sent_at_s, first_contact_s(t, f, CONTACT_THRESHOLD_N), t, f, result.peak_force_n
+    )
     result.reaction, result.reaction_cause = rep.reaction, rep.cause
     result.reaction_delay_s = rep.delay_s
-    result.force_at_reaction_n, result.share_of_peak_at_reaction = rep.force_at_reaction_n, rep.share_of_peak_at_reaction
+    result.force_at_reaction_n, result.share_of_peak_at_reaction = (
+        rep.force_at_reaction_n,
+        rep.share_of_peak_at_reaction,
+    )
     if watch.sent_at_s is not None:
-        run.event("reaction", t_s=watch.sent_at_s, cycle=watch.cycle, cause=cause, delay_s=rep.delay_s,
-                  force_n=rep.force_at_reaction_n)
+        run.event(
+            "reaction",
+            t_s=watch.sent_at_s,
+            cycle=watch.cycle,
+            cause=cause,
+            delay_s=rep.delay_s,
+            force_n=rep.force_at_reaction_n,
+        )
 
 
 async def _drain_force(trace: ForceTrace, until_s: float, wall_timeout_s: float = 1.0) -> None:
@@ -351,9 +393,19 @@ def _finish(run: RunFolder, status: str, reason: str | None, summary: dict[str, 
 
 
 def _analyse(
-    cfg: Config, spec: TrialSpec, gamma: float, trace: ForceTrace, observer: CollisionObserver,
-    cycle_t: np.ndarray, link_speed: np.ndarray, run: RunFolder, status: str, reason: str | None,
-    n_cycles: int, missed: int, event_counts: dict[str, int],
+    cfg: Config,
+    spec: TrialSpec,
+    gamma: float,
+    trace: ForceTrace,
+    observer: CollisionObserver,
+    cycle_t: np.ndarray,
+    link_speed: np.ndarray,
+    run: RunFolder,
+    status: str,
+    reason: str | None,
+    n_cycles: int,
+    missed: int,
+    event_counts: dict[str, int],
 ) -> TrialResult:
     """The trial's figures, each only where the data supports it.
 
@@ -366,8 +418,7 @@ def _analyse(
     nan = math.nan
     peak = ttp = delay = f_det = share = v_c = m_peak = m_ttp = nan
     t_c = first_contact_s(t, f, CONTACT_THRESHOLD_N)
-    gaps = force_gaps(t, trace.device_times(), trace.seqs(),
-                      until_s=float(cycle_t[-1]) if len(cycle_t) else None)
+    gaps = force_gaps(t, trace.device_times(), trace.seqs(), until_s=float(cycle_t[-1]) if len(cycle_t) else None)
     flags: dict[str, str] = {}
     if t_c is not None:
         peak, t_peak = peak_after(t, f, t_c)
@@ -385,14 +436,28 @@ def _analyse(
         above = np.flatnonzero(f > CONTACT_THRESHOLD_N)
         untrusted = t[(trace.statuses() & UNTRUSTED_STATUS) != 0]
         flags = validity_flags(
-            TrialFigures(t_c, float(t[above[0]]), t_peak, observer.detected_at_s,
-                         float(cycle_t[i]) if i >= 0 else None, spec.period_s),
-            gaps, [float(x) for x in untrusted],
+            TrialFigures(
+                t_c,
+                float(t[above[0]]),
+                t_peak,
+                observer.detected_at_s,
+                float(cycle_t[i]) if i >= 0 else None,
+                spec.period_s,
+            ),
+            gaps,
+            [float(x) for x in untrusted],
         )
         # No figure from a gap: what a flag names is not reported.
-        figures = {"peak_force_n": peak, "time_to_peak_s": ttp, "detection_delay_s": delay,
-                   "force_at_detection_n": f_det, "share_of_peak_at_detection": share,
-                   "contact_speed_m_s": v_c, "model_peak_force_n": m_peak, "model_time_to_peak_s": m_ttp}
+        figures = {
+            "peak_force_n": peak,
+            "time_to_peak_s": ttp,
+            "detection_delay_s": delay,
+            "force_at_detection_n": f_det,
+            "share_of_peak_at_detection": share,
+            "contact_speed_m_s": v_c,
+            "model_peak_force_n": m_peak,
+            "model_time_to_peak_s": m_ttp,
+        }
         for name in flags:
             if name in figures:
                 figures[name] = nan
@@ -414,9 +479,23 @@ def _analyse(
         else:
             status, reason = "aborted", "no contact seen on the PRMS"
     return TrialResult(
-        mode=spec.mode.value, gamma=gamma if spec.mode is Mode.DMA else None, period_s=spec.period_s,
-        repeat=spec.repeat, status=status, reason=reason, peak_force_n=peak, time_to_peak_s=ttp,
-        detection_delay_s=delay, force_at_detection_n=f_det, share_of_peak_at_detection=share,
-        contact_speed_m_s=v_c, model_peak_force_n=m_peak, model_time_to_peak_s=m_ttp,
-        cycles=n_cycles, missed_cycles=missed, run_dir=str(run.path), events=event_counts, flags=flags,
+        mode=spec.mode.value,
+        gamma=gamma if spec.mode is Mode.DMA else None,
+        period_s=spec.period_s,
+        repeat=spec.repeat,
+        status=status,
+        reason=reason,
+        peak_force_n=peak,
+        time_to_peak_s=ttp,
+        detection_delay_s=delay,
+        force_at_detection_n=f_det,
+        share_of_peak_at_detection=share,
+        contact_speed_m_s=v_c,
+        model_peak_force_n=m_peak,
+        model_time_to_peak_s=m_ttp,
+        cycles=n_cycles,
+        missed_cycles=missed,
+        run_dir=str(run.path),
+        events=event_counts,
+        flags=flags,
     )

@@ -38,7 +38,26 @@ from .sampling_rate import DMA_GAMMA
 from .trial import TrialSpec, run_trial
 
 #: residual time constants tried, in cycles (fastest first)
-CANDIDATE_TIME_CONSTANTS_CYCLES = (0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 12.0, 15.0, 20.0, 25.0, 30.0, 40.0, 50.0)
+CANDIDATE_TIME_CONSTANTS_CYCLES = (
+    0.5,
+    0.75,
+    1.0,
+    1.5,
+    2.0,
+    3.0,
+    4.0,
+    5.0,
+    6.0,
+    8.0,
+    10.0,
+    12.0,
+    15.0,
+    20.0,
+    25.0,
+    30.0,
+    40.0,
+    50.0,
+)
 
 #: the window of free motion ends this long after the planned contact, s
 WINDOW_AFTER_PLANNED_CONTACT_S = 0.05
@@ -90,23 +109,32 @@ class PeriodTuning:
     def tuned(self) -> TunedObserver | None:
         if self.time_constant_cycles is None or self.free_motion_band_n is None:
             return None
-        return TunedObserver(period_ms=self.period_ms, time_constant_cycles=self.time_constant_cycles,
-                             free_motion_band_n=round(self.free_motion_band_n, 3))
+        return TunedObserver(
+            period_ms=self.period_ms,
+            time_constant_cycles=self.time_constant_cycles,
+            free_motion_band_n=round(self.free_motion_band_n, 3),
+        )
 
     def as_dict(self) -> dict[str, Any]:
-        return {"period_ms": self.period_ms, "limit_n": self.limit_n, "margin": self.margin,
-                "threshold_n": self.threshold_n, "time_constant_cycles": self.time_constant_cycles,
-                "free_motion_band_n": self.free_motion_band_n,
-                "bands_n": {f"{k:g}": v for k, v in self.bands_n.items()},
-                "worst_run": {f"{k:g}": v for k, v in self.worst_run.items()}}
+        return {
+            "period_ms": self.period_ms,
+            "limit_n": self.limit_n,
+            "margin": self.margin,
+            "threshold_n": self.threshold_n,
+            "time_constant_cycles": self.time_constant_cycles,
+            "free_motion_band_n": self.free_motion_band_n,
+            "bands_n": {f"{k:g}": v for k, v in self.bands_n.items()},
+            "worst_run": {f"{k:g}": v for k, v in self.worst_run.items()},
+        }
 
 
 def free_motion_specs(period_s: float) -> list[TrialSpec]:
     """The campaign's modes at this period: SDA-sun, SDA-ring and the DMA at its γs (1 ms)
     or at the sampling-rate γ (other periods)."""
     gammas = CAMPAIGN_GAMMAS if abs(period_s - 0.001) < 1e-12 else (DMA_GAMMA,)
-    return ([TrialSpec(Mode.SDA_SUN, None, period_s), TrialSpec(Mode.SDA_RING, None, period_s)]
-            + [TrialSpec(Mode.DMA, g, period_s) for g in gammas])
+    return [TrialSpec(Mode.SDA_SUN, None, period_s), TrialSpec(Mode.SDA_RING, None, period_s)] + [
+        TrialSpec(Mode.DMA, g, period_s) for g in gammas
+    ]
 
 
 def _target_away(cfg: Config) -> Config:
@@ -121,17 +149,30 @@ def _load_run(spec: TrialSpec, run_dir: str, window_end_s: float) -> FreeRun:
     with open(Path(run_dir) / "cycles.csv", newline="", encoding="utf-8") as fh:
         for row in csv.DictReader(fh):
             t.append(float(row["t_s"]))
-            sun.append(MotorMeasurement(float(row["sun_position_rad"]), float(row["sun_velocity_rad_s"]),
-                                        float(row["sun_current_a"])))
-            ring.append(MotorMeasurement(float(row["ring_position_rad"]), float(row["ring_velocity_rad_s"]),
-                                         float(row["ring_current_a"])))
+            sun.append(
+                MotorMeasurement(
+                    float(row["sun_position_rad"]), float(row["sun_velocity_rad_s"]), float(row["sun_current_a"])
+                )
+            )
+            ring.append(
+                MotorMeasurement(
+                    float(row["ring_position_rad"]), float(row["ring_velocity_rad_s"]), float(row["ring_current_a"])
+                )
+            )
             tau.append((float(row["tau_sun_nm"]), float(row["tau_ring_nm"])))
     return FreeRun(spec.mode, spec.gamma, spec.period_s, t, sun, ring, tau, window_end_s, run_dir)
 
 
-async def free_motion_runs(cfg: Config, period_s: float, out_dir: Path, *, repeats: int = 1,
-                           backend_kind: str | None = None, specs: Sequence[TrialSpec] | None = None,
-                           progress: Callable[[str], None] | None = None) -> list[FreeRun]:
+async def free_motion_runs(
+    cfg: Config,
+    period_s: float,
+    out_dir: Path,
+    *,
+    repeats: int = 1,
+    backend_kind: str | None = None,
+    specs: Sequence[TrialSpec] | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> list[FreeRun]:
     """Run the free-motion approaches of one period (``specs``, default :func:`free_motion_specs`);
     each leaves a run folder under ``out_dir``."""
     from ..control import Controller
@@ -170,8 +211,9 @@ async def free_motion_runs(cfg: Config, period_s: float, out_dir: Path, *, repea
 
 def free_motion_band_n(cfg: Config, run: FreeRun, time_constant_cycles: float) -> float:
     """Largest |estimate| (N) an observer with this time constant shows over the run's window."""
-    obs = CollisionObserver(cfg, run.mode, run.period_s, band_n=cfg.observer.band_n,
-                            time_constant_cycles=time_constant_cycles)
+    obs = CollisionObserver(
+        cfg, run.mode, run.period_s, band_n=cfg.observer.band_n, time_constant_cycles=time_constant_cycles
+    )
     worst = 0.0
     for t, s, r, tau in zip(run.t_s, run.sun, run.ring, run.tau, strict=True):
         if t > run.window_end_s:
@@ -183,8 +225,9 @@ def free_motion_band_n(cfg: Config, run: FreeRun, time_constant_cycles: float) -
     return worst
 
 
-def pick_observer(cfg: Config, runs: Sequence[FreeRun],
-                  candidates: Sequence[float] = CANDIDATE_TIME_CONSTANTS_CYCLES) -> PeriodTuning:
+def pick_observer(
+    cfg: Config, runs: Sequence[FreeRun], candidates: Sequence[float] = CANDIDATE_TIME_CONSTANTS_CYCLES
+) -> PeriodTuning:
     """The fastest candidate whose worst band over ``runs`` is under the threshold."""
     if not runs:
         raise ValueError("pick_observer needs at least one free-motion run")
@@ -199,15 +242,22 @@ def pick_observer(cfg: Config, runs: Sequence[FreeRun],
     return out
 
 
-async def tune_observer(cfg: Config, periods_s: Sequence[float], out_dir: Path, *, repeats: int = 1,
-                        backend_kind: str | None = None,
-                        progress: Callable[[str], None] | None = None) -> tuple[list[PeriodTuning], Path]:
+async def tune_observer(
+    cfg: Config,
+    periods_s: Sequence[float],
+    out_dir: Path,
+    *,
+    repeats: int = 1,
+    backend_kind: str | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[list[PeriodTuning], Path]:
     """Free-motion runs and the pick for each period; the run folders go under one new folder."""
     folder = experiment_dir(out_dir, "tune-observer")
     results = []
     for period_s in periods_s:
-        runs = await free_motion_runs(cfg, period_s, folder, repeats=repeats, backend_kind=backend_kind,
-                                      progress=progress)
+        runs = await free_motion_runs(
+            cfg, period_s, folder, repeats=repeats, backend_kind=backend_kind, progress=progress
+        )
         results.append(pick_observer(cfg, runs))
     return results, folder
 

@@ -150,7 +150,9 @@ def default_window_s(m_eff_kg, k_eff_n_per_m, v0_m_s, *, accel_m_s2=0.0):
 # --------------------------------------------------------------------------- closed form
 
 
-def one_mass_peak(m_kg: float, k_n_per_m: float, c_n_s_per_m: float, v0_m_s: float, x_g_m: float) -> tuple[float, float]:
+def one_mass_peak(
+    m_kg: float, k_n_per_m: float, c_n_s_per_m: float, v0_m_s: float, x_g_m: float
+) -> tuple[float, float]:
     """First maximum of x for m ẍ + c ẋ + k x = k x_g, x(0) = 0, ẋ(0) = v₀ ≥ 0.
 
     Returns (x_max m, t_max s). For 0 ≤ ζ < 1 this is MODEL.md's form (the maxima are the
@@ -269,8 +271,12 @@ class LinearContactModel:
     """
 
     def __init__(self, m_r_kg, k_h, m_h, k_c, c_c, c_act, g_m_s2, coulomb_n) -> None:
-        arrays = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (m_r_kg, k_h, m_h, k_c, c_c, c_act, g_m_s2, coulomb_n)))
-        self.m_r, self.k_h, self.m_h, self.k_c, self.c_c, self.c_act, self.g, self.coulomb = (np.atleast_1d(a) for a in arrays)
+        arrays = np.broadcast_arrays(
+            *(np.asarray(v, dtype=float) for v in (m_r_kg, k_h, m_h, k_c, c_c, c_act, g_m_s2, coulomb_n))
+        )
+        self.m_r, self.k_h, self.m_h, self.k_c, self.c_c, self.c_act, self.g, self.coulomb = (
+            np.atleast_1d(a) for a in arrays
+        )
         self.n = self.m_r.shape[0]
         self.has_coulomb = self.coulomb > 0.0
 
@@ -448,10 +454,22 @@ def simulate_collision(
     solver's points (plus the event points).
     """
     check_case(
-        m_r_kg, target, v0_m_s, c_act_n_s_per_m=c_act_n_s_per_m, coulomb_n=coulomb_n, duration_s=duration_s, weight_n=weight_n
+        m_r_kg,
+        target,
+        v0_m_s,
+        c_act_n_s_per_m=c_act_n_s_per_m,
+        coulomb_n=coulomb_n,
+        duration_s=duration_s,
+        weight_n=weight_n,
     )
     model = LinearContactModel.for_case(
-        m_r_kg, target, gravity=gravity, c_act_n_s_per_m=c_act_n_s_per_m, coulomb_n=coulomb_n, padding=padding, weight_n=weight_n
+        m_r_kg,
+        target,
+        gravity=gravity,
+        c_act_n_s_per_m=c_act_n_s_per_m,
+        coulomb_n=coulomb_n,
+        padding=padding,
+        weight_n=weight_n,
     )
     if duration_s is None:
         t_end = default_duration_s(m_r_kg, target, v0_m_s, gravity=gravity, padding=padding, weight_n=weight_n)

@@ -284,8 +284,7 @@ class DmaDynamics:
         """Build every reachable mode's matrices for steps of ``substeps`` sub-steps now, so
         the first collision of a real-time run does not pay for them (~1 ms per new mode)."""
         options = [
-            [LOCKED] if self.locked == name else [SLIP_FORWARD, SLIP_BACKWARD, STUCK]
-            for name in ("sun", "ring")
+            [LOCKED] if self.locked == name else [SLIP_FORWARD, SLIP_BACKWARD, STUCK] for name in ("sun", "ring")
         ]
         for contact in (False, True):
             for ms in options[0]:
@@ -400,7 +399,14 @@ class DmaDynamics:
     def state(self) -> DmaState:
         w = self._w
         return DmaState(
-            self.t_s, w[0], w[1], w[2], w[3], w[_XH], w[_VH], w[_DL],
+            self.t_s,
+            w[0],
+            w[1],
+            w[2],
+            w[3],
+            w[_XH],
+            w[_VH],
+            w[_DL],
             *((w[_TQ[0]], w[_TQ[1]]) if self.torque_lag_s > 0.0 else (w[_U[0]], w[_U[1]])),
         )
 
@@ -458,7 +464,11 @@ class DmaDynamics:
             m = key[1 + i]
             if m == STUCK:
                 for k, (kind, j, _sign) in enumerate(data.kinds):
-                    if kind == _BREAK and j == i and not _heads_positive(data.g[k], data.a, w, data.tol[k], strict=False):
+                    if (
+                        kind == _BREAK
+                        and j == i
+                        and not _heads_positive(data.g[k], data.a, w, data.tol[k], strict=False)
+                    ):
                         return False
             elif not _heads_positive(m * _unit(_W[i]), data.a, w, 0.0, strict=True):
                 return False
@@ -644,7 +654,7 @@ class DmaDynamics:
         data = self._mode(self._key)
         ne = len(data.kinds)
         r = (self._stack(data, h, k) @ self._w).reshape(k + 1, _NW + 2 * ne)
-        g, d = r[:, _NW:_NW + ne], r[:, _NW + ne:]
+        g, d = r[:, _NW : _NW + ne], r[:, _NW + ne :]
         if self._all_armed and g.min() > 0.0 and not ((d[:-1] < 0.0) & (d[1:] > 0.0)).any():
             # The common case, one product and three reductions: every event function stays
             # safe at every boundary and none has an interior minimum that could dip below zero.
@@ -751,7 +761,7 @@ class DmaDynamics:
     def _substep_expm(self, data: _ModeData, h: float) -> np.ndarray:
         big = self._stack(data, h, 1)
         ne = len(data.kinds)
-        return big[_NW + 2 * ne: 2 * _NW + 2 * ne]
+        return big[_NW + 2 * ne : 2 * _NW + 2 * ne]
 
     def _switch(self, kind: tuple) -> None:
         """Apply the transition of an event that has just occurred at self.t_s."""
@@ -784,8 +794,9 @@ class DmaDynamics:
             self.events.append((self.t_s, text))
 
     # ------------------------------------------------------------------ samples
-    def _take_samples(self, data: _ModeData, states: np.ndarray, tb: float, h: float,
-                      flow: _Flow | None = None) -> None:
+    def _take_samples(
+        self, data: _ModeData, states: np.ndarray, tb: float, h: float, flow: _Flow | None = None
+    ) -> None:
         """F_s at requested times inside (tb, tb + (len(states)-1) h], from the interval states
         (whole sub-steps: cached rows of E(offset); a single partial interval: its flow)."""
         samples, out = self._samples, self._out
@@ -978,19 +989,27 @@ def _hermite_root(g0: float, d0: float, g1: float, d1: float, length: float) -> 
 
 def _check_params(act: ActuatorParams, link: LinkParams, target: TargetParams) -> None:
     checks = {
-        "sun.inertia_kgm2": act.sun.inertia_kgm2, "ring.inertia_kgm2": act.ring.inertia_kgm2,
-        "sun.reduction": act.sun.reduction, "ring.reduction": act.ring.reduction,
-        "link.length_m": link.length_m, "target.k_h": target.k_h, "target.m_h": target.m_h,
+        "sun.inertia_kgm2": act.sun.inertia_kgm2,
+        "ring.inertia_kgm2": act.ring.inertia_kgm2,
+        "sun.reduction": act.sun.reduction,
+        "ring.reduction": act.ring.reduction,
+        "link.length_m": link.length_m,
+        "target.k_h": target.k_h,
+        "target.m_h": target.m_h,
         "target.k_d": target.k_d,
     }
     for name, v in checks.items():
         if not (v > 0.0 and math.isfinite(v)):
             raise ValueError(f"{name} must be > 0, got {v}")
     non_neg = {
-        "sun.coulomb_nm": act.sun.coulomb_nm, "ring.coulomb_nm": act.ring.coulomb_nm,
-        "sun.viscous_nms": act.sun.viscous_nms, "ring.viscous_nms": act.ring.viscous_nms,
-        "carrier_inertia_kgm2": act.carrier_inertia_kgm2, "link.inertia_kgm2": link.inertia_kgm2,
-        "link.payload_kg": link.payload_kg, "target.c_d": target.c_d,
+        "sun.coulomb_nm": act.sun.coulomb_nm,
+        "ring.coulomb_nm": act.ring.coulomb_nm,
+        "sun.viscous_nms": act.sun.viscous_nms,
+        "ring.viscous_nms": act.ring.viscous_nms,
+        "carrier_inertia_kgm2": act.carrier_inertia_kgm2,
+        "link.inertia_kgm2": link.inertia_kgm2,
+        "link.payload_kg": link.payload_kg,
+        "target.c_d": target.c_d,
     }
     for name, v in non_neg.items():
         if not (v >= 0.0 and math.isfinite(v)):
@@ -1076,8 +1095,14 @@ def simulate_passive_collision(
     ring_speed = 0.0 if locked == "ring" else gamma0 * link_speed / act.ring.r
     tau_g = link.payload_kg * STANDARD_GRAVITY_M_S2 * l if gravity else None
     dyn = DmaDynamics(
-        act, link, target, locked=locked, contact_angle_rad=0.0, gravity_torque_fn=tau_g,
-        substep_s=substep_s, record_events=True,
+        act,
+        link,
+        target,
+        locked=locked,
+        contact_angle_rad=0.0,
+        gravity_torque_fn=tau_g,
+        substep_s=substep_s,
+        record_events=True,
         initial_state=DmaState(sun_speed_rad_s=sun_speed, ring_speed_rad_s=ring_speed),
     )
     if not dyn.in_contact:  # only if c_d = 0 and v0 = 0, excluded above
@@ -1103,11 +1128,21 @@ def simulate_passive_collision(
     with np.errstate(invalid="ignore", divide="ignore"):
         gamma = np.where(out_speed != 0.0, act.ring.r * w[:, 3] / out_speed, np.nan)
     return PassiveCollision(
-        mode=mode, v0_m_s=float(v0_m_s), gamma0=float(gamma0), robot_mass_kg=m_r,
-        peak_force_n=peak, time_to_peak_s=t_peak, t_s=t, force_n=target.k_h * w[:, _XH],
-        contact_force_n=f_env, gamma_s=gamma, tip_speed_m_s=out_speed * l,
-        sun_speed_rad_s=w[:, 2].copy(), ring_speed_rad_s=w[:, 3].copy(),
-        contacts=dyn.contact_phases, events=tuple(dyn.events or ()),
+        mode=mode,
+        v0_m_s=float(v0_m_s),
+        gamma0=float(gamma0),
+        robot_mass_kg=m_r,
+        peak_force_n=peak,
+        time_to_peak_s=t_peak,
+        t_s=t,
+        force_n=target.k_h * w[:, _XH],
+        contact_force_n=f_env,
+        gamma_s=gamma,
+        tip_speed_m_s=out_speed * l,
+        sun_speed_rad_s=w[:, 2].copy(),
+        ring_speed_rad_s=w[:, 3].copy(),
+        contacts=dyn.contact_phases,
+        events=tuple(dyn.events or ()),
     )
 
 

@@ -94,10 +94,15 @@ class FitOptions:
     polish: bool = True
 
     def __post_init__(self) -> None:
-        if self.popsize < 4 or self.maxiter < 1 or not self.tol > 0 or min(self.steps_per_period,
-                                                                              self.global_steps_per_period) < 4:
-            raise ValueError("fit options: need popsize >= 4, maxiter >= 1, tol > 0, steps per period >= 4, "
-                             f"got {self}")
+        if (
+            self.popsize < 4
+            or self.maxiter < 1
+            or not self.tol > 0
+            or min(self.steps_per_period, self.global_steps_per_period) < 4
+        ):
+            raise ValueError(
+                f"fit options: need popsize >= 4, maxiter >= 1, tol > 0, steps per period >= 4, got {self}"
+            )
 
 
 @dataclass(frozen=True)
@@ -207,8 +212,9 @@ def trace_features(t_s: np.ndarray, force_n: np.ndarray, *, min_contact_n: float
         raise TraceError(f"trace: time and force must be two columns of one length, got {t.shape} and {f.shape}")
     n = t.size
     if n < MIN_LEAD_SAMPLES + MIN_RISE_SAMPLES + MIN_TAIL_SAMPLES:
-        raise TraceError(f"trace too short: {n} samples, need at least "
-                         f"{MIN_LEAD_SAMPLES + MIN_RISE_SAMPLES + MIN_TAIL_SAMPLES}")
+        raise TraceError(
+            f"trace too short: {n} samples, need at least {MIN_LEAD_SAMPLES + MIN_RISE_SAMPLES + MIN_TAIL_SAMPLES}"
+        )
     if not (np.all(np.isfinite(t)) and np.all(np.isfinite(f))):
         bad = int(np.flatnonzero(~(np.isfinite(t) & np.isfinite(f)))[0])
         raise TraceError(f"trace: sample {bad} is not a finite number")
@@ -225,40 +231,54 @@ def trace_features(t_s: np.ndarray, force_n: np.ndarray, *, min_contact_n: float
     noise_all = min(_mad(np.diff(f)) / math.sqrt(2.0), _mad(head))
     typical = float(np.median(f))
     if not peak - typical > max(10.0 * noise_all, min_contact_n):
-        raise TraceError(f"no contact in the trace: the force never rises above its resting level "
-                         f"({typical:.3g} N) by more than {peak - typical:.3g} N (noise {noise_all:.2g} N)")
+        raise TraceError(
+            f"no contact in the trace: the force never rises above its resting level "
+            f"({typical:.3g} N) by more than {peak - typical:.3g} N (noise {noise_all:.2g} N)"
+        )
     at_max = np.abs(f - peak) <= max(1e-9, 1e-9 * abs(peak))
     if _longest_run(at_max) >= CLIP_RUN:
-        raise TraceError(f"trace clipped: {int(at_max.sum())} samples sit at the maximum {peak:.6g} N "
-                         "(the sensor saturated; drop a lighter mass or from lower)")
+        raise TraceError(
+            f"trace clipped: {int(at_max.sum())} samples sit at the maximum {peak:.6g} N "
+            "(the sensor saturated; drop a lighter mass or from lower)"
+        )
     # The resting level: the median of the first half of what comes before the force is
     # halfway up (robust to the start of the rise being in it), then again before the rise.
     half = int(np.argmax(f > 0.5 * (peak + float(np.median(f[: max(peak_index, 1)])))))
     if half < 2 * MIN_LEAD_SAMPLES:
-        raise TraceError(f"trace too short before contact: the force is halfway up at sample {half}, need at "
-                         f"least {MIN_LEAD_SAMPLES} samples at rest before the rise")
+        raise TraceError(
+            f"trace too short before contact: the force is halfway up at sample {half}, need at "
+            f"least {MIN_LEAD_SAMPLES} samples at rest before the rise"
+        )
     lead = f[: half // 2]
     baseline = float(np.median(lead))
     noise = _mad(lead)
     amplitude = peak - baseline
     rise = int(np.argmax(f - baseline > max(RISE_SIGMAS * noise, RISE_SHARE * amplitude)))
     if rise < MIN_LEAD_SAMPLES:
-        raise TraceError(f"trace too short before contact: the force rises at sample {rise}, need at "
-                         f"least {MIN_LEAD_SAMPLES} samples at rest before it")
+        raise TraceError(
+            f"trace too short before contact: the force rises at sample {rise}, need at "
+            f"least {MIN_LEAD_SAMPLES} samples at rest before it"
+        )
     pre = f[: max(rise - 2, 1)]  # the resting level again, from all the rest before the rise
     third = max(len(pre) // 3, 1)
     drift = abs(float(np.mean(pre[-third:])) - float(np.mean(pre[:third])))
     if drift > max(4.0 * noise_all, RISE_SHARE * amplitude):
-        raise TraceError(f"trace too short before contact: the force already drifts by {drift:.3g} N before it "
-                         "rises (it should start at rest, some time before contact)")
+        raise TraceError(
+            f"trace too short before contact: the force already drifts by {drift:.3g} N before it "
+            "rises (it should start at rest, some time before contact)"
+        )
     baseline = float(np.median(pre))
     noise = float(np.std(pre))
     if peak_index - rise < MIN_RISE_SAMPLES:
-        raise TraceError(f"trace too coarse: {peak_index - rise} samples from the rise to the peak, need at "
-                         f"least {MIN_RISE_SAMPLES} (sample the PRMS faster)")
+        raise TraceError(
+            f"trace too coarse: {peak_index - rise} samples from the rise to the peak, need at "
+            f"least {MIN_RISE_SAMPLES} (sample the PRMS faster)"
+        )
     if n - 1 - peak_index < MIN_TAIL_SAMPLES:
-        raise TraceError(f"trace too short: it ends {n - 1 - peak_index} samples after the peak, need at "
-                         f"least {MIN_TAIL_SAMPLES} (record longer after contact)")
+        raise TraceError(
+            f"trace too short: it ends {n - 1 - peak_index} samples after the peak, need at "
+            f"least {MIN_TAIL_SAMPLES} (record longer after contact)"
+        )
     below = np.flatnonzero(f[peak_index:] - baseline < PULSE_END_SHARE * amplitude)
     pulse_end = peak_index + int(below[0]) if below.size else n - 1
     # the window: as many samples before the rise as the rise takes (at least 10), and a
@@ -276,13 +296,22 @@ class _Problem:
     """The fit in unit coordinates u ∈ [0, 1]⁴: (log k_d, log c_d, m_h, t_c), each
     mapped linearly onto its bound (so that differences and steps are of one size)."""
 
-    def __init__(self, setup: DropSetup, t: np.ndarray, y: np.ndarray, bounds: FitBounds,
-                 t_c_range: tuple[float, float], steps_per_period: int) -> None:
+    def __init__(
+        self,
+        setup: DropSetup,
+        t: np.ndarray,
+        y: np.ndarray,
+        bounds: FitBounds,
+        t_c_range: tuple[float, float],
+        steps_per_period: int,
+    ) -> None:
         self.setup, self.t, self.y = setup, t, y
-        self.lo = np.array([math.log(bounds.k_d_n_per_m[0]), math.log(bounds.c_d_n_s_per_m[0]),
-                            bounds.m_h_kg[0], t_c_range[0]])
-        self.hi = np.array([math.log(bounds.k_d_n_per_m[1]), math.log(bounds.c_d_n_s_per_m[1]),
-                            bounds.m_h_kg[1], t_c_range[1]])
+        self.lo = np.array(
+            [math.log(bounds.k_d_n_per_m[0]), math.log(bounds.c_d_n_s_per_m[0]), bounds.m_h_kg[0], t_c_range[0]]
+        )
+        self.hi = np.array(
+            [math.log(bounds.k_d_n_per_m[1]), math.log(bounds.c_d_n_s_per_m[1]), bounds.m_h_kg[1], t_c_range[1]]
+        )
         self.steps_per_period = steps_per_period
         self.calls = 0
 
@@ -303,8 +332,14 @@ class _Problem:
         tau = self.t[None, :] - p[:, 3:4]
         s = self.setup
         return sweep_traces(
-            s.mass_kg, s.k_h_n_per_m, s.speed_m_s, tau,
-            k_d_n_per_m=p[:, 0], c_d_n_s_per_m=p[:, 1], m_h_kg=p[:, 2], gravity=True,
+            s.mass_kg,
+            s.k_h_n_per_m,
+            s.speed_m_s,
+            tau,
+            k_d_n_per_m=p[:, 0],
+            c_d_n_s_per_m=p[:, 1],
+            m_h_kg=p[:, 2],
+            gravity=True,
             steps_per_period=self.steps_per_period,
         )
 
@@ -362,15 +397,32 @@ def identify_drop(
             progress(generation, options.maxiter)
 
     found = differential_evolution(
-        problem.sse, [(0.0, 1.0)] * 4, popsize=options.popsize, maxiter=options.maxiter, tol=options.tol,
-        seed=options.seed, vectorized=True, updating="deferred", polish=False, init="sobol", callback=callback,
+        problem.sse,
+        [(0.0, 1.0)] * 4,
+        popsize=options.popsize,
+        maxiter=options.maxiter,
+        tol=options.tol,
+        seed=options.seed,
+        vectorized=True,
+        updating="deferred",
+        polish=False,
+        init="sobol",
+        callback=callback,
     )
     u = np.clip(found.x, 0.0, 1.0)
     sigma_u = np.full(4, math.nan)
     problem.steps_per_period = options.steps_per_period
     if options.polish:
-        local = least_squares(problem.residuals, u, jac=problem.jacobian, bounds=(0.0, 1.0),
-                              x_scale=1.0, xtol=1e-10, ftol=1e-10, max_nfev=50)
+        local = least_squares(
+            problem.residuals,
+            u,
+            jac=problem.jacobian,
+            bounds=(0.0, 1.0),
+            x_scale=1.0,
+            xtol=1e-10,
+            ftol=1e-10,
+            max_nfev=50,
+        )
         u = local.x
         jac = problem.jacobian(u)
         dof = max(t.size - 4, 1)
@@ -385,13 +437,28 @@ def identify_drop(
     fitted = problem.model(u)[0]
     rms = float(np.sqrt(np.mean((fitted - y) ** 2)))
     return Identification(
-        k_d_n_per_m=float(p[0]), c_d_n_s_per_m=float(p[1]), m_h_kg=float(p[2]), contact_time_s=float(p[3]),
-        k_d_sigma_n_per_m=float(sigma[0]), c_d_sigma_n_s_per_m=float(sigma[1]), m_h_sigma_kg=float(sigma[2]),
-        contact_time_sigma_s=float(sigma[3]), rms_error_n=rms, noise_n=feat.noise_n, baseline_n=feat.baseline_n,
-        peak_force_n=feat.peak_n - feat.baseline_n, window_start_s=float(t[0]), window_end_s=float(t[-1]),
-        samples=int(t.size), generations=int(found.nit), model_calls=problem.calls,
-        mass_kg=setup.mass_kg, speed_m_s=setup.speed_m_s, k_h_n_per_m=setup.k_h_n_per_m,
-        t_s=t, model_force_n=fitted + feat.baseline_n,
+        k_d_n_per_m=float(p[0]),
+        c_d_n_s_per_m=float(p[1]),
+        m_h_kg=float(p[2]),
+        contact_time_s=float(p[3]),
+        k_d_sigma_n_per_m=float(sigma[0]),
+        c_d_sigma_n_s_per_m=float(sigma[1]),
+        m_h_sigma_kg=float(sigma[2]),
+        contact_time_sigma_s=float(sigma[3]),
+        rms_error_n=rms,
+        noise_n=feat.noise_n,
+        baseline_n=feat.baseline_n,
+        peak_force_n=feat.peak_n - feat.baseline_n,
+        window_start_s=float(t[0]),
+        window_end_s=float(t[-1]),
+        samples=int(t.size),
+        generations=int(found.nit),
+        model_calls=problem.calls,
+        mass_kg=setup.mass_kg,
+        speed_m_s=setup.speed_m_s,
+        k_h_n_per_m=setup.k_h_n_per_m,
+        t_s=t,
+        model_force_n=fitted + feat.baseline_n,
     )
 
 
@@ -409,5 +476,14 @@ def drop_trace(
     0 before it. The forward model of :func:`identify_drop`, for plots and simulated
     benches."""
     tau = np.asarray(t_s, dtype=float) - contact_time_s
-    return sweep_traces(setup.mass_kg, setup.k_h_n_per_m, setup.speed_m_s, tau, k_d_n_per_m=k_d_n_per_m,
-                        c_d_n_s_per_m=c_d_n_s_per_m, m_h_kg=m_h_kg, gravity=True, steps_per_period=steps_per_period)
+    return sweep_traces(
+        setup.mass_kg,
+        setup.k_h_n_per_m,
+        setup.speed_m_s,
+        tau,
+        k_d_n_per_m=k_d_n_per_m,
+        c_d_n_s_per_m=c_d_n_s_per_m,
+        m_h_kg=m_h_kg,
+        gravity=True,
+        steps_per_period=steps_per_period,
+    )

@@ -50,12 +50,8 @@ class ActuatorParams:
     ``carrier_inertia_kgm2`` is J_C, at the output.
     """
 
-    sun: MotorParams = field(
-        default_factory=lambda: MotorParams(1.85e-5, 297.0, 0.019, 7.5e-5)
-    )
-    ring: MotorParams = field(
-        default_factory=lambda: MotorParams(9.5e-6, 688.0, 0.0058, 2.0e-5)
-    )
+    sun: MotorParams = field(default_factory=lambda: MotorParams(1.85e-5, 297.0, 0.019, 7.5e-5))
+    ring: MotorParams = field(default_factory=lambda: MotorParams(9.5e-6, 688.0, 0.0058, 2.0e-5))
     carrier_inertia_kgm2: float = 0.0
 
 

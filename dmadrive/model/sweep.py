@@ -77,7 +77,10 @@ class _Grid:
 
 def _grid(m_r_kg, k_h_n_per_m, v0_m_s, m_h_kg, k_d_n_per_m, c_d_n_s_per_m, c_act_n_s_per_m, coulomb_n) -> _Grid:
     arrays = np.broadcast_arrays(
-        *(np.asarray(v, dtype=float) for v in (m_r_kg, k_h_n_per_m, v0_m_s, m_h_kg, k_d_n_per_m, c_d_n_s_per_m, c_act_n_s_per_m, coulomb_n))
+        *(
+            np.asarray(v, dtype=float)
+            for v in (m_r_kg, k_h_n_per_m, v0_m_s, m_h_kg, k_d_n_per_m, c_d_n_s_per_m, c_act_n_s_per_m, coulomb_n)
+        )
     )
     flat = [a.ravel() for a in arrays]
     g = _Grid(arrays[0].shape, *flat)

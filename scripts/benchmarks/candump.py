@@ -24,7 +24,9 @@ REPEATS = 7
 def _frames() -> list[can.Message]:
     t0 = time.time()
     return [
-        can.Message(timestamp=t0 + i * 1e-4, arbitration_id=0x100 + (i % 64), data=bytes([i & 0xFF] * 8), is_extended_id=False)
+        can.Message(
+            timestamp=t0 + i * 1e-4, arbitration_id=0x100 + (i % 64), data=bytes([i & 0xFF] * 8), is_extended_id=False
+        )
         for i in range(FRAMES)
     ]
 

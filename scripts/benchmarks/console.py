@@ -37,8 +37,9 @@ def _cpu_s(pid: int) -> float:
 
 
 def _console_pid(session: str) -> int:
-    out = subprocess.run(["tmux", "list-panes", "-t", session, "-F", "#{pane_pid}"], capture_output=True,
-                         text=True, check=True)
+    out = subprocess.run(
+        ["tmux", "list-panes", "-t", session, "-F", "#{pane_pid}"], capture_output=True, text=True, check=True
+    )
     return int(out.stdout.split()[0])
 
 

@@ -36,9 +36,13 @@ def _along_approach(cfg: Config, mode: str, gamma: float | None, period: float) 
     for k in range(n):
         theta, speed, _ = traj.sample(k * period)
         d = theta - traj.start_angle_rad
-        out.append((k * period,
-                    MotorMeasurement((1 - g) * d / rs, (1 - g) * speed / rs, 0.9),
-                    MotorMeasurement(g * d / rr, g * speed / rr, 0.4)))
+        out.append(
+            (
+                k * period,
+                MotorMeasurement((1 - g) * d / rs, (1 - g) * speed / rs, 0.9),
+                MotorMeasurement(g * d / rr, g * speed / rr, 0.4),
+            )
+        )
     return out
 
 

@@ -172,7 +172,7 @@ def by_module(stats: pstats.Stats, cycles_hint: float) -> list[tuple[str, float,
             key = parts[parts.index("site-packages") + 1]
         elif "dmadrive" in parts or "sim_backend" in parts:
             root = "dmadrive" if "dmadrive" in parts else "sim_backend"
-            key = "/".join(parts[len(parts) - 1 - parts[::-1].index(root):])
+            key = "/".join(parts[len(parts) - 1 - parts[::-1].index(root) :])
         else:
             key = Path(filename).name
         row = rows.setdefault(key, [0.0, 0.0])
@@ -194,8 +194,9 @@ def main() -> None:
     ap.add_argument("--period-ms", type=float, default=1.0)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--top", type=int, default=0, help="print the host profile's top N functions by own time")
-    ap.add_argument("--by-module", type=int, default=0, metavar="N",
-                    help="print the host profile's N largest modules by own time")
+    ap.add_argument(
+        "--by-module", type=int, default=0, metavar="N", help="print the host profile's N largest modules by own time"
+    )
     args = ap.parse_args()
     mode = Mode(args.mode)
     gamma = args.gamma if mode is Mode.DMA else None
@@ -211,14 +212,21 @@ def main() -> None:
 
     host_med, host_p90 = statistics.median(host_s) * 1e6, _p(host_s, 0.9) * 1e6
     print(f"{spec.name}, {len(host_s)} cycles over {args.repeats} trials")
-    print(f"Python calls per cycle: whole stack {whole_calls:7.1f}, host alone {host_calls:7.1f}, "
-          f"bench {whole_calls - host_calls:7.1f}")
-    print(f"host CPU per cycle:  median {host_med:6.1f} µs, p90 {host_p90:6.1f} µs   "
-          f"target median <= 100 µs: {'met' if host_med <= 100 else 'NOT met'}")
-    print(f"bench CPU per cycle: median {statistics.median(bench_s) * 1e6:6.1f} µs, "
-          f"p90 {_p(bench_s, 0.9) * 1e6:6.1f} µs")
-    print(f"whole stack {stack:5.1f}x real time, bench alone {base:5.1f}x: {stack / base:.2f} of the bench alone   "
-          f"target >= 5x: {'met' if stack >= 5 else 'NOT met'}")
+    print(
+        f"Python calls per cycle: whole stack {whole_calls:7.1f}, host alone {host_calls:7.1f}, "
+        f"bench {whole_calls - host_calls:7.1f}"
+    )
+    print(
+        f"host CPU per cycle:  median {host_med:6.1f} µs, p90 {host_p90:6.1f} µs   "
+        f"target median <= 100 µs: {'met' if host_med <= 100 else 'NOT met'}"
+    )
+    print(
+        f"bench CPU per cycle: median {statistics.median(bench_s) * 1e6:6.1f} µs, p90 {_p(bench_s, 0.9) * 1e6:6.1f} µs"
+    )
+    print(
+        f"whole stack {stack:5.1f}x real time, bench alone {base:5.1f}x: {stack / base:.2f} of the bench alone   "
+        f"target >= 5x: {'met' if stack >= 5 else 'NOT met'}"
+    )
     if args.by_module:
         print("\nhost alone, by module (cProfile): calls per cycle, share of the host's own time")
         for key, calls, share in by_module(host_stats, host_cycles)[: args.by_module]:

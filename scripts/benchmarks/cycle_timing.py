@@ -34,11 +34,13 @@ US = 1e6
 def show(report: TimingReport, rate_hz: float) -> None:
     r = report
     print(f"--- {rate_hz:g} Hz, {r.duration_s:.1f} s  ({r.scheduling}; gc {'paused' if r.gc_paused else 'on'})")
-    print(f"cycles {r.cycles}  rate {r.rate_hz:.1f} Hz  missed {r.missed}  "
-        f"baseline_late_ticks {r.baseline_late_ticks}  bench_overruns {r.bench_overruns}")
+    print(
+        f"cycles {r.cycles}  rate {r.rate_hz:.1f} Hz  missed {r.missed}  "
+        f"baseline_late_ticks {r.baseline_late_ticks}  bench_overruns {r.bench_overruns}"
+    )
     print(
         f"latency p50 {r.latency_p50_s * US:.0f} µs  p99 {r.latency_p99_s * US:.0f} µs  "
-            f"max {r.latency_max_s * US:.0f} µs;"
+        f"max {r.latency_max_s * US:.0f} µs;"
         f"  baseline echo p50 {r.baseline_latency_p50_s * US:.0f} µs  p99 {r.baseline_latency_p99_s * US:.0f} µs"
     )
     print(f"bus load {r.bus_load * 100:.1f} %")
@@ -84,7 +86,9 @@ def gc_effect(duration_s: float, bench: str) -> None:
     t0 = time.perf_counter()
     gc.collect()
     pause_s = time.perf_counter() - t0
-    print(f"  a full collection of this heap pauses the interpreter {pause_s * 1e3:.1f} ms (once per period it lands in)")
+    print(
+        f"  a full collection of this heap pauses the interpreter {pause_s * 1e3:.1f} ms (once per period it lands in)"
+    )
     try:
         for _ in range(2):
             print(loop_line("gc running", run_cycle_loop(1000, duration_s, gc_pause=False, bench=bench)))
@@ -112,7 +116,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=10.0, help="seconds per loop run (targets are for 10)")
     ap.add_argument("--skip-extras", action="store_true", help="only the 1 and 2 kHz reports")
-    ap.add_argument("--bench", choices=["process", "thread"], default="process", help="where the simulated controllers run")
+    ap.add_argument(
+        "--bench", choices=["process", "thread"], default="process", help="where the simulated controllers run"
+    )
     args = ap.parse_args()
     print(f"simulated controllers: {args.bench}")
     r1 = measure_timing(1000, args.duration, bench=args.bench)

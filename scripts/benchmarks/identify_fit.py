@@ -44,11 +44,15 @@ def main() -> None:
         fit = identify_drop(t, f, setup, options=options)
         walls.append(time.perf_counter() - w0)
         cpus.append(time.process_time() - c0)
-    print(f"fit: median {statistics.median(walls):.1f} s wall, {statistics.median(cpus):.1f} s CPU "
-          f"({fit.generations} generations, {fit.model_calls} model calls)")
-    print(f"  k_d {fit.k_d_n_per_m:.0f} ± {fit.k_d_sigma_n_per_m:.0f} N/m (true 330000), "
-          f"c_d {fit.c_d_n_s_per_m:.2f} ± {fit.c_d_sigma_n_s_per_m:.2f} N·s/m (34), "
-          f"m_h {fit.m_h_kg:.4f} ± {fit.m_h_sigma_kg:.4f} kg (0.46), contact {fit.contact_time_s * 1e3:.3f} ms (43.7)")
+    print(
+        f"fit: median {statistics.median(walls):.1f} s wall, {statistics.median(cpus):.1f} s CPU "
+        f"({fit.generations} generations, {fit.model_calls} model calls)"
+    )
+    print(
+        f"  k_d {fit.k_d_n_per_m:.0f} ± {fit.k_d_sigma_n_per_m:.0f} N/m (true 330000), "
+        f"c_d {fit.c_d_n_s_per_m:.2f} ± {fit.c_d_sigma_n_s_per_m:.2f} N·s/m (34), "
+        f"m_h {fit.m_h_kg:.4f} ± {fit.m_h_sigma_kg:.4f} kg (0.46), contact {fit.contact_time_s * 1e3:.3f} ms (43.7)"
+    )
 
     # one generation: popsize x 4 members spread over the default bounds
     rng = np.random.default_rng(1)
@@ -61,17 +65,37 @@ def main() -> None:
     vec, loop = [], []
     for _ in range(args.repeats):
         w0 = time.perf_counter()
-        sweep_traces(5.0, 10_000.0, 0.5, tau, m_h_kg=m_h, k_d_n_per_m=k_d, c_d_n_s_per_m=c_d, gravity=True,
-                     steps_per_period=steps)
+        sweep_traces(
+            5.0,
+            10_000.0,
+            0.5,
+            tau,
+            m_h_kg=m_h,
+            k_d_n_per_m=k_d,
+            c_d_n_s_per_m=c_d,
+            gravity=True,
+            steps_per_period=steps,
+        )
         vec.append(time.perf_counter() - w0)
         w0 = time.perf_counter()
         for i in range(n):
-            sweep_traces(5.0, 10_000.0, 0.5, tau[i], m_h_kg=m_h[i], k_d_n_per_m=k_d[i], c_d_n_s_per_m=c_d[i],
-                         gravity=True, steps_per_period=steps)
+            sweep_traces(
+                5.0,
+                10_000.0,
+                0.5,
+                tau[i],
+                m_h_kg=m_h[i],
+                k_d_n_per_m=k_d[i],
+                c_d_n_s_per_m=c_d[i],
+                gravity=True,
+                steps_per_period=steps,
+            )
         loop.append(time.perf_counter() - w0)
     v, lp = statistics.median(vec), statistics.median(loop)
-    print(f"one generation ({n} members): vectorised {v * 1e3:.0f} ms, one call each {lp * 1e3:.0f} ms, "
-          f"ratio {lp / v:.1f}x")
+    print(
+        f"one generation ({n} members): vectorised {v * 1e3:.0f} ms, one call each {lp * 1e3:.0f} ms, "
+        f"ratio {lp / v:.1f}x"
+    )
 
 
 if __name__ == "__main__":

@@ -57,9 +57,11 @@ def main() -> None:
     for mode, gamma in ((Mode.SDA_SUN, None), (Mode.DMA, 0.2)):
         r = whole_stack(args.repeats, mode, gamma)
         med = statistics.median(r)
-        print(f"whole stack, {mode.value:8s} trial:              {med:6.1f}x real time "
-              f"(min {min(r):.1f}, max {max(r):.1f}; {med / statistics.median(base):.2f} of the bench alone)"
-              f"  target >= 5x: {'met' if med >= 5 else 'NOT met'}")
+        print(
+            f"whole stack, {mode.value:8s} trial:              {med:6.1f}x real time "
+            f"(min {min(r):.1f}, max {max(r):.1f}; {med / statistics.median(base):.2f} of the bench alone)"
+            f"  target >= 5x: {'met' if med >= 5 else 'NOT met'}"
+        )
 
 
 if __name__ == "__main__":

@@ -61,14 +61,19 @@ def main() -> None:
             ratios.append(sweep_rate / ivp_rate)
         label = "falling mass (gravity)" if gravity else "horizontal (no gravity)"
         print(f"\n{label}")
-        print(f"  vectorised sweep : {statistics.median(sweep_rates):9.1f} cases/s  "
-            f"(median of {args.repeats} runs of the grid)")
+        print(
+            f"  vectorised sweep : {statistics.median(sweep_rates):9.1f} cases/s  "
+            f"(median of {args.repeats} runs of the grid)"
+        )
         print(f"  solve_ivp a case : {statistics.median(ivp_rates):9.1f} cases/s  ({pick.size} cases)")
-        print(f"  ratio            : {statistics.median(ratios):9.1f} x  "
-            f"(median of the {args.repeats} interleaved ratios: "
-              + ", ".join(f"{r:.0f}" for r in ratios) + ")")
-        print(f"  max peak error vs solve_ivp rtol 1e-11: sweep {max(err_sweep):.1e}, "
-            f"solve_ivp rtol 1e-9 {max(err_ivp):.1e}")
+        print(
+            f"  ratio            : {statistics.median(ratios):9.1f} x  "
+            f"(median of the {args.repeats} interleaved ratios: " + ", ".join(f"{r:.0f}" for r in ratios) + ")"
+        )
+        print(
+            f"  max peak error vs solve_ivp rtol 1e-11: sweep {max(err_sweep):.1e}, "
+            f"solve_ivp rtol 1e-9 {max(err_ivp):.1e}"
+        )
 
 
 if __name__ == "__main__":

@@ -50,7 +50,9 @@ def period_cpu_us(over: dict[str, Any], period_s: float, periods: int) -> list[f
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--periods", type=int, default=2000, help="control periods at 1 ms (fewer at 5 ms: same bench time)")
+    ap.add_argument(
+        "--periods", type=int, default=2000, help="control periods at 1 ms (fewer at 5 ms: same bench time)"
+    )
     args = ap.parse_args()
     for period_s in (1e-3, 5e-3):
         n = max(50, int(args.periods * 1e-3 / period_s))
@@ -59,8 +61,10 @@ def main() -> None:
             cpu = sorted(period_cpu_us(over, period_s, n))
             med, p99 = statistics.median(cpu), cpu[int(0.99 * (len(cpu) - 1))]
             base = med if base is None else base
-            print(f"T = {period_s * 1e3:g} ms  {name:24s} median {med:8.1f} µs  p99 {p99:8.1f} µs  "
-                  f"x{med / base:5.2f} of the exact bench  ({med / (period_s * 1e6):.1%} of real time)")
+            print(
+                f"T = {period_s * 1e3:g} ms  {name:24s} median {med:8.1f} µs  p99 {p99:8.1f} µs  "
+                f"x{med / base:5.2f} of the exact bench  ({med / (period_s * 1e6):.1%} of real time)"
+            )
 
 
 if __name__ == "__main__":

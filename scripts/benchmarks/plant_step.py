@@ -36,10 +36,14 @@ def plant_costs_us(periods: int, collide: bool) -> tuple[list[float], list[float
         # 2 mm before the target at 0.4 m/s, currents zero: the passive collision.
         g, w = gamma_opt(act), 0.4 / l
         theta = cfg.bench.contact_angle_rad - 2e-3 / l
-        plant.dynamics.set_state(DmaState(
-            sun_angle_rad=(1 - g) * theta / act.sun.r, ring_angle_rad=g * theta / act.ring.r,
-            sun_speed_rad_s=(1 - g) * w / act.sun.r, ring_speed_rad_s=g * w / act.ring.r,
-        ))
+        plant.dynamics.set_state(
+            DmaState(
+                sun_angle_rad=(1 - g) * theta / act.sun.r,
+                ring_angle_rad=g * theta / act.ring.r,
+                sun_speed_rad_s=(1 - g) * w / act.sun.r,
+                ring_speed_rad_s=g * w / act.ring.r,
+            )
+        )
     else:
         plant.sun_axis.command_current(0.8)
         plant.ring_axis.command_current(0.4)
@@ -60,8 +64,9 @@ def plant_costs_us(periods: int, collide: bool) -> tuple[list[float], list[float
     return costs, cpu
 
 
-def euler_peak(dt: float, act: ActuatorParams, link: LinkParams, target: TargetParams, v0: float,
-               gamma0: float, t_end: float) -> float:
+def euler_peak(
+    dt: float, act: ActuatorParams, link: LinkParams, target: TargetParams, v0: float, gamma0: float, t_end: float
+) -> float:
     """Semi-implicit Euler of the motor-side model with the target; naive switching each step."""
     rs, rr, l = act.sun.r, act.ring.r, link.length_m
     minv = _inv2(mass_matrix(act, link.inertia_kgm2 + link.payload_kg * l * l))
@@ -133,8 +138,10 @@ def main() -> None:
         euler_costs.append((time.perf_counter_ns() - start) / 1e3 / 20)
     euler_us = statistics.median(euler_costs)
 
-    print(f"\nplant: DmaPlant(Config()), period 1 ms, {cfg.sim.substeps} sub-steps, PRMS at "
-          f"{cfg.sim.prms_rate_hz:g} Hz, {args.periods} periods")
+    print(
+        f"\nplant: DmaPlant(Config()), period 1 ms, {cfg.sim.substeps} sub-steps, PRMS at "
+        f"{cfg.sim.prms_rate_hz:g} Hz, {args.periods} periods"
+    )
     medians = {}
     for name, collide in (("free motion", False), ("collision", True)):
         periods = args.periods if not collide else min(args.periods, 400)
@@ -145,10 +152,14 @@ def main() -> None:
         def p99(c: list[float]) -> float:
             return c[min(len(c) - 1, int(0.99 * len(c)))]
 
-        print(f"  {name:12s} wall: median {med:6.1f} µs  p99 {p99(wall):7.1f}  max {wall[-1]:7.1f}   "
-              f"cpu: median {statistics.median(cpu):6.1f} µs  p99 {p99(cpu):6.1f}  max {cpu[-1]:6.1f}")
-    print(f"baseline: Python Euler at dt = {chosen:.3g} s ({n_per_period} steps per period, peak "
-          f"within {args.tolerance:g}): {euler_us:.0f} µs per period")
+        print(
+            f"  {name:12s} wall: median {med:6.1f} µs  p99 {p99(wall):7.1f}  max {wall[-1]:7.1f}   "
+            f"cpu: median {statistics.median(cpu):6.1f} µs  p99 {p99(cpu):6.1f}  max {cpu[-1]:6.1f}"
+        )
+    print(
+        f"baseline: Python Euler at dt = {chosen:.3g} s ({n_per_period} steps per period, peak "
+        f"within {args.tolerance:g}): {euler_us:.0f} µs per period"
+    )
     for name, med in medians.items():
         print(f"ratio ({name}): Euler / plant = {euler_us / med:.0f}x")
     print("target: plant well under 100 µs per 1 ms period")

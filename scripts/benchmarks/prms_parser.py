@@ -56,8 +56,12 @@ def main() -> None:
     clean = stream(args.frames, 0.0)
     noisy = stream(args.frames, 0.01)
     # The runs are interleaved so that machine noise hits every case alike.
-    cases = [("clean, 1 frame/chunk", clean, FRAME_LEN), ("clean, 256 B chunks", clean, 256),
-             ("clean, 4096 B chunks", clean, 4096), ("1% corrupt, 4096 B", noisy, 4096)]
+    cases = [
+        ("clean, 1 frame/chunk", clean, FRAME_LEN),
+        ("clean, 256 B chunks", clean, 256),
+        ("clean, 4096 B chunks", clean, 4096),
+        ("1% corrupt, 4096 B", noisy, 4096),
+    ]
     results: dict[str, list[float]] = {name: [] for name, _, _ in cases}
     base: list[float] = []
     for _ in range(args.repeats):

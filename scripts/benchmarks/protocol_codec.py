@@ -47,24 +47,44 @@ def main() -> None:
     # cantools is typed to take bytes (a can.Message carries a bytearray): convert once, off the clock.
     feedback_bytes, sync_bytes = bytes(feedback.data), bytes(sync.data)
     rows = [
-        ("encode COMMAND", lambda: P.encode(command), lambda: P._encode_generic(command),
-         lambda: command_db.encode({"Cycle": 17, "TauSun": 0.1234, "TauRing": -0.0457})),
-        ("encode FEEDBACK", lambda: P.encode(fb_msg), lambda: P._encode_generic(fb_msg),
-         lambda: db.get_message_by_name("FEEDBACK").encode(db.decode_message(0x030, feedback_bytes))),
-        ("decode FEEDBACK", lambda: P.decode(feedback), lambda: P._decode_generic(feedback),
-         lambda: db.decode_message(feedback.arbitration_id & ~0xF, feedback_bytes)),
-        ("decode SYNC", lambda: P.decode(sync), lambda: P._decode_generic(sync),
-         lambda: db.decode_message(sync.arbitration_id, sync_bytes)),
+        (
+            "encode COMMAND",
+            lambda: P.encode(command),
+            lambda: P._encode_generic(command),
+            lambda: command_db.encode({"Cycle": 17, "TauSun": 0.1234, "TauRing": -0.0457}),
+        ),
+        (
+            "encode FEEDBACK",
+            lambda: P.encode(fb_msg),
+            lambda: P._encode_generic(fb_msg),
+            lambda: db.get_message_by_name("FEEDBACK").encode(db.decode_message(0x030, feedback_bytes)),
+        ),
+        (
+            "decode FEEDBACK",
+            lambda: P.decode(feedback),
+            lambda: P._decode_generic(feedback),
+            lambda: db.decode_message(feedback.arbitration_id & ~0xF, feedback_bytes),
+        ),
+        (
+            "decode SYNC",
+            lambda: P.decode(sync),
+            lambda: P._decode_generic(sync),
+            lambda: db.decode_message(sync.arbitration_id, sync_bytes),
+        ),
     ]
     print(f"fast path on: {', '.join(sorted(P.FAST_PATH))}")
-    print(f"{'operation':<18} {'dmadrive µs':>12} {'generic µs':>11} {'cantools µs':>12} "
-          f"{'/generic':>9} {'/cantools':>10}")
+    print(
+        f"{'operation':<18} {'dmadrive µs':>12} {'generic µs':>11} {'cantools µs':>12} "
+        f"{'/generic':>9} {'/cantools':>10}"
+    )
     for name, ours, generic, theirs in rows:
         a, g, b = interleaved_us(ours, generic, theirs)
         print(f"{name:<18} {a:12.2f} {g:11.2f} {b:12.2f} {a / g:9.2f} {a / b:10.2f}")
     print(f"{'frame_bits FEEDBACK':<18} {per_call_us(lambda: P.frame_bits(feedback)):12.2f}")
     decoder = P.Decoder()
-    cycle_us = per_call_us(lambda: (P.encode(command), decoder.decode(sync), decoder.decode(feedback), decoder.decode(feedback)))
+    cycle_us = per_call_us(
+        lambda: (P.encode(command), decoder.decode(sync), decoder.decode(feedback), decoder.decode(feedback))
+    )
     print(f"one host cycle (1 encode + 3 decodes): {cycle_us:.2f} µs")
 
 

@@ -67,8 +67,24 @@ def producer_costs(n: int = 20000) -> dict[str, float]:
         t0 = time.perf_counter()
         for _ in range(n):
             t = 0.1
-            w.writerow((f"{t:.6f}", 1, fb.position_rad, fb.velocity_rad_s, fb.current_a, fb.position_rad,
-                        fb.velocity_rad_s, fb.current_a, 0.1, 0.2, 0.3, 1.2, f"{0.5:.3f}", 0))
+            w.writerow(
+                (
+                    f"{t:.6f}",
+                    1,
+                    fb.position_rad,
+                    fb.velocity_rad_s,
+                    fb.current_a,
+                    fb.position_rad,
+                    fb.velocity_rad_s,
+                    fb.current_a,
+                    0.1,
+                    0.2,
+                    0.3,
+                    1.2,
+                    f"{0.5:.3f}",
+                    0,
+                )
+            )
         runs.append((time.perf_counter() - t0) / n * 1e6)
         buf.seek(0)
         buf.truncate()
@@ -125,8 +141,10 @@ def main() -> None:
         con, coff = statistics.median(cpus[True]), statistics.median(cpus[False])
         print(f"lockstep trial (sda-sun, T=1 ms, {res.cycles} cycles), median of {args.repeats}:")
         print(f"  wall: recording off {off:.3f} s   on {on:.3f} s   ratio {on / off:.2f}")
-        print(f"  CPU:  recording off {coff:.3f} s   on {con:.3f} s   ratio {con / coff:.2f}   "
-              f"(writer thread {statistics.median(writer):.3f} s)")
+        print(
+            f"  CPU:  recording off {coff:.3f} s   on {con:.3f} s   ratio {con / coff:.2f}   "
+            f"(writer thread {statistics.median(writer):.3f} s)"
+        )
 
         cfg = Config()
         cfg.sim.clock = "realtime"
@@ -139,8 +157,10 @@ def main() -> None:
                     print(f"  recording {'on ' if recording else 'off'}  failed to start: {exc}")
                     continue
                 late = res.events.get("LateCommand", 0)
-                line = (f"  recording {'on ' if recording else 'off'}  {res.status:9s} cycles {res.cycles:5d}  "
-                        f"missed {res.missed_cycles:3d}  late COMMANDs {late:3d}")
+                line = (
+                    f"  recording {'on ' if recording else 'off'}  {res.status:9s} cycles {res.cycles:5d}  "
+                    f"missed {res.missed_cycles:3d}  late COMMANDs {late:3d}"
+                )
                 if recording:
                     lat = load_run(res.run_dir)["channels"]["/cycle/timing"]["latency_s"]
                     lat = lat[np.isfinite(lat)]

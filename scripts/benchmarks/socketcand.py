@@ -66,9 +66,13 @@ def main() -> None:
         stop.set()
         drainer.join()
         print(f"encode_frame (baseline):            {statistics.median(encode_us):7.2f} us/frame")
-        print(f"broadcast() from another thread:    {statistics.median(broadcast_us):7.2f} us/frame "
-            f"(bursts of {BURST}, time in the calls)")
-        print(f"ratio broadcast / encode:           {statistics.median(broadcast_us) / statistics.median(encode_us):7.2f}")
+        print(
+            f"broadcast() from another thread:    {statistics.median(broadcast_us):7.2f} us/frame "
+            f"(bursts of {BURST}, time in the calls)"
+        )
+        print(
+            f"ratio broadcast / encode:           {statistics.median(broadcast_us) / statistics.median(encode_us):7.2f}"
+        )
         print(f"frames received by the client:      {received} of {expected}; dropped {handle.stats.dropped}")
         # client -> server (on_frame) -> broadcast -> client, the path of one command/reply
         rtt = []
@@ -80,8 +84,10 @@ def main() -> None:
             bus.recv(10.0)
             rtt.append((time.perf_counter() - t) * 1e6)
         rtt.sort()
-        print(f"round trip client->server->client:  median {rtt[len(rtt) // 2]:.0f} us, "
-            f"p99 {rtt[int(len(rtt) * 0.99)]:.0f} us ({ROUND_TRIPS})")
+        print(
+            f"round trip client->server->client:  median {rtt[len(rtt) // 2]:.0f} us, "
+            f"p99 {rtt[int(len(rtt) * 0.99)]:.0f} us ({ROUND_TRIPS})"
+        )
     finally:
         bus.shutdown()
         handle.stop()

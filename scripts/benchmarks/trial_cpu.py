@@ -49,9 +49,11 @@ def main() -> None:
     for mode, gamma in ((Mode.SDA_SUN, None), (Mode.DMA, 0.2)):
         r = cpu_per_cycle_s(args.repeats, mode, gamma)
         med = statistics.median(r)
-        print(f"{mode.value:8s} trial: process CPU per cycle median {med * 1e6:6.1f} µs "
-              f"(min {min(r) * 1e6:.1f}, max {max(r) * 1e6:.1f} over {len(r)}): "
-              f"{0.001 / med:4.1f}x real time on a core of its own")
+        print(
+            f"{mode.value:8s} trial: process CPU per cycle median {med * 1e6:6.1f} µs "
+            f"(min {min(r) * 1e6:.1f}, max {max(r) * 1e6:.1f} over {len(r)}): "
+            f"{0.001 / med:4.1f}x real time on a core of its own"
+        )
 
 
 if __name__ == "__main__":
