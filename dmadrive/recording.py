@@ -254,6 +254,7 @@ class TrialRecorder:
         self._stop = threading.Event()
         self._io_lock = threading.Lock()  # one writer at a time: the thread, or a lockstep producer
         self._thread_waiting = False
+        self._last_catch_up_s = -math.inf  # monotonic s of the cycle's last own write (lockstep)
         self._last_flush_s = time.monotonic()
         self._closed = False
         self._thread = threading.Thread(target=self._run, name=f"recorder-{folder.name}", daemon=True)
@@ -301,6 +302,7 @@ class TrialRecorder:
         # 1.1 s). A stepped cycle has no deadline to miss, so it writes the backlog itself
         # (into the files' buffers; the thread still flushes them every period). Waiting for
         # the thread instead cost more than the writing: sleeps, and GIL hand-overs.
+        self._last_catch_up_s = time.monotonic()  # the cycle is writing: the thread keeps off
         if self._thread_waiting or not self._io_lock.acquire(blocking=False):
             return  # the thread is writing, or about to flush: never starve it of the lock
         try:
@@ -374,6 +376,12 @@ class TrialRecorder:
         while True:
             # Wait a period, unless the last round left a backlog: then write on at once.
             stopping = self._stop.is_set() if backlog else self._stop.wait(self.flush_period_s)
+            if self._backlog_limit and not stopping and time.monotonic() - self._last_catch_up_s < self.flush_period_s:
+                # Lockstep: the cycle writes and flushes its backlog itself (_catch_up) and is
+                # doing so; a thread fighting it for the interpreter only slows both down (it
+                # fell a second behind). The thread takes over when the cycle stops writing.
+                backlog = False
+                continue
             try:
                 # Python locks are not fair: a producer taking the lock every 64 tuples would
                 # keep the thread from ever flushing (data then left only when a 1 MiB
