@@ -658,6 +658,18 @@ def _alive(pid: int) -> bool:
         return False
 
 
+#: cycle rows on disk before a signal row waits its 0.6 s and signals (the trial is cycling)
+_CYCLES_BEFORE_SIGNAL = 20
+
+
+def _line_count(path: Path) -> int:
+    try:
+        with path.open("rb") as f:
+            return sum(chunk.count(b"\n") for chunk in iter(lambda: f.read(1 << 16), b""))
+    except OSError:
+        return 0
+
+
 def _signal_row(sig: signal.Signals) -> RowSpec:
     name = f"{sig.name} mid-trial"
     code = {signal.SIGINT: 130, signal.SIGTERM: 143}.get(sig)
@@ -687,7 +699,9 @@ def _signal_row(sig: signal.Signals) -> RowSpec:
             t_end = time.monotonic() + 40
             while time.monotonic() < t_end and p.poll() is None:
                 found = list(runs.glob("*/*/cycles.csv"))
-                if found and found[0].stat().st_size > 0:
+                # cycles.csv exists (with its header) from the run folder's creation: wait
+                # for cycle rows, i.e. for the actuator to be cycling, not just for the file
+                if found and _line_count(found[0]) > _CYCLES_BEFORE_SIGNAL:
                     cycles = found[0]
                     break
                 await asyncio.sleep(0.05)
