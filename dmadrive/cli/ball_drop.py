@@ -9,13 +9,12 @@ from __future__ import annotations
 import asyncio
 import math
 from pathlib import Path
-from typing import Any
 
 import typer
 
 from ..errors import UserError
 from ..model.identify import drop_speed_m_s
-from .common import CommandFailed, echo_json, get_config
+from .common import CommandFailed, bench_overrides, echo_json, get_config
 
 
 def ball_drop_command(
@@ -47,19 +46,7 @@ def ball_drop_command(
         raise UserError(f"--speed: must be > 0, got {speed}")
     if not timeout_s > 0:
         raise UserError(f"--timeout: must be > 0, got {timeout_s}")
-    over: dict[str, Any] = {"target": {}, "sim": {}, "backend": {}, "experiment": {}}
-    if k_h is not None:
-        over["target"]["k_h_n_per_m"] = k_h
-    if clock is not None:
-        if clock not in ("lockstep", "realtime"):
-            raise UserError(f"--clock: must be lockstep or realtime, got {clock!r}")
-        over["sim"]["clock"] = clock
-    if backend is not None:
-        if backend not in ("sim", "hardware"):
-            raise UserError(f"--backend: must be sim or hardware, got {backend!r}")
-        over["backend"]["kind"] = backend
-    if out is not None:
-        over["experiment"]["out_dir"] = str(out)
+    over = bench_overrides(k_h=k_h, clock=clock, backend=backend, out=out)
     cfg = get_config(config, over)
     v0 = drop_speed_m_s(height) if height is not None else float(speed)  # type: ignore[arg-type]
     spec = DropSpec(mass, v0, timeout_s=timeout_s)

@@ -186,6 +186,25 @@ def get_config(path: Path | None, overrides: dict[str, Any] | None = None) -> Co
     return load_config(path, overrides)
 
 
+def bench_overrides(*, k_h: float | None, clock: str | None, backend: str | None, out: Path | None) -> dict[str, Any]:
+    """The config overrides that every bench command's options share (``--k-h``, ``--clock``,
+    ``--backend``, ``--out``), checked; a command adds its own to the dict it returns."""
+    over: dict[str, Any] = {"experiment": {}, "target": {}, "sim": {}, "backend": {}}
+    if k_h is not None:
+        over["target"]["k_h_n_per_m"] = k_h
+    if clock is not None:
+        if clock not in ("lockstep", "realtime"):
+            raise UserError(f"--clock: must be lockstep or realtime, got {clock!r}")
+        over["sim"]["clock"] = clock
+    if backend is not None:
+        if backend not in ("sim", "hardware"):
+            raise UserError(f"--backend: must be sim or hardware, got {backend!r}")
+        over["backend"]["kind"] = backend
+    if out is not None:
+        over["experiment"]["out_dir"] = str(out)
+    return over
+
+
 def file_names(config: Path | None, section: str, key: str | None = None) -> bool:
     """Whether the config file itself (not the defaults) sets ``[section]`` (or its ``key``):
     a file that names the bench's bus or serial port means that bus, not the simulated one."""

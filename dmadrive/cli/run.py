@@ -25,6 +25,7 @@ from .common import (
     JSON_OPTION,
     CommandFailed,
     Interrupted,
+    bench_overrides,
     echo_json,
     file_names,
     get_config,
@@ -139,7 +140,7 @@ def run(
         return
     if mass is not None or height is not None:
         raise UserError("--mass, --height: only for `dmadrive run ball-drop`")
-    over: dict[str, Any] = {"experiment": {}, "target": {}, "sim": {}, "backend": {}}
+    over = bench_overrides(k_h=k_h, clock=clock, backend=backend, out=out)
     if telemetry is not None:
         if telemetry not in ("auto", "on", "off"):
             raise UserError(f"--telemetry: must be auto, on or off, got {telemetry!r}")
@@ -148,22 +149,10 @@ def run(
         over["experiment"]["speed_m_s"] = speed
     if period_ms is not None:
         over["experiment"]["period_ms"] = period_ms
-    if k_h is not None:
-        over["target"]["k_h_n_per_m"] = k_h
-    if clock is not None:
-        if clock not in ("lockstep", "realtime"):
-            raise UserError(f"--clock: must be lockstep or realtime, got {clock!r}")
-        over["sim"]["clock"] = clock
     if reaction is not None:
         if reaction not in ("cutoff", "on-detection"):
             raise UserError(f"--reaction: must be cutoff or on-detection, got {reaction!r}")
         over["experiment"]["reaction"] = reaction
-    if backend is not None:
-        if backend not in ("sim", "hardware"):
-            raise UserError(f"--backend: must be sim or hardware, got {backend!r}")
-        over["backend"]["kind"] = backend
-    if out is not None:
-        over["experiment"]["out_dir"] = str(out)
     cfg = get_config(config, over)
     why = bus_named_but_unused(config, backend, cfg.backend.kind)
     if why:
