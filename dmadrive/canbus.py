@@ -36,8 +36,9 @@ import errno
 import logging
 import math
 import select
+import types
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Generator
 from dataclasses import dataclass
 from typing import Any
 
@@ -57,6 +58,12 @@ FrameTap = Callable[[can.Message, bool], None]
 
 #: a stepped receive with no other callback ready yields to the loop at least this often
 _YIELD_IDLE_EVERY = 16
+
+#: LinkStats sizes its noted frames at the latest after this many (see LinkStats)
+SETTLE_EVERY = 256
+#: the same on a stepped link: 16384 frames (~3.7 s of a 1 ms cycle, about 5 MB of frames
+#: held) bound the memory; a lockstep trial (~5 500 frames) then sizes none unless asked
+STEPPED_SETTLE_EVERY = 16384
 
 
 class LinkError(DmadriveError):
@@ -189,10 +196,14 @@ class LinkStats:
     a frame costs what it costs on the wire). The link sees the frames it receives and the
     ones it sends; on a bus shared only with our controllers that is all the traffic.
 
-    Sizing a frame costs about 10 µs, too much to spend between the last FEEDBACK's
+    Sizing a frame costs 1-3 µs, too much to spend between the last FEEDBACK's
     arrival and the COMMAND it triggers, so frames are sized lazily: on
     :meth:`settle` (the actuator calls it while it waits for the next SYNC), on any
-    read of the bit counters or the bus load, and every 256 frames at the latest.
+    read of the bit counters or the bus load, and every ``settle_every`` frames at the
+    latest (default 256). Every figure is the same whenever it is read: only when the
+    sizing work is done moves. A stepped link (:class:`CanLink`) passes
+    :data:`STEPPED_SETTLE_EVERY`: nothing waits on it, and a lockstep trial never reads
+    its bus load, so its frames are sized only if somebody asks.
     """
 
     __slots__ = (
@@ -201,6 +212,7 @@ class LinkStats:
         "_clock",
         "_history",
         "_history_s",
+        "_settle_every",
         "_t_start",
         "_unsized",
         "bitrate_bit_s",
@@ -214,11 +226,14 @@ class LinkStats:
         "tx_overflows",
     )
 
-    _SETTLE_EVERY = 256
-
-    def __init__(self, bitrate_bit_s: int, clock: Clock, history_s: float = 2.0) -> None:
+    def __init__(
+        self, bitrate_bit_s: int, clock: Clock, history_s: float = 2.0, *, settle_every: int = SETTLE_EVERY
+    ) -> None:
         if bitrate_bit_s <= 0:
             raise ValueError(f"bitrate_bit_s must be > 0, got {bitrate_bit_s}")
+        if settle_every < 1:
+            raise ValueError(f"settle_every must be >= 1, got {settle_every}")
+        self._settle_every = settle_every
         self.bitrate_bit_s = bitrate_bit_s
         self.frames_in = 0
         self.frames_out = 0
@@ -240,7 +255,7 @@ class LinkStats:
     def _note(self, t: float, frame: can.Message, outgoing: bool) -> None:
         unsized = self._unsized
         unsized.append((t, frame, outgoing))
-        if len(unsized) >= self._SETTLE_EVERY:
+        if len(unsized) >= self._settle_every:
             self.settle()
 
     def settle(self) -> None:
@@ -369,7 +384,9 @@ class CanLink:
         self.clock: Clock = clock if clock is not None else MonotonicClock()
         if queue_size < 1:
             raise ValueError(f"queue_size must be >= 1, got {queue_size}")
-        self.stats = LinkStats(bitrate_bit_s, self.clock)
+        self.stats = LinkStats(
+            bitrate_bit_s, self.clock, settle_every=STEPPED_SETTLE_EVERY if self.stepped else SETTLE_EVERY
+        )
         self._queue: deque[can.Message] = deque()
         self._queue_size = queue_size
         self._events: deque[LinkEvent] = deque(maxlen=1024)
@@ -485,13 +502,9 @@ class CanLink:
 
         return remove
 
-    def _tap(self, frame: can.Message, outgoing: bool) -> None:
-        for tap in self._taps:
-            try:
-                tap(frame, outgoing)
-            except Exception:
-                self.stats.listener_errors += 1
-                log.exception("CAN frame tap %r failed", tap)
+    def _tap_failed(self, tap: FrameTap) -> None:
+        self.stats.listener_errors += 1
+        log.exception("CAN frame tap %r failed", tap)
 
     def _intake(self, frame: can.Message) -> None:
         # Called once per received frame: on the loop by the Notifier, or by the stepped
@@ -501,8 +514,12 @@ class CanLink:
         t = self.clock.now()
         frame.timestamp = t
         stats = self.stats
-        if self._taps:
-            self._tap(frame, False)
+        # The taps' loop inline here and in send (every frame on the wire passes one of them).
+        for tap in self._taps:
+            try:
+                tap(frame, False)
+            except Exception:
+                self._tap_failed(tap)
         if frame.is_error_frame:
             stats.error_frames += 1
             self._events.append(classify_error_frame(frame, t))
@@ -541,16 +558,53 @@ class CanLink:
         link is closed and the queue is empty. ``timeout_s=0`` never waits.
         """
         queue = self._queue
+        # _poll_state's test inline: this runs for every frame the cycle reads
+        poll = self._state_readable and self.clock.now() >= self._next_state_poll
         if queue:
-            self._poll_state()
+            if poll:
+                self._poll_state()
             return queue.popleft()
         if not self._started:
             self.start()
         if self._closed:
             raise LinkClosed("the link is closed")
-        self._poll_state()
+        if poll:
+            self._poll_state()
         if self.stepped:
-            return await self._recv_stepped(timeout_s)
+            # The stepped receive, inline (a coroutine of its own was one more level for
+            # every await of the cycle to pass through). Its one await: a cancellation
+            # point, and a chance for the other tasks (parameter waits, consumers of
+            # subscribers) to run. While a receiver is here, it alone drives the bus
+            # (see `wait`).
+            #
+            # A yield with nothing else ready is a whole event-loop pass (selector poll, timer
+            # heap, the coroutine chain unwound and resumed) that only resumes this task, and
+            # it came on every receive (7.4 per cycle). So yield when the loop has a callback
+            # ready (a task woken by a frame, the PRMS stream, a cancellation, a signal's
+            # wake-up), or when this task has a cancellation pending (a task that cancels
+            # itself, or a signal handler that cancels it while it runs, puts nothing in the
+            # ready queue: the CancelledError comes at its next yield, which must stay this
+            # receive). Then the other tasks run at exactly the receive where they ran before,
+            # in the same order, and the run is the same frame for frame. Every
+            # _YIELD_IDLE_EVERY receives it yields anyway, so that a due wall-clock timer or
+            # I/O callback (which `_ready` does not show) is not starved. A loop without
+            # `_ready` (not CPython's asyncio) yields every time, as before.
+            ready = self._loop_ready
+            if (
+                ready is None
+                or ready
+                or self._idle_receives >= _YIELD_IDLE_EVERY
+                or _cancel_pending(asyncio.current_task(self._loop))
+            ):
+                self._idle_receives = 0
+                self._receivers += 1
+                try:
+                    await _yield_now()
+                finally:
+                    self._receivers -= 1
+            else:
+                self._idle_receives += 1
+            return self._recv_stepped(timeout_s)
         if timeout_s is None:
             if self._failure is not None:
                 raise LinkError(f"CAN receive failed: {self._failure}")
@@ -573,51 +627,38 @@ class CanLink:
             raise LinkClosed("the link is closed")
         return None
 
-    async def _recv_stepped(self, timeout_s: float | None) -> can.Message | None:
-        # The one await of a stepped receive: a cancellation point, and a chance for the
-        # other tasks (parameter waits, consumers of subscribers) to run. While a receiver
-        # is here, it alone drives the bus (see `wait`).
-        #
-        # A yield with nothing else ready is a whole event-loop pass (selector poll, timer
-        # heap, the coroutine chain unwound and resumed) that only resumes this task, and
-        # it came on every receive (7.4 per cycle). So yield when the loop has a callback
-        # ready (a task woken by a frame, the PRMS stream, a cancellation, a signal's
-        # wake-up), or when this task has a cancellation pending (a task that cancels
-        # itself, or a signal handler that cancels it while it runs, puts nothing in the
-        # ready queue: the CancelledError comes at its next yield, which must stay this
-        # receive). Then the other tasks run at exactly the receive where they ran before,
-        # in the same order, and the run is the same frame for frame. Every
-        # _YIELD_IDLE_EVERY receives it yields anyway, so that a due wall-clock timer or
-        # I/O callback (which `_ready` does not show) is not starved. A loop without
-        # `_ready` (not CPython's asyncio) yields every time, as before.
-        ready = self._loop_ready
-        if (
-            ready is None
-            or ready
-            or self._idle_receives >= _YIELD_IDLE_EVERY
-            or _cancel_pending(asyncio.current_task(self._loop))
-        ):
-            self._idle_receives = 0
-            self._receivers += 1
-            try:
-                await asyncio.sleep(0)
-            finally:
-                self._receivers -= 1
-        else:
-            self._idle_receives += 1
+    def _recv_stepped(self, timeout_s: float | None) -> can.Message | None:
+        """Stepped bus, after recv's yield: the next frame, pulling from the bus (which
+        advances virtual time) until one is queued or ``timeout_s`` has passed.
+
+        What `_pull` does, in the loop: the clock is read once per step and reused, since
+        it moves only inside ``bus.recv`` (each figure is the one a fresh read gives)."""
         queue = self._queue
         if queue:
             return queue.popleft()
         if self._closed:
             raise LinkClosed("the link is closed")
         now = self.clock.now
-        deadline = None if timeout_s is None else now() + max(0.0, timeout_s)
+        bus_recv = self.bus.recv
+        t = now()
+        deadline = None if timeout_s is None else t + max(0.0, timeout_s)
         while True:
-            remaining = None if deadline is None else max(0.0, deadline - now())
-            self._pull(remaining)
-            if queue:
-                return queue.popleft()
-            if remaining is not None and (remaining == 0.0 or now() >= deadline):  # type: ignore[operator]
+            remaining = None if deadline is None else max(0.0, deadline - t)
+            frame = bus_recv(remaining)
+            if frame is not None:
+                self._stalls = 0
+                self._intake(frame)
+                if queue:
+                    return queue.popleft()
+                t = now()
+            else:
+                before, t = t, now()
+                if remaining != 0.0 and t == before:
+                    # A stepped bus must advance its time when it has nothing to deliver;
+                    # otherwise every waiter here would spin forever. (A few stalls are
+                    # float rounding on a tiny remaining timeout.)
+                    self._stall()
+            if remaining is not None and (remaining == 0.0 or t >= deadline):  # type: ignore[operator]
                 return None
 
     def _pull(self, timeout_s: float | None) -> None:
@@ -631,9 +672,12 @@ class CanLink:
             # A stepped bus must advance its time when it has nothing to deliver;
             # otherwise every waiter here would spin forever. (A few stalls are float
             # rounding on a tiny remaining timeout.)
-            self._stalls += 1
-            if self._stalls > 1000:
-                raise LinkError(f"{self.bus.channel_info}: stepped bus returns nothing without advancing time")
+            self._stall()
+
+    def _stall(self) -> None:
+        self._stalls += 1
+        if self._stalls > 1000:
+            raise LinkError(f"{self.bus.channel_info}: stepped bus returns nothing without advancing time")
 
     async def wait(self, fut: asyncio.Future[Any], timeout_s: float) -> bool:
         """Wait until ``fut`` is done or ``timeout_s`` passes on the link clock.
@@ -740,10 +784,14 @@ class CanLink:
                 self._events.append(TxOverflow(t, frame.arbitration_id))
                 return False
             return self._send_failed(t, frame, f"{type(exc).__name__}: {exc}")
-        self.stats.frames_out += 1
-        self.stats._note(t, frame, True)
-        if self._taps:
-            self._tap(frame, True)
+        stats = self.stats
+        stats.frames_out += 1
+        stats._note(t, frame, True)
+        for tap in self._taps:
+            try:
+                tap(frame, True)
+            except Exception:
+                self._tap_failed(tap)
         return True
 
     def _send_failed(self, t: float, frame: can.Message, why: str) -> bool:
@@ -797,6 +845,13 @@ def _tx_queue_full(exc: BaseException) -> bool:
     if code in _TX_FULL_ERRNOS:
         return True
     return isinstance(exc, can.CanOperationError) and "buffer full" in str(exc).lower()
+
+
+@types.coroutine
+def _yield_now() -> Generator[None, None, None]:
+    """One pass of the event loop for the awaiting task: what ``asyncio.sleep(0)`` does (a
+    bare yield), without the two frames of ``sleep`` around it on every resumption."""
+    yield
 
 
 def _cancel_pending(task: asyncio.Task[Any] | None) -> bool:

@@ -439,3 +439,49 @@ async def test_bus_load_counts_stuffed_bits_over_a_window() -> None:
     with pytest.raises(ValueError, match="window_s"):
         link.stats.bus_load(10.0)
     link.close()
+
+
+def test_bus_load_figures_do_not_depend_on_when_the_frames_are_sized() -> None:
+    # A stepped link sizes its frames only when asked (every 16384 at the latest); every
+    # figure read must be the one a link sizing each frame at once reports, the 2 s history
+    # window included.
+    import random
+
+    from dmadrive.canbus import STEPPED_SETTLE_EVERY, LinkStats
+    from dmadrive.clock import FunctionClock
+
+    rng = random.Random(7)
+    now = [0.0]
+    clock = FunctionClock(lambda: now[0])
+    eager = LinkStats(1_000_000, clock, settle_every=1)
+    lazy = LinkStats(1_000_000, clock, settle_every=STEPPED_SETTLE_EVERY)
+    batched = LinkStats(1_000_000, clock, settle_every=7)
+    for i in range(6000):
+        now[0] += rng.choice((0.0, 1e-4, 1e-3, 0.3))
+        frame = protocol.encode(
+            protocol.Feedback(1, i % 256, rng.uniform(-3, 3), rng.uniform(-50, 50), rng.uniform(-5, 5), 0)
+        )
+        outgoing = rng.random() < 0.3
+        for stats in (eager, lazy, batched):
+            stats._note(now[0], frame, outgoing)
+        if rng.random() < 0.01:
+            window = rng.choice((None, 0.001, 0.5, 2.0))
+            figures = {(s.bits_in, s.bits_out, s.bus_load(window)) for s in (lazy, batched, eager)}
+            assert len(figures) == 1, figures
+    assert lazy.bits_in + lazy.bits_out == eager.bits_in + eager.bits_out > 0
+    with pytest.raises(ValueError, match="settle_every"):
+        LinkStats(1_000_000, clock, settle_every=0)
+
+
+async def test_a_stepped_link_sizes_its_frames_only_when_asked() -> None:
+    bus = SteppedFakeBus()
+    link = CanLink(bus, own_bus=True)
+    frames = [protocol.encode(protocol.Sync(c % 256)) for c in range(300)]  # more than a real-time link's 256
+    for i, f in enumerate(frames):
+        bus.at(0.001 * (i + 1), f)
+    for _ in frames:
+        assert await link.recv(1.0) is not None
+    assert len(link.stats._unsized) == 300  # nothing sized yet: nobody asked
+    assert link.stats.bits_in == sum(protocol.frame_bits(f) for f in frames)
+    assert not link.stats._unsized
+    link.close()
