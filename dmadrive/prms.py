@@ -391,6 +391,9 @@ ConnectFactory = Callable[[], Awaitable[asyncio.StreamReader | StreamPair]]
 
 _RECENT_FOR_TARE = 20  # 10 ms at 2 kHz: averages the load-cell noise for tare()
 
+# what PrmsReader._iterate yields: every event, the samples, or the samples chunk by chunk
+_EVENTS, _SAMPLES, _BATCHES = 0, 1, 2
+
 
 class PrmsReader:
     """Async iterator of PRMS events over a stream opened by ``connect``.
@@ -496,16 +499,30 @@ class PrmsReader:
     def __aiter__(self) -> AsyncIterator[PrmsEvent]:
         return self.events()
 
-    async def samples(self) -> AsyncIterator[PrmsSample]:
+    def samples(self) -> AsyncIterator[PrmsSample]:
         """Only the samples; anomalies are counted in :attr:`stats` and not yielded."""
-        async for event in self.events():
-            if type(event) is PrmsSample:
-                yield event
+        return self._iterate(_SAMPLES)  # type: ignore[return-value]
 
-    async def events(self) -> AsyncIterator[PrmsEvent]:
+    def events(self) -> AsyncIterator[PrmsEvent]:
         """Every event, in stream order, until :meth:`close` or a final disconnect."""
+        return self._iterate(_EVENTS)  # type: ignore[return-value]
+
+    def sample_batches(self) -> AsyncIterator[list[PrmsSample]]:
+        """The samples as :meth:`samples` gives them, one list per chunk read (never an
+        empty one); anomalies are counted in :attr:`stats` and not yielded.
+
+        For a consumer that handles every sample the same way (a trace, a recorder): one
+        resumption per chunk instead of one per sample (2 kHz). A :meth:`tare` takes
+        effect from the next list on."""
+        return self._iterate(_BATCHES)  # type: ignore[return-value]
+
+    async def _iterate(self, what: int) -> AsyncIterator[PrmsEvent | list[PrmsSample]]:
+        # One loop for the three views (events, samples, batches), so that each is a
+        # single async generator: a sample handed through two of them cost twice the
+        # resumptions, at 2 kHz.
         await self.open()
         recent = self._recent_raw
+        everything = what == _EVENTS
         while not self._closed:
             try:
                 data = await self._read()
@@ -514,10 +531,17 @@ class PrmsReader:
             else:
                 reason = "end of stream"
             if data is None:  # a stall: reported once, then keep waiting
-                yield Stall(self.stall_timeout_s or 0.0)
+                if everything:
+                    yield Stall(self.stall_timeout_s or 0.0)
                 continue
             if data:
                 parser = self.parser
+                if what == _BATCHES:
+                    batch = [e for e in parser.feed(data) if type(e) is PrmsSample]
+                    if batch:
+                        recent.extend([s.raw for s in batch])
+                        yield batch
+                    continue
                 cal = parser.calibration
                 for event in parser.feed(data):
                     if type(event) is PrmsSample:
@@ -526,19 +550,24 @@ class PrmsReader:
                             # tare() (or a new calibration) while this chunk was being
                             # yielded: it applies to every sample yielded after it.
                             event = event._replace(force_n=parser.calibration.force_n(event.raw))
+                    elif not everything:
+                        continue
                     yield event
                 continue
             if self._closed:
                 return
             await self._drop_stream()
             self.stats.disconnects += 1
-            yield Disconnected(reason, self.parser.discard_pending())
+            disconnected = Disconnected(reason, self.parser.discard_pending())
+            if everything:
+                yield disconnected
             if not self.reconnect:
                 return
             reconnected = await self._reconnect()
             if reconnected is None:
                 return
-            yield reconnected
+            if everything:
+                yield reconnected
 
     # -- internals
 

@@ -91,6 +91,94 @@ async def test_samples_iterator_skips_anomalies_but_counts_them() -> None:
     assert reader.stats.lost == 3 and reader.stats.resyncs == 1 and reader.stats.skipped_bytes == 7
 
 
+def _chunks() -> list[bytes]:
+    """A stream cut into reads: clean chunks, a frame split across two, garbage, a gap."""
+    stream = frames(0, 3) + frames(3, 2) + b"garbage" + frames(9, 2) + frames(11, 1)
+    return [stream[:45], stream[45:52], stream[52:90], stream[90:]]
+
+
+async def _fed(cal: Calibration | None = None) -> tuple[PrmsReader, asyncio.StreamReader]:
+    stream = asyncio.StreamReader()
+    return PrmsReader.from_stream(stream, stall_timeout_s=None, calibration=cal), stream
+
+
+async def test_sample_batches_give_the_samples_chunk_by_chunk() -> None:
+    # the same samples, values and counters as samples(), one list per read with a sample
+    cal = Calibration(0.5, 1.0)
+    one, s1 = await _fed(cal)
+    batched, s2 = await _fed(cal)
+    singles: list[PrmsSample] = []
+    lists: list[list[PrmsSample]] = []
+
+    async def take_singles() -> None:
+        async for x in one.samples():
+            singles.append(x)
+
+    async def take_lists() -> None:
+        async for b in batched.sample_batches():
+            lists.append(b)
+
+    tasks = [asyncio.create_task(take_singles()), asyncio.create_task(take_lists())]
+    per_read: list[int] = []
+    for chunk in _chunks():
+        before = len(singles)
+        s1.feed_data(chunk)
+        s2.feed_data(chunk)
+        await asyncio.sleep(0)  # each reader reads and parses this chunk now
+        await asyncio.sleep(0)
+        per_read.append(len(singles) - before)
+    s1.feed_eof()
+    s2.feed_eof()
+    await asyncio.wait_for(asyncio.gather(*tasks), GUARD_S)
+    assert [s.seq for s in singles] == [0, 1, 2, 3, 4, 9, 10, 11]
+    assert [len(b) for b in lists] == [n for n in per_read if n]  # never an empty list
+    assert [s for b in lists for s in b] == singles
+    assert all(s.force_n == 0.5 * 100 + 1.0 for s in singles)
+    assert batched.stats == one.stats
+    assert batched.stats.lost == 4 and batched.stats.resyncs == 1 and batched.stats.disconnects == 1
+
+
+async def test_every_view_skips_what_it_does_not_yield_and_counts_it() -> None:
+    # stall, disconnect and reconnect: events() yields them, samples() and the batches not
+    async def run(view: str) -> tuple[list[object], PrmsReader]:
+        streams: list[asyncio.StreamReader] = []
+
+        async def connect() -> asyncio.StreamReader:
+            s = asyncio.StreamReader()
+            s.feed_data(frames(10 * len(streams), 2))
+            if not streams:
+                s.feed_eof()
+            streams.append(s)
+            return s
+
+        reader = PrmsReader(connect, stall_timeout_s=0.02, backoff_initial_s=0.001, backoff_max_s=0.002)
+        got: list[object] = []
+
+        async def consume() -> None:
+            async for x in getattr(reader, view)():
+                got.append(x)
+                n = sum(len(y) if isinstance(y, list) else isinstance(y, PrmsSample) for y in got)
+                if n == 4 and not isinstance(x, Stall):
+                    # silence on the second stream while the reader waits: one Stall
+                    asyncio.get_running_loop().call_later(0.1, streams[-1].feed_data, frames(12, 1))
+                if n == 5:
+                    await reader.close()
+
+        await asyncio.wait_for(consume(), GUARD_S)
+        return got, reader
+
+    events, r_events = await run("events")
+    samples, r_samples = await run("samples")
+    batches, r_batches = await run("sample_batches")
+    kinds = [type(e) for e in events]
+    assert kinds == [PrmsSample] * 2 + [Disconnected, Reconnected, Gap] + [PrmsSample] * 2 + [Stall, PrmsSample]
+    assert samples == [e for e in events if type(e) is PrmsSample]
+    assert [s for b in batches for s in b] == samples  # type: ignore[attr-defined]
+    assert all(type(b) is list and b for b in batches)
+    for r in (r_events, r_samples, r_batches):
+        assert (r.stats.stalls, r.stats.disconnects, r.stats.reconnects, r.stats.gaps) == (1, 1, 1, 1)
+
+
 # -- reconnection with back-off ---------------------------------------------------------------
 
 

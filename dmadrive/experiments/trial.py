@@ -143,10 +143,14 @@ def _meas(fb: Any) -> MotorMeasurement | None:
 
 async def _read_force(backend: Backend, trace: ForceTrace, rec: TrialRecorder) -> None:
     assert backend.force is not None
-    async for s in backend.force.samples():
-        t = backend.force_time_s(s)
-        trace.append(t, s.force_n, s.timestamp_us * 1e-6, s.seq, s.status)
-        rec.force(t, s)
+    # Chunk by chunk (about one a cycle, two samples at 1 ms): the stream's chunk is what
+    # wakes this task, so the samples reach the trace at the same moments as one by one.
+    to_trial_s, append, record = backend.force_time_s, trace.append, rec.force
+    async for batch in backend.force.sample_batches():
+        for s in batch:
+            t = to_trial_s(s)
+            append(t, s.force_n, s.timestamp_us * 1e-6, s.seq, s.status)
+            record(t, s)
 
 
 async def run_trial(
