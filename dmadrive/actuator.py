@@ -356,13 +356,22 @@ class Actuator:
     def _take(self, frame: can.Message) -> None:
         """Hand one received frame to the assembler (or count it)."""
         aid = frame.arbitration_id
+        # _decode inline for the cycle's own frames (three or four a cycle)
         if aid == _SYNC_ID:
-            msg = self._decode(frame)
+            try:
+                msg = protocol.decode(frame)
+            except protocol.DecodeError:
+                self.link.stats.decode_errors += 1
+                return
             if isinstance(msg, protocol.Sync):
                 self.assembler.sync(msg.cycle, frame.timestamp)
             return
         if aid == self._fb_sun_id or aid == self._fb_ring_id:
-            msg = self._decode(frame)
+            try:
+                msg = protocol.decode(frame)
+            except protocol.DecodeError:
+                self.link.stats.decode_errors += 1
+                return
             if isinstance(msg, protocol.Feedback):
                 self.assembler.feedback("sun" if aid == self._fb_sun_id else "ring", msg, frame.timestamp)
             return

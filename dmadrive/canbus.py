@@ -38,7 +38,7 @@ import math
 import select
 import types
 from collections import deque
-from collections.abc import Callable, Generator
+from collections.abc import Callable, Generator, Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -253,6 +253,7 @@ class LinkStats:
         self._history_s = history_s
 
     def _note(self, t: float, frame: can.Message, outgoing: bool) -> None:
+        # CanLink._intake and send do this inline (once per frame); keep them in step.
         unsized = self._unsized
         unsized.append((t, frame, outgoing))
         if len(unsized) >= self._settle_every:
@@ -391,6 +392,7 @@ class CanLink:
         self._queue_size = queue_size
         self._events: deque[LinkEvent] = deque(maxlen=1024)
         self._listeners: list[FrameListener] = []
+        self._id_listeners: dict[int, list[FrameListener]] = {}  # arbitration id -> its listeners
         self._taps: list[FrameTap] = []
         self._waiter: asyncio.Future[None] | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -472,19 +474,31 @@ class CanLink:
 
     # ---------------------------------------------------------------- receive side
 
-    def add_listener(self, listener: FrameListener) -> Callable[[], None]:
-        """Call ``listener(frame)`` for every received data frame, on arrival.
+    def add_listener(self, listener: FrameListener, ids: Iterable[int] | None = None) -> Callable[[], None]:
+        """Call ``listener(frame)`` for every received data frame, on arrival; with ``ids``,
+        only for the frames with one of these arbitration ids.
 
         Listeners run in the event loop's thread (or inside ``recv`` on a stepped bus)
-        before the frame is queued. They must be cheap and must not block; an exception
+        before the frame is queued, those for every frame first, then those for its id,
+        each group in the order added. They must be cheap and must not block; an exception
         is logged and counted in ``stats.listener_errors``, never propagated. Returns a
         function that removes the listener.
+
+        ``ids`` is for the controller proxies, each of which wants three ids of the bus's
+        traffic: the link looks their frames up once instead of calling every proxy for
+        every SYNC and FEEDBACK.
         """
-        self._listeners.append(listener)
+        if ids is None:
+            lists = [self._listeners]
+        else:
+            lists = [self._id_listeners.setdefault(i, []) for i in dict.fromkeys(ids)]
+        for group in lists:
+            group.append(listener)
 
         def remove() -> None:
-            if listener in self._listeners:
-                self._listeners.remove(listener)
+            for group in lists:
+                if listener in group:
+                    group.remove(listener)
 
         return remove
 
@@ -525,19 +539,33 @@ class CanLink:
             self._events.append(classify_error_frame(frame, t))
             return
         stats.frames_in += 1
-        stats._note(t, frame, False)
+        # LinkStats._note, inline (as in send)
+        unsized = stats._unsized
+        unsized.append((t, frame, False))
+        if len(unsized) >= stats._settle_every:
+            stats.settle()
         for listener in self._listeners:
             try:
                 listener(frame)
             except Exception:
-                stats.listener_errors += 1
-                log.exception("CAN frame listener %r failed", listener)
+                self._listener_failed(listener)
+        if self._id_listeners:
+            for listener in self._id_listeners.get(frame.arbitration_id, ()):
+                try:
+                    listener(frame)
+                except Exception:
+                    self._listener_failed(listener)
         queue = self._queue
         if len(queue) >= self._queue_size:
             queue.popleft()
             stats.dropped_frames += 1
         queue.append(frame)
-        self._wake()
+        if self._waiter is not None:
+            self._wake()
+
+    def _listener_failed(self, listener: FrameListener) -> None:
+        self.stats.listener_errors += 1
+        log.exception("CAN frame listener %r failed", listener)
 
     def _wake(self) -> None:
         w = self._waiter
@@ -786,7 +814,10 @@ class CanLink:
             return self._send_failed(t, frame, f"{type(exc).__name__}: {exc}")
         stats = self.stats
         stats.frames_out += 1
-        stats._note(t, frame, True)
+        unsized = stats._unsized  # LinkStats._note, inline
+        unsized.append((t, frame, True))
+        if len(unsized) >= stats._settle_every:
+            stats.settle()
         for tap in self._taps:
             try:
                 tap(frame, True)

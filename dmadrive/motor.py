@@ -138,7 +138,9 @@ class MotorController:
         self._events: deque[MotorEvent] = deque(maxlen=256)
         self._lost = False
         self._lock: asyncio.Lock | None = None
-        self._remove_listener = link.add_listener(self._on_frame)
+        self._remove_listener = link.add_listener(
+            self._on_frame, ids=(self._heartbeat_id, self._reply_id, self._arm_reply_id)
+        )
 
     def __repr__(self) -> str:
         state = self.state.name if self.state is not None else "unknown"

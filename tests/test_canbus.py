@@ -223,6 +223,36 @@ async def test_listeners_see_every_frame_and_their_failures_are_counted() -> Non
         assert link.pending == 2  # the frames are still queued for the consumer
 
 
+async def test_listeners_for_ids_see_only_their_frames() -> None:
+    bus = FakeBus()
+    async with CanLink(bus, own_bus=True) as link:
+        every: list[int] = []
+        some: list[int] = []
+        other: list[int] = []
+        link.add_listener(lambda f: every.append(f.arbitration_id))
+        hb = protocol.encode(protocol.Heartbeat(1, protocol.ControllerState.IDLE, protocol.Fault(0), 1))
+        h = hb.arbitration_id
+        remove = link.add_listener(lambda f: some.append(f.arbitration_id), ids=(0x010, h, h))
+        link.add_listener(lambda f: other.append(f.arbitration_id), ids=[h + 1])
+
+        def broken(frame: can.Message) -> None:
+            raise RuntimeError("listener bug")
+
+        link.add_listener(broken, ids={0x010})
+        for frame in (sync(1), hb, protocol.encode(protocol.Command(1, 0.0, 0.0)), sync(2)):
+            bus.push(frame)
+        await until(lambda: link.stats.frames_in == 4)
+        remove()
+        bus.push(sync(3))
+        bus.push(hb)
+        await until(lambda: link.stats.frames_in == 6)
+    assert every == [0x010, h, 0x020, 0x010, 0x010, h]
+    assert some == [0x010, h, 0x010]  # once each (a repeated id is one), nothing after remove()
+    assert other == []
+    assert link.stats.listener_errors == 3  # sync 1, 2, 3
+    assert link.pending == 6
+
+
 async def test_queue_is_bounded_and_drops_the_oldest() -> None:
     bus = FakeBus()
     async with CanLink(bus, queue_size=2, own_bus=True) as link:
