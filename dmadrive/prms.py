@@ -269,6 +269,10 @@ class PrmsParser:
 
     def feed(self, data: bytes | bytearray | memoryview) -> list[PrmsEvent]:
         """Parse ``data`` (any length, cut anywhere) and return the events it completes."""
+        if not self._buf and not self._skipped_since_frame and type(data) is bytes:
+            quick = self._feed_whole_frames(data)
+            if quick is not None:
+                return quick
         buf = self._buf
         buf += data
         stats = self.stats
@@ -342,6 +346,47 @@ class PrmsParser:
         if pos:
             del buf[:pos]
             self._base = base + pos
+        return events
+
+    def _feed_whole_frames(self, data: bytes) -> list[PrmsEvent] | None:
+        """:meth:`feed` for the usual chunk, when nothing is held back: whole valid frames
+        back to back and no sync pattern anywhere else (so no frame can hide inside
+        another), not ending in a first sync byte. The same events and state as the byte
+        scan, which this skips (at 2 kHz, a chunk or two per millisecond); None, with
+        nothing changed, for any other chunk."""
+        n = len(data)
+        k, rest = divmod(n, FRAME_LEN)
+        # The two sync bytes differ, so occurrences cannot overlap and count() sees them all:
+        # k of them, and one at each frame start (checked below), means none elsewhere.
+        if rest or not k or data[-1] == _S0 or data.count(SYNC) != k:
+            return None
+        frames = list(FRAME_STRUCT.iter_unpack(data))
+        crc_hqx = binascii.crc_hqx
+        pos = 0
+        for frame in frames:
+            if frame[0] != SYNC or crc_hqx(data[pos : pos + _BODY_LEN], CRC_INIT) != frame[5]:
+                return None
+            pos += FRAME_LEN
+        events: list[PrmsEvent] = []
+        append = events.append
+        gain, bias = self._gain, self._bias
+        new_sample = tuple.__new__
+        last = self._last_seq
+        for _, seq, ts, raw, status, _ in frames:
+            # the byte scan's sequence bookkeeping, frame by frame
+            if last is not None and seq != (last + 1) & 0xFFFF:
+                self._sequence_jump(last, seq, ts, events)
+            elif self._period_us is None and last is not None:
+                self._period_us = (ts - self._last_ts) % TIMESTAMP_MODULO
+            last = seq
+            self._last_ts = ts
+            append(new_sample(PrmsSample, (ts, seq, gain * raw + bias, raw, status)))
+        self._last_seq = last
+        end = self._base + n
+        self._expect = self._covered = self._base = end
+        stats = self.stats
+        stats.bytes_read += n
+        stats.samples += k
         return events
 
     def _bad_crc(self, here: int, buf: bytearray, pos: int, events: list[PrmsEvent]) -> None:
@@ -525,7 +570,12 @@ class PrmsReader:
         everything = what == _EVENTS
         while not self._closed:
             try:
-                data = await self._read()
+                stream = self._stream
+                data: bytes | None
+                if self.stall_timeout_s is None and stream is not None:
+                    data = await stream.read(self.read_size)  # _read without stall detection, inline
+                else:
+                    data = await self._read()
             except (OSError, asyncio.IncompleteReadError) as exc:
                 data, reason = b"", f"{type(exc).__name__}: {exc}"
             else:

@@ -347,3 +347,44 @@ def test_parser_never_raises_on_arbitrary_bytes() -> None:
         parser.feed(data[i : i + 97])
     assert parser.stats.bytes_read == len(data)
     assert FRAME_LEN * parser.stats.samples + parser.stats.skipped_bytes + parser.pending_bytes == len(data)
+
+
+# -- the whole-frames shortcut ---------------------------------------------------------------
+
+
+def _state(p: PrmsParser) -> tuple[object, ...]:
+    return (
+        bytes(p._buf), p._base, p._expect, p._covered, p._skipped_since_frame, p._last_seq, p._last_ts,
+        p._period_us, p.stats.as_dict(),
+    )  # fmt: skip
+
+
+chunk_piece = st.one_of(
+    # whole frames back to back: the shortcut's case (with jumps, repeats, a wrap of the counter)
+    st.tuples(st.integers(0, 65535), st.integers(1, 4)).map(lambda a: b"".join(frames(a[0], a[1], a[0] * 500))),
+    st.integers(0, 65535).map(lambda s: encode_frame(s, s * 500, 0x5AA5, 0)),  # a sync pattern inside the payload
+    st.integers(0, 65535).map(lambda s: frame_ending_in_sync_byte(s, s * 500)),  # ends in a first sync byte
+    garbage_piece,
+)
+
+
+@settings(max_examples=300, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@given(chunks=st.lists(chunk_piece, min_size=1, max_size=12))
+def test_whole_frame_chunks_give_what_the_byte_scan_gives(chunks: list[bytes]) -> None:
+    # bytes may take the whole-frames shortcut; a memoryview always goes through the byte scan
+    quick, scan = PrmsParser(Calibration(0.5, 2.0)), PrmsParser(Calibration(0.5, 2.0))
+    for chunk in chunks:
+        assert quick.feed(chunk) == scan.feed(memoryview(chunk))
+        assert _state(quick) == _state(scan)
+
+
+def test_the_shortcut_takes_a_clean_chunk_and_leaves_the_rest() -> None:
+    p = PrmsParser()
+    clean = b"".join(frames(0, 2))
+    assert [s.seq for s in p.feed(clean)] == [0, 1]
+    assert p._feed_whole_frames(b"".join(frames(2, 2))) is not None  # what feed takes for a clean chunk
+    bad_crc = clean[:-1] + bytes([clean[-1] ^ 1])
+    for other in (clean[:-1], clean + SYNC[:1], encode_frame(4, 0, 0x5AA5, 0), bad_crc, b"x" + clean[1:], b""):
+        before = _state(p)
+        assert p._feed_whole_frames(other) is None
+        assert _state(p) == before  # nothing changed: the byte scan takes it from the start
