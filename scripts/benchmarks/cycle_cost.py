@@ -16,6 +16,12 @@ the host's side (so the host figure is a slight overestimate; compare runs, not 
 issue 9: host CPU per cycle median <= 100 µs; whole stack >= 5x real time (aim 10x).
 
     python scripts/benchmarks/cycle_cost.py [--mode sda-sun] [--period-ms 1] [--repeats 5] [--top 25] [--by-module 20]
+        [--spikes]
+
+``--spikes`` runs the trials once more with the usual suspects of a slow cycle marked (the
+recorder writing its backlog in the cycle, the link sizing frames for the bus load, a bus-state
+poll, a garbage collection) and prints how often each ran, its cycles' median and its share of
+the slowest 10 %.
 """
 
 from __future__ import annotations
@@ -155,6 +161,91 @@ def cpu_per_cycle(spec: TrialSpec, out: Path, repeats: int) -> tuple[list[float]
     return host_s, bench_s
 
 
+#: what may run inside a cycle besides the cycle itself: (tag, class, method)
+_SPIKE_SUSPECTS = (
+    ("recorder catch-up", "dmadrive.recording", "TrialRecorder", "_catch_up"),
+    ("bus-load sizing", "dmadrive.canbus", "LinkStats", "settle"),
+    ("bus-state poll", "dmadrive.canbus", "CanLink", "poll_state"),
+)
+
+
+@contextmanager
+def _tagged(tags: set[str]) -> Iterator[None]:
+    """Add a suspect's tag to ``tags`` whenever it runs (and ``gc<generation>`` for a
+    collection) while inside."""
+    import gc
+    import importlib
+
+    originals = []
+    for tag, module, cls_name, name in _SPIKE_SUSPECTS:
+        cls = getattr(importlib.import_module(module), cls_name)
+        fn = getattr(cls, name)
+        originals.append((cls, name, fn))
+
+        def wrapped(*args: Any, _fn: Any = fn, _tag: str = tag, **kwargs: Any) -> Any:
+            tags.add(_tag)
+            return _fn(*args, **kwargs)
+
+        setattr(cls, name, wrapped)
+
+    def on_gc(phase: str, info: dict[str, Any]) -> None:
+        if phase == "start":
+            tags.add(f"gc{info['generation']}")
+
+    gc.callbacks.append(on_gc)
+    try:
+        yield
+    finally:
+        gc.callbacks.remove(on_gc)
+        for cls, name, fn in originals:
+            setattr(cls, name, fn)
+
+
+def _spiky_trial(spec: TrialSpec, out: Path, tags: set[str]) -> tuple[list[float], list[frozenset[str]]]:
+    cc = _CycleClock()
+    marks: list[frozenset[str]] = []
+
+    def mark(name: str) -> None:
+        if name == "tick" and cc._tick_at is not None:  # one cycle ends: what ran in it
+            marks.append(frozenset(tags))
+            tags.clear()
+        cc.before(name)
+
+    tags.clear()
+    with _tagged(tags), _bench_wrapped(mark, cc.after):
+        _trial(spec, out)
+    return cc.host_s, marks[: len(cc.host_s)]
+
+
+def spikes(spec: TrialSpec, out: Path, repeats: int) -> tuple[list[float], list[frozenset[str]]]:
+    """Per-cycle host CPU (s) and what ran in that cycle (see :data:`_SPIKE_SUSPECTS`)."""
+    host_s: list[float] = []
+    tagged: list[frozenset[str]] = []
+    for _ in range(repeats):
+        h, marks = _spiky_trial(spec, out, set())
+        host_s += h
+        tagged += marks
+    return host_s, tagged
+
+
+def print_spikes(host_s: list[float], tagged: list[frozenset[str]]) -> None:
+    """What the slowest 10 % of the cycles had in them, against all cycles."""
+    p90 = _p(host_s, 0.9)
+    tail = [i for i, h in enumerate(host_s) if h > p90]
+    print(f"\nthe slowest 10 % (host CPU > p90 = {p90 * 1e6:.0f} µs, {len(tail)} cycles): what ran in them")
+    names = sorted({t for ts in tagged for t in ts})
+    for name in [*names, "(none of these)"]:
+        has = [i for i, ts in enumerate(tagged) if (name in ts if name != "(none of these)" else not ts)]
+        if not has:
+            continue
+        in_tail = len(set(tail) & set(has))
+        med = statistics.median(host_s[i] for i in has) * 1e6
+        print(
+            f"  {name:18s} in {len(has) / len(host_s) * 100:5.1f} % of cycles, median {med:7.1f} µs; "
+            f"{in_tail / len(tail) * 100:5.1f} % of the slowest 10 %"
+        )
+
+
 def by_module(stats: pstats.Stats, cycles_hint: float) -> list[tuple[str, float, float]]:
     """(module, calls per cycle, share of own time) of a profile, largest share first.
 
@@ -197,6 +288,12 @@ def main() -> None:
     ap.add_argument(
         "--by-module", type=int, default=0, metavar="N", help="print the host profile's N largest modules by own time"
     )
+    ap.add_argument(
+        "--spikes",
+        action="store_true",
+        help="also say what ran in the slowest 10 %% of the cycles (recorder catch-up, bus-load sizing, "
+        "bus-state polls, gc), from extra trials",
+    )
     args = ap.parse_args()
     mode = Mode(args.mode)
     gamma = args.gamma if mode is Mode.DMA else None
@@ -207,6 +304,7 @@ def main() -> None:
         _trial(spec, out)  # warm up: imports, caches, first-call costs
         whole_calls, host_calls, host_stats, host_cycles = calls_per_cycle(spec, out)
         host_s, bench_s = cpu_per_cycle(spec, out, args.repeats)
+        spiky = spikes(spec, out, args.repeats) if args.spikes else None
     base = statistics.median(lockstep.bench_alone(args.repeats, period_s=period_s, mode=mode))
     stack = statistics.median(lockstep.whole_stack(args.repeats, mode, gamma, period_s=period_s))
 
@@ -227,6 +325,8 @@ def main() -> None:
         f"whole stack {stack:5.1f}x real time, bench alone {base:5.1f}x: {stack / base:.2f} of the bench alone   "
         f"target >= 5x: {'met' if stack >= 5 else 'NOT met'}"
     )
+    if spiky is not None:
+        print_spikes(*spiky)
     if args.by_module:
         print("\nhost alone, by module (cProfile): calls per cycle, share of the host's own time")
         for key, calls, share in by_module(host_stats, host_cycles)[: args.by_module]:
