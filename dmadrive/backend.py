@@ -30,7 +30,7 @@ import logging
 import os
 import socket
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import can
@@ -104,6 +104,17 @@ class Backend(abc.ABC):
     #: what :meth:`__aenter__` got for the cycle's thread (one line)
     scheduling: str = "normal scheduler (not a real-time backend)"
     _rt: contextlib.ExitStack = contextlib.ExitStack()
+
+    def push_force(self, consumer: Callable[[list[PrmsSample]], None]) -> bool:
+        """Hand the force samples to ``consumer`` as they arrive, synchronously, where this
+        backend can: returns whether it does. Otherwise (False, the default: a serial port,
+        a TCP stream) iterate ``force.sample_batches()`` in a task.
+
+        Call it before the bench moves (before the actuator starts). ``consumer`` gets each
+        chunk's samples, as the batches would give them, and must be cheap; should it raise,
+        the error is logged and no more samples are handed over (as a reading task would
+        have ended)."""
+        return False
 
     def actuator(self, **kwargs: Any) -> Actuator:
         """The DMA on this backend's link (``async with`` it to enable both motors)."""
@@ -250,6 +261,33 @@ class SimBackend(Backend):
             self._handle.stop()
             self._handle = None
             self._bench_bus.shutdown()
+
+    def push_force(self, consumer: Callable[[list[PrmsSample]], None]) -> bool:
+        """Lockstep: yes. The bench produces the PRMS bytes inside the host's receive (its
+        plant steps there, once a cycle), and a reading task was woken by them to parse them
+        at the host's next receive: a whole event-loop pass and two task switches every cycle
+        for two samples. That next receive still came before the cycle returned, so parsed
+        where they are produced the samples reach the trace within the same cycle, before the
+        trial reads it: the lockstep run folders are byte-identical to a reading task's."""
+        reader, bench = self.force, self.bench
+        if self.cfg.sim.clock != "lockstep" or reader is None or bench is None:
+            return False
+        failed = False
+
+        def on_bytes(data: bytes) -> None:
+            nonlocal failed
+            if failed:
+                return
+            try:
+                batch = reader.feed_samples(data)
+                if batch:
+                    consumer(batch)
+            except Exception:
+                failed = True
+                log.exception("the force samples' consumer failed; no more samples are handed over")
+
+        bench.prms_sink.on_bytes = on_bytes  # instead of the stream's feed_data
+        return True
 
     def force_time_s(self, sample: PrmsSample) -> float:
         if self.cfg.sim.clock == "lockstep":

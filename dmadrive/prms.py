@@ -561,6 +561,16 @@ class PrmsReader:
         effect from the next list on."""
         return self._iterate(_BATCHES)  # type: ignore[return-value]
 
+    def feed_samples(self, data: bytes) -> list[PrmsSample]:
+        """Parse ``data`` now and return its samples (anomalies counted in :attr:`stats`), for
+        a source that pushes its bytes instead of being read: the lockstep bench hands them
+        over as its virtual time passes (see :meth:`dmadrive.backend.Backend.push_force`).
+        Exactly what :meth:`sample_batches` yields for that chunk; not while iterating."""
+        batch = [e for e in self.parser.feed(data) if type(e) is PrmsSample]
+        if batch:
+            self._recent_raw.extend([s.raw for s in batch])
+        return batch
+
     async def _iterate(self, what: int) -> AsyncIterator[PrmsEvent | list[PrmsSample]]:
         # One loop for the three views (events, samples, batches), so that each is a
         # single async generator: a sample handed through two of them cost twice the
@@ -587,9 +597,8 @@ class PrmsReader:
             if data:
                 parser = self.parser
                 if what == _BATCHES:
-                    batch = [e for e in parser.feed(data) if type(e) is PrmsSample]
+                    batch = self.feed_samples(data)
                     if batch:
-                        recent.extend([s.raw for s in batch])
                         yield batch
                     continue
                 cal = parser.calibration

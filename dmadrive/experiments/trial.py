@@ -32,6 +32,7 @@ from ..control import Controller, MotorMeasurement, SoftLimits, cycle_data_compl
 from ..envelope import plan_envelope
 from ..model.params import Mode
 from ..observer import CollisionObserver, detection_report
+from ..prms import PrmsSample
 from ..protocol import CYCLE_MODULUS
 from ..record import RunFolder
 from ..recording import TrialRecorder
@@ -141,16 +142,25 @@ def _meas(fb: Any) -> MotorMeasurement | None:
     return MotorMeasurement(fb.position_rad, fb.velocity_rad_s, fb.current_a)
 
 
-async def _read_force(backend: Backend, trace: ForceTrace, rec: TrialRecorder) -> None:
-    assert backend.force is not None
-    # Chunk by chunk (about one a cycle, two samples at 1 ms): the stream's chunk is what
-    # wakes this task, so the samples reach the trace at the same moments as one by one.
+def _force_taker(backend: Backend, trace: ForceTrace, rec: TrialRecorder) -> Callable[[list[PrmsSample]], None]:
+    """What to do with each chunk of force samples: into the trace and the record."""
     to_trial_s, append, record = backend.force_time_s, trace.append, rec.force
-    async for batch in backend.force.sample_batches():
+
+    def take(batch: list[PrmsSample]) -> None:
         for s in batch:
             t = to_trial_s(s)
             append(t, s.force_n, s.timestamp_us * 1e-6, s.seq, s.status)
             record(t, s)
+
+    return take
+
+
+async def _read_force(backend: Backend, take: Callable[[list[PrmsSample]], None]) -> None:
+    """The force stream read in a task, chunk by chunk (about one a cycle, two samples at
+    1 ms), for a backend that cannot push its samples (:meth:`Backend.push_force`)."""
+    assert backend.force is not None
+    async for batch in backend.force.sample_batches():
+        take(batch)
 
 
 async def run_trial(
@@ -216,7 +226,9 @@ async def run_trial(
         async with backend:
             assert backend.link is not None
             remove_tap = rec.attach(backend.link, period_s=spec.period_s)  # both directions, error frames
-            force_task = asyncio.create_task(_read_force(backend, trace, rec))
+            take_force = _force_taker(backend, trace, rec)
+            if not backend.push_force(take_force):
+                force_task = asyncio.create_task(_read_force(backend, take_force))
             async with backend.actuator() as act:
                 res = act.last
                 for _ in range(50):  # a real-time start may lose the first feedbacks
@@ -285,9 +297,10 @@ async def run_trial(
                             "no contact: the force never rose above "
                             f"{CONTACT_THRESHOLD_N} N within 1 s of the planned contact"
                         )
-                    # Let the force reader (and any subscriber task) run: in lockstep the
-                    # cycle itself never has to wait. Every few cycles is enough (it only
-                    # sets when the record window ends) and keeps the loop's overhead down.
+                    # Let the force reader (where a task reads the stream) and any subscriber
+                    # task run: in lockstep the cycle itself never has to wait. Every few cycles
+                    # is enough (it only sets when the record window ends) and keeps the loop's
+                    # overhead down.
                     if n_cycles % YIELD_EVERY_CYCLES == 0:
                         await asyncio.sleep(0)
                     if stall is not None and stall.due(t - t_start):

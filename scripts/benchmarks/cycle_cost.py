@@ -10,7 +10,8 @@ Runs complete lockstep trials (approach, passive impact, recording) and prints
   ``lockstep.py``'s functions, and their ratio.
 
 In lockstep the bench runs inside the host's ``recv`` (same thread, same event loop), so a
-tick-to-tick interval is one cycle of host work plus one cycle of bench work. The timing
+tick-to-tick interval is one cycle of host work plus one cycle of bench work (the force samples
+the host parses inside the bench's tick, as the bench produces them, count as the host's). The timing
 wrappers around the bench's entry points cost a few µs per cycle of their own, counted on
 the host's side (so the host figure is a slight overestimate; compare runs, not absolutes). Targets of
 issue 9: host CPU per cycle median <= 100 µs; whole stack >= 5x real time (aim 10x).
@@ -39,6 +40,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from dmadrive.backend import SimBackend
 from dmadrive.config import Config
 from dmadrive.experiments import TrialSpec, run_trial
 from dmadrive.model import Mode
@@ -53,8 +55,30 @@ _BENCH_ENTRIES = ("tick", "deliver", "due_late_frames", "poll")
 
 @contextmanager
 def _bench_wrapped(before: Callable[[str], None], after: Callable[[str], None]) -> Iterator[None]:
-    """Call ``before(name)`` / ``after(name)`` around every bench entry while inside."""
+    """Call ``before(name)`` / ``after(name)`` around every bench entry while inside.
+
+    The host's own work that runs inside a bench entry is handed back to the host: the
+    force samples a lockstep backend parses as the bench produces them
+    (``Backend.push_force``) get ``after("host")`` before and ``before("host")`` after."""
     originals = {name: getattr(BenchCore, name) for name in _BENCH_ENTRIES}
+    push_force = getattr(SimBackend, "push_force", None)
+
+    def hooked_push_force(self: SimBackend, consumer: Callable[..., None]) -> bool:
+        assert push_force is not None
+        pushed = bool(push_force(self, consumer))
+        if pushed:
+            sink = self.bench.prms_sink
+            on_bytes = sink.on_bytes
+
+            def host_side(data: bytes) -> None:
+                after("host")
+                try:
+                    on_bytes(data)
+                finally:
+                    before("host")
+
+            sink.on_bytes = host_side
+        return pushed
 
     def wrap(name: str, fn: Callable[..., Any]) -> Callable[..., Any]:
         def wrapped(self: BenchCore, *args: Any, **kwargs: Any) -> Any:
@@ -68,11 +92,15 @@ def _bench_wrapped(before: Callable[[str], None], after: Callable[[str], None]) 
 
     for name, fn in originals.items():
         setattr(BenchCore, name, wrap(name, fn))
+    if push_force is not None:
+        SimBackend.push_force = hooked_push_force  # type: ignore[method-assign]
     try:
         yield
     finally:
         for name, fn in originals.items():
             setattr(BenchCore, name, fn)
+        if push_force is not None:
+            SimBackend.push_force = push_force  # type: ignore[method-assign]
 
 
 def _trial(spec: TrialSpec, out: Path) -> int:
