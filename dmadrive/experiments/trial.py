@@ -247,7 +247,7 @@ async def run_trial(
                 # Give up if contact never comes: planned contact time plus a margin.
                 t_give_up = t_start + controller.trajectory.t_contact_s + 1.0
                 tau = (0.0, 0.0)
-                missing_in_a_row = {"sun": 0, "ring": 0}
+                missing_sun = missing_ring = 0  # cycles in a row without the controller's FEEDBACK
                 while True:
                     sun, ring = _meas(res.sun), _meas(res.ring)
                     t = res.timing.sync_s
@@ -279,12 +279,13 @@ async def run_trial(
                             missed += 1
                         if name in ("ControllerFaulted", "BusOff"):
                             raise TrialAborted(_abort_sentence(ev))
-                    for role, fb in (("sun", res.sun), ("ring", res.ring)):
-                        missing_in_a_row[role] = 0 if fb is not None else missing_in_a_row[role] + 1
-                        if missing_in_a_row[role] >= LOST_CONTROLLER_CYCLES:
-                            raise TrialAborted(
-                                f"{role} controller lost: no FEEDBACK for {LOST_CONTROLLER_CYCLES} cycles in a row"
-                            )
+                    missing_sun = 0 if res.sun is not None else missing_sun + 1
+                    missing_ring = 0 if res.ring is not None else missing_ring + 1
+                    if missing_sun >= LOST_CONTROLLER_CYCLES or missing_ring >= LOST_CONTROLLER_CYCLES:
+                        role = "sun" if missing_sun >= LOST_CONTROLLER_CYCLES else "ring"
+                        raise TrialAborted(
+                            f"{role} controller lost: no FEEDBACK for {LOST_CONTROLLER_CYCLES} cycles in a row"
+                        )
                     crossed = limits.check(theta, omega)
                     if crossed is not None:
                         raise TrialAborted(crossed)
