@@ -17,7 +17,9 @@ Pacing comes from the bus, never from ``asyncio.sleep``.
 
 A cycle never hangs: it returns by its deadline, at the latest ``sync_timeout_s`` after
 the SYNC was due (default one period) plus ``feedback_timeout_s`` after a SYNC
-(default 0.6 period), with typed events saying what went wrong. Nothing is raised
+(default 0.6 period), with typed events saying what went wrong. A backlog after a pause
+is drained once so that the newest SYNC is answered; later arrivals wait for the next
+call, so a host that keeps waking late cannot chain one call through many cycles. Nothing is raised
 into the caller for a bad frame, a lost frame or a bus error; the events carry them.
 
 Safety: entering streams zero-torque COMMANDs every cycle while it writes the
@@ -82,7 +84,7 @@ from .events import (
 from .limits import ActuatorLimits, MotorLimits, limit_torques
 from .motor import MotorController, MotorError
 from .protocol import ControllerState, FeedbackStatus, FunctionCode
-from .rt import gc_paused
+from .rt import gc_paused, timer_resolution_s
 
 _FB_FAULT = int(FeedbackStatus.FAULT)
 
@@ -321,17 +323,27 @@ class Actuator:
 
     async def _collect(self, events: list[CycleEvent]) -> Assembled:
         """Feed the assembler from the link until its cycle is complete and nothing newer
-        is queued, or its deadline passes. ``events`` (this call's so far) go first."""
+        is queued, or its deadline passes. ``events`` (this call's so far) go first.
+
+        Past its deadline the wait looks once at everything that has arrived (a backlog
+        after a pause) and moves on to the newest cycle in it; then it finishes that cycle
+        by that cycle's deadline, and a frame of a still newer cycle is put back for the
+        next call. Chasing later arrivals instead chained one ``cycle()`` through cycle
+        after cycle for as long as the host kept waking late, with a controller silent
+        (seen for 5 s on a loaded machine). A stepped link has no such race (its clock
+        waits for the host), so lockstep trials are unchanged."""
         link = self.link
         now = link.clock.now
         asm = self.assembler
         stepped = link.stepped  # a stepped bus holds nothing outside the link's queue
+        late = False  # past the deadline, and the arrivals have been looked at
+        free = 0  # frames of that look still to take freely (they may move the wait on)
         while True:
             if asm.complete:
                 # Complete; but if the host is behind, newer cycles wait in the queue (or
                 # still in the interface): take what is there so that we answer the
                 # newest SYNC, not a stale one.
-                if not link.pending and (stepped or not link.take_ready()):
+                if not link.pending and (stepped or late or not link.take_ready()):
                     break
                 frame = await link.recv(0)
             else:
@@ -340,18 +352,42 @@ class Actuator:
                 if frame is None:
                     # Past the deadline after a pause, what arrived meanwhile may still be
                     # in the interface: take it before calling the cycle missing.
-                    if not stepped and link.take_ready():
+                    if not stepped and not late and link.take_ready():
                         continue
                     if remaining <= 0 or now() >= asm.deadline_s:
                         break
                     continue
             if frame is None:
                 break
+            if not stepped:
+                if not late:
+                    if now() > asm.deadline_s:
+                        late = True
+                        link.take_ready()
+                        free = link.pending
+                elif free > 0:
+                    free -= 1
+                elif self._newer(frame):
+                    link.unread(frame)
+                    break
             self._take(frame)
         done = asm.finish()
         if events:
             done.events[:0] = events
         return done
+
+    def _newer(self, frame: can.Message) -> bool:
+        """Whether ``frame`` is a SYNC or FEEDBACK of a cycle after the one waited for."""
+        aid = frame.arbitration_id
+        if aid != _SYNC_ID and aid != self._fb_sun_id and aid != self._fb_ring_id:
+            return False
+        try:
+            msg = protocol.decode(frame)
+        except protocol.DecodeError:
+            return False
+        if not isinstance(msg, protocol.Sync | protocol.Feedback):
+            return False
+        return protocol.cycle_delta(msg.cycle, self.assembler.target) > 0
 
     def _take(self, frame: can.Message) -> None:
         """Hand one received frame to the assembler (or count it)."""
@@ -467,6 +503,8 @@ class Actuator:
         if self._open or self._closed:
             raise ActuatorError("an Actuator is entered once")
         self.link.start()
+        if not self.link.stepped:
+            _warn_coarse_timers(self.period_s)
         # Frames from before this actuator are stale: what the interface holds too (a
         # bench pipe fills while the host starts up; its frames are from the past).
         self.link.take_ready()
@@ -686,3 +724,22 @@ class Actuator:
 
 def _faults(faults: protocol.Fault) -> str:
     return "|".join(f.name or str(int(f)) for f in protocol.Fault if f & faults) or "no fault bits yet"
+
+
+_warned_coarse_timers = False
+
+
+def _warn_coarse_timers(period_s: float) -> None:
+    """Say once per process when the running loop waits in whole milliseconds while the
+    cycle's deadlines are finer: each missing frame then makes the host late."""
+    global _warned_coarse_timers
+    resolution = timer_resolution_s(asyncio.get_running_loop())
+    if _warned_coarse_timers or not resolution > 0.1 * period_s:
+        return
+    _warned_coarse_timers = True
+    log.warning(
+        "this event loop waits in steps of %.0f ms (epoll) while the cycle is %.3g ms: a missing frame "
+        "makes the host late by up to a step; run it with dmadrive.rt.run() or on dmadrive.rt.new_event_loop()",
+        resolution * 1e3,
+        period_s * 1e3,
+    )

@@ -667,6 +667,13 @@ class CanLink:
                 self._pull(remaining)
         return True
 
+    def unread(self, frame: can.Message) -> None:
+        """Put ``frame`` back at the head of the queue: the next :meth:`recv` returns it.
+
+        For the cycle, which stops at a frame of a newer cycle than the one it finishes
+        (the frame was counted and recorded on arrival; it is not again)."""
+        self._queue.appendleft(frame)
+
     def take_ready(self, limit: int = 4096) -> int:
         """Move the frames the interface holds right now into the queue; returns how many.
 

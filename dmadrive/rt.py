@@ -1,6 +1,19 @@
-"""Optional real-time helpers for the control loop: scheduling policy and garbage collection.
+"""Real-time helpers for the control loop: the event loop's timers, scheduling policy and
+garbage collection.
 
-Neither is needed for correctness. On a lab host they remove two sources of late cycles:
+The event loop first, because it is not optional below a few ms: asyncio's default loop on
+Linux waits in ``epoll_wait``, whose timeout is whole milliseconds, and Python rounds it up
+so as never to wake early. A wait for a cycle's deadline 0.4 ms away then lasts 1 ms: at
+1 kHz the host wakes after the next SYNC has come, every time a frame is missing. It only
+shows when a frame does not come (a frame wakes the loop at once), which is exactly when
+the deadline matters. :func:`new_event_loop` gives a loop on ``select``, whose timeout is
+in microseconds (a handful of descriptors, so ``select`` costs no more than ``epoll``);
+:func:`run` runs a coroutine on one, as ``asyncio.run`` does. Every command of the CLI
+uses it; a program of your own should too (``dmadrive.rt.run(main())``), and the
+:class:`~dmadrive.actuator.Actuator` warns when its loop rounds timers to a millisecond.
+
+The other two are not needed for correctness. On a lab host they remove two sources of late
+cycles:
 
 * the scheduler: a SCHED_FIFO thread runs before every normal (SCHED_OTHER) thread on its
   core, so a compiler or a browser cannot delay a cycle. It needs CAP_SYS_NICE (root, or
@@ -22,16 +35,51 @@ this project's machine: ``scripts/benchmarks/cycle_timing.py`` prints it.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import gc
 import os
+import selectors
 import sys
-from collections.abc import Iterator
+from collections.abc import Coroutine, Iterator
 from dataclasses import dataclass
+from typing import Any, TypeVar
+
+_T = TypeVar("_T")
 
 DEFAULT_FIFO_PRIORITY = 40
 """SCHED_FIFO priority (1..99): above every normal thread, below the kernel's threaded
 interrupt handlers (50 on PREEMPT_RT), which must keep delivering the CAN frames we wait for."""
+
+
+def new_event_loop() -> asyncio.AbstractEventLoop:
+    """An asyncio event loop whose timers keep microseconds (``select``, not ``epoll``),
+    where the platform has ``select`` for sockets; else the platform's default loop."""
+    if sys.platform == "win32":
+        return asyncio.new_event_loop()
+    return asyncio.SelectorEventLoop(selectors.SelectSelector())
+
+
+def run(main: Coroutine[Any, Any, _T], *, debug: bool | None = None) -> _T:
+    """Run ``main`` to completion on a fresh :func:`new_event_loop`, as ``asyncio.run`` does
+    (cancels what is left, shuts down async generators and the default executor)."""
+    with asyncio.Runner(debug=debug, loop_factory=new_event_loop) as runner:
+        return runner.run(main)
+
+
+def timer_resolution_s(loop: asyncio.AbstractEventLoop) -> float:
+    """How finely ``loop`` can wait, s: 1e-3 for a selector loop on ``epoll``/``poll``
+    (whole milliseconds), 1e-6 for one on ``select``, NaN when it cannot tell."""
+    selector = getattr(loop, "_selector", None)  # asyncio's selector loops keep it here
+    if selector is None:
+        return float("nan")
+    if isinstance(selector, selectors.SelectSelector):
+        return 1e-6
+    names = ("EpollSelector", "PollSelector", "DevpollSelector")
+    ms_selectors = tuple(getattr(selectors, name) for name in names if hasattr(selectors, name))
+    if isinstance(selector, ms_selectors):
+        return 1e-3
+    return float("nan")
 
 
 @dataclass(frozen=True)

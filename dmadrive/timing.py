@@ -39,7 +39,6 @@ CLOCK_MONOTONIC and so shared by the host and the bench process):
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
 import math
 import signal
@@ -53,7 +52,7 @@ from typing import Any
 
 import can
 
-from . import backend
+from . import backend, rt
 from .actuator import Actuator, CycleResult
 from .canbus import CanLink
 from .config import Config
@@ -314,7 +313,7 @@ def run_cycle_loop(
     cfg.experiment.period_ms = period_s * 1e3
     if bench == "thread":
         with backend.simulated_controllers_bus(cfg, period_s) as (host_bus, runner):
-            host = asyncio.run(_cycle_loop(host_bus, cfg, period_s, duration_s, fifo, gc_pause, warmup_s))
+            host = rt.run(_cycle_loop(host_bus, cfg, period_s, duration_s, fifo, gc_pause, warmup_s))
             if runner.error is not None:
                 raise RuntimeError(f"the simulated bench failed: {runner.error!r}")
             return _loop_run(
@@ -327,7 +326,7 @@ def run_cycle_loop(
                 list(runner.tx_overflow_times),
             )
     with backend.simulated_bench_process(cfg) as (host_bus, bench_process):
-        host = asyncio.run(_cycle_loop(host_bus, cfg, period_s, duration_s, fifo, gc_pause, warmup_s))
+        host = rt.run(_cycle_loop(host_bus, cfg, period_s, duration_s, fifo, gc_pause, warmup_s))
     report = bench_process.final_report
     if report is None or report.error is not None:
         raise RuntimeError(f"the simulated bench failed: {report.error if report else 'it ended without its report'}")

@@ -4,14 +4,14 @@
     python scripts/campaign.py [config.toml]
 """
 
-import asyncio
 import sys
 from pathlib import Path
 
+from dmadrive import rt
 from dmadrive.config import load_config
 from dmadrive.experiments import run_campaign
 from dmadrive.experiments.report import present
 
 cfg = load_config(sys.argv[1] if len(sys.argv) > 1 else None)
-result = asyncio.run(run_campaign(cfg, Path("runs"), repeats=cfg.experiment.repeats))
+result = rt.run(run_campaign(cfg, Path("runs"), repeats=cfg.experiment.repeats))
 present(result)

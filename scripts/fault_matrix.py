@@ -15,12 +15,12 @@ signal rows). ``--only NAME``: the rows whose name contains NAME (case-insensiti
 from __future__ import annotations
 
 import argparse
-import asyncio
 import json
 import sys
 import tempfile
 from pathlib import Path
 
+from dmadrive import rt
 from dmadrive.experiments.fault_matrix import ROWS, Row, run_rows
 
 
@@ -57,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: --only: no row matches {args.only!r}", file=sys.stderr)
         return 2
     with tempfile.TemporaryDirectory(prefix="fault-matrix-") as out:
-        rows = asyncio.run(run_rows(specs, Path(out)))
+        rows = rt.run(run_rows(specs, Path(out)))
     ok = all(r.passed for r in rows)
     if args.json:
         print(json.dumps({"rows": [r.as_dict() for r in rows], "pass": ok}, default=str))

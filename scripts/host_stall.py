@@ -15,12 +15,12 @@ peak <= 1.15 x the passive model's at the planned speed).
 from __future__ import annotations
 
 import argparse
-import asyncio
 import json
 import sys
 import tempfile
 from pathlib import Path
 
+from dmadrive import rt
 from dmadrive.config import Config
 from dmadrive.control import Controller
 from dmadrive.experiments.stall_check import StallOutcome, run_stall_trial
@@ -92,4 +92,4 @@ async def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(asyncio.run(main()))
+    sys.exit(rt.run(main()))

@@ -16,10 +16,10 @@ Writes one PNG per figure and ``study.md`` (the table beside MODEL.md §4's valu
 from __future__ import annotations
 
 import argparse
-import asyncio
 import time
 from pathlib import Path
 
+from dmadrive import rt
 from dmadrive.config import load_config
 from dmadrive.experiments import study
 from dmadrive.experiments.study_report import StudyFigures, figure_names, study_table, write_figures
@@ -39,7 +39,7 @@ def main() -> None:
     modes = study.bench_modes(cfg)
     gamma = study.gamma_curve(cfg)
     padding = study.padding_curve(cfg)
-    sampling = None if args.no_bench else asyncio.run(study.sampling_period_trials(cfg, args.out / "runs"))
+    sampling = None if args.no_bench else rt.run(study.sampling_period_trials(cfg, args.out / "runs"))
 
     figures = StudyFigures(curves, grid, cases, modes, gamma, padding, sampling)
     pngs = write_figures(figures, args.out)

@@ -5,14 +5,14 @@ observer sees it, and how much of the peak has built up by then.
     python scripts/sampling_rate.py [config.toml]
 """
 
-import asyncio
 import sys
 from pathlib import Path
 
+from dmadrive import rt
 from dmadrive.config import load_config
 from dmadrive.experiments import run_sampling_rate
 from dmadrive.experiments.report import present
 
 cfg = load_config(sys.argv[1] if len(sys.argv) > 1 else None)
-result = asyncio.run(run_sampling_rate(cfg, Path("runs"), repeats=cfg.experiment.repeats))
+result = rt.run(run_sampling_rate(cfg, Path("runs"), repeats=cfg.experiment.repeats))
 present(result)

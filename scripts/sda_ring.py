@@ -4,15 +4,15 @@ path has the higher reduction, so it reflects the larger inertia and hits hardes
     python scripts/sda_ring.py [config.toml]
 """
 
-import asyncio
 import sys
 from pathlib import Path
 
+from dmadrive import rt
 from dmadrive.config import load_config
 from dmadrive.experiments import run_sda
 from dmadrive.experiments.report import present
 from dmadrive.model import Mode
 
 cfg = load_config(sys.argv[1] if len(sys.argv) > 1 else None)
-result = asyncio.run(run_sda(cfg, Mode.SDA_RING, Path("runs"), repeats=cfg.experiment.repeats))
+result = rt.run(run_sda(cfg, Mode.SDA_RING, Path("runs"), repeats=cfg.experiment.repeats))
 present(result)

@@ -9,13 +9,14 @@ and the host must keep cycling, each cycle returning by its deadline.
 from __future__ import annotations
 
 import asyncio
+import selectors
 import socket
 import time
 
 import can
 import pytest
 
-from dmadrive import protocol
+from dmadrive import protocol, rt
 from dmadrive.actuator import Actuator, DeadlineMissed, TxOverflow
 from dmadrive.canbus import CanLink
 from dmadrive.config import Config
@@ -178,3 +179,81 @@ async def test_after_a_pause_the_host_answers_the_newest_sync_not_the_backlog() 
     assert missed and missed[0].skipped >= 10
     behind = (bench_next - 1 - res.cycle) % protocol.CYCLE_MODULUS
     assert behind <= 3, f"answered cycle {res.cycle}, the bench is at {bench_next - 1}"
+
+
+async def test_a_host_that_wakes_late_with_a_controller_silent_does_not_chain_cycles() -> None:
+    """The ring is silent, so no cycle completes and every wait ends at its deadline; the
+    host wakes half a period late each time, so at every deadline the next SYNC has
+    already arrived. Without a bound one ``cycle()`` moved on to it, waited for its
+    deadline, woke late again, and so on: the call never returned (5 s seen). Now it looks
+    once at what has arrived past the deadline, moves on at most to the newest cycle in
+    it, and finishes that one by its own deadline."""
+    cfg = Config()
+    cfg.controller.watchdog_cycles = 255
+    period = 0.004
+    a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    host_bus, bench_bus = PipeBus(a), PipeBus(b)
+    sun, ring, plant = make_sim_controllers(cfg)
+    runner = RealtimeRunner(bench_bus, [sun, ring], period, plant).start()
+    link = CanLink(host_bus)
+    late_s = 0.5 * period
+    recv = link.recv
+
+    async def wakes_late(timeout_s: float | None = None) -> can.Message | None:
+        frame = await recv(timeout_s)
+        if frame is None and timeout_s:
+            time.sleep(late_s)  # the whole host (its event loop) is late
+        return frame
+
+    elapsed: list[float] = []
+    results = []
+    try:
+        async with Actuator.from_config(link, cfg, period_s=period) as act:
+            ring.set_silent(True)
+            link.recv = wakes_late  # type: ignore[method-assign]
+            for _ in range(8):
+                t0 = time.perf_counter()
+                results.append(await asyncio.wait_for(act.cycle(0.0, 0.0), 2.0))  # a hang guard only
+                elapsed.append(time.perf_counter() - t0)
+            link.recv = recv  # type: ignore[method-assign]
+            bound_s = act.sync_timeout_s + 2 * (period + act.feedback_timeout_s + late_s)
+    finally:
+        link.close()
+        runner.stop()
+        host_bus.shutdown()
+        bench_bus.shutdown()
+    assert runner.error is None
+    assert all(r.ring is None for r in results[1:])
+    # the bound plus scheduling slack on a busy machine (a chain is unbounded)
+    assert max(elapsed) < bound_s + 0.1, [round(e * 1e3, 1) for e in elapsed]
+    # and the chain is cut: a call moves on by the one SYNC that had arrived, no more
+    skipped = [e.skipped for r in results for e in r.events_of(DeadlineMissed)]
+    assert max(skipped, default=0) <= 2, skipped
+
+
+def test_the_loop_dmadrive_runs_on_waits_in_microseconds_not_milliseconds() -> None:
+    """asyncio's default loop on Linux waits in whole milliseconds (epoll), rounded up;
+    dmadrive.rt's waits in microseconds, and the Actuator can tell the two apart."""
+    loop = rt.new_event_loop()
+    try:
+        assert rt.timer_resolution_s(loop) == 1e-6
+    finally:
+        loop.close()
+    default = asyncio.new_event_loop()
+    try:
+        if isinstance(getattr(default, "_selector", None), selectors.EpollSelector):
+            assert rt.timer_resolution_s(default) == 1e-3
+    finally:
+        default.close()
+
+
+async def test_the_tests_run_on_that_loop() -> None:
+    assert rt.timer_resolution_s(asyncio.get_running_loop()) == 1e-6
+
+
+def test_rt_run_runs_a_coroutine_to_completion() -> None:
+    async def answer() -> int:
+        await asyncio.sleep(0.0005)
+        return 42
+
+    assert rt.run(answer()) == 42

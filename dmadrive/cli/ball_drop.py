@@ -6,12 +6,12 @@ Called by :mod:`.run` (the ``run`` command owns the shared options); the experim
 
 from __future__ import annotations
 
-import asyncio
 import math
 from pathlib import Path
 
 import typer
 
+from .. import rt
 from ..errors import UserError
 from ..model.identify import drop_speed_m_s
 from .common import CommandFailed, bench_overrides, echo_json, get_config
@@ -56,7 +56,7 @@ def ball_drop_command(
             f"{spec.height_m * 100:.1f} cm within {timeout_s:g} s",
             err=True,
         )
-    result = asyncio.run(run_ball_drop(cfg, spec, Path(cfg.experiment.out_dir)))
+    result = rt.run(run_ball_drop(cfg, spec, Path(cfg.experiment.out_dir)))
     plots = [] if no_plots or result.samples == 0 else [plot_drop(result, Path(result.run_dir) / "force.png")]
     if json_out:
         echo_json({**result.as_dict(), "plots": [str(p) for p in plots]})

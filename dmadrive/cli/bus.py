@@ -12,14 +12,13 @@ reports are in :mod:`dmadrive.timing` (its names are re-exported here for older 
 
 from __future__ import annotations
 
-import asyncio
 from pathlib import Path
 from typing import Any
 
 import can
 import typer
 
-from .. import backend, protocol
+from .. import backend, protocol, rt
 from ..canbus import CanLink
 from ..config import Config
 from ..errors import UserError
@@ -144,12 +143,12 @@ def scan_cmd(
     if interface is None:
         where = {"interface": "virtual (simulated controllers)", "channel": None}
         with backend.simulated_controllers_bus(cfg, cfg.experiment.period_s) as (bus, _):
-            controllers = asyncio.run(run(bus))
+            controllers = rt.run(run(bus))
     else:
         where = {"interface": interface, "channel": channel if channel is not None else cfg.can.channel}
         bus = open_bus(interface, channel, bitrate, host, port, cfg)
         try:
-            controllers = asyncio.run(run(bus))
+            controllers = rt.run(run(bus))
         finally:
             bus.shutdown()
     verdict = scan_verdict(controllers)

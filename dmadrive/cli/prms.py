@@ -16,6 +16,7 @@ from typing import Any
 
 import typer
 
+from .. import rt
 from ..config import Config
 from ..prms import PrmsEvent, PrmsReader, PrmsSample, reader_from_config
 from . import app
@@ -78,7 +79,7 @@ def stream(
     if port is None and file_names(config, "prms", "url"):
         port = cfg.prms.url  # the config names the bench's PRMS port: read that one
     live = not json_out and sys.stderr.isatty()
-    report = asyncio.run(_stream(cfg, port, duration, live))
+    report = rt.run(_stream(cfg, port, duration, live))
     if json_out:
         echo_json(report)
         if not report["samples"]:

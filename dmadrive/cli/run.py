@@ -8,7 +8,6 @@ stopped by SIGINT/SIGTERM/SIGHUP (the running trial stops through its safe stop 
 
 from __future__ import annotations
 
-import asyncio
 import sys
 import time
 from enum import Enum
@@ -17,6 +16,7 @@ from typing import Any
 
 import typer
 
+from .. import rt
 from ..errors import UserError
 from ..model.params import Mode
 from . import app
@@ -270,7 +270,7 @@ def _run(
         return await ex.run_sda(cfg, Mode(kind.value), out_dir, **kw)
 
     if not sys.stderr.isatty():
-        return asyncio.run(main(_LineProgress(kind.value)))
+        return rt.run(main(_LineProgress(kind.value)))
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -290,4 +290,4 @@ def _run(
         bar.update(task, completed=done, total=total, description=desc)
 
     with bar:
-        return asyncio.run(main(progress))
+        return rt.run(main(progress))

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import asyncio
 import json
 from pathlib import Path
 from typing import Any
 
 import typer
 
+from .. import rt
 from ..errors import UserError
 from ..model.params import Mode
 from . import app
@@ -69,7 +69,7 @@ def serve_cmd(
             )
 
     try:
-        asyncio.run(serve(cfg, opts, ready))
+        rt.run(serve(cfg, opts, ready))
     except OSError as exc:
         raise UserError(f"sim serve: cannot bind: {exc}") from None
     typer.echo("stopped", err=True)

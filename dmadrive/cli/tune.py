@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import asyncio
 import sys
 from pathlib import Path
 from typing import Any
 
 import typer
 
+from .. import rt
 from ..errors import UserError
 from . import app
 from .common import CONFIG_OPTION, JSON_OPTION, echo_json, get_config, parse_float_list
@@ -62,7 +62,7 @@ def tune_observer_cmd(
         if not json_out:
             typer.echo(text, err=True)
 
-    results, folder = asyncio.run(
+    results, folder = rt.run(
         tune_observer(
             cfg, [p * 1e-3 for p in periods], Path(cfg.experiment.out_dir), repeats=repeats, progress=progress
         )

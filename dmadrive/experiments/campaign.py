@@ -27,6 +27,7 @@ from dataclasses import replace
 from datetime import UTC, datetime
 from pathlib import Path
 
+from .. import rt
 from ..config import Config, Reaction, config_to_dict
 from ..errors import UserError
 from ..model.params import Mode
@@ -158,7 +159,7 @@ def _trial_in_process(cfg: Config, spec: TrialSpec, folder: Path, backend_kind: 
     if _interrupted:
         raise KeyboardInterrupt("the campaign was interrupted")
     try:
-        return asyncio.run(run_trial(cfg, spec, folder, backend_kind=backend_kind))
+        return rt.run(run_trial(cfg, spec, folder, backend_kind=backend_kind))
     except KeyboardInterrupt:  # the trial has made its motors safe and marked its folder aborted
         _interrupted = True
         raise
