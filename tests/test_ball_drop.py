@@ -92,7 +92,8 @@ def test_cli_run_ball_drop_then_identify_writes_the_target_config(capsys, tmp_pa
     drop = json.loads(out)
     assert drop["status"] == "completed" and Path(drop["plots"][0]).is_file()
     target_toml = tmp_path / "fitted.toml"
-    target_toml.write_text("[sim]\nseed = 7\n", encoding="utf-8")  # an existing config keeps its other sections
+    # an existing config keeps its other sections, and its comments
+    target_toml.write_text("# the lab's bench\n[sim]\nseed = 7  # fixed for the report\n", encoding="utf-8")
     plot = tmp_path / "fit.png"
     code, out, err = run_cli(
         capsys, "identify", drop["run_dir"], *QUICK, "--plot", str(plot), "--write-config", str(target_toml), "--json"
@@ -121,7 +122,9 @@ def test_cli_run_ball_drop_then_identify_writes_the_target_config(capsys, tmp_pa
     assert written.sim.seed == 7
     assert written.target.k_d_n_per_m == pytest.approx(fit["k_d_n_per_m"], rel=1e-6)
     assert written.target.m_h_kg == pytest.approx(fit["m_h_kg"], rel=1e-4)
-    assert tomllib.loads(target_toml.read_text())["target"]["k_h_n_per_m"] == 10_000.0
+    text = target_toml.read_text()
+    assert tomllib.loads(text)["target"]["k_h_n_per_m"] == 10_000.0
+    assert "# the lab's bench" in text and "# fixed for the report" in text
 
 
 def test_cli_identify_refuses_bad_traces_with_one_line(capsys, tmp_path: Path) -> None:

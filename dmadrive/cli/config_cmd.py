@@ -10,7 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import tomli_w
+import tomlkit
 import typer
 
 from ..config import Config, config_to_dict
@@ -28,7 +28,7 @@ def _without_none(data: dict[str, Any]) -> dict[str, Any]:
 def config_toml(cfg: Config) -> str:
     """The configuration as TOML text that :func:`~dmadrive.config.load_config` reads back
     into an equal :class:`Config`."""
-    return tomli_w.dumps(_without_none(config_to_dict(cfg)))
+    return tomlkit.dumps(_without_none(config_to_dict(cfg)))
 
 
 @config_app.command("show")

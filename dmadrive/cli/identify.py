@@ -13,7 +13,6 @@ import csv
 import json
 import math
 import time
-import tomllib
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -101,25 +100,25 @@ def _positive(value: float | None, name: str, fallback: Any, what: str) -> float
 
 def write_target_config(path: Path, fit: Identification) -> None:
     """Store the fit as ``[target]`` of the TOML config at ``path`` (created, or updated
-    keeping its other sections; comments are not kept). Checked before writing."""
-    import tomli_w
+    keeping its other sections, its comments and its order: tomlkit). Checked before writing."""
+    import tomlkit
 
-    data: dict[str, Any] = {}
+    doc = tomlkit.document()
     if path.exists():
         try:
-            data = tomllib.loads(path.read_text(encoding="utf-8"))
-        except (OSError, tomllib.TOMLDecodeError) as exc:
+            doc = tomlkit.parse(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, tomlkit.exceptions.ParseError) as exc:
             raise UserError(f"--write-config: {path} is not a TOML config: {exc}") from None
-    data["target"] = {
-        **data.get("target", {}),
-        "k_h_n_per_m": fit.k_h_n_per_m,
-        "k_d_n_per_m": round(fit.k_d_n_per_m, 1),
-        "c_d_n_s_per_m": round(fit.c_d_n_s_per_m, 3),
-        "m_h_kg": round(fit.m_h_kg, 5),
-    }
-    load_config(None, data)  # a config that would not load is not written
+    if "target" not in doc:
+        doc["target"] = tomlkit.table()
+    target = doc["target"]
+    target["k_h_n_per_m"] = fit.k_h_n_per_m
+    target["k_d_n_per_m"] = round(fit.k_d_n_per_m, 1)
+    target["c_d_n_s_per_m"] = round(fit.c_d_n_s_per_m, 3)
+    target["m_h_kg"] = round(fit.m_h_kg, 5)
+    load_config(None, doc.unwrap())  # a config that would not load is not written
     try:
-        path.write_text(tomli_w.dumps(data), encoding="utf-8")
+        path.write_text(tomlkit.dumps(doc), encoding="utf-8")
     except OSError as exc:
         raise UserError(f"--write-config: cannot write {path}: {exc}") from None
 
