@@ -71,6 +71,8 @@ async def test_a_stall_just_before_the_cut_off_does_not_push_into_the_target(
     check(o)
     if stall_ms >= 50:  # longer than the watchdog: the controllers faulted and the trial says so
         assert o.status == "aborted" and "WATCHDOG" in (o.reason or "")
+        # and names the cause: the host was not running, not a bus or controller problem
+        assert "the host was not running for" in (o.reason or ""), o.reason
 
 
 async def test_without_the_envelope_the_same_check_fails(tmp_path: Path) -> None:

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import asyncio
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -262,7 +262,7 @@ async def run_trial(
                         if name in ("DeadlineMissed", "LateCommand", "MissingFeedback", "NoSync"):
                             missed += 1
                         if name in ("ControllerFaulted", "BusOff"):
-                            raise TrialAborted(_abort_sentence(ev))
+                            raise TrialAborted(_abort_sentence(ev, res.events, spec.period_s))
                     for role, fb in (("sun", res.sun), ("ring", res.ring)):
                         missing_in_a_row[role] = 0 if fb is not None else missing_in_a_row[role] + 1
                         if missing_in_a_row[role] >= LOST_CONTROLLER_CYCLES:
@@ -339,12 +339,23 @@ async def run_trial(
     return result
 
 
-def _abort_sentence(ev: Any) -> str:
-    """The abort reason for a fault event, as a sentence that names the cause (not a repr)."""
+def _abort_sentence(ev: Any, events: Sequence[Any] = (), period_s: float = math.nan) -> str:
+    """The abort reason for a fault event, as a sentence that names the cause (not a repr).
+
+    A fault seen in the same cycle as a skip over several cycles says so: the host itself
+    was not running (a stall of its process), and the firmware's watchdog or lease did
+    what it is for. Without that, "WATCHDOG" reads as a bus or controller problem."""
     if type(ev).__name__ == "BusOff":
         detail = "" if ev.description in ("", "bus-off") else f" ({ev.description})"
         return f"the CAN bus went bus-off{detail}: no frame gets through"
     faults = "|".join(f.name or str(int(f)) for f in type(ev.faults) if f & ev.faults) or "no fault bits"
+    skipped = max((e.skipped for e in events if type(e).__name__ == "DeadlineMissed"), default=0)
+    if skipped >= 2:
+        stalled = f", {skipped * period_s * 1e3:.0f} ms" if period_s == period_s else ""
+        return (
+            f"{ev.role} controller faulted: {faults} (the host was not running for {skipped} cycles{stalled} "
+            "just before: a stall of the host, and the firmware zeroed the torque)"
+        )
     return f"{ev.role} controller faulted: {faults}"
 
 
