@@ -61,7 +61,7 @@ def _chunk_internals(writer: Writer) -> tuple[Any, Any, Any] | None:
 class McapLog:
     """A ``trial.mcap`` being written: one channel per :class:`ChannelSpec`, JSON bodies.
 
-    Not thread-safe: one thread (the recorder's writer) calls everything.
+    Not thread-safe: one thread (the recorder's writer process) calls everything.
     """
 
     def __init__(
@@ -135,6 +135,17 @@ class McapLog:
     def flush(self) -> None:
         """Close the chunk in progress and pass everything to the OS (no fsync)."""
         self._writer.flush()
+
+    def abandon(self) -> None:
+        """Flush and close the file without its summary, as a killed process leaves it
+        (what :func:`recover_mcap` makes whole); idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._writer.flush()
+        finally:
+            self._file.close()
 
     def close(self) -> None:
         """Write the summary and close the file (idempotent)."""

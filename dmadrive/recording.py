@@ -1,17 +1,13 @@
-"""The trial recorder: the cycle hands it raw tuples; a writer thread formats and writes.
+"""The trial recorder: the cycle hands it raw tuples; a writer process formats and writes.
 
-The control cycle must never wait on a disk, a formatter or a lock held by another
-thread. So every producer call here (:meth:`TrialRecorder.cycle`, :meth:`force`,
-:meth:`tap`, :meth:`event`) only appends one tuple of the objects it was given (plus the
-host's wall clock) to a bounded :class:`collections.deque` (an atomic append under the
-GIL; no lock, no condition variable) and returns. A full queue drops the tuple and counts
-it (:attr:`TrialRecorder.dropped`): recording loses data before the cycle loses time.
-The one exception is a stepped (lockstep) bus, whose cycle runs on virtual time with no
-deadline: there the cycle writes a backlog of more than 64 tuples itself (see
-``_catch_up``), because a free-running cycle would otherwise outrun the writer thread.
-
-One writer thread wakes every ``flush_period_s`` (0.05 s), formats what is queued and
-writes it to every file of the run folder:
+The control cycle must never wait on a disk, a formatter or another thread. So every
+producer call here (:meth:`TrialRecorder.cycle`, :meth:`force`, :meth:`tap`,
+:meth:`event`) only appends one flat tuple of plain values (plus the host's wall clock)
+to a :class:`collections.deque` and returns. About every ``BATCH_PERIOD_S`` (10 ms; on the
+host's COMMAND, the start of the cycle's idle time) or every ``BATCH_RECORDS`` records, the
+queue goes to the writer process as one pickled batch (:mod:`dmadrive.recording_wire`) by
+a non-blocking write to a pipe; the writer (:mod:`dmadrive.recording_writer`) formats it
+and writes every file of the run folder:
 
     cycles.csv, force.csv   the CSV streams (same rows as before the recorder existed)
     can.log                 every frame on the bus in ``candump -L`` form: received and
@@ -19,72 +15,92 @@ writes it to every file of the run folder:
     events.jsonl            the trial's events, and each cycle's typed events
     trial.mcap              all of it as typed channels (see :mod:`dmadrive.channels`)
 
-and then flushes them all, on its own timer, whether or not new rows came: a stalled or
-killed process loses at most one period (plus the time to write it) of data. On a bus in
-real time (:meth:`TrialRecorder.attach`) the thread hands the GIL back every few messages
-(``os.sched_yield()``), so a cycle that wakes while it formats waits microseconds for the
-interpreter, not the 5 ms switch interval. On a stepped (lockstep) bus the cycle never
-waits for time, and never blocks: there those hand-backs would starve the writer (it would
-get the interpreter back only every switch interval), so it keeps the interpreter's own
-fair switching.
+and flushes them at least every ``flush_period_s / 2`` while data comes. The writing
+(about 4 µs a message, ten messages a cycle) is then on the other core and under another
+interpreter lock: the cycle pays the tuples and, per batch, a pickle and a system call.
 
-On a bus in real time whose period is known (``attach(link, period_s=...)``), the writer
-works only in the cycle's idle time: each COMMAND the host sends opens a window, and the
-writer writes for at most ``_SLICE_SHARE`` of a period after it, then waits for the next
-one, so it never holds the interpreter when the next SYNC and FEEDBACKs arrive. It then
-runs SCHED_FIFO one priority below the cycle's thread (when the cycle has SCHED_FIFO), so
-that no normal process preempts it while it holds the interpreter. Without the windows,
-its bursts of formatting (about 25 µs a message, a round every 50 ms) took the
-interpreter from the cycle at any moment: on this loaded two-core machine 1 ms trials
-missed 75-131 cycles each and 1 to 2 in 5 ended on the firmware's watchdog, against
-0-13 missed with the writer's work removed. No COMMAND for ten periods (start-up, a
-stall, the end of the trial): the writer writes as before; every round still ends in a flush.
+Never blocking the cycle: a pipe that is full (a writer that is slow or stopped) leaves
+the batch in a local backlog, written on at the next batch; a backlog over ``queue_limit``
+records drops the batch and counts it (:attr:`TrialRecorder.dropped`; ``recording_queue_full``
+in events.jsonl): recording loses data before the cycle loses time. The exception is a
+stepped (lockstep) bus, whose cycle runs on virtual time with no deadline: there the cycle
+waits for the pipe instead (at most ``WAIT_LIMIT_S`` at a time; a writer that stops
+making progress is then treated as in real time), so a free-running cycle never outruns
+its writer and nothing is dropped.
 
-All files are opened when the recorder is made (before the backend opens), so a run
-killed at once still has every file, each with its header.
+Every exit path keeps what was recorded:
+
+* :meth:`close` (the trial's end, an abort, Ctrl-C, SIGTERM: every path through
+  :meth:`RunFolder.finish <dmadrive.record.RunFolder.finish>`) sends what is left and a
+  ``CLOSE``, and waits for the writer to finish ``trial.mcap`` and report its counts, at
+  most ``close_timeout_s``; a writer that takes longer is killed and the error said;
+* SIGKILL (or a crash) of the trial's process closes the pipe: the writer reads what was
+  in it, writes and flushes it and exits (within about a second); only the last batch
+  not yet sent (at most about 10 ms of trial) is lost; ``trial.mcap`` lacks its summary
+  (``dmadrive runs recover``);
+* the writer ignores SIGINT, SIGTERM and SIGHUP and leaves the trial's process group, so
+  a signal meant for the trial never stops it before it has flushed;
+* a writer that dies is seen at the next batch (the pipe breaks) or at once (its back
+  channel ends): :attr:`TrialRecorder.error` says so, every record after it is counted in
+  ``dropped``, both go into ``status.json``'s ``recording``; the trial itself goes on.
+
+The writer process is forked from a ``forkserver`` that has imported the writer's modules
+(the first trial of a process starts that server, about half a second of CPU on the other
+core; each trial after it forks in a few ms), in a thread, so the trial's bring-up never
+waits for it: records written meanwhile wait in the pipe. Where the system has no
+forkserver, ``spawn``. Never a plain fork of the trial's process, which has threads.
+
+Live telemetry (``publishers``): the writer keeps about ``publish_rate_hz`` messages per
+topic (the telemetry's decimation) and sends them back; a thread here hands them on.
+
+Every file is made when the recorder is, before the backend opens, so a run killed at
+once still has them all: the CSV files with their headers, ``trial.mcap`` empty until the
+writer writes its header (as soon as it runs).
 """
 
 from __future__ import annotations
 
 import csv
-import dataclasses
-import json
 import logging
 import math
+import multiprocessing
+import multiprocessing.connection
+import multiprocessing.process
 import os
+import pickle
+import select
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import can
 
-from .candump import format_candump_fields
-from .channels import CHANNELS, LOG_LEVEL, encode, finite
-from .mcap_log import McapLog
+from .recording_wire import CLOSE, CYCLE, EVENT, FORCE, FRAME, encode_batch
+from .recording_writer import main as _writer_main
 
 log = logging.getLogger(__name__)
 
 __all__ = ["CYCLE_COLUMNS", "FLUSH_PERIOD_S", "FORCE_COLUMNS", "TrialRecorder"]
 
-#: the writer thread's period: formats, writes and flushes everything queued this often, s
+#: the writer flushes every file at least every half of this while data comes, s
 FLUSH_PERIOD_S = 0.05
-#: tuples the queue holds before it drops (about 20 s of a 1 kHz trial)
+#: records held here (not yet in the pipe) before a batch is dropped (about 20 s of a 1 kHz trial)
 QUEUE_LIMIT = 200_000
-#: file buffers big enough for a round: the writer makes no system call (each of which
-#: hands the GIL to the cycle for a whole switch interval) until it flushes
-_FILE_BUFFER_BYTES = 1 << 20
-#: lockstep only: above this backlog the producer writes it itself (see _catch_up)
-_BACKLOG_LIMIT = 64  # about 10 cycles: in lockstep the cycle does nearly all the writing
-#: tuples written between two hand-backs of the GIL to the cycle's thread (real time):
-#: about 20 µs of work each (0.3 ms a slice); every 4 made the writer lag by up to 0.4 s on this
-#: loaded machine (each sched_yield can give the core away), a SIGKILL then lost that much
-_YIELD_EVERY = 16
-#: real time with a known period: the share of each period after a COMMAND the writer may use
-#: (the next SYNC comes a period after the last; the cycle's own work comes before its COMMAND)
-_SLICE_SHARE = 0.4
+#: a batch leaves at the first COMMAND this long after the last one, s
+BATCH_PERIOD_S = 0.01
+#: ... or when this many records are queued, whatever the time (about 100 cycles)
+BATCH_RECORDS = 1024
+#: the pipe's buffer, bytes (Linux: F_SETPIPE_SZ; about 1 700 cycles of records)
+PIPE_BYTES = 1 << 20
+#: lockstep: the longest the cycle waits for a full pipe before it stops waiting, s
+WAIT_LIMIT_S = 5.0
+#: the longest close() waits for the writer to finish, s
+CLOSE_TIMEOUT_S = 30.0
+#: the modules the writer needs, imported once by the fork server
+_PRELOAD = ["dmadrive.recording_writer", "dmadrive.events"]
 
 CYCLE_COLUMNS = (
     "t_s",
@@ -105,98 +121,22 @@ CYCLE_COLUMNS = (
 #: t_s is the host clock as mapped on arrival; device_t_s the PRMS's own timestamp
 FORCE_COLUMNS = ("t_s", "device_t_s", "force_n", "seq")
 
-# tuple kinds (first element)
-_CYCLE, _FORCE, _FRAME, _EVENT = range(4)
-
-_EVENT_LEVEL = {"aborted": "error", "failed": "error", "recording_queue_full": "warning"}
+_NAN = math.nan
 
 
-def _ns(t_s: float, fallback_ns: int) -> int:
-    """Seconds as MCAP ns; a NaN, negative or infinite time takes ``fallback_ns``."""
-    if t_s == t_s and 0.0 <= t_s < 1.8e10:
-        return round(t_s * 1e9)
-    return fallback_ns
+def _context() -> multiprocessing.context.BaseContext:
+    """forkserver (the writer's modules preloaded) where the system has it, else spawn."""
+    if "forkserver" in multiprocessing.get_all_start_methods():
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(_PRELOAD)  # no effect once this process's fork server runs
+        return ctx
+    return multiprocessing.get_context("spawn")
 
 
-_TF = ("false", "true")
-
-#: a motor whose FEEDBACK is missing this cycle: its fields are NaN in cycles.csv
-_NO_FEEDBACK = (math.nan, math.nan, math.nan)
-
-
-def _measured(m: Any) -> tuple[float, float, float]:
-    """(position, velocity, current) of the controller's measurement, or NaN when missing."""
-    return _NO_FEEDBACK if m is None else (m.position_rad, m.velocity_rad_s, m.current_a)
-
-
-def _j(x: float) -> str:
-    """A float as JSON: its repr, or null for NaN and infinities (``x - x`` is NaN there)."""
-    return repr(x) if x - x == 0.0 else "null"
-
-
-class _Null:
-    """What ``%r`` prints as JSON null."""
-
-    def __repr__(self) -> str:
-        return "null"
-
-
-_NULL = _Null()
-
-
-def _finite_or_null(*values: float) -> tuple[Any, ...]:
-    """``values`` with each NaN or infinity replaced by :data:`_NULL`, for a ``%r`` body."""
-    return tuple(x if x - x == 0.0 else _NULL for x in values)
-
-
-# The cycle's JSON bodies as %-templates: one formatting operation each, every float by
-# %r (its repr, as _j gives). A finite sum means every term is finite (a NaN or an infinity
-# makes the sum NaN or infinite), so the usual cycle needs no per-value check; otherwise
-# _finite_or_null puts null in the non-finite places. The same bytes as _j per value.
-_FEEDBACK_BODY = '{"cycle":%d,"position_rad":%r,"velocity_rad_s":%r,"current_a":%r,"status":%d,"received_s":%r}'
-_COMMAND_BODY = '{"cycle":%d,"tau_sun_nm":%r,"tau_ring_nm":%r,"sent":%s}'
-_OBSERVER_BODY = (
-    '{"cycle":%d,"estimate_n":%r,"tau_sun_nm":%r,"tau_ring_nm":%r,"link_angle_rad":%r,"link_speed_rad_s":%r}'
-)
-_TIMING_BODY = (
-    '{"cycle":%d,"sync_s":%r,"feedback_s":%r,"command_s":%r,"latency_s":%r,"deadline_s":%r,"returned_s":%r,"events":%d}'
-)
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, float):
-        return finite(obj)
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, (int, str, bool)) or obj is None:
-        return obj
-    if hasattr(obj, "item"):  # numpy scalars
-        return _jsonable(obj.item())
-    if hasattr(obj, "value"):  # enums
-        return obj.value
-    return str(obj)
-
-
-def _fifo_below_caller(thread: threading.Thread) -> None:
-    """Give ``thread`` SCHED_FIFO one priority below the calling thread's, if the caller
-    has SCHED_FIFO (a real-time cycle) and the system allows it; otherwise leave it."""
-    if not hasattr(os, "sched_setscheduler") or thread.native_id is None:
-        return
-    try:
-        if os.sched_getscheduler(0) != os.SCHED_FIFO:
-            return
-        priority = max(os.sched_getparam(0).sched_priority - 1, os.sched_get_priority_min(os.SCHED_FIFO))
-        os.sched_setscheduler(thread.native_id, os.SCHED_FIFO, os.sched_param(priority))
-    except OSError as exc:  # not permitted, or the thread has ended: it keeps the normal scheduler
-        log.debug("recorder thread stays on the normal scheduler: %s", exc)
-
-
-def _event_fields(ev: Any) -> dict[str, Any]:
-    if dataclasses.is_dataclass(ev) and not isinstance(ev, type):
-        return {f.name: getattr(ev, f.name) for f in dataclasses.fields(ev)}
-    return {"text": repr(ev)}
+def _feedback(fb: Any) -> tuple[Any, ...] | None:
+    if fb is None:
+        return None
+    return (fb.cycle, fb.position_rad, fb.velocity_rad_s, fb.current_a, int(fb.status), fb.received_s)
 
 
 class TrialRecorder:
@@ -204,8 +144,13 @@ class TrialRecorder:
 
     :param folder: the run folder (exists).
     :param channel: the bus name written on each ``can.log`` line.
-    :param publishers: callables ``(topic, log_time_ns, publish_time_ns, json_bytes)`` the
-        writer thread also hands each message to (live telemetry); they must not block.
+    :param flush_period_s: the writer flushes every file at least every half of this, s.
+    :param queue_limit: records held in this process (not yet in the pipe) before a batch
+        is dropped.
+    :param publishers: callables ``(topic, log_time_ns, publish_time_ns, json_bytes)`` that
+        also get the written messages (live telemetry), decimated to ``publish_rate_hz``
+        per topic (events: all); called from a thread of this process, they must not block.
+    :param close_timeout_s: the longest :meth:`close` waits for the writer to finish, s.
     """
 
     def __init__(
@@ -217,107 +162,101 @@ class TrialRecorder:
         queue_limit: int = QUEUE_LIMIT,
         metadata: dict[str, str] | None = None,
         publishers: list[Callable[[str, int, int, bytes], None]] | None = None,
+        publish_rate_hz: float = 100.0,
+        close_timeout_s: float = CLOSE_TIMEOUT_S,
     ) -> None:
         if not flush_period_s > 0:
             raise ValueError(f"flush_period_s must be > 0 s, got {flush_period_s!r}")
+        if not publish_rate_hz > 0:
+            raise ValueError(f"publish_rate_hz must be > 0 Hz, got {publish_rate_hz!r}")
         self.folder = folder
         self.channel = channel
         self.flush_period_s = flush_period_s
+        self.close_timeout_s = close_timeout_s
         self._limit = queue_limit
         self._q: deque[tuple[Any, ...]] = deque()
         self.dropped = 0
         self.queued = 0
-        self.waited = 0  # lockstep: times the producer wrote the backlog itself
+        self.batches = 0
+        self.waits = 0  # lockstep: times the cycle waited for a full pipe
         self.error: str | None = None
-        self.writer_cpu_s = 0.0  # CPU time the writer thread used, s (set when it ends)
         self._publishers = list(publishers or [])
-        self.yield_every = _YIELD_EVERY  # 0: never hand the GIL back explicitly (see attach)
-        self._backlog_limit = 0  # 0: the producer never waits (see attach)
-        self._slice_s = 0.0  # > 0: write only in the cycle's idle windows, this long each (see attach)
-        self._window_timeout_s = flush_period_s  # no COMMAND this long: no cycle is running
-        self._window = threading.Event()  # set by the COMMAND that opens a window
-        self._window_open_s = 0.0  # monotonic time of the last COMMAND sent, s
-        self._want_window = False  # the writer waits for a window (so only then is the event set)
-        self.windows = 0  # idle windows the writer wrote in
-        self._files: list[IO[str]] = []
-        self._cycles_f = self._open("cycles.csv")
-        self._cycles = csv.writer(self._cycles_f)
-        self._cycles.writerow(CYCLE_COLUMNS)
-        self._force_f = self._open("force.csv")
-        self._force = csv.writer(self._force_f)
-        self._force.writerow(FORCE_COLUMNS)
-        self._can = self._open("can.log", encoding="ascii")
-        self._events = self._open("events.jsonl", mode="a")
-        self._mcap = McapLog(folder / "trial.mcap", CHANNELS.values(), metadata)
-        self.rows = {"cycles": 0, "force": 0, "frames": 0, "events": 0}
-        self._last_ns = 0  # last device time seen: the log time of what has none
-        self._stop = threading.Event()
-        self._io_lock = threading.Lock()  # one writer at a time: the thread, or a lockstep producer
-        self._thread_waiting = False
-        self._last_catch_up_s = -math.inf  # monotonic s of the cycle's last own write (lockstep)
-        self._last_flush_s = time.monotonic()
+        self._may_wait = False  # a stepped (lockstep) cycle waits for a full pipe (see attach)
+        self._backlog: deque[list[Any]] = deque()  # [memoryview of a frame's unsent bytes, its records]
+        self._backlog_records = 0
+        self._last_send_s = time.monotonic()
+        self._send_lock = threading.Lock()  # one sender at a time: the cycle, or the back-channel thread
+        self._writer_gone = False
         self._closed = False
-        self._thread = threading.Thread(target=self._run, name=f"recorder-{folder.name}", daemon=True)
+        self._final: dict[str, Any] | None = None  # the writer's last report
+        self._writer_cpu_s = 0.0
+        self._make_files()
+        r_fd, self._w_fd = os.pipe()
+        self._grow_pipe(self._w_fd)
+        os.set_blocking(self._w_fd, False)
+        back_r, back_w = multiprocessing.Pipe(duplex=False)
+        self._back = back_r
+        config = {
+            "folder": str(folder),
+            "channel": channel,
+            "flush_period_s": flush_period_s,
+            "metadata": metadata,
+            "publish_interval_ns": round(1e9 / publish_rate_hz) if self._publishers else 0,
+        }
+        self._proc: Any = None
+        self._started = threading.Event()
+        self._thread = threading.Thread(
+            target=self._run,
+            args=(multiprocessing.connection.Connection(r_fd, writable=False), back_w, config),
+            name=f"recorder-{folder.name}",
+            daemon=True,
+        )
         self._thread.start()
 
-    def attach(self, link: Any, period_s: float | None = None) -> Callable[[], None]:
-        """Record every frame of ``link`` (a :class:`~dmadrive.canbus.CanLink`): both
-        directions and error frames. Returns the function that stops it.
+    def _make_files(self) -> None:
+        """Every file of the folder, the CSVs with their headers, before anything runs."""
+        for name, columns in (("cycles.csv", CYCLE_COLUMNS), ("force.csv", FORCE_COLUMNS)):
+            with (self.folder / name).open("w", encoding="utf-8", newline="") as f:
+                csv.writer(f).writerow(columns)
+        (self.folder / "can.log").open("w", encoding="ascii").close()
+        (self.folder / "events.jsonl").open("a", encoding="utf-8").close()
+        (self.folder / "trial.mcap").open("wb").close()  # the writer writes it from its start
 
-        ``period_s``: the cycle's period, s. On a real-time link it makes the writer work
-        only in the idle time after each COMMAND (see the module docstring); call this from
-        the cycle's thread, after its scheduling is set, so the writer can take the priority
-        just below it."""
-        self.yield_every = 0 if link.stepped else _YIELD_EVERY
-        self._backlog_limit = _BACKLOG_LIMIT if link.stepped else 0
-        if not link.stepped and period_s is not None and period_s > 0:
-            self._slice_s = _SLICE_SHARE * period_s
-            self._window_timeout_s = min(self.flush_period_s, 10 * period_s)
-            _fifo_below_caller(self._thread)
+    @staticmethod
+    def _grow_pipe(fd: int) -> None:
+        try:
+            import fcntl
+        except ImportError:  # not POSIX: the system's pipe size
+            return
+        setpipe = getattr(fcntl, "F_SETPIPE_SZ", None)  # Linux
+        if setpipe is None:
+            return
+        try:
+            fcntl.fcntl(fd, setpipe, PIPE_BYTES)
+        except OSError:  # above /proc/sys/fs/pipe-max-size for this user: the default (64 KiB) stays
+            pass
+
+    def wait_started(self, timeout_s: float) -> bool:
+        """Wait until the writer process runs (or failed to start); False on timeout. The
+        trial never needs to: what it records meanwhile waits in the pipe."""
+        return self._started.wait(timeout_s)
+
+    def attach(self, link: Any) -> Callable[[], None]:
+        """Record every frame of ``link`` (a :class:`~dmadrive.canbus.CanLink`): both
+        directions and error frames. Returns the function that stops it. On a stepped
+        (lockstep) link the cycle waits for a full pipe rather than drop (it has no deadline)."""
+        self._may_wait = bool(link.stepped)
         remove: Callable[[], None] = link.add_tap(self.tap)
         return remove
-
-    def _open(self, name: str, *, mode: str = "w", encoding: str = "utf-8") -> IO[str]:
-        f = (self.folder / name).open(
-            mode, encoding=encoding, newline="" if name.endswith(".csv") else "\n", buffering=_FILE_BUFFER_BYTES
-        )
-        self._files.append(f)
-        return f
 
     # ------------------------------------------------------------ producers (cycle thread)
 
     def _put(self, item: tuple[Any, ...]) -> None:
         q = self._q
-        if len(q) >= self._limit:
-            self.dropped += 1
-            return
         q.append(item)
         self.queued += 1
-        if self._backlog_limit and len(q) > self._backlog_limit:
-            self._catch_up()
-
-    def _catch_up(self) -> None:
-        # Lockstep only: the cycle runs on virtual time, as fast as the CPU allows, and
-        # would outrun the writer thread (which then flushes ever older data: a SIGKILL lost
-        # 1.1 s). A stepped cycle has no deadline to miss, so it writes the backlog itself
-        # (into the files' buffers; the thread still flushes them every period). Waiting for
-        # the thread instead cost more than the writing: sleeps, and GIL hand-overs.
-        self._last_catch_up_s = time.monotonic()  # the cycle is writing: the thread keeps off
-        if self._thread_waiting or not self._io_lock.acquire(blocking=False):
-            return  # the thread is writing, or about to flush: never starve it of the lock
-        try:
-            if self.error is None:
-                self.waited += 1
-                self._drain(math.inf)
-                # and flush on time too: the thread may not get the interpreter for a while
-                # (a free-running cycle holds it), and the 100 ms promise must not depend on it
-                if time.monotonic() - self._last_flush_s >= self.flush_period_s:
-                    self._flush()
-        except Exception as exc:
-            self.error = f"{type(exc).__name__}: {exc}"
-            log.exception("recording into %s failed", self.folder)
-        finally:
-            self._io_lock.release()
+        if len(q) >= BATCH_RECORDS:
+            self._try_send()
 
     def cycle(
         self,
@@ -330,21 +269,47 @@ class TrialRecorder:
         estimate_n: float,
     ) -> None:
         """One control cycle: the actuator's ``CycleResult``, the measurements the
-        controller used (``sun``/``ring``: held over a missing FEEDBACK), the torques it
-        chose for the next COMMAND (N·m), the link angle (rad) and speed (rad/s) and the
-        observer's estimate (N)."""
-        self._put((_CYCLE, time.time_ns(), res, sun, ring, tau, link_angle_rad, link_speed_rad_s, estimate_n))
+        controller used (``sun``/``ring``: None where it had none), the torques it chose for
+        the next COMMAND (N·m), the link angle (rad) and speed (rad/s) and the observer's
+        estimate (N)."""
+        timing = res.timing
+        cmd = res.command
+        self._put(
+            (
+                CYCLE,
+                time.time_ns(),
+                res.cycle,
+                _feedback(res.sun),
+                _feedback(res.ring),
+                None if cmd is None else (cmd.cycle, cmd.tau_sun_nm, cmd.tau_ring_nm, cmd.sent_s, cmd.sent),
+                timing.sync_s,
+                timing.feedback_s,
+                timing.command_s,
+                timing.latency_s,
+                timing.deadline_s,
+                timing.returned_s,
+                res.events,
+                *((_NAN, _NAN, _NAN) if sun is None else (sun.position_rad, sun.velocity_rad_s, sun.current_a)),
+                *((_NAN, _NAN, _NAN) if ring is None else (ring.position_rad, ring.velocity_rad_s, ring.current_a)),
+                tau[0],
+                tau[1],
+                link_angle_rad,
+                link_speed_rad_s,
+                estimate_n,
+            )
+        )
 
     def force(self, t_s: float, sample: Any) -> None:
         """One PRMS sample (``PrmsSample``) and its time on the cycle's clock, s."""
-        self._put((_FORCE, time.time_ns(), t_s, sample))
+        self._put((FORCE, time.time_ns(), t_s, sample.timestamp_us, sample.seq, sample.force_n))
 
     def tap(self, frame: can.Message, outgoing: bool) -> None:
         """A frame on the wire (for :meth:`CanLink.add_tap`). Its fields are copied now: the
-        sender may reuse the message object."""
+        sender may reuse the message object. The host's own frame (its COMMAND) ends its
+        cycle's work: the moment to send a batch that is due."""
         self._put(
             (
-                _FRAME,
+                FRAME,
                 time.time_ns(),
                 outgoing,
                 frame.timestamp,
@@ -359,267 +324,216 @@ class TrialRecorder:
                 bytes(frame.data),
             )
         )
-        if outgoing and self._slice_s:
-            # the host has sent its frame and will wait for the next SYNC: the writer's turn
-            self._window_open_s = time.monotonic()
-            if self._want_window:
-                self._window.set()
+        if outgoing and time.monotonic() - self._last_send_s >= BATCH_PERIOD_S:
+            self._try_send()
 
     def event(self, kind: str, data: dict[str, Any]) -> None:
         """A trial event (``kind``, and its fields; ``t_s`` on the cycle's clock if known)."""
-        self._put((_EVENT, time.time_ns(), kind, dict(data)))
+        self._put((EVENT, time.time_ns(), kind, dict(data)))
 
-    # ------------------------------------------------------------ the writer thread
+    # ------------------------------------------------------------ sending
 
-    def _run(self) -> None:
-        backlog = False
-        while True:
-            # Wait a period, unless the last round left a backlog: then write on at once.
-            stopping = self._stop.is_set() if backlog else self._stop.wait(self.flush_period_s)
-            if self._backlog_limit and not stopping and time.monotonic() - self._last_catch_up_s < self.flush_period_s:
-                # Lockstep: the cycle writes and flushes its backlog itself (_catch_up) and is
-                # doing so; a thread fighting it for the interpreter only slows both down (it
-                # fell a second behind). The thread takes over when the cycle stops writing.
-                backlog = False
-                continue
+    def _try_send(self) -> None:
+        if self._send_lock.acquire(blocking=False):  # else the other sender is at it: never wait
             try:
-                # Python locks are not fair: a producer taking the lock every 64 tuples would
-                # keep the thread from ever flushing (data then left only when a 1 MiB
-                # buffer filled: a SIGKILL lost 1.1 s). The flag makes the producer step back.
-                self._thread_waiting = True
-                with self._io_lock:
-                    self._thread_waiting = False
-                    if self.error is None:
-                        if self._slice_s and not stopping:
-                            self._drain_in_windows(time.monotonic() + self.flush_period_s)
-                        else:
-                            self._drain(time.monotonic() + self.flush_period_s)
-                        self._flush()
-                    else:
-                        self._q.clear()
-            except Exception as exc:  # a full disk, a closed file: recording stops, the trial goes on
-                self.error = f"{type(exc).__name__}: {exc}"
-                log.exception("recording into %s failed", self.folder)
-            backlog = bool(self._q)
-            if stopping and not backlog:
-                self.writer_cpu_s = time.thread_time()
-                return
+                self._send(WAIT_LIMIT_S if self._may_wait else 0.0)
+            finally:
+                self._send_lock.release()
 
-    def _wait_window(self) -> float:
-        """Wait for the next COMMAND; the end of the slice it opens (monotonic s). No
-        COMMAND for ten cycles (no cycle is running): a whole flush period to write in."""
-        self._window.clear()
-        self._want_window = True
-        opened = self._window.wait(self._window_timeout_s)
-        self._want_window = False
-        if not opened:
-            return time.monotonic() + self.flush_period_s
-        return self._window_open_s + self._slice_s
-
-    def _drain_in_windows(self, round_end: float) -> None:
-        """Real time: write the queue in the cycle's idle windows until it is empty, the
-        round ends (``round_end``, monotonic s) or the recorder stops."""
-        while self._q and not self._stop.is_set():
-            end = min(self._wait_window(), round_end)
-            if time.monotonic() < end:  # woken too late for this window: wait for the next
-                self.windows += 1
-                self._drain(end, check_every=1)
-            if time.monotonic() >= round_end:
-                return
-
-    def _drain(self, deadline: float, check_every: int = 64) -> None:
-        """Write what was queued when the round began, or until ``deadline``
-        (monotonic s), whichever comes first: the producers keep appending meanwhile,
-        and a round must end in a flush however fast they are."""
+    def _send(self, wait_s: float, *, final: bool = False) -> None:
+        """The queue as one batch into the backlog, and the backlog into the pipe (caller
+        holds the send lock). ``wait_s`` > 0: wait that long at most for the backlog to be
+        all in the pipe (lockstep, close). ``final``: the last batch, never dropped."""
+        self._last_send_s = time.monotonic()
         q = self._q
-        every = self.yield_every if self.yield_every > 0 else 1 << 62
-        for n in range(1, len(q) + 1):
-            item = q.popleft()
-            kind = item[0]
-            if kind == _CYCLE:
-                self._write_cycle(item)
-            elif kind == _FORCE:
-                self._write_force(item)
-            elif kind == _FRAME:
-                self._write_frame(item)
-            else:
-                self._write_event(item[1], item[2], item[3], None)
-            if n % every == 0:
-                os.sched_yield()  # hand the GIL to the cycle if it waits for it (no timer, unlike sleep(0))
-            if n % check_every == 0 and time.monotonic() >= deadline:
+        n = len(q)
+        if n:
+            popleft = q.popleft
+            batch = [popleft() for _ in range(n)]
+            if self._writer_gone:
+                self.dropped += n - final  # (CLOSE is no record)
                 return
+            if not final and not wait_s and self._backlog_records + n > self._limit:
+                self.dropped += n  # the pipe is full and so is the backlog: drop, never wait
+                return
+            self._backlog.append([memoryview(encode_batch(batch)), n])
+            self._backlog_records += n
+            self.batches += 1
+        self._pump()
+        if wait_s > 0 and self._backlog:
+            self._wait_for_pipe(wait_s)
 
-    def _flush(self) -> None:
-        for f in self._files:
-            f.flush()
-        self._mcap.flush()
-        self._last_flush_s = time.monotonic()
-
-    def _message(self, topic: str, log_ns: int, pub_ns: int, data: bytes) -> None:
-        self._mcap.write(topic, log_ns, pub_ns, data)
-        for publish in self._publishers:
+    def _pump(self) -> None:
+        """Write the backlog into the pipe until it is empty or the pipe is full."""
+        backlog = self._backlog
+        while backlog:
+            entry = backlog[0]
+            view = entry[0]
             try:
-                publish(topic, log_ns, pub_ns, data)
-            except Exception:  # a telemetry problem never stops the recording
-                log.exception("publisher %r failed", publish)
-                self._publishers.remove(publish)
-                break
+                written = os.write(self._w_fd, view)
+            except BlockingIOError:
+                return
+            except OSError as exc:  # EPIPE: the writer process is gone
+                self._lost_writer(f"{type(exc).__name__}: {exc}")
+                return
+            if written < len(view):
+                entry[0] = view[written:]
+                continue
+            backlog.popleft()
+            self._backlog_records -= entry[1]
 
-    # The bodies are JSON built by f-strings: json.dumps of a dict costs about three times
-    # as much, and this runs about ten times per cycle. _j gives repr (valid JSON for a
-    # finite float) or null.
+    def _wait_for_pipe(self, limit_s: float) -> None:
+        """Lockstep (and close): wait until the backlog is in the pipe, at most ``limit_s``."""
+        self.waits += 1
+        deadline = time.monotonic() + limit_s
+        while self._backlog and not self._writer_gone:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                if self._may_wait:
+                    self._may_wait = False
+                    log.warning(
+                        "the recording writer took no data for %.0f s: the cycle no longer waits for it "
+                        "(what does not fit is dropped and counted)",
+                        limit_s,
+                    )
+                return
+            select.select([], [self._w_fd], [], min(left, 0.5))
+            self._pump()
 
-    def _write_cycle(self, item: tuple[Any, ...]) -> None:
-        _, wall_ns, res, sun, ring, tau, theta, omega, est = item
-        timing = res.timing
-        t = timing.sync_s
-        self._cycles.writerow(
-            (
-                f"{t:.6f}",
-                res.cycle,
-                *_measured(sun),
-                *_measured(ring),
-                tau[0],
-                tau[1],
-                theta,
-                omega,
-                f"{est:.3f}",
-                len(res.events),
+    def _lost_writer(self, why: str) -> None:
+        """The writer process is gone: say so; what is held here, and all after it, is dropped."""
+        if self._writer_gone:
+            return
+        self._writer_gone = True
+        code = self._proc.exitcode if self._proc is not None else None
+        self.dropped += self._backlog_records
+        self._backlog.clear()
+        self._backlog_records = 0
+        if self.error is None:
+            self.error = (
+                f"the recording writer process ended during the trial (exit code {code}; {why}): "
+                "the run folder ends there, every record after it is dropped"
             )
-        )
-        self.rows["cycles"] += 1
-        log_ns = self._last_ns = _ns(t, self._last_ns)
-        cycle = res.cycle
-        message = self._message
-        for topic, fb in (("/sun/feedback", res.sun), ("/ring/feedback", res.ring)):
-            if fb is not None:
-                pos, vel, cur, rec = fb.position_rad, fb.velocity_rad_s, fb.current_a, fb.received_s
-                total = pos + vel + cur + rec
-                if total - total != 0.0:
-                    pos, vel, cur, rec = _finite_or_null(pos, vel, cur, rec)
-                message(
-                    topic, log_ns, wall_ns, (_FEEDBACK_BODY % (fb.cycle, pos, vel, cur, int(fb.status), rec)).encode()
-                )
-        cmd = res.command
-        if cmd is not None:
-            sun_nm, ring_nm = cmd.tau_sun_nm, cmd.tau_ring_nm
-            total = sun_nm + ring_nm
-            if total - total != 0.0:
-                sun_nm, ring_nm = _finite_or_null(sun_nm, ring_nm)
-            message(
-                "/command",
-                _ns(cmd.sent_s, log_ns),
-                wall_ns,
-                (_COMMAND_BODY % (cmd.cycle, sun_nm, ring_nm, "true" if cmd.sent else "false")).encode(),
-            )
-        obs = (est, tau[0], tau[1], theta, omega)
-        total = est + tau[0] + tau[1] + theta + omega
-        if total - total != 0.0:
-            obs = _finite_or_null(*obs)
-        message("/observer", log_ns, wall_ns, (_OBSERVER_BODY % (cycle, *obs)).encode())
-        times = (t, timing.feedback_s, timing.command_s, timing.latency_s, timing.deadline_s, timing.returned_s)
-        total = t + timing.feedback_s + timing.command_s + timing.latency_s + timing.deadline_s + timing.returned_s
-        if total - total != 0.0:
-            times = _finite_or_null(*times)
-        message("/cycle/timing", log_ns, wall_ns, (_TIMING_BODY % (cycle, *times, len(res.events))).encode())
-        for ev in res.events:
-            fields = _event_fields(ev)
-            self._write_event(wall_ns, type(ev).__name__, {"t_s": t, "cycle": cycle, **fields}, "warning")
+        log.error("%s: %s", self.folder, self.error)
 
-    def _write_force(self, item: tuple[Any, ...]) -> None:
-        _, wall_ns, t, s = item
-        device_t_s = s.timestamp_us * 1e-6
-        self._force.writerow((f"{t:.6f}", f"{device_t_s:.6f}", f"{s.force_n:.4f}", s.seq))
-        self.rows["force"] += 1
-        self._message(
-            "/prms/force",
-            s.timestamp_us * 1000,
-            wall_ns,
-            (f'{{"force_n":{_j(s.force_n)},"seq":{s.seq},"device_t_s":{device_t_s!r},"host_t_s":{_j(t)}}}').encode(),
-        )
+    # ------------------------------------------------------------ the back-channel thread
 
-    def _write_frame(self, item: tuple[Any, ...]) -> None:
-        _, wall_ns, outgoing, ts, can_id, ext, err, rtr, fd, brs, esi, dlc, data = item
-        hex_data = data.hex()
-        line = None
-        if not (ext or err or rtr or fd) and 0 <= can_id <= 0x7FF and ts >= 0.0:
-            # Every frame of a trial is a classical 11-bit data frame: its candump line
-            # here, as format_candump_fields writes it (a test compares the two), without
-            # its eleven-argument call and second hex() (4 frames a cycle).
-            seconds, micros = divmod(round(ts * 1_000_000), 1_000_000)
-            line = f"({seconds:010d}.{micros:06d}) {self.channel} {can_id:03X}#{hex_data.upper()}\n"
+    def _run(self, data: Any, back_w: Any, config: dict[str, Any]) -> None:
+        """Start the writer (off the trial's path), then read its reports; between them, send
+        a batch that is due when the cycle has not (a stalled or finished cycle)."""
         try:
-            self._can.write(
-                line or format_candump_fields(ts, can_id, ext, err, rtr, fd, brs, esi, dlc, data, self.channel)
+            proc = _context().Process(
+                target=_writer_main, args=(data, back_w, config), name=f"recorder-{self.folder.name}"
             )
-        except ValueError:  # a frame candump cannot print (a negative time): MCAP still has it
-            pass
-        self.rows["frames"] += 1
-        self._message(
-            "/can/tx" if outgoing else "/can/rx",
-            _ns(ts, self._last_ns),
-            wall_ns,
-            (
-                f'{{"id":{can_id},"extended":{_TF[ext]},"error":{_TF[err]},"remote":{_TF[rtr]},'
-                f'"fd":{_TF[fd]},"dlc":{dlc},"data":"{hex_data}"}}'
-            ).encode(),
-        )
+            proc.start()
+            # Not one of multiprocessing's children: its exit handler would join it before this
+            # process's pipe closed (a hang); close() joins it, and a process that ends without
+            # close() ends the writer's input by ending.
+            getattr(multiprocessing.process, "_children", set()).discard(proc)
+            self._proc = proc
+        except Exception as exc:
+            self.error = f"the recording writer process did not start: {type(exc).__name__}: {exc}"
+            log.error("%s: %s", self.folder, self.error)
+            return
+        finally:
+            data.close()  # the child has its own copies now (or never will): EOF is the writer's end
+            back_w.close()
+            self._started.set()
+        back = self._back
+        try:
+            while True:
+                if back.poll(BATCH_PERIOD_S * 2):
+                    try:
+                        message = pickle.loads(back.recv_bytes())
+                    except (EOFError, OSError):
+                        break
+                    self._on_report(message)
+                    if message[0] == "stats":
+                        break
+                elif self._q and time.monotonic() - self._last_send_s >= BATCH_PERIOD_S and not self._closed:
+                    self._try_send()
+        finally:
+            if self._final is None and not self._closed:
+                with self._send_lock:
+                    self._lost_writer("its reports ended")
 
-    def _write_event(self, wall_ns: int, kind: str, data: dict[str, Any], level: str | None) -> None:
-        body = _jsonable({"kind": kind, **data})
-        self._events.write(json.dumps(body) + "\n")
-        self.rows["events"] += 1
-        t = data.get("t_s")
-        log_ns = _ns(t, self._last_ns) if isinstance(t, (int, float)) else self._last_ns
-        detail = ", ".join(f"{k}={v}" for k, v in body.items() if k != "kind")
-        self._message(
-            "/events",
-            log_ns,
-            wall_ns,
-            encode(
-                {
-                    "timestamp": {"sec": log_ns // 1_000_000_000, "nsec": log_ns % 1_000_000_000},
-                    "level": LOG_LEVEL[level or _EVENT_LEVEL.get(kind, "info")],
-                    "message": f"{kind}: {detail}" if detail else kind,
-                    "name": "dmadrive",
-                    "file": "",
-                    "line": 0,
-                }
-            ),
-        )
+    def _on_report(self, message: tuple[Any, ...]) -> None:
+        what = message[0]
+        if what == "publish":
+            for item in message[1]:
+                for publish in list(self._publishers):
+                    try:
+                        publish(*item)
+                    except Exception:  # a telemetry problem never stops the recording
+                        log.exception("publisher %r failed", publish)
+                        self._publishers.remove(publish)
+        elif what == "error":
+            self.error = self.error or message[1]
+            log.error("recording into %s failed: %s", self.folder, message[1])
+        elif what == "stats":
+            self._final = dict(message[1])
+            self._writer_cpu_s = float(self._final.pop("writer_cpu_s", 0.0) or 0.0)
+            if self._final.get("error") and self.error is None:
+                self.error = self._final["error"]
 
     # ------------------------------------------------------------ closing
 
+    def _end_input(self) -> None:
+        """Close the pipe (the writer's end of input); idempotent."""
+        fd, self._w_fd = self._w_fd, -1
+        if fd >= 0:
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
     def close(self) -> dict[str, Any]:
-        """Write everything queued, finish the MCAP (summary) and close the files.
-        Idempotent; returns :meth:`stats`."""
+        """Send what is left and ``CLOSE``, wait for the writer to finish (``trial.mcap``'s
+        summary, every file closed), at most ``close_timeout_s``. Idempotent; returns
+        :meth:`stats`."""
         if self._closed:
             return self.stats()
         self._closed = True
-        if self.dropped:
-            self._q.append((_EVENT, time.time_ns(), "recording_queue_full", {"dropped": self.dropped}))
-        self._stop.set()
-        if self._thread is not threading.current_thread():
-            self._thread.join()
-        try:
-            self._mcap.close()
-        except Exception as exc:
-            self.error = self.error or f"{type(exc).__name__}: {exc}"
-        for f in self._files:
-            try:
-                f.close()
-            except Exception as exc:
-                self.error = self.error or f"{type(exc).__name__}: {exc}"
+        deadline = time.monotonic() + self.close_timeout_s
+        self._started.wait(self.close_timeout_s)
+        with self._send_lock:
+            if self.dropped:
+                self._q.append((EVENT, time.time_ns(), "recording_queue_full", {"dropped": self.dropped}))
+            self._q.append((CLOSE,))
+            if self._w_fd >= 0:
+                self._send(max(1e-3, deadline - time.monotonic()), final=True)
+        self._end_input()
+        self._thread.join(max(0.0, deadline - time.monotonic()))
+        proc = self._proc
+        if proc is not None:
+            proc.join(max(0.0, deadline - time.monotonic()))
+            if proc.exitcode is None:
+                proc.kill()
+                proc.join(5.0)
+                self.error = self.error or (
+                    f"the recording writer did not finish within {self.close_timeout_s:g} s and was killed: "
+                    "the end of the recording may be missing, trial.mcap may lack its summary"
+                )
+                log.error("%s: %s", self.folder, self.error)
+            elif self._final is None and self.error is None:
+                self.error = f"the recording writer process ended without its report (exit code {proc.exitcode})"
+        self._back.close()
         return self.stats()
 
     def stats(self) -> dict[str, Any]:
-        """What was recorded: rows per stream, MCAP messages, tuples dropped, the error."""
+        """What was recorded: rows per stream and MCAP messages (the writer's report, at
+        close), records queued and dropped, batches sent, the writer's CPU time, the error."""
+        final = self._final or {}
         return {
-            **self.rows,
-            "mcap_messages": self._mcap.messages,
+            "cycles": final.get("cycles", 0),
+            "force": final.get("force", 0),
+            "frames": final.get("frames", 0),
+            "events": final.get("events", 0),
+            "mcap_messages": final.get("mcap_messages", 0),
             "queued": self.queued,
             "dropped": self.dropped,
-            "producer_writes": self.waited,
-            "writer_cpu_s": round(self.writer_cpu_s, 4),
+            "batches": self.batches,
+            "producer_waits": self.waits,
+            "writer_cpu_s": round(self._writer_cpu_s, 4),
             "error": self.error,
         }

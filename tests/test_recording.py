@@ -14,6 +14,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 from types import SimpleNamespace
@@ -176,6 +177,7 @@ def _sample(i: int) -> PrmsSample:
 def test_streams_are_flushed_by_time_without_new_rows(tmp_path: Path) -> None:
     rec = TrialRecorder(tmp_path)
     try:
+        assert rec.wait_started(60)  # the promise is the running writer's (its start is off the trial's path)
         t0 = time.monotonic()
         rec.force(0.001, _sample(1))
         rec.event("phase", {"t_s": 0.001, "name": "approach"})
@@ -195,17 +197,163 @@ def test_streams_are_flushed_by_time_without_new_rows(tmp_path: Path) -> None:
     assert read_mcap(tmp_path / "trial.mcap").complete
 
 
-def test_a_full_queue_is_counted_not_waited_for(tmp_path: Path) -> None:
-    rec = TrialRecorder(tmp_path, flush_period_s=30.0, queue_limit=3)  # a writer that never comes
-    t0 = time.perf_counter()
-    for i in range(10):
-        rec.force(i * 0.001, _sample(i))
-    assert time.perf_counter() - t0 < 0.05  # the producer never waits
-    assert rec.dropped == 7
+def _stopped(rec: TrialRecorder) -> int:
+    """The writer's pid, once it runs, stopped (SIGSTOP): a writer that takes nothing."""
+    assert rec.wait_started(60) and rec._proc is not None
+    pid = rec._proc.pid
+    os.kill(pid, signal.SIGSTOP)
+    return pid
+
+
+def test_a_full_pipe_is_counted_not_waited_for(tmp_path: Path) -> None:
+    rec = TrialRecorder(tmp_path, queue_limit=2_000)  # not attached: a real-time producer
+    pid = _stopped(rec)
+    n = 60_000  # well over the pipe (1 MiB) and the backlog (2 000 records)
+    try:
+        slowest = 0.0
+        for i in range(n):
+            t0 = time.perf_counter()
+            rec.force(i * 0.001, _sample(i))
+            slowest = max(slowest, time.perf_counter() - t0)
+    finally:
+        os.kill(pid, signal.SIGCONT)
+    print(f"slowest producer call {slowest * 1e3:.2f} ms; {rec.dropped} of {n} dropped")
+    assert slowest < 0.5  # a blocking write would never return: the writer is stopped
+    assert rec.dropped > 0
     stats = rec.close()
-    assert stats["dropped"] == 7 and stats["force"] == 3
+    assert stats["error"] is None
+    assert stats["dropped"] == rec.dropped and stats["force"] + stats["dropped"] == n
+    assert len(read_csv(tmp_path / "force.csv")["force_n"]) == stats["force"]
     events = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
-    assert events == [{"kind": "recording_queue_full", "dropped": 7}]
+    assert events == [{"kind": "recording_queue_full", "dropped": stats["dropped"]}]
+
+
+class _Link:
+    """What :meth:`TrialRecorder.attach` reads of a :class:`CanLink`."""
+
+    def __init__(self, stepped: bool) -> None:
+        self.stepped = stepped
+
+    def add_tap(self, tap: object) -> object:
+        return lambda: None
+
+
+def test_in_lockstep_a_full_pipe_is_waited_for_and_nothing_dropped(tmp_path: Path) -> None:
+    rec = TrialRecorder(tmp_path, queue_limit=2_000)
+    rec.attach(_Link(stepped=True))  # virtual time: no deadline to miss, so the cycle waits
+    pid = _stopped(rec)
+    resume = threading.Timer(0.5, os.kill, (pid, signal.SIGCONT))
+    resume.start()
+    n = 60_000
+    t0 = time.perf_counter()
+    for i in range(n):
+        rec.force(i * 0.001, _sample(i))
+    waited_s = time.perf_counter() - t0
+    resume.join()
+    stats = rec.close()
+    print(f"{n} records in {waited_s:.2f} s with the writer stopped for the first 0.5 s; {stats}")
+    assert waited_s >= 0.3 and stats["producer_waits"] > 0
+    assert stats["dropped"] == 0 and stats["force"] == n and stats["error"] is None
+
+
+def test_the_writer_is_another_process_deaf_to_the_trials_signals(tmp_path: Path) -> None:
+    rec = TrialRecorder(tmp_path)
+    assert rec.wait_started(60) and rec._proc is not None
+    pid = rec._proc.pid
+    assert pid != os.getpid()
+    rec.force(0.001, _sample(1))
+    time.sleep(0.2)  # it has set itself up by now
+    assert os.getsid(pid) != os.getsid(0)  # not in the trial's session: a Ctrl-C to the group passes it by
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        os.kill(pid, sig)
+    rec.force(0.002, _sample(2))
+    time.sleep(0.2)
+    assert rec._proc.exitcode is None  # still running
+    stats = rec.close()
+    assert stats["error"] is None and stats["force"] == 2
+    assert rec._proc.exitcode == 0
+    assert read_mcap(tmp_path / "trial.mcap").complete
+
+
+def test_a_writer_that_dies_is_said_and_counted_and_the_producer_goes_on(tmp_path: Path) -> None:
+    rec = TrialRecorder(tmp_path)
+    assert rec.wait_started(60) and rec._proc is not None
+    for i in range(100):
+        rec.force(i * 0.001, _sample(i))
+    time.sleep(0.3)  # sent and written
+    os.kill(rec._proc.pid, signal.SIGKILL)
+    rec._proc.join(10)
+    t0 = time.perf_counter()
+    for i in range(100, 5_100):
+        rec.force(i * 0.001, _sample(i))
+        if i % 100 == 0:
+            time.sleep(0.001)  # batches go out by time as well as by count
+    assert time.perf_counter() - t0 < 5.0
+    stats = rec.close()
+    print(stats)
+    assert stats["error"] is not None and "writer process ended" in stats["error"]
+    assert stats["dropped"] >= 5_000  # every record after the death at least
+    assert len(read_csv(tmp_path / "force.csv")["force_n"]) == 100  # what it wrote before stays
+
+
+def test_a_writer_that_hangs_at_close_is_killed_and_said(tmp_path: Path) -> None:
+    rec = TrialRecorder(tmp_path, close_timeout_s=1.0)
+    rec.force(0.001, _sample(1))
+    _stopped(rec)
+    t0 = time.monotonic()
+    stats = rec.close()
+    took = time.monotonic() - t0
+    print(f"close took {took:.2f} s: {stats['error']}")
+    assert took < 10.0
+    assert stats["error"] is not None and "did not finish within 1 s" in stats["error"]
+
+
+_KILLED_PRODUCER = textwrap.dedent("""
+    import sys, time
+    from pathlib import Path
+    from dmadrive.prms import PrmsSample
+    from dmadrive.recording import TrialRecorder
+
+    if __name__ == "__main__":
+        rec = TrialRecorder(Path(sys.argv[1]))
+        assert rec.wait_started(60)
+        n = int(sys.argv[2])
+        for i in range(n):
+            rec.force(i * 0.001, PrmsSample(timestamp_us=1000 * i, seq=i, force_n=0.5 * i, raw=i, status=0))
+        time.sleep(0.2)  # the batch goes out by time (the backstop), the writer may still be at it
+        print(rec._proc.pid, flush=True)
+        time.sleep(60)
+""")
+
+
+def test_when_the_trials_process_is_killed_the_writer_writes_what_it_got_and_exits(tmp_path: Path) -> None:
+    script = tmp_path / "producer.py"
+    script.write_text(_KILLED_PRODUCER)
+    folder = tmp_path / "run"
+    folder.mkdir()
+    n = 20_000
+    proc = subprocess.Popen([sys.executable, str(script), str(folder), str(n)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None
+        writer_pid = int(proc.stdout.readline())
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(30)
+        t_kill = time.monotonic()
+        while time.monotonic() - t_kill < 5.0:
+            try:
+                os.kill(writer_pid, 0)
+            except ProcessLookupError:
+                break
+            time.sleep(0.01)
+        gone_after_s = time.monotonic() - t_kill
+    finally:
+        proc.kill()
+        proc.wait()
+    print(f"writer gone {gone_after_s:.2f} s after its trial's process")
+    assert gone_after_s < 2.0  # EOF, flush, exit: it does not outlive its trial for long
+    assert len(read_csv(folder / "force.csv")["force_n"]) == n  # all it received, written
+    content = read_mcap(folder / "trial.mcap")
+    assert not content.complete and len(content.messages) == n  # a killed trial's: recover makes it whole
 
 
 def test_unmeasured_values_are_json_null_never_nan(tmp_path: Path) -> None:
@@ -313,73 +461,3 @@ def test_sigkill_mid_trial_keeps_data_to_the_last_flush_and_recover_makes_it_who
         cwd=ROOT,
     )
     assert again.returncode == 0 and "nothing to recover" in again.stdout
-
-
-# ------------------------------------------------------------------ real time: the cycle's idle windows
-
-
-class _RealtimeLink:
-    """What :meth:`TrialRecorder.attach` reads of a real-time :class:`CanLink`."""
-
-    stepped = False
-
-    def add_tap(self, tap: object) -> object:
-        return lambda: None
-
-
-def _command() -> can.Message:
-    return can.Message(arbitration_id=COMMAND_ID, data=bytes(8), is_extended_id=False)
-
-
-def test_in_real_time_the_writer_writes_only_in_the_window_after_a_command(tmp_path: Path) -> None:
-    period_s = 0.04  # a slow cycle, so that a window (0.4 x 40 ms) and the gap after it are far apart
-    rec = TrialRecorder(tmp_path)
-    rec.attach(_RealtimeLink(), period_s=period_s)
-    written: list[float] = []
-    write_force = rec._write_force
-
-    def timed(item: tuple[object, ...]) -> None:
-        written.append(time.monotonic())
-        write_force(item)
-
-    rec._write_force = timed  # type: ignore[method-assign]
-    opened: list[float] = []
-    try:
-        for k in range(12):
-            for i in range(40):  # the cycle's data: more than one window can hold on a slow machine
-                rec.force((k * 40 + i) * 0.001, _sample(k * 40 + i))
-            opened.append(time.monotonic())
-            rec.tap(_command(), True)
-            time.sleep(period_s)
-        during = len(written)
-    finally:
-        stats = rec.close()
-    assert stats["force"] == 12 * 40 and stats["error"] is None  # all of it, by close at the latest
-    assert during > 0 and rec.windows > 0  # the writer wrote while the cycle ran
-    slice_s = 0.4 * period_s
-    late = []
-    for t in written[:during]:
-        last_open = max((o for o in opened if o <= t), default=None)
-        # none before the first COMMAND, none after its window (a few ms for a preempted writer)
-        if last_open is None or t > last_open + slice_s + 0.005:
-            late.append(None if last_open is None else round((t - last_open) * 1e3, 1))
-    print(f"{during} of {stats['force']} rows written during the cycles, in {rec.windows} windows")
-    assert late == [], f"rows written outside a window (ms after its COMMAND): {late}"
-
-
-def test_in_real_time_without_commands_the_writer_still_flushes_in_time(tmp_path: Path) -> None:
-    rec = TrialRecorder(tmp_path)
-    rec.attach(_RealtimeLink(), period_s=0.001)  # the cycle has not started (or has stalled)
-    try:
-        t0 = time.monotonic()
-        rec.force(0.001, _sample(1))
-        seen_after = None
-        while time.monotonic() - t0 < 1.0:
-            if len(read_csv(tmp_path / "force.csv").get("force_n", [])) == 1:
-                seen_after = time.monotonic() - t0
-                break
-            time.sleep(0.005)
-        print(f"on disk {seen_after} s after the last row")
-        assert seen_after is not None and seen_after <= 0.1
-    finally:
-        rec.close()

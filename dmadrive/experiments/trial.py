@@ -174,6 +174,7 @@ async def run_trial(
         run.path,
         metadata={"trial": spec.name, "started_at": run.started_at.isoformat()},
         publishers=live_publishers(cfg),
+        publish_rate_hz=cfg.telemetry.rate_hz,
     )
     run.attach(rec)  # every file of the folder exists now; run.finish closes it
     status, reason = "completed", None
@@ -211,7 +212,7 @@ async def run_trial(
     try:
         async with backend:
             assert backend.link is not None
-            remove_tap = rec.attach(backend.link, period_s=spec.period_s)  # both directions, error frames
+            remove_tap = rec.attach(backend.link)  # both directions, error frames
             force_task = asyncio.create_task(_read_force(backend, trace, rec))
             async with backend.actuator() as act:
                 res = act.last
@@ -255,7 +256,7 @@ async def run_trial(
                         cycle_t.append(t)
                         link_speed.append(omega)
                     # Written before the abort checks: the cycle that showed the fault is in the record.
-                    rec.cycle(res, sun, ring, tau, theta, omega, est)  # queued; a thread writes it
+                    rec.cycle(res, sun, ring, tau, theta, omega, est)  # queued; the writer process writes it
                     for ev in res.events:
                         name = type(ev).__name__
                         event_counts[name] = event_counts.get(name, 0) + 1

@@ -1,0 +1,55 @@
+"""What the trial's recorder sends its writer process: record layouts and framing. Sans-IO.
+
+The cycle's process (:class:`~dmadrive.recording.TrialRecorder`) turns each thing it
+records into one flat tuple of plain values (ints, floats, bools, bytes, None: about a
+microsecond to pickle, against tens for the driver's dataclasses), gathers them, and sends
+a batch as one frame: a 4-byte big-endian length, then ``pickle.dumps(list_of_records)``
+(the framing of :meth:`multiprocessing.connection.Connection.send_bytes`, so the writer
+reads it with ``recv_bytes``). The writer (:mod:`dmadrive.recording_writer`) formats and
+writes them. The first element of each record is its kind:
+
+``CYCLE``  ``(CYCLE, wall_ns, cycle, sun_fb, ring_fb, command, sync_s, feedback_s,
+command_s, latency_s, deadline_s, returned_s, events, sun_pos_rad, sun_vel_rad_s,
+sun_current_a, ring_pos_rad, ring_vel_rad_s, ring_current_a, tau_sun_nm, tau_ring_nm,
+link_angle_rad, link_speed_rad_s, estimate_n)``: ``sun_fb``/``ring_fb`` are None (that
+FEEDBACK is missing) or ``(cycle, position_rad, velocity_rad_s, current_a, status,
+received_s)``; ``command`` None or ``(cycle, tau_sun_nm, tau_ring_nm, sent_s, sent)``;
+``events`` the cycle's event objects (a tuple, nearly always empty); the six measured
+values are what the controller used (NaN where it had none). Times in s, torques in N·m.
+
+``FORCE``  ``(FORCE, wall_ns, t_s, timestamp_us, seq, force_n)``: one PRMS sample, ``t_s``
+on the cycle's clock, ``timestamp_us`` the device's own.
+
+``FRAME``  ``(FRAME, wall_ns, outgoing, timestamp_s, arbitration_id, is_extended_id,
+is_error_frame, is_remote_frame, is_fd, bitrate_switch, error_state_indicator, dlc,
+data)``: one frame on the wire, either direction.
+
+``EVENT``  ``(EVENT, wall_ns, kind, data)``: a trial event and its fields.
+
+``CLOSE``  ``(CLOSE,)``: the last record of a trial that ended cleanly; the writer then
+finishes ``trial.mcap`` (summary and index). A writer whose input ends without it (the
+trial's process was killed) writes everything it received and leaves ``trial.mcap``
+without its summary, as a killed trial's: ``dmadrive runs recover`` makes it whole.
+
+``wall_ns`` is the host's wall clock (``time.time_ns()``) when the cycle handed the
+record over: the MCAP ``publish_time``.
+"""
+
+from __future__ import annotations
+
+import pickle
+import struct
+from typing import Any
+
+__all__ = ["CLOSE", "CYCLE", "EVENT", "FORCE", "FRAME", "HEADER", "encode_batch"]
+
+CYCLE, FORCE, FRAME, EVENT, CLOSE = range(5)
+
+#: a frame's length prefix, as multiprocessing's Connection.send_bytes writes it
+HEADER = struct.Struct("!i")
+
+
+def encode_batch(records: list[tuple[Any, ...]]) -> bytes:
+    """One frame: the length prefix and the pickled list of records."""
+    payload = pickle.dumps(records, protocol=pickle.HIGHEST_PROTOCOL)
+    return HEADER.pack(len(payload)) + payload
