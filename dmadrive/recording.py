@@ -44,11 +44,11 @@ Every exit path keeps what was recorded:
   channel ends): :attr:`TrialRecorder.error` says so, every record after it is counted in
   ``dropped``, both go into ``status.json``'s ``recording``; the trial itself goes on.
 
-The writer process is forked from a ``forkserver`` that has imported the writer's modules
-(the first trial of a process starts that server, about half a second of CPU on the other
-core; each trial after it forks in a few ms), in a thread, so the trial's bring-up never
-waits for it: records written meanwhile wait in the pipe. Where the system has no
-forkserver, ``spawn``. Never a plain fork of the trial's process, which has threads.
+The writer process is forked by a helper process (:mod:`dmadrive.recording_spawner`) that
+has imported the writer's modules: the first trial of a process starts it (about half a
+second of CPU, on the other core), each trial after it forks its writer in a few ms, and
+the request is made from a thread, so the trial's bring-up never waits for it: what it
+records meanwhile waits in the pipe. Never a fork of the trial's process, which has threads.
 
 Live telemetry (``publishers``): the writer keeps about ``publish_rate_hz`` messages per
 topic (the telemetry's decimation) and sends them back; a thread here hands them on.
@@ -65,10 +65,10 @@ import logging
 import math
 import multiprocessing
 import multiprocessing.connection
-import multiprocessing.process
 import os
 import pickle
 import select
+import signal
 import threading
 import time
 from collections import deque
@@ -78,8 +78,8 @@ from typing import Any
 
 import can
 
+from .recording_spawner import start_writer
 from .recording_wire import CLOSE, CYCLE, EVENT, FORCE, FRAME, encode_batch
-from .recording_writer import main as _writer_main
 
 log = logging.getLogger(__name__)
 
@@ -99,8 +99,6 @@ PIPE_BYTES = 1 << 20
 WAIT_LIMIT_S = 5.0
 #: the longest close() waits for the writer to finish, s
 CLOSE_TIMEOUT_S = 30.0
-#: the modules the writer needs, imported once by the fork server
-_PRELOAD = ["dmadrive.recording_writer", "dmadrive.events"]
 
 CYCLE_COLUMNS = (
     "t_s",
@@ -122,15 +120,6 @@ CYCLE_COLUMNS = (
 FORCE_COLUMNS = ("t_s", "device_t_s", "force_n", "seq")
 
 _NAN = math.nan
-
-
-def _context() -> multiprocessing.context.BaseContext:
-    """forkserver (the writer's modules preloaded) where the system has it, else spawn."""
-    if "forkserver" in multiprocessing.get_all_start_methods():
-        ctx = multiprocessing.get_context("forkserver")
-        ctx.set_forkserver_preload(_PRELOAD)  # no effect once this process's fork server runs
-        return ctx
-    return multiprocessing.get_context("spawn")
 
 
 def _feedback(fb: Any) -> tuple[Any, ...] | None:
@@ -203,13 +192,10 @@ class TrialRecorder:
             "metadata": metadata,
             "publish_interval_ns": round(1e9 / publish_rate_hz) if self._publishers else 0,
         }
-        self._proc: Any = None
+        self.writer_pid: int | None = None
         self._started = threading.Event()
         self._thread = threading.Thread(
-            target=self._run,
-            args=(multiprocessing.connection.Connection(r_fd, writable=False), back_w, config),
-            name=f"recorder-{folder.name}",
-            daemon=True,
+            target=self._run, args=(r_fd, back_w, config), name=f"recorder-{folder.name}", daemon=True
         )
         self._thread.start()
 
@@ -405,38 +391,29 @@ class TrialRecorder:
         if self._writer_gone:
             return
         self._writer_gone = True
-        code = self._proc.exitcode if self._proc is not None else None
         self.dropped += self._backlog_records
         self._backlog.clear()
         self._backlog_records = 0
         if self.error is None:
             self.error = (
-                f"the recording writer process ended during the trial (exit code {code}; {why}): "
+                f"the recording writer process (pid {self.writer_pid}) ended during the trial ({why}): "
                 "the run folder ends there, every record after it is dropped"
             )
         log.error("%s: %s", self.folder, self.error)
 
     # ------------------------------------------------------------ the back-channel thread
 
-    def _run(self, data: Any, back_w: Any, config: dict[str, Any]) -> None:
+    def _run(self, data_fd: int, back_w: Any, config: dict[str, Any]) -> None:
         """Start the writer (off the trial's path), then read its reports; between them, send
         a batch that is due when the cycle has not (a stalled or finished cycle)."""
         try:
-            proc = _context().Process(
-                target=_writer_main, args=(data, back_w, config), name=f"recorder-{self.folder.name}"
-            )
-            proc.start()
-            # Not one of multiprocessing's children: its exit handler would join it before this
-            # process's pipe closed (a hang); close() joins it, and a process that ends without
-            # close() ends the writer's input by ending.
-            getattr(multiprocessing.process, "_children", set()).discard(proc)
-            self._proc = proc
+            self.writer_pid = start_writer(data_fd, back_w.fileno(), config)
         except Exception as exc:
             self.error = f"the recording writer process did not start: {type(exc).__name__}: {exc}"
             log.error("%s: %s", self.folder, self.error)
             return
         finally:
-            data.close()  # the child has its own copies now (or never will): EOF is the writer's end
+            os.close(data_fd)  # the writer has its own copies now (or never will): EOF is its end
             back_w.close()
             self._started.set()
         back = self._back
@@ -448,8 +425,6 @@ class TrialRecorder:
                     except (EOFError, OSError):
                         break
                     self._on_report(message)
-                    if message[0] == "stats":
-                        break
                 elif self._q and time.monotonic() - self._last_send_s >= BATCH_PERIOD_S and not self._closed:
                     self._try_send()
         finally:
@@ -503,20 +478,21 @@ class TrialRecorder:
             if self._w_fd >= 0:
                 self._send(max(1e-3, deadline - time.monotonic()), final=True)
         self._end_input()
+        # the back channel ends when the writer process does (after its report)
         self._thread.join(max(0.0, deadline - time.monotonic()))
-        proc = self._proc
-        if proc is not None:
-            proc.join(max(0.0, deadline - time.monotonic()))
-            if proc.exitcode is None:
-                proc.kill()
-                proc.join(5.0)
-                self.error = self.error or (
-                    f"the recording writer did not finish within {self.close_timeout_s:g} s and was killed: "
-                    "the end of the recording may be missing, trial.mcap may lack its summary"
-                )
-                log.error("%s: %s", self.folder, self.error)
-            elif self._final is None and self.error is None:
-                self.error = f"the recording writer process ended without its report (exit code {proc.exitcode})"
+        if self._thread.is_alive() and self.writer_pid is not None:
+            try:
+                os.kill(self.writer_pid, signal.SIGKILL)
+            except OSError:  # gone meanwhile
+                pass
+            self._thread.join(5.0)
+            self.error = self.error or (
+                f"the recording writer did not finish within {self.close_timeout_s:g} s and was killed: "
+                "the end of the recording may be missing, trial.mcap may lack its summary"
+            )
+            log.error("%s: %s", self.folder, self.error)
+        elif self._final is None and self.error is None:
+            self.error = "the recording writer process ended without its report"
         self._back.close()
         return self.stats()
 

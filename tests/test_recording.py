@@ -199,10 +199,25 @@ def test_streams_are_flushed_by_time_without_new_rows(tmp_path: Path) -> None:
 
 def _stopped(rec: TrialRecorder) -> int:
     """The writer's pid, once it runs, stopped (SIGSTOP): a writer that takes nothing."""
-    assert rec.wait_started(60) and rec._proc is not None
-    pid = rec._proc.pid
-    os.kill(pid, signal.SIGSTOP)
-    return pid
+    assert rec.wait_started(60) and rec.writer_pid is not None
+    os.kill(rec.writer_pid, signal.SIGSTOP)
+    return rec.writer_pid
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def _wait_gone(pid: int, timeout_s: float) -> float:
+    """Seconds until ``pid`` is gone (at most ``timeout_s``)."""
+    t0 = time.monotonic()
+    while _alive(pid) and time.monotonic() - t0 < timeout_s:
+        time.sleep(0.01)
+    return time.monotonic() - t0
 
 
 def test_a_full_pipe_is_counted_not_waited_for(tmp_path: Path) -> None:
@@ -258,8 +273,8 @@ def test_in_lockstep_a_full_pipe_is_waited_for_and_nothing_dropped(tmp_path: Pat
 
 def test_the_writer_is_another_process_deaf_to_the_trials_signals(tmp_path: Path) -> None:
     rec = TrialRecorder(tmp_path)
-    assert rec.wait_started(60) and rec._proc is not None
-    pid = rec._proc.pid
+    assert rec.wait_started(60) and rec.writer_pid is not None
+    pid = rec.writer_pid
     assert pid != os.getpid()
     rec.force(0.001, _sample(1))
     time.sleep(0.2)  # it has set itself up by now
@@ -268,21 +283,21 @@ def test_the_writer_is_another_process_deaf_to_the_trials_signals(tmp_path: Path
         os.kill(pid, sig)
     rec.force(0.002, _sample(2))
     time.sleep(0.2)
-    assert rec._proc.exitcode is None  # still running
+    assert _alive(pid)  # still running
     stats = rec.close()
     assert stats["error"] is None and stats["force"] == 2
-    assert rec._proc.exitcode == 0
+    assert _wait_gone(pid, 5.0) < 5.0
     assert read_mcap(tmp_path / "trial.mcap").complete
 
 
 def test_a_writer_that_dies_is_said_and_counted_and_the_producer_goes_on(tmp_path: Path) -> None:
     rec = TrialRecorder(tmp_path)
-    assert rec.wait_started(60) and rec._proc is not None
+    assert rec.wait_started(60) and rec.writer_pid is not None
     for i in range(100):
         rec.force(i * 0.001, _sample(i))
     time.sleep(0.3)  # sent and written
-    os.kill(rec._proc.pid, signal.SIGKILL)
-    rec._proc.join(10)
+    os.kill(rec.writer_pid, signal.SIGKILL)
+    _wait_gone(rec.writer_pid, 10.0)
     t0 = time.perf_counter()
     for i in range(100, 5_100):
         rec.force(i * 0.001, _sample(i))
@@ -291,7 +306,7 @@ def test_a_writer_that_dies_is_said_and_counted_and_the_producer_goes_on(tmp_pat
     assert time.perf_counter() - t0 < 5.0
     stats = rec.close()
     print(stats)
-    assert stats["error"] is not None and "writer process ended" in stats["error"]
+    assert stats["error"] is not None and "writer process" in stats["error"] and "ended during the trial" in stats["error"]
     assert stats["dropped"] >= 5_000  # every record after the death at least
     assert len(read_csv(tmp_path / "force.csv")["force_n"]) == 100  # what it wrote before stays
 
@@ -321,7 +336,7 @@ _KILLED_PRODUCER = textwrap.dedent("""
         for i in range(n):
             rec.force(i * 0.001, PrmsSample(timestamp_us=1000 * i, seq=i, force_n=0.5 * i, raw=i, status=0))
         time.sleep(0.2)  # the batch goes out by time (the backstop), the writer may still be at it
-        print(rec._proc.pid, flush=True)
+        print(rec.writer_pid, flush=True)
         time.sleep(60)
 """)
 
@@ -338,14 +353,7 @@ def test_when_the_trials_process_is_killed_the_writer_writes_what_it_got_and_exi
         writer_pid = int(proc.stdout.readline())
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(30)
-        t_kill = time.monotonic()
-        while time.monotonic() - t_kill < 5.0:
-            try:
-                os.kill(writer_pid, 0)
-            except ProcessLookupError:
-                break
-            time.sleep(0.01)
-        gone_after_s = time.monotonic() - t_kill
+        gone_after_s = _wait_gone(writer_pid, 5.0)
     finally:
         proc.kill()
         proc.wait()
@@ -461,3 +469,21 @@ def test_sigkill_mid_trial_keeps_data_to_the_last_flush_and_recover_makes_it_who
         cwd=ROOT,
     )
     assert again.returncode == 0 and "nothing to recover" in again.stdout
+
+
+def test_live_publishers_get_the_recorded_bodies_decimated_and_every_event(tmp_path: Path) -> None:
+    got: list[tuple[str, int, int, bytes]] = []
+    rec = TrialRecorder(tmp_path, publishers=[lambda *m: got.append(m)], publish_rate_hz=100.0)
+    for i in range(1000):  # 1 s of device time at 1 kHz
+        rec.force(i * 0.001, _sample(i))
+        if i % 250 == 0:
+            rec.event("phase", {"t_s": i * 0.001, "n": i})
+    stats = rec.close()  # every message the writer kept for them has been handed on by now
+    assert stats["error"] is None and stats["force"] == 1000
+    force = [m for m in got if m[0] == "/prms/force"]
+    assert len(force) == 100  # one per 10 ms of device time
+    assert [m[1] for m in force] == [i * 10_000_000 for i in range(100)]
+    content = read_mcap(tmp_path / "trial.mcap")
+    recorded = {(m.log_time, m.data) for m in content.messages}
+    assert all((m[1], m[3]) in recorded for m in got)  # the same bodies as trial.mcap's
+    assert len([m for m in got if m[0] == "/events"]) == 4  # events: never decimated

@@ -1,8 +1,10 @@
 """Fingerprints of lockstep run folders: a check that a speed-up left the runs unchanged.
 
 Runs the SDA-sun trial and the DMA trial at gamma = 0.2, T = 1 ms on the lockstep bench and
-prints a SHA-256 of each run folder's can.log, cycles.csv, force.csv and events.jsonl (the
-folder names carry a time stamp, so they are left out). Run it on two versions of the code
+prints a SHA-256 of each run folder's can.log, cycles.csv, force.csv and events.jsonl, and
+of trial.mcap's messages without their wall-clock part (topic, log time and body of each, in
+file order; the publish times are the host's wall clock, and the folder names carry a time
+stamp, so they are left out). Run it on two versions of the code
 and compare the output; identical lines mean byte-identical runs. For main against a
 worktree:
 
@@ -21,6 +23,7 @@ from pathlib import Path
 
 from dmadrive.config import Config
 from dmadrive.experiments import TrialSpec, run_trial
+from dmadrive.mcap_log import read_mcap
 from dmadrive.model import Mode
 
 FILES = ("can.log", "cycles.csv", "force.csv", "events.jsonl")
@@ -38,6 +41,11 @@ def fingerprints(out: Path) -> list[str]:
         for name in FILES:
             digest = hashlib.sha256((run / name).read_bytes()).hexdigest()
             lines.append(f"  {digest[:32]} {mode.value}/{name}")
+        content = read_mcap(run / "trial.mcap")
+        h = hashlib.sha256(b"complete" if content.complete else b"truncated")
+        for m in content.messages:
+            h.update(f"{content.channels[m.channel_id].topic} {m.log_time} ".encode() + m.data + b"\n")
+        lines.append(f"  {h.hexdigest()[:32]} {mode.value}/trial.mcap (device view, {len(content.messages)} messages)")
     return lines
 
 

@@ -3,8 +3,9 @@
 Baselines measured in the same run, interleaved with the measured case:
 
 * producer calls (``TrialRecorder.cycle`` / ``tap`` / ``force``, what the cycle's thread
-  pays) against formatting and writing the same cycle row inline with ``csv.writer``, as
-  the trial did before the recorder;
+  pays), and a cycle's calls with the batches to the writer process sent against the same
+  with them held back, against formatting and writing the same cycle row inline with
+  ``csv.writer``, as the trial did before the recorder;
 * a lockstep trial with recording against the same trial with the recorder's producer
   calls made no-ops (nothing queued, nothing written): wall time, median;
 * a real-time trial (T = 1 ms) likewise: missed cycles and late COMMANDs, and the p99
@@ -38,28 +39,64 @@ from dmadrive.recording import TrialRecorder
 
 
 def producer_costs(n: int = 20000) -> dict[str, float]:
+    """What the cycle's thread pays per call, and per cycle (one cycle row, four frames, two
+    PRMS samples) with the batches to the writer process included, against the same calls
+    with the batches held back (the difference: what pickling and sending cost a cycle)."""
     fb = SimpleNamespace(cycle=1, position_rad=0.1, velocity_rad_s=1.0, current_a=0.2, status=0, received_s=0.1)
     timing = SimpleNamespace(sync_s=0.1, feedback_s=0.1, command_s=0.1, latency_s=1e-4, deadline_s=0.1, returned_s=0.1)
-    res = SimpleNamespace(cycle=1, sun=fb, ring=fb, command=None, timing=timing, events=())
+    cmd = SimpleNamespace(cycle=1, tau_sun_nm=0.1, tau_ring_nm=0.2, sent_s=0.1, sent=True)
+    res = SimpleNamespace(cycle=1, sun=fb, ring=fb, command=cmd, timing=timing, events=())
     frame = can.Message(arbitration_id=0x20, data=bytes(5), is_extended_id=False, timestamp=0.1)
     sample = PrmsSample(1000, 1, 1.0, 1, 0)
     out: dict[str, float] = {}
+
+    def one_cycle(rec: TrialRecorder) -> None:
+        rec.tap(frame, False)
+        rec.tap(frame, False)
+        rec.tap(frame, False)
+        rec.force(0.1, sample)
+        rec.force(0.1, sample)
+        rec.cycle(res, fb, fb, (0.1, 0.2), 0.3, 1.2, 0.5)
+        rec.tap(frame, True)  # the COMMAND: a batch that is due leaves here
+
     with tempfile.TemporaryDirectory() as tmp:
-        rec = TrialRecorder(Path(tmp), flush_period_s=3600.0, queue_limit=10 * n)  # writer idle: the call alone
+        rec = TrialRecorder(Path(tmp), queue_limit=100 * n)
+        rec.wait_started(60)
+        held = rec._q
         for name, call in (
             ("cycle", lambda: rec.cycle(res, fb, fb, (0.1, 0.2), 0.3, 1.2, 0.5)),
-            ("tap", lambda: rec.tap(frame, True)),
+            ("tap", lambda: rec.tap(frame, False)),
             ("force", lambda: rec.force(0.1, sample)),
         ):
             runs = []
             for _ in range(5):
+                rec._send_lock.acquire()  # batches held back: the call alone
                 t0 = time.perf_counter()
                 for _ in range(n):
                     call()
                 runs.append((time.perf_counter() - t0) / n * 1e6)
+                held.clear()
+                rec._send_lock.release()
             out[name] = statistics.median(runs)
-        rec._q.clear()
-        rec.close()
+        sent, alone = [], []
+        for _ in range(5):  # interleaved: with the batches sent, and held back
+            t0 = time.perf_counter()
+            for _ in range(n // 4):
+                one_cycle(rec)
+            sent.append((time.perf_counter() - t0) / (n // 4) * 1e6)
+            rec._send_lock.acquire()
+            t0 = time.perf_counter()
+            for _ in range(n // 4):
+                one_cycle(rec)
+            alone.append((time.perf_counter() - t0) / (n // 4) * 1e6)
+            held.clear()
+            rec._send_lock.release()
+        out["per cycle, batches sent"] = statistics.median(sent)
+        out["per cycle, batches held back"] = statistics.median(alone)
+        out["  of which the batches"] = statistics.median(sent) - statistics.median(alone)
+        stats = rec.close()
+        if stats["error"] or stats["dropped"]:
+            raise SystemExit(f"error: the recorder lost data in the benchmark: {stats}")
     buf = io.StringIO()
     w = csv.writer(buf)
     runs = []
@@ -121,7 +158,7 @@ def main() -> None:
     ap.add_argument("--realtime-repeats", type=int, default=3)
     args = ap.parse_args()
 
-    print("producer call, us (median of 5 x 20000):")
+    print("producer, us (medians of 5):")
     for name, us in producer_costs().items():
         print(f"  {name:28s} {us:6.2f}")
 
@@ -143,7 +180,7 @@ def main() -> None:
         print(f"  wall: recording off {off:.3f} s   on {on:.3f} s   ratio {on / off:.2f}")
         print(
             f"  CPU:  recording off {coff:.3f} s   on {con:.3f} s   ratio {con / coff:.2f}   "
-            f"(writer thread {statistics.median(writer):.3f} s)"
+            f"(writer process {statistics.median(writer):.3f} s, not in these)"
         )
 
         cfg = Config()
