@@ -417,15 +417,18 @@ class TrialRecorder:
             back_w.close()
             self._started.set()
         back = self._back
+        # The backstop only for a cycle that has stopped sending (a stall, the end of a trial):
+        # a thread that sent while the cycle runs would take its interpreter lock from it.
+        idle_s = self.flush_period_s / 2
         try:
             while True:
-                if back.poll(BATCH_PERIOD_S * 2):
+                if back.poll(idle_s):
                     try:
                         message = pickle.loads(back.recv_bytes())
                     except (EOFError, OSError):
                         break
                     self._on_report(message)
-                elif self._q and time.monotonic() - self._last_send_s >= BATCH_PERIOD_S and not self._closed:
+                elif self._q and time.monotonic() - self._last_send_s >= idle_s and not self._closed:
                     self._try_send()
         finally:
             if self._final is None and not self._closed:

@@ -415,10 +415,13 @@ def _leave_the_trials_signals() -> None:
             os.setsid()  # out of the trial's process group: a Ctrl-C to the group passes it by
         except OSError:
             pass
-    if hasattr(os, "sched_setscheduler"):
-        try:  # never the real-time class of a cycle it may have been started beside
-            if os.sched_getscheduler(0) != os.SCHED_OTHER:
-                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    if hasattr(os, "SCHED_BATCH"):
+        try:
+            # Never the real-time class of a cycle it may have been started beside, and no
+            # wake-up preemption: woken by a batch, a normal process preempts the cycle that
+            # sent it (on a busy machine, for the whole batch's formatting); a batch process
+            # waits for the cycle's time slice, or for the other core.
+            os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
         except OSError:
             pass
 
