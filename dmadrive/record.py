@@ -13,10 +13,11 @@ A run folder holds::
     *.png            plots
 
 A trial records through a :class:`~dmadrive.recording.TrialRecorder` attached to its
-folder (:meth:`RunFolder.attach`): the cycle only queues, a writer thread writes and
-flushes every 50 ms by time, so a killed process loses at most about 100 ms of data, the
-CSV reader drops a truncated last line instead of failing, and a truncated MCAP is read
-without its summary (``dmadrive runs recover`` makes it whole).
+folder (:meth:`RunFolder.attach`): the cycle only queues and sends batches, a writer
+process writes them and flushes by time; a killed trial's writer still writes what it
+received, so a killed process loses at most its last batch (about 10 ms), the CSV reader
+drops a truncated last line instead of failing, and a truncated MCAP is read without its
+summary (``dmadrive runs recover`` makes it whole).
 """
 
 from __future__ import annotations

@@ -1,7 +1,8 @@
 """Live telemetry: a running trial's channels on a Foxglove WebSocket server, read-only.
 
-The recorder's writer thread hands every message it writes to :meth:`Telemetry.publish`
-(see :class:`~dmadrive.recording.TrialRecorder`'s ``publishers``): the same topics, the
+The recorder hands the messages its writer process writes to :meth:`Telemetry.publish`
+(see :class:`~dmadrive.recording.TrialRecorder`'s ``publishers``), from a thread of the
+trial's process (the writer decimates them first, as below): the same topics, the
 same JSON Schemas and bodies as ``trial.mcap`` (:mod:`dmadrive.channels`), decimated to
 about ``rate_hz`` (100 Hz) per topic by device time; events are never decimated. Nothing
 is encoded when no client is subscribed. The cycle itself never sees any of this.

@@ -3,9 +3,9 @@
 Baselines measured in the same run, interleaved with the measured case:
 
 * producer calls (``TrialRecorder.cycle`` / ``tap`` / ``force``, what the cycle's thread
-  pays), and a cycle's calls with the batches to the writer process sent against the same
-  with them held back, against formatting and writing the same cycle row inline with
-  ``csv.writer``, as the trial did before the recorder;
+  pays), and a cycle's calls with the batches to the writer process sent (and of that, the
+  batches' pickling and sending), against formatting and writing the same cycle row inline
+  with ``csv.writer``, as the trial did before the recorder;
 * a lockstep trial with recording against the same trial with the recorder's producer
   calls made no-ops (nothing queued, nothing written): wall time, median;
 * a real-time trial (T = 1 ms) likewise: missed cycles and late COMMANDs, and the p99
@@ -39,9 +39,9 @@ from dmadrive.recording import TrialRecorder
 
 
 def producer_costs(n: int = 20000) -> dict[str, float]:
-    """What the cycle's thread pays per call, and per cycle (one cycle row, four frames, two
-    PRMS samples) with the batches to the writer process included, against the same calls
-    with the batches held back (the difference: what pickling and sending cost a cycle)."""
+    """What the cycle's thread pays per call (batches held back), and per cycle (one cycle
+    row, four frames, two PRMS samples) with the batches to the writer process sent, and of
+    that the time in pickling and sending them."""
     fb = SimpleNamespace(cycle=1, position_rad=0.1, velocity_rad_s=1.0, current_a=0.2, status=0, received_s=0.1)
     timing = SimpleNamespace(sync_s=0.1, feedback_s=0.1, command_s=0.1, latency_s=1e-4, deadline_s=0.1, returned_s=0.1)
     cmd = SimpleNamespace(cycle=1, tau_sun_nm=0.1, tau_ring_nm=0.2, sent_s=0.1, sent=True)
@@ -78,22 +78,26 @@ def producer_costs(n: int = 20000) -> dict[str, float]:
                 held.clear()
                 rec._send_lock.release()
             out[name] = statistics.median(runs)
-        sent, alone = [], []
-        for _ in range(5):  # interleaved: with the batches sent, and held back
+        in_send = [0.0]
+        send = rec._send
+
+        def timed_send(wait_s: float, *, final: bool = False) -> None:
+            t0 = time.perf_counter()
+            send(wait_s, final=final)
+            in_send[0] += time.perf_counter() - t0
+
+        rec._send = timed_send  # type: ignore[method-assign]
+        total, batches = [], []
+        for _ in range(5):
+            in_send[0] = 0.0
             t0 = time.perf_counter()
             for _ in range(n // 4):
                 one_cycle(rec)
-            sent.append((time.perf_counter() - t0) / (n // 4) * 1e6)
-            rec._send_lock.acquire()
-            t0 = time.perf_counter()
-            for _ in range(n // 4):
-                one_cycle(rec)
-            alone.append((time.perf_counter() - t0) / (n // 4) * 1e6)
-            held.clear()
-            rec._send_lock.release()
-        out["per cycle, batches sent"] = statistics.median(sent)
-        out["per cycle, batches held back"] = statistics.median(alone)
-        out["  of which the batches"] = statistics.median(sent) - statistics.median(alone)
+            total.append((time.perf_counter() - t0) / (n // 4) * 1e6)
+            batches.append(in_send[0] / (n // 4) * 1e6)
+            time.sleep(0.2)  # the writer catches up: each round starts with an empty pipe
+        out["per cycle (1 row, 4 frames, 2 samples)"] = statistics.median(total)
+        out["  of which pickling and sending"] = statistics.median(batches)
         stats = rec.close()
         if stats["error"] or stats["dropped"]:
             raise SystemExit(f"error: the recorder lost data in the benchmark: {stats}")
