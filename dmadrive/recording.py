@@ -128,6 +128,25 @@ def _feedback(fb: Any) -> tuple[Any, ...] | None:
     return (fb.cycle, fb.position_rad, fb.velocity_rad_s, fb.current_a, int(fb.status), fb.received_s)
 
 
+def _picklable(item: tuple[Any, ...]) -> tuple[Any, ...]:
+    """``item``, or for an event whose fields do not all pickle, the same event with each
+    such field as its ``str()`` (what events.jsonl would have shown of it)."""
+    try:
+        pickle.dumps(item, protocol=pickle.HIGHEST_PROTOCOL)
+        return item
+    except Exception:
+        if item[0] != EVENT:
+            raise
+    data = {}
+    for k, v in item[3].items():
+        try:
+            pickle.dumps(v, protocol=pickle.HIGHEST_PROTOCOL)
+            data[k] = v
+        except Exception:
+            data[k] = str(v)
+    return (*item[:3], data)
+
+
 class TrialRecorder:
     """Records one trial into its run folder. See the module docstring.
 
@@ -323,6 +342,9 @@ class TrialRecorder:
         if self._send_lock.acquire(blocking=False):  # else the other sender is at it: never wait
             try:
                 self._send(WAIT_LIMIT_S if self._may_wait else 0.0)
+            except Exception as exc:  # never into the cycle: the recording suffers, not the trial
+                self.error = self.error or f"recording failed: {type(exc).__name__}: {exc}"
+                log.exception("recording into %s failed", self.folder)
             finally:
                 self._send_lock.release()
 
@@ -342,7 +364,17 @@ class TrialRecorder:
             if not final and not wait_s and self._backlog_records + n > self._limit:
                 self.dropped += n  # the pipe is full and so is the backlog: drop, never wait
                 return
-            self._backlog.append([memoryview(encode_batch(batch)), n])
+            try:
+                frame = encode_batch(batch)
+            except Exception:  # an event field that does not pickle: as its text, like the writer's str()
+                try:
+                    frame = encode_batch([_picklable(item) for item in batch])
+                except Exception as exc:
+                    self.dropped += n - final
+                    self.error = self.error or f"records that do not pickle: {type(exc).__name__}: {exc}"
+                    log.error("%s: %s", self.folder, self.error)
+                    return
+            self._backlog.append([memoryview(frame), n])
             self._backlog_records += n
             self.batches += 1
         self._pump()
@@ -496,6 +528,8 @@ class TrialRecorder:
             log.error("%s: %s", self.folder, self.error)
         elif self._final is None and self.error is None:
             self.error = "the recording writer process ended without its report"
+        if self.dropped:  # data loss is said, not only counted in status.json
+            log.warning("%s: the recording dropped %d of %d records", self.folder, self.dropped, self.queued)
         self._back.close()
         return self.stats()
 

@@ -306,7 +306,9 @@ def test_a_writer_that_dies_is_said_and_counted_and_the_producer_goes_on(tmp_pat
     assert time.perf_counter() - t0 < 5.0
     stats = rec.close()
     print(stats)
-    assert stats["error"] is not None and "writer process" in stats["error"] and "ended during the trial" in stats["error"]
+    assert (
+        stats["error"] is not None and "writer process" in stats["error"] and "ended during the trial" in stats["error"]
+    )
     assert stats["dropped"] >= 5_000  # every record after the death at least
     assert len(read_csv(tmp_path / "force.csv")["force_n"]) == 100  # what it wrote before stays
 
@@ -487,3 +489,14 @@ def test_live_publishers_get_the_recorded_bodies_decimated_and_every_event(tmp_p
     recorded = {(m.log_time, m.data) for m in content.messages}
     assert all((m[1], m[3]) in recorded for m in got)  # the same bodies as trial.mcap's
     assert len([m for m in got if m[0] == "/events"]) == 4  # events: never decimated
+
+
+def test_an_event_field_that_does_not_pickle_is_recorded_as_its_text(tmp_path: Path) -> None:
+    rec = TrialRecorder(tmp_path)
+    lock = threading.Lock()  # no pickle for a lock
+    rec.event("odd", {"t_s": 0.001, "what": lock, "n": 3})
+    rec.force(0.002, _sample(2))
+    stats = rec.close()
+    assert stats["error"] is None and stats["dropped"] == 0 and stats["force"] == 1
+    events = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
+    assert events == [{"kind": "odd", "t_s": 0.001, "what": str(lock), "n": 3}]
