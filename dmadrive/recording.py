@@ -507,7 +507,7 @@ class TrialRecorder:
         deadline = time.monotonic() + self.close_timeout_s
         self._started.wait(self.close_timeout_s)
         with self._send_lock:
-            if self.dropped:
+            if self.dropped and not self._writer_gone:
                 self._q.append((EVENT, time.time_ns(), "recording_queue_full", {"dropped": self.dropped}))
             self._q.append((CLOSE,))
             if self._w_fd >= 0:
