@@ -19,15 +19,17 @@ import struct
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
-import numpy as np
 from mcap.records import Channel, Footer, Message, MessageIndex, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from . import __version__
 from .channels import ChannelSpec
+
+if TYPE_CHECKING:  # numpy only for mcap_arrays: the recorder's writer processes never import it
+    import numpy as np
 
 __all__ = ["McapContent", "McapLog", "RecoverReport", "mcap_arrays", "read_mcap", "recover_mcap"]
 
@@ -266,6 +268,8 @@ def mcap_arrays(content: McapContent) -> dict[str, dict[str, np.ndarray]]:
     nested objects (a log's ``timestamp``) are left out.
     """
     import json
+
+    import numpy as np
 
     rows: dict[str, list[dict[str, Any]]] = {c.topic: [] for c in content.channels.values()}
     times: dict[str, list[tuple[int, int]]] = {c.topic: [] for c in content.channels.values()}

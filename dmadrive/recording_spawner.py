@@ -35,6 +35,8 @@ __all__ = ["serve", "start_writer"]
 _PID = struct.Struct("!i")
 #: what the helper imports before it forks its first writer
 _PRELOAD = ("dmadrive.recording_writer", "dmadrive.events")
+#: the longest a request waits for the helper's answer (its first one: its start-up), s
+_REPLY_TIMEOUT_S = 60.0
 
 _lock = threading.Lock()
 _helper: subprocess.Popen[bytes] | None = None
@@ -61,6 +63,7 @@ def _launch() -> None:
         )
     finally:
         theirs.close()
+    ours.settimeout(_REPLY_TIMEOUT_S)  # a helper that never answers is replaced, never waited for forever
     _sock = ours
 
 
