@@ -64,7 +64,6 @@ import csv
 import logging
 import math
 import multiprocessing
-import multiprocessing.connection
 import os
 import pickle
 import select
@@ -123,6 +122,7 @@ _NAN = math.nan
 
 
 def _feedback(fb: Any) -> tuple[Any, ...] | None:
+    """A ``MotorFeedback`` as the flat tuple the writer takes (None: that FEEDBACK is missing)."""
     if fb is None:
         return None
     return (fb.cycle, fb.position_rad, fb.velocity_rad_s, fb.current_a, int(fb.status), fb.received_s)
