@@ -1,6 +1,7 @@
 """What recording costs the cycle: the producer calls, a lockstep trial, a real-time trial.
 
-Baselines measured in the same run, interleaved with the measured case:
+Baselines measured in the same run, interleaved with the measured case (and first, the
+recorder's start-up: its constructor, and when its writer process runs):
 
 * producer calls (``TrialRecorder.cycle`` / ``tap`` / ``force``, what the cycle's thread
   pays), and a cycle's calls with the batches to the writer process sent (and of that, the
@@ -36,6 +37,27 @@ from dmadrive.model import Mode
 from dmadrive.prms import PrmsSample
 from dmadrive.record import load_run
 from dmadrive.recording import TrialRecorder
+
+
+def startup_costs(n: int = 8) -> dict[str, float]:
+    """The recorder's start, ms: what its constructor costs the trial, and when its writer
+    process runs (the first of a process also starts the writers' helper), median of the
+    others. Call it before any other recorder of the process."""
+    inits, ready = [], []
+    for _ in range(n):
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            rec = TrialRecorder(Path(tmp))
+            inits.append(time.perf_counter() - t0)
+            rec.wait_started(60)
+            ready.append(time.perf_counter() - t0)
+            rec.close()
+    return {
+        "constructor, first of the process": inits[0] * 1e3,
+        "writer running after, first (helper start)": ready[0] * 1e3,
+        "constructor, later ones": statistics.median(inits[1:]) * 1e3,
+        "writer running after, later ones": statistics.median(ready[1:]) * 1e3,
+    }
 
 
 def producer_costs(n: int = 20000) -> dict[str, float]:
@@ -162,9 +184,12 @@ def main() -> None:
     ap.add_argument("--realtime-repeats", type=int, default=3)
     args = ap.parse_args()
 
+    print("start-up, ms (off the trial's path but the constructor):")
+    for name, ms in startup_costs().items():
+        print(f"  {name:44s} {ms:7.1f}")
     print("producer, us (medians of 5):")
     for name, us in producer_costs().items():
-        print(f"  {name:28s} {us:6.2f}")
+        print(f"  {name:40s} {us:6.2f}")
 
     with tempfile.TemporaryDirectory() as tmp:
         walls: dict[bool, list[float]] = {True: [], False: []}
