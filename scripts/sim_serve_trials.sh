@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The README's `sim serve` workflow, N trials in a row against one server, as a lab runs it:
 # the server in one process, each trial a `dmadrive run` in another (stock socketcand client,
-# pyserial socket://), default thresholds. Prints one line per trial and the tally.
+# pyserial socket://), default thresholds. Prints one line per trial, the server's SYNC -> COMMAND
+# latency for it (at the bench, and off the server's socket), and the tally.
 #
 #   scripts/sim_serve_trials.sh PERIOD_MS N [CLOCK]     e.g. scripts/sim_serve_trials.sh 5 5
 set -euo pipefail
@@ -29,8 +30,21 @@ for i in $(seq 1 "$N"); do
   $PY -m dmadrive run sda-sun --config "$D/host.toml" --period-ms "$P" --yes --out "$D/runs" --no-plots --json \
       > "$D/r$i.json" 2>/dev/null || rc=$?
   [ "$rc" = 0 ] && completed=$((completed + 1))
-  $PY - "$D/r$i.json" "$i" "$rc" <<'PYEOF'
+  # the server reports the session once it has seen the host leave
+  for _ in $(seq 1 50); do [ "$(grep -c '"session"' "$D/serve.out")" -ge "$i" ] && break; sleep 0.1; done
+  $PY - "$D/r$i.json" "$i" "$rc" "$D/serve.out" <<'PYEOF'
 import json, sys
+sessions = [json.loads(x) for x in open(sys.argv[4]) if '"session"' in x]
+if len(sessions) >= int(sys.argv[2]):
+    lat = sessions[int(sys.argv[2]) - 1]["latency"]
+    f = lambda x: "-" if x is None else f"{x:.3f}"
+    print(f"  bench: {lat['cycles']} cycles, {lat['on_time']} on time, {lat['late']} late, "
+          f"{lat['unanswered']} unanswered; SYNC->COMMAND p50/p99/max {f(lat['p50_ms'])}/{f(lat['p99_ms'])}/"
+          f"{f(lat['max_ms'])} ms (off the socket {f(lat['socket_p50_ms'])}/{f(lat['socket_p99_ms'])}/"
+          f"{f(lat['socket_max_ms'])}; SYNC written {f(lat['written_p50_ms'])}/{f(lat['written_p99_ms'])}/"
+          f"{f(lat['written_max_ms'])})")
+    h = lat["histogram_0_1ms"]
+    print("  at the bench, per 0.1 ms: " + " ".join(f"{i / 10:.1f}:{n}" for i, n in enumerate(h) if n))
 d = json.load(open(sys.argv[1]))
 t = d["trials"][0] if d.get("trials") else None
 if t is None:

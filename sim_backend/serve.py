@@ -28,9 +28,10 @@ import asyncio
 import contextlib
 import queue
 import signal
+import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -44,22 +45,32 @@ from dmadrive.rt import fifo_scheduling
 from .bench import SimBench, TickedPrmsTcp
 from .prms_device import PrmsTcpDevice
 from .runner import RealtimeRunner
+from .serve_latency import LatencyProbe, LatencySummary
 from .socketcand import SocketcandServer
+
+_SYNC_ID = protocol.frame_id(protocol.FunctionCode.SYNC)
+_COMMAND_ID = protocol.frame_id(protocol.FunctionCode.COMMAND)
 
 
 class BridgeBus(can.BusABC):
     """A python-can bus whose other side is the socketcand server's clients.
 
     ``send`` broadcasts to every client (thread-safe); frames clients send arrive through
-    :meth:`push` (called on the server's loop) and are read with ``recv``."""
+    :meth:`push` (called on the server's loop) and are read with ``recv``. :attr:`probe`
+    times each SYNC and the COMMAND answering it on the way (see :mod:`.serve_latency`)."""
 
     def __init__(self, server: SocketcandServer, channel: str = "can0", **kwargs: Any) -> None:
         self.server = server
         self.channel_info = f"socketcand bridge {channel}"
         self._q: queue.Queue[can.Message] = queue.Queue()
+        self.probe = LatencyProbe()
         super().__init__(channel=channel, **kwargs)
 
     def push(self, frame: can.Message) -> None:
+        if frame.arbitration_id == _COMMAND_ID:
+            cycle = _cycle_of(frame)
+            if cycle is not None:
+                self.probe.arrived(cycle, time.perf_counter())
         self._q.put(frame)
 
     def drain(self) -> None:
@@ -71,13 +82,33 @@ class BridgeBus(can.BusABC):
                 return
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if msg.arbitration_id == _SYNC_ID:
+            # before the broadcast: the loop may write it before this thread runs again
+            cycle = _cycle_of(msg)
+            if cycle is not None:
+                self.probe.sync(cycle, time.perf_counter())
         self.server.broadcast(msg)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         try:
-            return self._q.get(timeout=timeout), False
+            frame = self._q.get(timeout=timeout)
         except queue.Empty:
             return None, False
+        if frame.arbitration_id == _COMMAND_ID:
+            cycle = _cycle_of(frame)
+            if cycle is not None:
+                self.probe.taken(cycle, time.perf_counter())
+        return frame, False
+
+
+def _cycle_of(frame: can.Message) -> int | None:
+    """The counter a SYNC or COMMAND carries; None for a frame that does not decode (the
+    controllers count those; the probe only skips them)."""
+    try:
+        msg = protocol.decode(frame)
+    except protocol.DecodeError:
+        return None
+    return msg.cycle if isinstance(msg, protocol.Sync | protocol.Command) else None
 
 
 @dataclass
@@ -175,6 +206,9 @@ class ServedBench:
     def __init__(self, cfg: Config, opts: ServeOptions, bus: can.BusABC, device: TickedPrmsTcp) -> None:
         self.cfg, self.opts, self.bus, self.device = cfg, opts, bus, device
         self.resets = 0
+        #: called with each session's SYNC -> COMMAND latencies and its number (from 1)
+        #: when the host that drove it leaves (socketcand only), on the server's loop
+        self.on_session: Callable[[int, LatencySummary], None] | None = None
         self._lock = threading.Lock()
         self.bench, self.runner = self._start()
 
@@ -195,10 +229,15 @@ class ServedBench:
         """Stop the runner, forget what the last host sent, start a fresh bench."""
         with self._lock:
             self.runner.stop()
+            summary = None
             if isinstance(self.bus, BridgeBus):
                 self.bus.drain()
+                summary = self.bus.probe.summary()
+                self.bus.probe.reset()
             self.bench, self.runner = self._start()
             self.resets += 1
+        if summary is not None and self.on_session is not None:
+            self.on_session(self.resets, summary)
 
     def stop(self) -> None:
         with self._lock:
@@ -210,8 +249,12 @@ async def serve(
     opts: ServeOptions,
     ready: Callable[[dict[str, Any]], None] | None = None,
     stop_event: asyncio.Event | None = None,
+    on_session: Callable[[int, LatencySummary], None] | None = None,
 ) -> None:
     """Run the bench until ``stop_event`` is set (or SIGINT/SIGTERM/SIGHUP).
+
+    ``on_session(n, summary)``: after each host that drove the bus leaves, its SYNC ->
+    COMMAND latencies (see :mod:`.serve_latency`).
 
     In real time the loop's thread asks for SCHED_FIFO first (where the system grants it),
     so that every thread started after it inherits it: the bench's clock, the socketcand
@@ -221,7 +264,26 @@ async def serve(
         scheduling = "normal scheduler (lockstep clock)"
         if opts.clock != "lockstep":
             scheduling = rt.enter_context(fifo_scheduling()).message
-        await _serve(cfg, opts, ready, stop_event, scheduling)
+            rt.enter_context(_gil_switch_interval(SERVE_SWITCH_INTERVAL_S))
+        await _serve(cfg, opts, ready, stop_event, scheduling, on_session)
+
+
+#: the interpreter's thread switch interval while serving in real time, s (CPython's
+#: default is 5 ms). The bench's thread spins on the clock before each tick while the
+#: loop's thread waits for the GIL to read the host's COMMAND off the socket; at the
+#: default a COMMAND that arrives in that spin waits until the bench blocks again, after
+#: the tick: stale. 0.1 ms bounds that wait to a tenth of a 1 kHz period.
+SERVE_SWITCH_INTERVAL_S = 0.0001
+
+
+@contextlib.contextmanager
+def _gil_switch_interval(interval_s: float) -> Iterator[None]:
+    before = sys.getswitchinterval()
+    sys.setswitchinterval(interval_s)
+    try:
+        yield
+    finally:
+        sys.setswitchinterval(before)
 
 
 async def _serve(
@@ -230,6 +292,7 @@ async def _serve(
     ready: Callable[[dict[str, Any]], None] | None,
     stop_event: asyncio.Event | None,
     scheduling: str,
+    on_session: Callable[[int, LatencySummary], None] | None = None,
 ) -> None:
     cfg = cfg.model_copy(deep=True)
     cfg.sim.clock = "lockstep" if opts.clock == "lockstep" else "realtime"
@@ -246,8 +309,10 @@ async def _serve(
     server: SocketcandServer | None = None
     if opts.interface is None:
         server = SocketcandServer(opts.host, opts.can_port, opts.channel)
-        bus: can.BusABC = BridgeBus(server, opts.channel)
-        server.on_frame = bus.push  # type: ignore[attr-defined]
+        bridge = BridgeBus(server, opts.channel)
+        server.on_frame = bridge.push
+        server.on_batch_written = bridge.probe.written
+        bus: can.BusABC = bridge
         server.bench_check = lambda expected: bench_mismatch(cfg, opts.mode, expected)
         await server.start()
         can_url = f"socketcand://{opts.host}:{server.port}/{opts.channel}"
@@ -257,6 +322,7 @@ async def _serve(
     device = TickedPrmsTcp(PrmsTcpDevice(SimBench(cfg, opts.mode).prms_source, port=opts.prms_port))
     device.start()
     served = ServedBench(cfg, opts, bus, device)
+    served.on_session = on_session
     if server is not None:
         server.on_session_end = served.reset
     info = {

@@ -64,6 +64,7 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import logging
+import socket
 import threading
 import time
 from collections.abc import Callable
@@ -396,6 +397,43 @@ class SocketcandStats:
     connections: int = 0
 
 
+def _tune_for_latency(transport: asyncio.Transport) -> socket.socket | None:
+    """Set TCP_NODELAY on the connection's socket (asyncio sets it on TCP transports
+    already; said here so that it does not depend on that) and return the socket if it
+    takes TCP_QUICKACK, else None.
+
+    Why both: a frame is a 30-40 byte segment, and the cycle is a ping-pong (SYNC and two
+    FEEDBACKs out, one COMMAND back). With Nagle's algorithm a small segment waits for the
+    ACK of the previous one, and with delayed ACKs that ACK waits for data going the other
+    way or for the delayed-ACK timer (tens of ms): a FEEDBACK written just after its SYNC
+    could wait for the host's next COMMAND, which waits for that FEEDBACK. NODELAY sends
+    at once; QUICKACK (which Linux clears again by itself, hence after every read) ACKs a
+    stock client's COMMAND at once, so that a client without NODELAY is not held by Nagle
+    on its next frame either."""
+    sock = transport.get_extra_info("socket")
+    if sock is None or sock.family not in (socket.AF_INET, socket.AF_INET6):
+        return None
+    try:
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    except OSError:  # not TCP after all; nothing to tune
+        return None
+    quickack = getattr(socket, "TCP_QUICKACK", None)
+    if quickack is None:
+        return None
+    try:
+        sock.setsockopt(socket.IPPROTO_TCP, quickack, 1)
+    except OSError:
+        return None
+    return sock
+
+
+def _quickack(sock: socket.socket) -> None:
+    try:
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_QUICKACK, 1)
+    except OSError:  # the connection is closing; its connection_lost follows
+        pass
+
+
 class _Connection(asyncio.Protocol):
     """One TCP client: bytes to :class:`SocketcandSession`, its events to the server."""
 
@@ -407,10 +445,12 @@ class _Connection(asyncio.Protocol):
         self.drove = False  # sent at least one frame: its end ends a session
         self._armed = False  # raw mode, waiting for proof the client read "< ok >"
         self._grace: asyncio.TimerHandle | None = None
+        self._sock: socket.socket | None = None  # for TCP_QUICKACK after each read (Linux)
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         assert isinstance(transport, asyncio.Transport)
         self.transport = transport
+        self._sock = _tune_for_latency(transport)
         self._server._connection_made(self)
         transport.write(self._session.greeting())
 
@@ -421,6 +461,8 @@ class _Connection(asyncio.Protocol):
 
     def data_received(self, data: bytes) -> None:
         assert self.transport is not None
+        if self._sock is not None:
+            _quickack(self._sock)
         if self._armed:
             self._start_receiving()
         for event in self._session.receive(data, self._server._clock()):
@@ -509,6 +551,9 @@ class SocketcandServer:
         self.channel = channel
         self.on_frame = on_frame
         self.on_session_end: Callable[[], None] | None = None
+        #: called (on the loop, ``time.perf_counter`` s) after each batch of frames
+        #: broadcast from another thread is written, for latency probes
+        self.on_batch_written: Callable[[float], None] | None = None
         self.bench_check: Callable[[dict[str, str]], str | None] | None = None
         self.rawmode_grace_s = rawmode_grace_s
         self.max_buffered_bytes = max_buffered_bytes
@@ -661,6 +706,8 @@ class SocketcandServer:
             self._wakeup_pending = False
         # One write per client for the whole batch; order is kept.
         self._deliver(b"".join(batch), None, frames=len(batch))
+        if self.on_batch_written is not None:
+            self.on_batch_written(time.perf_counter())
 
     def _deliver(self, payload: bytes, source: _Connection | None, frames: int = 1) -> None:
         stats = self._stats

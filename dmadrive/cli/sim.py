@@ -68,8 +68,16 @@ def serve_cmd(
                 f"PRMS {info['prms_url']} — Ctrl-C to stop"
             )
 
+    def session(n: int, summary: Any) -> None:
+        # After each host: how late its COMMANDs reached the bench (the figure that decides
+        # whether the period holds over this transport).
+        if json_out:
+            typer.echo(json.dumps({"session": n, "latency": summary.as_dict()}), nl=True)
+        else:
+            typer.echo(f"session {n}: {summary.line()}\n{summary.histogram_line()}", err=True)
+
     try:
-        asyncio.run(serve(cfg, opts, ready))
+        asyncio.run(serve(cfg, opts, ready, on_session=session))
     except OSError as exc:
         raise UserError(f"sim serve: cannot bind: {exc}") from None
     typer.echo("stopped", err=True)

@@ -1,0 +1,174 @@
+"""How late the host's COMMANDs reach a served bench: SYNC -> COMMAND latency per session.
+
+The firmware takes only a COMMAND that carries the latest SYNC's counter
+(``controller._on_command``, PROTOCOL.md): one that reaches the bench after the next SYNC
+is stale and feeds no watchdog. Over ``dmadrive sim serve`` the COMMAND makes a round
+trip through two TCP stacks and two Python processes, so this is the figure that decides
+whether a period holds. :class:`LatencyProbe` measures it at two points, from the moment
+the bench handed the SYNC to the server (all times ``time.perf_counter`` s):
+
+* ``written``: when the server's event loop wrote the SYNC to the clients' sockets (the
+  server's own hop from the bench's thread to its loop, on the way out);
+* ``socket``: when the server's event loop parsed the COMMAND off the client's socket;
+* ``bench``: when the bench's thread took it to the controllers (what the firmware sees).
+  ``bench - socket`` is the server's own hop between its two threads, on the way in;
+  ``socket - written`` is the host's share: two TCP hops and the host's own work.
+
+Only the first COMMAND for each SYNC counts. A COMMAND is *late* when it reaches the bench
+after the next SYNC went out (the firmware drops it as stale); a cycle is *unanswered*
+when none arrived at all. Cycles before the host's first COMMAND and after its last are
+not the host's (the bench ticks whether a host is there or not) and are not counted.
+
+Pure bookkeeping over numbers, no I/O; ``sync`` and ``taken`` are called on the bench's
+thread, ``written`` and ``arrived`` on the server's loop (dict stores, atomic under the
+GIL).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+__all__ = ["HISTOGRAM_BINS", "LatencyProbe", "LatencySummary", "percentile"]
+
+#: 0.1 ms bins of the histogram below its open last bin (so 0 .. 3 ms, then >= 3 ms)
+HISTOGRAM_BINS = 30
+
+
+def percentile(sorted_values: Sequence[float], q: float) -> float:
+    """The ``q`` quantile (0..1) of ascending ``sorted_values`` by the nearest-rank rule;
+    NaN for none. Nearest rank, not interpolation: the p99 of 10 000 cycles is a latency
+    that some cycle really had."""
+    if not sorted_values:
+        return math.nan
+    rank = max(1, math.ceil(q * len(sorted_values)))
+    return sorted_values[min(rank, len(sorted_values)) - 1]
+
+
+@dataclass(frozen=True, slots=True)
+class LatencySummary:
+    """One session's SYNC -> COMMAND latencies, ms, and what became of its cycles."""
+
+    cycles: int
+    on_time: int
+    late: int
+    unanswered: int
+    p50_ms: float
+    p99_ms: float
+    max_ms: float
+    socket_p50_ms: float
+    socket_p99_ms: float
+    socket_max_ms: float
+    written_p50_ms: float = math.nan
+    written_p99_ms: float = math.nan
+    written_max_ms: float = math.nan
+    #: COMMANDs at the bench by latency: counts per 0.1 ms bin from 0, the last bin open
+    histogram_0_1ms: tuple[int, ...] = ()
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready: NaN (nothing measured) becomes None."""
+        return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in asdict(self).items()}
+
+    def line(self) -> str:
+        """One line for a log: counts, then p50/p99/max at the bench and at the socket."""
+
+        def ms(v: float) -> str:
+            return "-" if math.isnan(v) else f"{v:.3f}"
+
+        return (
+            f"{self.cycles} cycles: {self.on_time} on time, {self.late} late, {self.unanswered} unanswered; "
+            f"SYNC->COMMAND at the bench p50 {ms(self.p50_ms)} p99 {ms(self.p99_ms)} max {ms(self.max_ms)} ms, "
+            f"off the socket p50 {ms(self.socket_p50_ms)} p99 {ms(self.socket_p99_ms)} "
+            f"max {ms(self.socket_max_ms)} ms; SYNC written p50 {ms(self.written_p50_ms)} "
+            f"p99 {ms(self.written_p99_ms)} max {ms(self.written_max_ms)} ms"
+        )
+
+    def histogram_line(self, width: int = 40) -> str:
+        """The histogram as text bars, one line per 0.1 ms bin that has counts."""
+        h = self.histogram_0_1ms
+        top = max(h, default=0)
+        rows = []
+        for i, n in enumerate(h):
+            if not n:
+                continue
+            label = f">= {i / 10:.1f}" if i == len(h) - 1 else f"{i / 10:.1f}-{(i + 1) / 10:.1f}"
+            rows.append(f"  {label:>9} ms {n:>6} {'#' * max(1, round(width * n / top))}")
+        return "\n".join(rows)
+
+
+class LatencyProbe:
+    """Records one session's SYNCs and the COMMANDs answering them (see the module
+    docstring). Counters wrap (``CYCLE_MODULUS``): a COMMAND is matched to the latest SYNC
+    that carried its counter."""
+
+    def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget everything: a new session starts."""
+        self._sync_t: dict[int, float] = {}  # counter -> when its latest SYNC went out
+        self._sync_index: dict[int, int] = {}  # counter -> that SYNC's ordinal in the session
+        self._syncs = 0
+        self._latest: int | None = None
+        self._arrived: dict[int, float] = {}  # ordinal -> first arrival off the socket
+        self._written: dict[int, float] = {}  # ordinal -> when the SYNC's batch was written
+        self._taken: dict[int, tuple[float, bool]] = {}  # ordinal -> (first at the bench, late)
+
+    def sync(self, cycle: int, t_s: float) -> None:
+        """The bench put the SYNC of ``cycle`` on the bus at ``t_s``."""
+        self._sync_t[cycle] = t_s
+        self._sync_index[cycle] = self._syncs
+        self._syncs += 1
+        self._latest = cycle
+
+    def written(self, t_s: float) -> None:
+        """The server's loop wrote a batch of frames to its clients at ``t_s``: the first
+        write after a SYNC is that SYNC's."""
+        index = self._syncs - 1
+        if index >= 0 and index not in self._written and self._latest is not None:
+            self._written[index] = t_s - self._sync_t[self._latest]
+
+    def arrived(self, cycle: int, t_s: float) -> None:
+        """A COMMAND for ``cycle`` came off a client's socket at ``t_s``."""
+        index = self._sync_index.get(cycle)
+        if index is not None and index not in self._arrived:
+            self._arrived[index] = t_s - self._sync_t[cycle]
+
+    def taken(self, cycle: int, t_s: float) -> None:
+        """The bench's thread handed a COMMAND for ``cycle`` to the controllers at ``t_s``."""
+        index = self._sync_index.get(cycle)
+        if index is not None and index not in self._taken:
+            self._taken[index] = (t_s - self._sync_t[cycle], cycle != self._latest)
+
+    def summary(self) -> LatencySummary:
+        taken = dict(self._taken)
+        if not taken:
+            nan = math.nan
+            return LatencySummary(0, 0, 0, 0, nan, nan, nan, nan, nan, nan)
+        first, last = min(taken), max(taken)
+        at_bench = sorted(dt * 1e3 for dt, _ in taken.values())
+        late = sum(1 for _, is_late in taken.values() if is_late)
+        at_socket = sorted(dt * 1e3 for i, dt in list(self._arrived.items()) if first <= i <= last)
+        written = sorted(dt * 1e3 for i, dt in list(self._written.items()) if first <= i <= last)
+        bins = [0] * (HISTOGRAM_BINS + 1)
+        for v in at_bench:
+            bins[min(int(v * 10), HISTOGRAM_BINS)] += 1
+        cycles = last - first + 1
+        return LatencySummary(
+            cycles=cycles,
+            on_time=len(taken) - late,
+            late=late,
+            unanswered=cycles - len(taken),
+            p50_ms=percentile(at_bench, 0.5),
+            p99_ms=percentile(at_bench, 0.99),
+            max_ms=at_bench[-1],
+            socket_p50_ms=percentile(at_socket, 0.5),
+            socket_p99_ms=percentile(at_socket, 0.99),
+            socket_max_ms=at_socket[-1] if at_socket else math.nan,
+            written_p50_ms=percentile(written, 0.5),
+            written_p99_ms=percentile(written, 0.99),
+            written_max_ms=written[-1] if written else math.nan,
+            histogram_0_1ms=tuple(bins),
+        )
