@@ -38,7 +38,7 @@ import can
 from .actuator import Actuator
 from .canbus import CanLink
 from .clock import Clock, MonotonicClock
-from .config import Config
+from .config import CanConfig, Config
 from .errors import UserError
 from .model.params import Mode
 from .prms import Calibration, PrmsReader, PrmsSample, reader_from_config
@@ -137,6 +137,24 @@ class Backend(abc.ABC):
         return {"kind": self.kind}
 
 
+def open_bus(c: CanConfig) -> can.BusABC:
+    """The python-can bus ``[can]`` names, with ``[can] options`` as keyword arguments.
+
+    socketcand (a remote bus, or ``dmadrive sim serve``) is python-can's own client as
+    :class:`~dmadrive.socketcand_bus.SocketcandBus` opens it: read from the event loop
+    instead of a reader thread, and ``tcp_tune = true`` unless the options say otherwise
+    (TCP_NODELAY, and TCP_QUICKACK after each read and write: without them a small frame
+    can wait for the ACK of the previous one, Nagle's algorithm against delayed ACKs).
+    ``bitrate`` is not passed to it: the daemon's bus has its own."""
+    if c.interface == "socketcand":
+        from .socketcand_bus import SocketcandBus
+
+        options = dict(c.options)
+        options.setdefault("tcp_tune", True)
+        return SocketcandBus(channel=c.channel, **options)
+    return can.Bus(interface=c.interface, channel=c.channel, bitrate=c.bitrate, **c.options)
+
+
 class HardwareBackend(Backend):
     """The real bench: a python-can bus from ``[can]``, the PRMS on ``[prms] url``."""
 
@@ -145,8 +163,8 @@ class HardwareBackend(Backend):
     async def open(self) -> None:
         c = self.cfg.can
         try:
-            bus = can.Bus(interface=c.interface, channel=c.channel, bitrate=c.bitrate, **c.options)
-        except (can.CanError, OSError, ValueError, ImportError) as exc:
+            bus = open_bus(c)
+        except (can.CanError, OSError, ValueError, ImportError, TypeError) as exc:
             raise UserError(f"can: cannot open interface {c.interface!r} channel {c.channel!r}: {exc}") from None
         self.link = CanLink(bus, bitrate_bit_s=c.bitrate, own_bus=True)
         self.force = reader_from_config(self.cfg.prms)

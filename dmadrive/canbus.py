@@ -12,6 +12,9 @@ Two kinds of bus:
   frames arrive through a :class:`can.Notifier` bound to the running loop, which watches
   the bus's file descriptor with ``loop.add_reader`` where the bus has one (socketcan) and
   otherwise runs python-can's single reader thread. No other thread, no polling loop.
+  A bus that says ``drains_on_readable`` (python-can's socketcand client as
+  :mod:`dmadrive.socketcand_bus` opens it, which buffers every frame of one TCP read) is
+  watched by the link itself and read until empty on each readiness.
 * a *stepped* bus (``bus.stepped is True``, e.g. the simulated bench's lock-step bus): no
   Notifier and no thread. ``recv`` calls ``bus.recv(timeout)`` directly; the bus advances
   its virtual time by at most ``timeout`` while it has nothing to deliver, and the link's
@@ -393,6 +396,7 @@ class CanLink:
         self._idle_receives = 0  # stepped receives since the last yield
         self._reads_fd = False  # the Notifier watches the bus's file descriptor from the loop
         self._ready_poll: Any = None  # select.poll on that descriptor, where the OS has it
+        self._reader_fd: int | None = None  # watched by the loop itself (drains_on_readable)
 
     # ---------------------------------------------------------------- lifecycle
 
@@ -408,13 +412,22 @@ class CanLink:
         ready = getattr(self._loop, "_ready", None)
         self._loop_ready = ready if isinstance(ready, deque) else None
         if not self.stepped:
-            self._notifier = can.Notifier(self.bus, [_Intake(self)], timeout=self._notifier_timeout_s, loop=self._loop)
-            # python-can's rule (Notifier.add_bus): a bus with a file descriptor is read by
-            # loop.add_reader, in this thread, one frame per readiness callback.
             try:
                 fd = self.bus.fileno()
             except (NotImplementedError, OSError, ValueError):
                 fd = -1
+            if fd >= 0 and getattr(self.bus, "drains_on_readable", False):
+                # A bus that buffers what one read brought (python-can's socketcand client,
+                # through dmadrive.socketcand_bus): the loop reads it until empty on each
+                # readiness, in this thread; no reader thread, no hand-over per frame.
+                self._loop.add_reader(fd, self._read_until_empty)
+                self._reader_fd = fd
+            else:
+                self._notifier = can.Notifier(
+                    self.bus, [_Intake(self)], timeout=self._notifier_timeout_s, loop=self._loop
+                )
+            # Otherwise python-can's rule (Notifier.add_bus): a bus with a file descriptor is
+            # read by loop.add_reader, in this thread, one frame per readiness callback.
             self._reads_fd = fd >= 0
             if self._reads_fd and hasattr(select, "poll"):
                 # One poll(0) per cycle says "nothing waiting" for ~1 µs, where a bus.recv(0)
@@ -434,6 +447,7 @@ class CanLink:
         if self._notifier is not None:
             self._notifier.stop(timeout=self._notifier_timeout_s + 1.0)
             self._notifier = None
+        self._stop_reading()
         self._wake()
         if self._own_bus:
             self.bus.shutdown()
@@ -680,6 +694,9 @@ class CanLink:
         poller = self._ready_poll
         if poller is not None and not poller.poll(0):
             return 0
+        return self._drain(limit)
+
+    def _drain(self, limit: int) -> int:
         bus = self.bus
         n = 0
         while n < limit:
@@ -687,12 +704,28 @@ class CanLink:
                 frame = bus.recv(0)
             except can.CanError as exc:
                 self._receiver_failed(exc)
+                self._stop_reading()
                 break
             if frame is None:
                 break
             self._intake(frame)
             n += 1
         return n
+
+    def _read_until_empty(self) -> None:
+        """The loop's readiness callback for a ``drains_on_readable`` bus."""
+        if self._closed:
+            return
+        if self._drain(4096) == 0 and getattr(self.bus, "peer_closed", lambda: False)():
+            # Readable with nothing to parse: a partial message, or the far end closed.
+            # At end of file the socket stays readable and the loop would spin on it.
+            self._receiver_failed(LinkError(f"{self.bus.channel_info}: the far end closed the connection"))
+            self._stop_reading()
+
+    def _stop_reading(self) -> None:
+        fd, self._reader_fd = self._reader_fd, None
+        if fd is not None and self._loop is not None and not self._loop.is_closed():
+            self._loop.remove_reader(fd)
 
     def flush(self) -> int:
         """Drop every queued frame (stale ones before a fresh start); returns how many."""
