@@ -145,7 +145,11 @@ class CanConfig(_Section):
     channel: str = Field("can0", description="python-can channel")
     bitrate: int = Field(1_000_000, gt=0, description="bit rate, bit/s")
     options: dict[str, Any] = Field(
-        default_factory=dict, description="extra keyword arguments for can.Bus (host, port, ...)"
+        default_factory=dict,
+        description=(
+            "extra keyword arguments for can.Bus (host, port, ...); socketcand: tcp_tune defaults to true "
+            "(TCP_NODELAY and TCP_QUICKACK, so that a frame never waits for the ACK of the last)"
+        ),
     )
 
 

@@ -1,7 +1,7 @@
 """The README's ``sim serve`` workflow as a lab runs it: the server in one process, the
-host in another over python-can's stock socketcand client and a pyserial ``socket://``
-URL, default thresholds; two trials in a row on one server (it resets its bench between
-hosts), a host that expects another bench refused with the reason, and SIGTERM mid-trial
+host in another over python-can's stock socketcand client (read from the host's event
+loop, ``dmadrive/socketcand_bus.py``) and a pyserial ``socket://`` URL, default thresholds;
+two trials in a row on one server at 5 ms and at 1 ms (it resets its bench between hosts), a host that expects another bench refused with the reason, and SIGTERM mid-trial
 seen on the wire by a third client: zero torque, then DISABLE to both controllers.
 """
 
@@ -26,7 +26,7 @@ from sim_backend.serve import bench_mismatch
 from sim_backend.socketcand import BenchQuery, Malformed, Reply, SocketcandSession
 
 START_ANGLE_RAD = -0.3  # a shorter approach than the default, as in test_backends
-PERIOD_MS = 5  # real time on a shared two-core machine; 1 ms is reported, not asserted
+PERIOD_MS = 5  # the refusal and SIGTERM cases; two trials in a row run at 5 ms and at 1 ms
 
 
 # --------------------------------------------------------------------------- sans-IO
@@ -86,38 +86,42 @@ class Listener:
         self.bus.shutdown()
 
 
-@pytest.fixture(scope="module")
-def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, object]]:
-    d = tmp_path_factory.mktemp("serve")
+def start_server(d: Path, period_ms: float) -> Iterator[dict[str, object]]:
+    """``dmadrive sim serve`` at ``period_ms`` in its own process, its stdout in a file (the
+    ready line, then one latency line per session) and the host's config beside it."""
     (d / "bench.toml").write_text(f"[bench]\nstart_angle_rad = {START_ANGLE_RAD}\n")
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "dmadrive",
-            "sim",
-            "serve",
-            "--can-port",
-            "0",
-            "--prms-port",
-            "0",
-            "--json",
-            "--mode",
-            "sda-sun",
-            "--period-ms",
-            str(PERIOD_MS),
-            "--config",
-            str(d / "bench.toml"),
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    line = proc.stdout.readline() if proc.stdout else ""
-    if not line:
-        proc.kill()
-        pytest.fail(f"sim serve did not start: {proc.stderr.read() if proc.stderr else ''}")
-    info = json.loads(line)
+    out_path = d / "serve.out"
+    with open(out_path, "w") as out:
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "dmadrive",
+                "sim",
+                "serve",
+                "--can-port",
+                "0",
+                "--prms-port",
+                "0",
+                "--json",
+                "--mode",
+                "sda-sun",
+                "--period-ms",
+                str(period_ms),
+                "--config",
+                str(d / "bench.toml"),
+            ],
+            stdout=out,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+    deadline = time.monotonic() + 60
+    while not out_path.read_text().endswith("\n"):
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.kill()
+            pytest.fail(f"sim serve did not start: {proc.stderr.read() if proc.stderr else ''}")
+        time.sleep(0.05)
+    info = json.loads(out_path.read_text().splitlines()[0])
     # The host's config, as the README writes it: the served bus and PRMS port, hardware.
     (d / "host.toml").write_text(
         f'[bench]\nstart_angle_rad = {START_ANGLE_RAD}\n[backend]\nkind = "hardware"\n'
@@ -127,12 +131,28 @@ def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, objec
     )
     listener = Listener(int(info["can_port"]))
     try:
-        yield {**info, "host_toml": d / "host.toml", "dir": d, "listener": listener}
+        yield {**info, "host_toml": d / "host.toml", "dir": d, "listener": listener, "serve_out": out_path}
     finally:
         listener.close()
         proc.send_signal(signal.SIGTERM)
         rc = proc.wait(15)
         assert rc == 0, proc.stderr.read() if proc.stderr else rc
+
+
+def sessions(served: dict[str, object]) -> list[dict[str, object]]:
+    """The server's latency line of each session so far (see sim_backend/serve_latency.py)."""
+    lines = Path(str(served["serve_out"])).read_text().splitlines()
+    return [json.loads(x)["latency"] for x in lines if '"session"' in x]
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, object]]:
+    yield from start_server(tmp_path_factory.mktemp("serve"), PERIOD_MS)
+
+
+@pytest.fixture(scope="module")
+def served_1ms(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, object]]:
+    yield from start_server(tmp_path_factory.mktemp("serve1ms"), 1)
 
 
 def host_run(served: dict[str, object], *argv: str) -> subprocess.CompletedProcess[str]:
@@ -166,24 +186,46 @@ def test_a_host_that_expects_another_bench_is_refused_with_the_reason(served: di
     assert out.returncode == 2 and "period_ms 1 ms (served: 5 ms)" in json.loads(out.stdout)["error"]
 
 
-def test_two_trials_in_a_row_on_one_server_both_complete(served: dict[str, object]) -> None:
+def two_trials_in_a_row(served: dict[str, object], period_ms: float) -> None:
+    before = len(sessions(served))
     results = []
     for _ in range(2):
-        out = host_run(served, "sda-sun", "--period-ms", str(PERIOD_MS))
+        out = host_run(served, "sda-sun", "--period-ms", str(period_ms))
         data = json.loads(out.stdout)
         assert out.returncode == (0 if data.get("status") == "completed" else 1), out.stderr
         results.append(data["trials"][0])
-    for r in results:
+    # the server's view of each trial: how late the COMMANDs reached its controllers
+    deadline = time.monotonic() + 10
+    while len(sessions(served)) < before + 2 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    latency = sessions(served)[before:]
+    for i, r in enumerate(results):
         # The second trial starts from the start angle again (the server reset its plant):
         # it approaches at the planned 0.4 m/s and its peak matches the passive model.
-        # shown when the test fails: a stalled machine shows as missed cycles
+        # shown when the test fails: a stalled machine shows as missed cycles, a slow
+        # transport as late COMMANDs at the bench
+        lat = latency[i] if i < len(latency) else {}
         print(
-            f"trial {r['status']} ({r['reason']}): v_c {r['contact_speed_m_s']} m/s, peak {r['peak_force_n']} N, "
-            f"model {r['model_peak_force_n']} N, missed {r['missed_cycles']} of {r['cycles']} cycles"
+            f"T = {period_ms} ms, trial {r['status']} ({r['reason']}): v_c {r['contact_speed_m_s']} m/s, "
+            f"peak {r['peak_force_n']} N, model {r['model_peak_force_n']} N, missed {r['missed_cycles']} of "
+            f"{r['cycles']} cycles; at the bench {lat.get('late')} of {lat.get('cycles')} COMMANDs late, "
+            f"SYNC->COMMAND p50 {lat.get('p50_ms')} p99 {lat.get('p99_ms')} max {lat.get('max_ms')} ms"
         )
+    for r in results:
         assert r["status"] == "completed", r["reason"]
         assert 0.3 < r["contact_speed_m_s"] <= 0.43
         assert abs(r["peak_force_n"] - r["model_peak_force_n"]) <= 0.10 * r["model_peak_force_n"]
+
+
+def test_two_trials_in_a_row_on_one_server_both_complete(served: dict[str, object]) -> None:
+    two_trials_in_a_row(served, PERIOD_MS)
+
+
+def test_two_trials_in_a_row_on_one_server_at_1_ms_both_complete(served_1ms: dict[str, object]) -> None:
+    # The issue's case, with the default thresholds (watchdog 20 ms, the firmware's rule
+    # that a COMMAND must carry the latest SYNC's counter). Real time on a shared machine:
+    # when it fails, the printed latencies say whether the transport or the host was late.
+    two_trials_in_a_row(served_1ms, 1)
 
 
 def test_sigterm_mid_trial_sends_zero_torque_then_disable_on_the_wire(served: dict[str, object]) -> None:

@@ -345,6 +345,14 @@ def _abort_sentence(ev: Any) -> str:
         detail = "" if ev.description in ("", "bus-off") else f" ({ev.description})"
         return f"the CAN bus went bus-off{detail}: no frame gets through"
     faults = "|".join(f.name or str(int(f)) for f in type(ev.faults) if f & ev.faults) or "no fault bits"
+    if faults == "WATCHDOG":
+        # The bare name reads as "the host stopped"; often it did not: it answered every
+        # SYNC, but too late (a loaded machine, a TCP transport such as sim serve's).
+        return (
+            f"{ev.role} controller faulted: WATCHDOG (no COMMAND for the current cycle within the watchdog time; "
+            "a COMMAND that reaches it after the next SYNC is stale, so a host or transport slower than the "
+            "period trips it)"
+        )
     return f"{ev.role} controller faulted: {faults}"
 
 
