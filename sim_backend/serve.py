@@ -1,8 +1,9 @@
 """``dmadrive sim serve``: the simulated bench as its own process, reachable without kernel CAN.
 
 The CAN side speaks socketcand (python-can's stock ``socketcand`` interface connects,
-channel ``can0``), or attaches to a real python-can channel (``--interface socketcan
---channel vcan0``). The PRMS side is a TCP byte stream on 127.0.0.1 (pyserial
+channel ``can0``), served by the bench's own thread (:mod:`.socketcand_bridge`: no hand-over
+to another thread between a COMMAND's arrival and the controllers), or attaches to a real
+python-can channel (``--interface socketcan --channel vcan0``). The PRMS side is a TCP byte stream on 127.0.0.1 (pyserial
 ``socket://``). The controllers send heartbeats from boot whether or not a host is there.
 
 Clocks: ``realtime`` runs the bench's precise-clock thread; ``lockstep`` ticks as soon as
@@ -26,7 +27,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import queue
 import signal
 import sys
 import threading
@@ -45,70 +45,8 @@ from dmadrive.rt import fifo_scheduling
 from .bench import SimBench, TickedPrmsTcp
 from .prms_device import PrmsTcpDevice
 from .runner import RealtimeRunner
-from .serve_latency import LatencyProbe, LatencySummary
-from .socketcand import SocketcandServer
-
-_SYNC_ID = protocol.frame_id(protocol.FunctionCode.SYNC)
-_COMMAND_ID = protocol.frame_id(protocol.FunctionCode.COMMAND)
-
-
-class BridgeBus(can.BusABC):
-    """A python-can bus whose other side is the socketcand server's clients.
-
-    ``send`` broadcasts to every client (thread-safe); frames clients send arrive through
-    :meth:`push` (called on the server's loop) and are read with ``recv``. :attr:`probe`
-    times each SYNC and the COMMAND answering it on the way (see :mod:`.serve_latency`)."""
-
-    def __init__(self, server: SocketcandServer, channel: str = "can0", **kwargs: Any) -> None:
-        self.server = server
-        self.channel_info = f"socketcand bridge {channel}"
-        self._q: queue.Queue[can.Message] = queue.Queue()
-        self.probe = LatencyProbe()
-        super().__init__(channel=channel, **kwargs)
-
-    def push(self, frame: can.Message) -> None:
-        if frame.arbitration_id == _COMMAND_ID:
-            cycle = _cycle_of(frame)
-            if cycle is not None:
-                self.probe.arrived(cycle, time.perf_counter())
-        self._q.put(frame)
-
-    def drain(self) -> None:
-        """Forget the frames not read yet (a bench reset: they were for the old one)."""
-        while True:
-            try:
-                self._q.get_nowait()
-            except queue.Empty:
-                return
-
-    def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        if msg.arbitration_id == _SYNC_ID:
-            # before the broadcast: the loop may write it before this thread runs again
-            cycle = _cycle_of(msg)
-            if cycle is not None:
-                self.probe.sync(cycle, time.perf_counter())
-        self.server.broadcast(msg)
-
-    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        try:
-            frame = self._q.get(timeout=timeout)
-        except queue.Empty:
-            return None, False
-        if frame.arbitration_id == _COMMAND_ID:
-            cycle = _cycle_of(frame)
-            if cycle is not None:
-                self.probe.taken(cycle, time.perf_counter())
-        return frame, False
-
-
-def _cycle_of(frame: can.Message) -> int | None:
-    """The counter a SYNC or COMMAND carries; None for a frame that does not decode (the
-    controllers count those; the probe only skips them)."""
-    try:
-        msg = protocol.decode(frame)
-    except protocol.DecodeError:
-        return None
-    return msg.cycle if isinstance(msg, protocol.Sync | protocol.Command) else None
+from .serve_latency import LatencySummary
+from .socketcand_bridge import SocketcandBridge
 
 
 @dataclass
@@ -230,7 +168,7 @@ class ServedBench:
         with self._lock:
             self.runner.stop()
             summary = None
-            if isinstance(self.bus, BridgeBus):
+            if isinstance(self.bus, SocketcandBridge):
                 self.bus.drain()
                 summary = self.bus.probe.summary()
                 self.bus.probe.reset()
@@ -306,16 +244,17 @@ async def _serve(
         except (NotImplementedError, RuntimeError, ValueError):
             pass  # not the main thread (tests): the caller sets stop_event
 
-    server: SocketcandServer | None = None
+    bridge: SocketcandBridge | None = None
     if opts.interface is None:
-        server = SocketcandServer(opts.host, opts.can_port, opts.channel)
-        bridge = BridgeBus(server, opts.channel)
-        server.on_frame = bridge.push
-        server.on_batch_written = bridge.probe.written
+        # The bench's own thread serves the socketcand clients (see .socketcand_bridge).
+        bridge = SocketcandBridge(
+            opts.host,
+            opts.can_port,
+            opts.channel,
+            bench_check=lambda expected: bench_mismatch(cfg, opts.mode, expected),
+        )
         bus: can.BusABC = bridge
-        server.bench_check = lambda expected: bench_mismatch(cfg, opts.mode, expected)
-        await server.start()
-        can_url = f"socketcand://{opts.host}:{server.port}/{opts.channel}"
+        can_url = f"socketcand://{opts.host}:{bridge.port}/{opts.channel}"
     else:
         bus = can.Bus(interface=opts.interface, channel=opts.channel)
         can_url = f"{opts.interface}:{opts.channel}"
@@ -323,11 +262,15 @@ async def _serve(
     device.start()
     served = ServedBench(cfg, opts, bus, device)
     served.on_session = on_session
-    if server is not None:
-        server.on_session_end = served.reset
+    if bridge is not None:
+        # Called on the bench's thread, which the reset stops and joins: hand it to the loop.
+        def session_ended() -> None:
+            loop.call_soon_threadsafe(served.reset)
+
+        bridge.on_session_end = session_ended
     info = {
         "can": can_url,
-        "can_port": server.port if server else None,
+        "can_port": bridge.port if bridge else None,
         "prms_url": device.url,
         "prms_port": device.port,
         "clock": opts.clock,
@@ -343,6 +286,4 @@ async def _serve(
     finally:
         served.stop()
         device.stop()
-        if server is not None:
-            await server.stop()
         bus.shutdown()

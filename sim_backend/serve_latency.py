@@ -4,24 +4,23 @@ The firmware takes only a COMMAND that carries the latest SYNC's counter
 (``controller._on_command``, PROTOCOL.md): one that reaches the bench after the next SYNC
 is stale and feeds no watchdog. Over ``dmadrive sim serve`` the COMMAND makes a round
 trip through two TCP stacks and two Python processes, so this is the figure that decides
-whether a period holds. :class:`LatencyProbe` measures it at two points, from the moment
+whether a period holds. :class:`LatencyProbe` measures it at three points, from the moment
 the bench handed the SYNC to the server (all times ``time.perf_counter`` s):
 
-* ``written``: when the server's event loop wrote the SYNC to the clients' sockets (the
-  server's own hop from the bench's thread to its loop, on the way out);
-* ``socket``: when the server's event loop parsed the COMMAND off the client's socket;
+* ``written``: when the server had written the SYNC to the clients' sockets;
+* ``socket``: when the server read the COMMAND off the client's socket;
 * ``bench``: when the bench's thread took it to the controllers (what the firmware sees).
-  ``bench - socket`` is the server's own hop between its two threads, on the way in;
-  ``socket - written`` is the host's share: two TCP hops and the host's own work.
+  ``socket - written`` is the host's share: two TCP hops and the host's own work. With
+  the server in the bench's own thread (:mod:`.socketcand_bridge`) ``bench - socket`` is
+  nearly nil; with a server on another thread it is that hand-over.
 
 Only the first COMMAND for each SYNC counts. A COMMAND is *late* when it reaches the bench
 after the next SYNC went out (the firmware drops it as stale); a cycle is *unanswered*
 when none arrived at all. Cycles before the host's first COMMAND and after its last are
 not the host's (the bench ticks whether a host is there or not) and are not counted.
 
-Pure bookkeeping over numbers, no I/O; ``sync`` and ``taken`` are called on the bench's
-thread, ``written`` and ``arrived`` on the server's loop (dict stores, atomic under the
-GIL).
+Pure bookkeeping over numbers, no I/O, no clock of its own (dict stores, atomic under
+the GIL should the server run in another thread than the bench).
 """
 
 from __future__ import annotations

@@ -551,9 +551,6 @@ class SocketcandServer:
         self.channel = channel
         self.on_frame = on_frame
         self.on_session_end: Callable[[], None] | None = None
-        #: called (on the loop, ``time.perf_counter`` s) after each batch of frames
-        #: broadcast from another thread is written, for latency probes
-        self.on_batch_written: Callable[[float], None] | None = None
         self.bench_check: Callable[[dict[str, str]], str | None] | None = None
         self.rawmode_grace_s = rawmode_grace_s
         self.max_buffered_bytes = max_buffered_bytes
@@ -706,8 +703,6 @@ class SocketcandServer:
             self._wakeup_pending = False
         # One write per client for the whole batch; order is kept.
         self._deliver(b"".join(batch), None, frames=len(batch))
-        if self.on_batch_written is not None:
-            self.on_batch_written(time.perf_counter())
 
     def _deliver(self, payload: bytes, source: _Connection | None, frames: int = 1) -> None:
         stats = self._stats
