@@ -28,10 +28,9 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import signal
-import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -202,26 +201,7 @@ async def serve(
         scheduling = "normal scheduler (lockstep clock)"
         if opts.clock != "lockstep":
             scheduling = rt.enter_context(fifo_scheduling()).message
-            rt.enter_context(_gil_switch_interval(SERVE_SWITCH_INTERVAL_S))
         await _serve(cfg, opts, ready, stop_event, scheduling, on_session)
-
-
-#: the interpreter's thread switch interval while serving in real time, s (CPython's
-#: default is 5 ms). The bench's thread spins on the clock before each tick while the
-#: loop's thread waits for the GIL to read the host's COMMAND off the socket; at the
-#: default a COMMAND that arrives in that spin waits until the bench blocks again, after
-#: the tick: stale. 0.1 ms bounds that wait to a tenth of a 1 kHz period.
-SERVE_SWITCH_INTERVAL_S = 0.0001
-
-
-@contextlib.contextmanager
-def _gil_switch_interval(interval_s: float) -> Iterator[None]:
-    before = sys.getswitchinterval()
-    sys.setswitchinterval(interval_s)
-    try:
-        yield
-    finally:
-        sys.setswitchinterval(before)
 
 
 async def _serve(
