@@ -327,6 +327,24 @@ def _unwrapped(syncs: Sequence[tuple[float, int]], nominal_s: float) -> list[tup
     return out
 
 
+#: SYNCs that arrive closer than this after the one before came in one read after a
+#: stall (a TCP transport, a reader that was busy), s; at most a tenth of the period.
+#: No real SYNC period is that short: a cycle's SYNC and two FEEDBACKs take over 0.3 ms
+#: of a 1 Mbit/s bus.
+BURST_GAP_S = 100e-6
+
+
+def _burst_ends(pts: list[tuple[float, int]], nominal_s: float) -> list[tuple[float, int]]:
+    """``pts`` without the SYNCs that were queued: of each run of arrivals closer than
+    :data:`BURST_GAP_S` (or a tenth of the period) to the next, only the last, the one
+    read soonest after it was sent, is kept. The others arrived when the reader got to
+    them, not when they were sent, and a burst that fills the first half of the window
+    reads as a short period through both estimators below (5 ms measured as 2.4 ms over
+    sim serve under load)."""
+    gap = min(BURST_GAP_S, 0.1 * nominal_s)
+    return [p for p, q in itertools.zip_longest(pts, pts[1:]) if q is None or q[0] - p[0] >= gap]
+
+
 def estimate_period_s(syncs: Sequence[tuple[float, int]], nominal_s: float, min_cycles: int = 10) -> float:
     """The SYNC period, s, from ``(arrival s, counter)`` pairs in arrival order; NaN when
     they span fewer than ``min_cycles`` counted cycles.
@@ -336,8 +354,9 @@ def estimate_period_s(syncs: Sequence[tuple[float, int]], nominal_s: float, min_
     least delayed. The period is the slope between the least delayed SYNC of the first
     half and that of the second half (by counter), not the mean interval nor the span over
     all arrivals: a burst of queued SYNCs at the start has near-zero intervals and would
-    read as a short period (0.68 ms for 1 ms, as seen on a loaded machine)."""
-    pts = _unwrapped(syncs, nominal_s)
+    read as a short period (0.68 ms for 1 ms, as seen on a loaded machine). SYNCs read in
+    one burst count by its last only (:func:`_burst_ends`)."""
+    pts = _burst_ends(_unwrapped(syncs, nominal_s), nominal_s)
     if len(pts) < 2 or pts[-1][1] - pts[0][1] < min_cycles:
         return _NAN
     mid = pts[0][1] + (pts[-1][1] - pts[0][1]) / 2
@@ -357,8 +376,8 @@ def median_interval_period_s(syncs: Sequence[tuple[float, int]], nominal_s: floa
     """The median over consecutive SYNCs of (time between arrivals / cycles between
     counters), s; NaN for fewer than two. A second opinion for :func:`estimate_period_s`:
     bursts give near-zero intervals, but as long as most intervals are not bursts the
-    median is the period."""
-    pts = _unwrapped(syncs, nominal_s)
+    median is the period. SYNCs read in one burst count by its last only."""
+    pts = _burst_ends(_unwrapped(syncs, nominal_s), nominal_s)
     per = sorted((b[0] - a[0]) / (b[1] - a[1]) for a, b in itertools.pairwise(pts))
     if not per:
         return _NAN
