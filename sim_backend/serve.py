@@ -3,8 +3,9 @@
 The CAN side speaks socketcand (python-can's stock ``socketcand`` interface connects,
 channel ``can0``), served by the bench's own thread (:mod:`.socketcand_bridge`: no hand-over
 to another thread between a COMMAND's arrival and the controllers), or attaches to a real
-python-can channel (``--interface socketcan --channel vcan0``). The PRMS side is a TCP byte stream on 127.0.0.1 (pyserial
-``socket://``). The controllers send heartbeats from boot whether or not a host is there.
+python-can channel (``--interface socketcan --channel vcan0``). The PRMS side is a TCP
+byte stream on 127.0.0.1 (pyserial ``socket://``). The controllers send heartbeats from
+boot whether or not a host is there.
 
 Clocks: ``realtime`` runs the bench's precise-clock thread; ``lockstep`` ticks as soon as
 the host's COMMAND for the current cycle arrives (virtual time advances one period), and

@@ -1,8 +1,9 @@
 """The README's ``sim serve`` workflow as a lab runs it: the server in one process, the
 host in another over python-can's stock socketcand client (read from the host's event
 loop, ``dmadrive/socketcand_bus.py``) and a pyserial ``socket://`` URL, default thresholds;
-two trials in a row on one server at 5 ms and at 1 ms (it resets its bench between hosts), a host that expects another bench refused with the reason, and SIGTERM mid-trial
-seen on the wire by a third client: zero torque, then DISABLE to both controllers.
+two trials in a row on one server at 5 ms and at 1 ms (it resets its bench between hosts),
+a host that expects another bench refused with the reason, and SIGTERM mid-trial seen on
+the wire by a third client: zero torque, then DISABLE to both controllers.
 """
 
 from __future__ import annotations

@@ -110,8 +110,10 @@ def test_accepted_sockets_send_without_nagle(served: Served) -> None:
 def test_the_bench_query_is_answered_and_the_connection_closed() -> None:
     s = Served(bench_check=lambda expected: None if expected.get("mode") == "dma" else "mode differs")
     try:
-        for query, answer in ((b"< dmadrive_bench mode=dma >", b"< ok >"),
-                              (b"< dmadrive_bench mode=sda-sun >", b"< error dmadrive_bench: mode differs >")):
+        for query, answer in (
+            (b"< dmadrive_bench mode=dma >", b"< ok >"),
+            (b"< dmadrive_bench mode=sda-sun >", b"< error dmadrive_bench: mode differs >"),
+        ):
             client = socket.create_connection(("127.0.0.1", s.bridge.port), timeout=TIMEOUT_S)
             try:
                 assert client.recv(16) == b"< hi >"

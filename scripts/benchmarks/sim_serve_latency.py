@@ -121,8 +121,20 @@ def loop_host(port: int, duration_s: float, fd: bool, busy: bool, switch_s: floa
 class Server:
     def __init__(self, period_ms: float) -> None:
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "dmadrive", "sim", "serve", "--can-port", "0", "--prms-port", "0", "--json",
-             "--period-ms", str(period_ms)],
+            [
+                sys.executable,
+                "-m",
+                "dmadrive",
+                "sim",
+                "serve",
+                "--can-port",
+                "0",
+                "--prms-port",
+                "0",
+                "--json",
+                "--period-ms",
+                str(period_ms),
+            ],
             stdout=subprocess.PIPE,
             stderr=subprocess.DEVNULL,
             text=True,
@@ -170,8 +182,10 @@ def main() -> None:
     results: dict[str, list[dict[str, Any]]] = {k: [] for k in shapes}
     try:
         with fifo_scheduling(enabled=not a.no_fifo) as status:
-            print(f"sim serve at T = {a.period_ms:g} ms (server: {server.scheduling}; hosts: {status.message}); "
-                  f"{a.duration:g} s per session, {a.repeats} sessions per shape, interleaved")
+            print(
+                f"sim serve at T = {a.period_ms:g} ms (server: {server.scheduling}; hosts: {status.message}); "
+                f"{a.duration:g} s per session, {a.repeats} sessions per shape, interleaved"
+            )
             for _ in range(a.repeats):
                 for name, run in shapes.items():
                     run(server.port)
@@ -184,14 +198,18 @@ def main() -> None:
         return statistics.median(vals) if vals else float("nan")
 
     base = med(results.get("thread", []), "p99_ms") if "thread" in results else float("nan")
-    print(f"{'shape':<16} {'cycles':>7} {'late %':>7} {'p50 ms':>7} {'p99 ms':>7} {'max ms':>7} "
-          f"{'sock p50':>8} {'sock p99':>8}  p99 / thread")
+    print(
+        f"{'shape':<16} {'cycles':>7} {'late %':>7} {'p50 ms':>7} {'p99 ms':>7} {'max ms':>7} "
+        f"{'sock p50':>8} {'sock p99':>8}  p99 / thread"
+    )
     for name, rows in results.items():
         late = 100 * sum(r["late"] + r["unanswered"] for r in rows) / max(1, sum(r["cycles"] for r in rows))
         p99 = med(rows, "p99_ms")
-        print(f"{name:<16} {sum(r['cycles'] for r in rows):>7} {late:>7.2f} {med(rows, 'p50_ms'):>7.3f} "
-              f"{p99:>7.3f} {med(rows, 'max_ms'):>7.3f} {med(rows, 'socket_p50_ms'):>8.3f} "
-              f"{med(rows, 'socket_p99_ms'):>8.3f}  {p99 / base:.2f}")
+        print(
+            f"{name:<16} {sum(r['cycles'] for r in rows):>7} {late:>7.2f} {med(rows, 'p50_ms'):>7.3f} "
+            f"{p99:>7.3f} {med(rows, 'max_ms'):>7.3f} {med(rows, 'socket_p50_ms'):>8.3f} "
+            f"{med(rows, 'socket_p99_ms'):>8.3f}  {p99 / base:.2f}"
+        )
     print("SYNC -> COMMAND at the bench, all sessions of a shape, per 0.1 ms bin (bin start ms: count):")
     for name, rows in results.items():
         hist = [sum(col) for col in zip(*(r["histogram_0_1ms"] for r in rows), strict=True)]
