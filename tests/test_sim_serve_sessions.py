@@ -214,6 +214,8 @@ def two_trials_in_a_row(served: dict[str, object], period_ms: float) -> None:
         )
     for r in results:
         assert r["status"] == "completed", r["reason"]
+        # a trial can complete without a contact speed (cycles missed around the contact)
+        assert r["contact_speed_m_s"] is not None, f"no contact speed: {r['missed_cycles']} cycles missed"
         assert 0.3 < r["contact_speed_m_s"] <= 0.43
         assert abs(r["peak_force_n"] - r["model_peak_force_n"]) <= 0.10 * r["model_peak_force_n"]
 
