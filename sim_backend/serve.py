@@ -1,9 +1,11 @@
 """``dmadrive sim serve``: the simulated bench as its own process, reachable without kernel CAN.
 
 The CAN side speaks socketcand (python-can's stock ``socketcand`` interface connects,
-channel ``can0``), or attaches to a real python-can channel (``--interface socketcan
---channel vcan0``). The PRMS side is a TCP byte stream on 127.0.0.1 (pyserial
-``socket://``). The controllers send heartbeats from boot whether or not a host is there.
+channel ``can0``), served by the bench's own thread (:mod:`.socketcand_bridge`: no hand-over
+to another thread between a COMMAND's arrival and the controllers), or attaches to a real
+python-can channel (``--interface socketcan --channel vcan0``). The PRMS side is a TCP
+byte stream on 127.0.0.1 (pyserial ``socket://``). The controllers send heartbeats from
+boot whether or not a host is there.
 
 Clocks: ``realtime`` runs the bench's precise-clock thread; ``lockstep`` ticks as soon as
 the host's COMMAND for the current cycle arrives (virtual time advances one period), and
@@ -26,7 +28,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import queue
 import signal
 import threading
 import time
@@ -44,40 +45,8 @@ from dmadrive.rt import fifo_scheduling
 from .bench import SimBench, TickedPrmsTcp
 from .prms_device import PrmsTcpDevice
 from .runner import RealtimeRunner
-from .socketcand import SocketcandServer
-
-
-class BridgeBus(can.BusABC):
-    """A python-can bus whose other side is the socketcand server's clients.
-
-    ``send`` broadcasts to every client (thread-safe); frames clients send arrive through
-    :meth:`push` (called on the server's loop) and are read with ``recv``."""
-
-    def __init__(self, server: SocketcandServer, channel: str = "can0", **kwargs: Any) -> None:
-        self.server = server
-        self.channel_info = f"socketcand bridge {channel}"
-        self._q: queue.Queue[can.Message] = queue.Queue()
-        super().__init__(channel=channel, **kwargs)
-
-    def push(self, frame: can.Message) -> None:
-        self._q.put(frame)
-
-    def drain(self) -> None:
-        """Forget the frames not read yet (a bench reset: they were for the old one)."""
-        while True:
-            try:
-                self._q.get_nowait()
-            except queue.Empty:
-                return
-
-    def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        self.server.broadcast(msg)
-
-    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        try:
-            return self._q.get(timeout=timeout), False
-        except queue.Empty:
-            return None, False
+from .serve_latency import LatencySummary
+from .socketcand_bridge import SocketcandBridge
 
 
 @dataclass
@@ -175,6 +144,9 @@ class ServedBench:
     def __init__(self, cfg: Config, opts: ServeOptions, bus: can.BusABC, device: TickedPrmsTcp) -> None:
         self.cfg, self.opts, self.bus, self.device = cfg, opts, bus, device
         self.resets = 0
+        #: called with each session's SYNC -> COMMAND latencies and its number (from 1)
+        #: when the host that drove it leaves (socketcand only), on the server's loop
+        self.on_session: Callable[[int, LatencySummary], None] | None = None
         self._lock = threading.Lock()
         self.bench, self.runner = self._start()
 
@@ -195,10 +167,15 @@ class ServedBench:
         """Stop the runner, forget what the last host sent, start a fresh bench."""
         with self._lock:
             self.runner.stop()
-            if isinstance(self.bus, BridgeBus):
+            summary = None
+            if isinstance(self.bus, SocketcandBridge):
                 self.bus.drain()
+                summary = self.bus.probe.summary()
+                self.bus.probe.reset()
             self.bench, self.runner = self._start()
             self.resets += 1
+        if summary is not None and self.on_session is not None:
+            self.on_session(self.resets, summary)
 
     def stop(self) -> None:
         with self._lock:
@@ -210,8 +187,12 @@ async def serve(
     opts: ServeOptions,
     ready: Callable[[dict[str, Any]], None] | None = None,
     stop_event: asyncio.Event | None = None,
+    on_session: Callable[[int, LatencySummary], None] | None = None,
 ) -> None:
     """Run the bench until ``stop_event`` is set (or SIGINT/SIGTERM/SIGHUP).
+
+    ``on_session(n, summary)``: after each host that drove the bus leaves, its SYNC ->
+    COMMAND latencies (see :mod:`.serve_latency`).
 
     In real time the loop's thread asks for SCHED_FIFO first (where the system grants it),
     so that every thread started after it inherits it: the bench's clock, the socketcand
@@ -221,7 +202,7 @@ async def serve(
         scheduling = "normal scheduler (lockstep clock)"
         if opts.clock != "lockstep":
             scheduling = rt.enter_context(fifo_scheduling()).message
-        await _serve(cfg, opts, ready, stop_event, scheduling)
+        await _serve(cfg, opts, ready, stop_event, scheduling, on_session)
 
 
 async def _serve(
@@ -230,6 +211,7 @@ async def _serve(
     ready: Callable[[dict[str, Any]], None] | None,
     stop_event: asyncio.Event | None,
     scheduling: str,
+    on_session: Callable[[int, LatencySummary], None] | None = None,
 ) -> None:
     cfg = cfg.model_copy(deep=True)
     cfg.sim.clock = "lockstep" if opts.clock == "lockstep" else "realtime"
@@ -243,25 +225,33 @@ async def _serve(
         except (NotImplementedError, RuntimeError, ValueError):
             pass  # not the main thread (tests): the caller sets stop_event
 
-    server: SocketcandServer | None = None
+    bridge: SocketcandBridge | None = None
     if opts.interface is None:
-        server = SocketcandServer(opts.host, opts.can_port, opts.channel)
-        bus: can.BusABC = BridgeBus(server, opts.channel)
-        server.on_frame = bus.push  # type: ignore[attr-defined]
-        server.bench_check = lambda expected: bench_mismatch(cfg, opts.mode, expected)
-        await server.start()
-        can_url = f"socketcand://{opts.host}:{server.port}/{opts.channel}"
+        # The bench's own thread serves the socketcand clients (see .socketcand_bridge).
+        bridge = SocketcandBridge(
+            opts.host,
+            opts.can_port,
+            opts.channel,
+            bench_check=lambda expected: bench_mismatch(cfg, opts.mode, expected),
+        )
+        bus: can.BusABC = bridge
+        can_url = f"socketcand://{opts.host}:{bridge.port}/{opts.channel}"
     else:
         bus = can.Bus(interface=opts.interface, channel=opts.channel)
         can_url = f"{opts.interface}:{opts.channel}"
     device = TickedPrmsTcp(PrmsTcpDevice(SimBench(cfg, opts.mode).prms_source, port=opts.prms_port))
     device.start()
     served = ServedBench(cfg, opts, bus, device)
-    if server is not None:
-        server.on_session_end = served.reset
+    served.on_session = on_session
+    if bridge is not None:
+        # Called on the bench's thread, which the reset stops and joins: hand it to the loop.
+        def session_ended() -> None:
+            loop.call_soon_threadsafe(served.reset)
+
+        bridge.on_session_end = session_ended
     info = {
         "can": can_url,
-        "can_port": server.port if server else None,
+        "can_port": bridge.port if bridge else None,
         "prms_url": device.url,
         "prms_port": device.port,
         "clock": opts.clock,
@@ -277,6 +267,4 @@ async def _serve(
     finally:
         served.stop()
         device.stop()
-        if server is not None:
-            await server.stop()
         bus.shutdown()

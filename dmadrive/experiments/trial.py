@@ -357,6 +357,14 @@ def _abort_sentence(ev: Any, events: Sequence[Any] = (), period_s: float = math.
             f"{ev.role} controller faulted: {faults} (the host was not running for {skipped} cycles{stalled} "
             "just before: a stall of the host, and the firmware zeroed the torque)"
         )
+    if faults == "WATCHDOG":
+        # The bare name reads as "the host stopped"; often it did not: it answered every
+        # SYNC, but too late (a loaded machine, a TCP transport such as sim serve's).
+        return (
+            f"{ev.role} controller faulted: WATCHDOG (no COMMAND for the current cycle within the watchdog time; "
+            "a COMMAND that reaches it after the next SYNC is stale, so a host or transport slower than the "
+            "period trips it)"
+        )
     return f"{ev.role} controller faulted: {faults}"
 
 
