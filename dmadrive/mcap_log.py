@@ -19,15 +19,17 @@ import struct
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
-import numpy as np
 from mcap.records import Channel, Footer, Message, MessageIndex, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from . import __version__
 from .channels import ChannelSpec
+
+if TYPE_CHECKING:  # numpy only for mcap_arrays: the recorder's writer processes never import it
+    import numpy as np
 
 __all__ = ["McapContent", "McapLog", "RecoverReport", "mcap_arrays", "read_mcap", "recover_mcap"]
 
@@ -61,7 +63,7 @@ def _chunk_internals(writer: Writer) -> tuple[Any, Any, Any] | None:
 class McapLog:
     """A ``trial.mcap`` being written: one channel per :class:`ChannelSpec`, JSON bodies.
 
-    Not thread-safe: one thread (the recorder's writer) calls everything.
+    Not thread-safe: one thread (the recorder's writer process) calls everything.
     """
 
     def __init__(
@@ -135,6 +137,17 @@ class McapLog:
     def flush(self) -> None:
         """Close the chunk in progress and pass everything to the OS (no fsync)."""
         self._writer.flush()
+
+    def abandon(self) -> None:
+        """Flush and close the file without its summary, as a killed process leaves it
+        (what :func:`recover_mcap` makes whole); idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._writer.flush()
+        finally:
+            self._file.close()
 
     def close(self) -> None:
         """Write the summary and close the file (idempotent)."""
@@ -255,6 +268,8 @@ def mcap_arrays(content: McapContent) -> dict[str, dict[str, np.ndarray]]:
     nested objects (a log's ``timestamp``) are left out.
     """
     import json
+
+    import numpy as np
 
     rows: dict[str, list[dict[str, Any]]] = {c.topic: [] for c in content.channels.values()}
     times: dict[str, list[tuple[int, int]]] = {c.topic: [] for c in content.channels.values()}

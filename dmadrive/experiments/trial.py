@@ -188,6 +188,7 @@ async def run_trial(
         run.path,
         metadata={"trial": spec.name, "started_at": run.started_at.isoformat()},
         publishers=live_publishers(cfg),
+        publish_rate_hz=cfg.telemetry.rate_hz,
     )
     run.attach(rec)  # every file of the folder exists now; run.finish closes it
     status, reason = "completed", None
@@ -225,7 +226,7 @@ async def run_trial(
     try:
         async with backend:
             assert backend.link is not None
-            remove_tap = rec.attach(backend.link, period_s=spec.period_s)  # both directions, error frames
+            remove_tap = rec.attach(backend.link)  # both directions, error frames
             take_force = _force_taker(backend, trace, rec)
             if not backend.push_force(take_force):
                 force_task = asyncio.create_task(_read_force(backend, take_force))
@@ -271,7 +272,7 @@ async def run_trial(
                         cycle_t.append(t)
                         link_speed.append(omega)
                     # Written before the abort checks: the cycle that showed the fault is in the record.
-                    rec.cycle(res, sun, ring, tau, theta, omega, est)  # queued; a thread writes it
+                    rec.cycle(res, sun, ring, tau, theta, omega, est)  # queued; the writer process writes it
                     for ev in res.events:
                         name = type(ev).__name__
                         event_counts[name] = event_counts.get(name, 0) + 1
@@ -375,6 +376,14 @@ def _abort_sentence(ev: Any, events: Sequence[Any] = (), period_s: float = math.
         return (
             f"{ev.role} controller faulted: {faults} (the host was not running for {skipped} cycles{stalled} "
             "just before: a stall of the host, and the firmware zeroed the torque)"
+        )
+    if faults == "WATCHDOG":
+        # The bare name reads as "the host stopped"; often it did not: it answered every
+        # SYNC, but too late (a loaded machine, a TCP transport such as sim serve's).
+        return (
+            f"{ev.role} controller faulted: WATCHDOG (no COMMAND for the current cycle within the watchdog time; "
+            "a COMMAND that reaches it after the next SYNC is stale, so a host or transport slower than the "
+            "period trips it)"
         )
     return f"{ev.role} controller faulted: {faults}"
 
