@@ -111,9 +111,9 @@ class Backend(abc.ABC):
         a TCP stream) iterate ``force.sample_batches()`` in a task.
 
         Call it before the bench moves (before the actuator starts). ``consumer`` gets each
-        chunk's samples, as the batches would give them, and must be cheap; should it raise,
-        the error is logged and no more samples are handed over (as a reading task would
-        have ended)."""
+        chunk's samples, as the batches would give them, when a reading task would have; it
+        must be cheap; should it raise, the error is logged and no more samples are handed
+        over (as a reading task would have ended)."""
         return False
 
     def actuator(self, **kwargs: Any) -> Actuator:
@@ -282,24 +282,33 @@ class SimBackend(Backend):
 
     def push_force(self, consumer: Callable[[list[PrmsSample]], None]) -> bool:
         """Lockstep: yes. The bench produces the PRMS bytes inside the host's receive (its
-        plant steps there, once a cycle), and a reading task was woken by them to parse them
-        at the host's next receive: a whole event-loop pass and two task switches every cycle
-        for two samples. That next receive still came before the cycle returned, so parsed
-        where they are produced the samples reach the trace within the same cycle, before the
-        trial reads it: the lockstep run folders are byte-identical to a reading task's."""
+        plant steps there, once a cycle); they woke a reading task, which ran at the next
+        pass of the event loop to take them from the stream, parse them and hand them on:
+        the task's step through four coroutine frames, a stream read and a new future every
+        cycle, for two samples. Now they are parsed as they are produced, and the consumer
+        is called back at that same next pass of the loop (``call_soon`` where the stream
+        woke the task): the samples reach the trace and the record at the very moment the
+        task gave them, among the same other callbacks, so the lockstep run folders are
+        byte-identical (trial.mcap's order of records included). Call it from the loop."""
         reader, bench = self.force, self.bench
         if self.cfg.sim.clock != "lockstep" or reader is None or bench is None:
             return False
+        call_soon = asyncio.get_running_loop().call_soon
         failed = False
 
         def on_bytes(data: bytes) -> None:
+            if failed:
+                return
+            batch = reader.feed_samples(data)  # never raises on input (PrmsParser's contract)
+            if batch:
+                call_soon(hand_over, batch)
+
+        def hand_over(batch: list[PrmsSample]) -> None:
             nonlocal failed
             if failed:
                 return
             try:
-                batch = reader.feed_samples(data)
-                if batch:
-                    consumer(batch)
+                consumer(batch)
             except Exception:
                 failed = True
                 log.exception("the force samples' consumer failed; no more samples are handed over")

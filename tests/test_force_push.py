@@ -1,8 +1,8 @@
-"""Backend.push_force: a lockstep bench hands its PRMS samples over where it produces them.
+"""Backend.push_force: a lockstep bench's PRMS samples parsed where it produces them.
 
-The trial then needs no reading task for the force stream (one event-loop pass and two task
-switches a cycle less); what reaches the trace and the run folder must be exactly what the
-reading task gave."""
+The trial then needs no reading task for the force stream (its step, a stream read and a new
+future every cycle); what reaches the trace and the run folder, and when, must be exactly what
+the reading task gave."""
 
 from __future__ import annotations
 
@@ -15,15 +15,21 @@ import pytest
 from dmadrive.backend import Backend, SimBackend
 from dmadrive.config import Config
 from dmadrive.experiments import TrialSpec, run_trial
+from dmadrive.mcap_log import read_mcap
 from dmadrive.model import Mode
 from dmadrive.prms import PrmsSample
 
 RUN_FILES = ("can.log", "cycles.csv", "force.csv", "events.jsonl")
 
 
-def _run_files(out: Path) -> dict[str, bytes]:
+def _run_files(out: Path) -> dict[str, object]:
+    """The run folder's files, and trial.mcap's records in file order (topic, log time,
+    body: the publish times are the wall clock)."""
     (run,) = [p for p in out.iterdir() if p.is_dir()]
-    return {name: (run / name).read_bytes() for name in RUN_FILES}
+    files: dict[str, object] = {name: (run / name).read_bytes() for name in RUN_FILES}
+    content = read_mcap(run / "trial.mcap")
+    files["trial.mcap"] = [(content.channels[m.channel_id].topic, m.log_time, m.data) for m in content.messages]
+    return files
 
 
 def test_a_pushed_trial_records_what_a_reading_task_records(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

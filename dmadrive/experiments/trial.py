@@ -55,7 +55,7 @@ from .reaction import ReactionLatch, ZeroCommandWatch, reaction_report
 #: a controller whose FEEDBACK is missing this many cycles in a row is lost: abort
 LOST_CONTROLLER_CYCLES = 10
 
-#: the trial loop yields to the force reader's task (where there is one) this often, in cycles
+#: the trial loop yields to other tasks (the force reader) this often, in cycles
 YIELD_EVERY_CYCLES = 4
 
 #: force above this (N) on the PRMS counts as contact; the contact instant is then walked
@@ -299,13 +299,11 @@ async def run_trial(
                             "no contact: the force never rose above "
                             f"{CONTACT_THRESHOLD_N} N within 1 s of the planned contact"
                         )
-                    # Let the force reader run where a task reads the stream: the cycle itself
-                    # may never have to wait for it. Every few cycles is enough (it only sets
-                    # when the record window ends) and keeps the loop's overhead down. A pushed
-                    # stream (lockstep) has no task to wait for; any other task still runs at
-                    # the link's own yields (a stepped receive yields whenever a callback is
-                    # ready, and every 16 receives at the latest).
-                    if force_task is not None and n_cycles % YIELD_EVERY_CYCLES == 0:
+                    # Let the force reader (a task, or the pushed samples' callback) and any
+                    # subscriber task run: in lockstep the cycle itself never has to wait.
+                    # Every few cycles is enough (it only sets when the record window ends)
+                    # and keeps the loop's overhead down.
+                    if n_cycles % YIELD_EVERY_CYCLES == 0:
                         await asyncio.sleep(0)
                     if stall is not None and stall.due(t - t_start):
                         await stall.stall(backend.link)  # an injected fault: no COMMAND meanwhile
