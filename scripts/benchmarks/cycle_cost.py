@@ -189,9 +189,12 @@ def cpu_per_cycle(spec: TrialSpec, out: Path, repeats: int) -> tuple[list[float]
     return host_s, bench_s
 
 
-#: what may run inside a cycle besides the cycle itself: (tag, class, method)
+#: what may run inside a cycle besides the cycle itself: (tag, module, class, method); a
+#: method the code at hand does not have is left out (the recorder's in-cycle catch-up is
+#: gone since its writer became a process, which gets its records in batches)
 _SPIKE_SUSPECTS = (
     ("recorder catch-up", "dmadrive.recording", "TrialRecorder", "_catch_up"),
+    ("recorder batch sent", "dmadrive.recording", "TrialRecorder", "_send"),
     ("bus-load sizing", "dmadrive.canbus", "LinkStats", "settle"),
     ("bus-state poll", "dmadrive.canbus", "CanLink", "poll_state"),
 )
@@ -207,7 +210,9 @@ def _tagged(tags: set[str]) -> Iterator[None]:
     originals = []
     for tag, module, cls_name, name in _SPIKE_SUSPECTS:
         cls = getattr(importlib.import_module(module), cls_name)
-        fn = getattr(cls, name)
+        fn = getattr(cls, name, None)
+        if fn is None:
+            continue
         originals.append((cls, name, fn))
 
         def wrapped(*args: Any, _fn: Any = fn, _tag: str = tag, **kwargs: Any) -> Any:
