@@ -287,13 +287,16 @@ class SimBackend(Backend):
         the task's step through four coroutine frames, a stream read and a new future every
         cycle, for two samples. Now they are parsed as they are produced, and the consumer
         is called back at that same next pass of the loop (``call_soon`` where the stream
-        woke the task): the samples reach the trace and the record at the very moment the
+        woke the task; :meth:`CanLink.call_soon`, which spares the pass itself when it would
+        run nothing else): the samples reach the trace and the record at the very moment the
         task gave them, among the same other callbacks, so the lockstep run folders are
         byte-identical (trial.mcap's order of records included). Call it from the loop."""
         reader, bench = self.force, self.bench
         if self.cfg.sim.clock != "lockstep" or reader is None or bench is None:
             return False
-        call_soon = asyncio.get_running_loop().call_soon
+        link = self.link
+        assert link is not None
+        call_soon = link.call_soon  # the loop's, without its pass when nothing else is ready
         failed = False
 
         def on_bytes(data: bytes) -> None:

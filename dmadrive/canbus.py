@@ -413,6 +413,7 @@ class CanLink:
         self._receivers = 0  # tasks inside a stepped recv
         self._loop_ready: deque[Any] | None = None  # the loop's ready callbacks (see _recv_stepped)
         self._idle_receives = 0  # stepped receives since the last yield
+        self._soon: asyncio.Handle | None = None  # the latest call_soon handle (see call_soon)
         self._reads_fd = False  # the Notifier watches the bus's file descriptor from the loop
         self._ready_poll: Any = None  # select.poll on that descriptor, where the OS has it
         self._reader_fd: int | None = None  # watched by the loop itself (drains_on_readable)
@@ -632,7 +633,22 @@ class CanLink:
             # I/O callback (which `_ready` does not show) is not starved. A loop without
             # `_ready` (not CPython's asyncio) yields every time, as before.
             ready = self._loop_ready
+            soon = self._soon
             if (
+                soon is not None
+                and ready is not None
+                and len(ready) == 1
+                and ready[0] is soon
+                and not _cancel_pending(asyncio.current_task(self._loop))
+            ):
+                # The loop's next pass would run just this callback (see call_soon): run
+                # it here, as the pass would, and go on as after the pass.
+                self._soon = None
+                ready.popleft()
+                if not soon.cancelled():
+                    soon._run()
+                self._idle_receives = 0
+            elif (
                 ready is None
                 or ready
                 or self._idle_receives >= _YIELD_IDLE_EVERY
@@ -759,6 +775,21 @@ class CanLink:
         For the cycle, which stops at a frame of a newer cycle than the one it finishes
         (the frame was counted and recorded on arrival; it is not again)."""
         self._queue.appendleft(frame)
+
+    def call_soon(self, callback: Callable[..., object], *args: Any) -> asyncio.Handle:
+        """``loop.call_soon(callback, *args)``: run it at the event loop's next pass, where a
+        task woken now would run, among the other callbacks in the order they came.
+
+        On a stepped link, when that pass would run this callback and nothing else, the
+        next stepped receive runs it itself (before it pulls anything, as the pass would
+        have) instead of yielding to the loop for it: the same moment and order, without the
+        pass. For work the bench hands to the host from inside a receive, once a cycle (the
+        PRMS samples: :meth:`dmadrive.backend.Backend.push_force`)."""
+        loop = self._loop if self._loop is not None else asyncio.get_running_loop()
+        handle = loop.call_soon(callback, *args)
+        if self.stepped:
+            self._soon = handle
+        return handle
 
     def take_ready(self, limit: int = 4096) -> int:
         """Move the frames the interface holds right now into the queue; returns how many.

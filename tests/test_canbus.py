@@ -515,3 +515,47 @@ async def test_a_stepped_link_sizes_its_frames_only_when_asked() -> None:
     assert link.stats.bits_in == sum(protocol.frame_bits(f) for f in frames)
     assert not link.stats._unsized
     link.close()
+
+
+async def test_call_soon_runs_where_the_loop_would_and_spares_a_pass_only_when_alone() -> None:
+    # A stepped link runs its own call_soon callback at the next receive when the loop's next
+    # pass would run nothing else; with another callback ready, the loop runs both, in order.
+    bus = SteppedFakeBus()
+    link = CanLink(bus, own_bus=True)
+    order: list[str] = []
+    for i in range(4):
+        bus.at(0.001 * (i + 1), protocol.encode(protocol.Sync(i)))
+    link.start()
+    link.call_soon(order.append, "alone")
+    passes = [0]
+    loop = asyncio.get_running_loop()
+    select = loop._selector.select  # type: ignore[attr-defined]
+
+    def counted(timeout: float | None = None) -> object:
+        passes[0] += 1
+        return select(timeout)
+
+    loop._selector.select = counted  # type: ignore[attr-defined]
+    try:
+        frame = await link.recv(1.0)
+        assert frame is not None and order == ["alone"] and passes[0] == 0  # run inline, no pass
+        link.call_soon(order.append, "mine")
+        loop.call_soon(order.append, "other")
+        assert await link.recv(1.0) is not None
+        assert order == ["alone", "mine", "other"] and passes[0] == 1  # the loop ran both, in order
+        link.call_soon(order.append, "cancelled").cancel()
+        assert await link.recv(1.0) is not None and order == ["alone", "mine", "other"]
+    finally:
+        loop._selector.select = select  # type: ignore[attr-defined]
+    link.close()
+    assert passes[0] == 1
+
+
+async def test_call_soon_on_a_notifier_link_is_the_loops() -> None:
+    bus = FakeBus()
+    async with CanLink(bus, own_bus=True) as link:
+        got: list[int] = []
+        link.call_soon(got.append, 1)
+        assert got == []
+        await asyncio.sleep(0)
+        assert got == [1]
