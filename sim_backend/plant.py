@@ -107,7 +107,7 @@ class DmaPlant:
         self._q = 2.0 * math.pi / sim.encoder_counts_per_rev if sim.encoder_counts_per_rev > 0 else 0.0
         self._noise_a = sim.current_noise_a
         self._rng = np.random.default_rng(sim.seed)
-        self._noise = np.zeros(0)
+        self._noise: list[float] = []
         self._ni = 0
         self._cmd_a = [0.0, 0.0]
 
@@ -130,6 +130,7 @@ class DmaPlant:
         substep_s = cfg.experiment.period_s / sim.substeps
         self._substeps = sim.substeps
         self._cogs = truth.cogs
+        self._mean_cog_s, self._mean_cog_r = truth.sun.mean_cogging_torque_nm, truth.ring.mean_cogging_torque_nm
         self._dyn = DmaDynamics(
             truth.actuator(act),
             link,
@@ -154,46 +155,57 @@ class DmaPlant:
     def step(self, dt_s: float, force_sample_times_s: Sequence[float] = ()) -> list[float]:
         """Advance by ``dt_s`` with the current setpoints held; return F_s (N) at each absolute
         time of ``force_sample_times_s`` inside (t, t + dt]."""
-        kt = self._kt
-        tau = (kt[0] * self._cmd_a[0], kt[1] * self._cmd_a[1])
+        kt, cmd = self._kt, self._cmd_a
+        tau_s, tau_r = kt[0] * cmd[0], kt[1] * cmd[1]
         if self._window_s <= 0.0:
-            out = self._advance(dt_s, tau, force_sample_times_s)
+            out = self._advance(dt_s, tau_s, tau_r, force_sample_times_s)
         else:
-            # Stop where the drive's velocity window starts and note the encoder there.
+            # Stop where the drive's velocity window starts and note the encoder there. With
+            # the window as long as the period (the default) the part before it is empty, or
+            # the rounding of the tick's time (about one step in two in lockstep).
             w = min(self._window_s, dt_s)
             out = []
+            rest = force_sample_times_s
             if w < dt_s:
                 split = self._dyn.t_s + (dt_s - w)
                 first = [s for s in force_sample_times_s if s <= split]
-                out = self._advance(dt_s - w, tau, first)
-                rest = list(force_sample_times_s[len(first) :])
-            else:
-                rest = list(force_sample_times_s)
-            self._window_start = (self._encoder(0), self._encoder(1))
+                out = self._advance(dt_s - w, tau_s, tau_r, first)
+                rest = force_sample_times_s[len(first) :]
+            shaft = self._dyn.shaft_state()
+            self._window_start = (self._quantise(shaft[0]), self._quantise(shaft[1]))
             self._window_len_s = w
-            out = out + self._advance(w, tau, rest)
+            out = out + self._advance(w, tau_s, tau_r, rest, shaft)
         self._draw_noise()
         return out
 
-    def _advance(self, dt_s: float, tau: tuple[float, float], samples: Sequence[float]) -> list[float]:
+    def _advance(
+        self,
+        dt_s: float,
+        tau_s: float,
+        tau_r: float,
+        samples: Sequence[float],
+        shaft: tuple[float, float, float, float] | None = None,
+    ) -> list[float]:
         """One integration chunk with the motor torques held and cogging as its mean over the
-        chunk's predicted sweep."""
-        if not self._cogs:
-            return self._dyn.step(dt_s, *tau, sample_times_s=samples)
-        t = self.true_params
-        (a0, w0, _), (b0, v0, _) = self._dyn.motor_state(0), self._dyn.motor_state(1)
-        cog = (t.sun.mean_cogging_torque_nm(a0, a0 + w0 * dt_s), t.ring.mean_cogging_torque_nm(b0, b0 + v0 * dt_s))
-        return self._dyn.step(dt_s, *tau, sample_times_s=samples, shaft_torques_nm=cog)
+        chunk's predicted sweep. ``shaft``: the dynamics' shaft_state() now, if already read."""
+        dyn = self._dyn
+        if not self._cogs or dyn.only_moves_clock(dt_s):
+            # (a chunk that only moves the clock integrates nothing: the cogging is not needed)
+            return dyn.step(dt_s, tau_s, tau_r, sample_times_s=samples)
+        a0, b0, w0, v0 = shaft if shaft is not None else dyn.shaft_state()
+        cog = (self._mean_cog_s(a0, a0 + w0 * dt_s), self._mean_cog_r(b0, b0 + v0 * dt_s))
+        return dyn.step(dt_s, tau_s, tau_r, sample_times_s=samples, shaft_torques_nm=cog)
 
-    def _encoder(self, i: int) -> float:
-        angle = self._dyn.motor_state(i)[0]
-        return round(angle / self._q) * self._q if self._q > 0.0 else angle
+    def _quantise(self, angle_rad: float) -> float:
+        """The encoder's reading of ``angle_rad`` (nearest count)."""
+        return round(angle_rad / self._q) * self._q if self._q > 0.0 else angle_rad
 
     def _draw_noise(self) -> None:
         if self._ni + 2 > len(self._noise):
-            self._noise = self._rng.standard_normal(2 * _NOISE_BLOCK) * self._noise_a
+            # a block as Python floats (the same values): two are read every period
+            self._noise = (self._rng.standard_normal(2 * _NOISE_BLOCK) * self._noise_a).tolist()
             self._ni = 0
-        self._n0, self._n1 = float(self._noise[self._ni]), float(self._noise[self._ni + 1])
+        self._n0, self._n1 = self._noise[self._ni], self._noise[self._ni + 1]
         self._ni += 2
 
     def _command(self, i: int, current_a: float) -> None:
@@ -204,7 +216,7 @@ class DmaPlant:
     def _measure(self, i: int) -> tuple[float, float, float]:
         angle, speed, torque = self._dyn.motor_state(i)
         if self._q > 0.0:
-            angle = round(angle / self._q) * self._q
+            angle = round(angle / self._q) * self._q  # _quantise, inline: twice every period
         if self._window_s > 0.0:
             # The drive's estimate; at rest before the first period.
             start = self._window_start

@@ -33,7 +33,6 @@ resolved rather than smeared and Coulomb friction never chatters.
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -79,6 +78,9 @@ _ROOT_TOL_S = 1e-14
 
 # Samples closer than this to a sub-step boundary are taken at the boundary (s).
 _TIME_EPS_S = 1e-12
+
+# A step's part below this many sub-steps is rounding of its length, not motion.
+_ROUNDING_SUBSTEPS = 1e-9
 
 
 @dataclass(frozen=True)
@@ -163,6 +165,8 @@ _PS_COEF = np.array([[1.0 / math.factorial(4 * j + i) for i in (1, 2, 3)] for j 
 _PS_DIAG = np.array([1.0 / math.factorial(4 * j) for j in range(3)])
 _PS_LAST = 1.0 / math.factorial(12)
 _DIAG = np.arange(_NW)
+# The ufuncs themselves, for the per-period checks (ndarray.min goes through a Python wrapper).
+_min_of, _max_of, _minimum = np.minimum.reduce, np.maximum.reduce, np.minimum
 
 
 def _expm_taylor(b: np.ndarray, b_norm: float, tau: float) -> np.ndarray:
@@ -242,6 +246,8 @@ class DmaDynamics:
             self._gravity_fn = None
             self._gravity_const = float(gravity_torque_fn)
         self.shaft_torque_inputs = bool(shaft_torque_inputs)
+        # where each motor's actual torque lives in w: the lag's state, or the command itself
+        self._torque_idx = _TQ if self.torque_lag_s > 0.0 else _U
         # Held inputs that change with the state: re-evaluated at every sub-step boundary.
         self._varying_inputs = self._gravity_fn is not None
 
@@ -535,8 +541,15 @@ class DmaDynamics:
 
     def motor_state(self, i: int) -> tuple[float, float, float]:
         """(angle rad, speed rad/s, actual torque N·m) of motor ``i`` (0 = sun, 1 = ring)."""
-        w = self._w
-        return float(w[_TH[i]]), float(w[_W[i]]), float(w[(_TQ if self.torque_lag_s > 0.0 else _U)[i]])
+        # item() gives the same Python float as float(w[k]) without a numpy scalar in between
+        # (the simulated bench reads this for each motor several times per period).
+        item = self._w.item
+        return item(_TH[i]), item(_W[i]), item(self._torque_idx[i])
+
+    def shaft_state(self) -> tuple[float, float, float, float]:
+        """(θ_S, θ_R, θ̇_S, θ̇_R) in rad and rad/s, in one read."""
+        th_s, th_r, w_s, w_r = self._w[:4].tolist()
+        return th_s, th_r, w_s, w_r
 
     @property
     def torques_nm(self) -> tuple[float, float]:
@@ -581,26 +594,36 @@ class DmaDynamics:
             n, h, rem = int(substeps), dt_s / substeps, 0.0
         else:
             h = self.substep_s
-            n = math.floor(dt_s / h + 1e-9)
+            n = math.floor(dt_s / h + _ROUNDING_SUBSTEPS)
             # A remainder below 1e-9 sub-steps is rounding of dt (e.g. 1e-3 / 1e-4): dropping it
             # moves the state by less than 1e-13 s of motion, and the clock still advances by dt.
             rem = dt_s - n * h if n > 0 else dt_s
-            if rem <= 1e-9 * h:
+            if rem <= _ROUNDING_SUBSTEPS * h:
                 rem = 0.0
         t0, t_end = self.t_s, self.t_s + dt_s
         samples = [float(s) for s in sample_times_s]
-        for s in samples:
-            if not (t0 - _TIME_EPS_S < s <= t_end + _TIME_EPS_S):
-                raise ValueError(f"sample time {s} is outside the step ({t0}, {t_end}]")
-        if any(b < a for a, b in itertools.pairwise(samples)):
-            raise ValueError("sample_times_s must be ascending")
-        self._w[_U[0]], self._w[_U[1]] = tau_sun_nm, tau_ring_nm
+        if samples:
+            # one pass for both checks (the bench asks for two samples every period); a sample
+            # outside the step is reported before an order error, as two passes would
+            lo, hi = t0 - _TIME_EPS_S, t_end + _TIME_EPS_S
+            prev, ascending = -math.inf, True
+            for s in samples:
+                if not (lo < s <= hi):
+                    raise ValueError(f"sample time {s} is outside the step ({t0}, {t_end}]")
+                if s < prev:
+                    ascending = False
+                prev = s
+            if not ascending:
+                raise ValueError("sample_times_s must be ascending")
+        w = self._w
+        w[_U[0]] = tau_sun_nm
+        w[_U[1]] = tau_ring_nm
         if shaft_torques_nm is not None:
             if not self.shaft_torque_inputs:
                 raise ValueError("shaft_torques_nm needs DmaDynamics(shaft_torque_inputs=True)")
             if not (math.isfinite(shaft_torques_nm[0]) and math.isfinite(shaft_torques_nm[1])):
                 raise ValueError(f"shaft torques must be finite, got {shaft_torques_nm}")
-            self._w[_UX[0]], self._w[_UX[1]] = shaft_torques_nm
+            w[_UX[0]], w[_UX[1]] = shaft_torques_nm
         self._out: list[float] = []
         self._samples, self._si = samples, 0
         j = 0
@@ -631,6 +654,12 @@ class DmaDynamics:
         self._flush_samples(t_end)
         return self._out
 
+    def only_moves_clock(self, dt_s: float) -> bool:
+        """Whether :meth:`step` by ``dt_s`` (default sub-steps) is rounding of a period that
+        advances the clock and leaves the state as it is (below 1e-9 sub-steps), so a caller
+        need not prepare inputs for it."""
+        return dt_s <= _ROUNDING_SUBSTEPS * self.substep_s
+
     def _stack(self, data: _ModeData, h: float, k: int) -> np.ndarray:
         """Rows [Φ_j; G Φ_j; G A Φ_j] for Φ_j = E(h)^j, j = 0..k, as one matrix, so that one
         product with w gives every sub-step boundary state and event value of a bulk advance."""
@@ -655,9 +684,12 @@ class DmaDynamics:
         ne = len(data.kinds)
         r = (self._stack(data, h, k) @ self._w).reshape(k + 1, _NW + 2 * ne)
         g, d = r[:, _NW : _NW + ne], r[:, _NW + ne :]
-        if self._all_armed and g.min() > 0.0 and not ((d[:-1] < 0.0) & (d[1:] > 0.0)).any():
-            # The common case, one product and three reductions: every event function stays
-            # safe at every boundary and none has an interior minimum that could dip below zero.
+        if self._all_armed and _min_of(g, None) > 0.0 and _max_of(_minimum(d[1:], -d[:-1]), None) <= 0.0:
+            # The common case, one product and four numpy calls: every event function stays
+            # safe at every boundary and none has an interior minimum that could dip below zero
+            # (no d[j] < 0 < d[j + 1]: then min(d[j + 1], -d[j]) <= 0 everywhere). The test is
+            # never looser than the general path below, which a NaN or a tie falls through to
+            # and which then finds no event either: both paths give the same state.
             states = r[:, :_NW]
             if self._samples:
                 self._take_samples(data, states, tb, h)
@@ -802,20 +834,22 @@ class DmaDynamics:
         samples, out = self._samples, self._out
         n = len(states) - 1
         t_last = tb + n * h
-        while self._si < len(samples) and samples[self._si] <= t_last + _TIME_EPS_S:
-            ts = samples[self._si]
+        si, end, k_h = self._si, len(samples), self.target.k_h
+        while si < end and samples[si] <= t_last + _TIME_EPS_S:
+            ts = samples[si]
             j = min(int((ts - tb) / h), n - 1) if n > 0 else 0
             off = ts - (tb + j * h)
             if off > h - _TIME_EPS_S:
                 j, off = j + 1, 0.0
             if off <= _TIME_EPS_S:
-                x = states[j][_XH]
+                x = states.item(j, _XH)  # the same float as float(states[j][_XH])
             elif flow is not None:
-                x = flow.state(off)[_XH]
+                x = float(flow.state(off)[_XH])
             else:
                 x = self._xh_at(data, states[j], off)
-            out.append(self.target.k_h * float(x))
-            self._si += 1
+            out.append(k_h * x)
+            si += 1
+        self._si = si
 
     def _flush_samples(self, t: float) -> None:
         while self._si < len(self._samples) and self._samples[self._si] <= t + _TIME_EPS_S:
