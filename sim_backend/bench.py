@@ -132,17 +132,39 @@ class PrmsForceSink:
         return [k / rate for k in range(max(k0, 0), k1 + 1)]
 
     def push(self, times_s: Sequence[float], forces_n: Sequence[float]) -> None:
-        rate = self.source.rate_hz
+        source = self.source
+        rate, ring, ring_k, ring_f = source.rate_hz, self.RING, self._k, self._f
+        n = len(times_s)
+        k0 = expected = round(times_s[0] * rate) if n else 0
+        consecutive = True
+        k, f = -1, 0.0
         for t, f in zip(times_s, forces_n, strict=True):
             k = round(t * rate)
-            i = k % self.RING
-            self._f[i] = f
-            self._k[i] = k
-            self._latest_k, self._latest_f = k, f
-        if self.on_bytes is not None and len(times_s):
-            data = self.source.frames_until(times_s[-1])
-            if data:
-                self.on_bytes(data)
+            i = k % ring
+            ring_f[i] = f
+            ring_k[i] = k
+            if k != expected:
+                consecutive = False
+            expected = k + 1
+        if not n:
+            return
+        self._latest_k, self._latest_f = k, f
+        if self.on_bytes is None:
+            return
+        if (
+            consecutive
+            and n <= ring
+            and k0 == source.frames_made
+            and source.last_index_until(times_s[-1]) == k
+            and source.force_fn == self._force_at
+        ):
+            # The frames due are exactly the samples just pushed (the bench's case, every
+            # period): encode them from these forces rather than read each back via force_fn.
+            data = source.frames_of(forces_n)
+        else:
+            data = source.frames_until(times_s[-1])
+        if data:
+            self.on_bytes(data)
 
     def _force_at(self, t_s: float) -> float:
         k = round(t_s * self.source.rate_hz)

@@ -18,22 +18,28 @@ It imports ``firmware_proto`` only, never the driver: it is the other side of th
 
 from __future__ import annotations
 
+import binascii
 import bisect
 import math
 import os
 import random
 import select
 import socket
+import struct
 import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 
 from firmware_proto.prms_format import (
+    CRC_INIT,
+    CRC_LEN,
     FRAME_LEN,
+    FRAME_STRUCT,
     RAW_MAX,
     RAW_MIN,
     SEQ_MODULO,
+    SYNC,
     TIMESTAMP_MODULO,
     PrmsStatus,
     encode_frame,
@@ -46,6 +52,29 @@ LOOPBACK = "127.0.0.1"
 
 #: no status bit: one member, so that a reading in range does not build a Flag each time
 _NO_STATUS = PrmsStatus(0)
+_OVERLOAD = int(PrmsStatus.OVERLOAD)
+
+
+def _frame_packer() -> Callable[[int, int, int, int], bytes]:
+    """encode_frame without its range checks, for fields in range by construction (the
+    source wraps seq and timestamp, clips raw, checks status once per batch): the body with
+    one precompiled struct and the CRC with one more. It is used only if it gives
+    encode_frame's bytes for a set of edge values; otherwise encode_frame itself."""
+    body = struct.Struct(FRAME_STRUCT.format[:-1])  # the frame's fields without the CRC
+    crc = struct.Struct("<H")
+    pack_body, pack_crc, crc_hqx = body.pack, crc.pack, binascii.crc_hqx
+
+    def pack(seq: int, timestamp_us: int, raw: int, status: int) -> bytes:
+        b = pack_body(SYNC, seq, timestamp_us, raw, status)
+        return b + pack_crc(crc_hqx(b, CRC_INIT))
+
+    probes = [(0, 0, 0, 0), (SEQ_MODULO - 1, TIMESTAMP_MODULO - 1, RAW_MAX, 0xFF), (12345, 987654321, RAW_MIN, 7)]
+    if body.size + CRC_LEN == FRAME_LEN and all(pack(*p) == encode_frame(*p) for p in probes):
+        return pack
+    return encode_frame
+
+
+_pack_frame = _frame_packer()
 
 
 def demo_force_n(t_s: float) -> float:
@@ -232,31 +261,52 @@ class PrmsFrameSource:
             return (RAW_MAX if raw > 0 else RAW_MIN), PrmsStatus.OVERLOAD
         return raw, _NO_STATUS
 
+    def last_index_until(self, t_s: float) -> int:
+        """Index of the last sample whose instant is ≤ ``t_s`` (device time, s)."""
+        # The epsilon keeps k / rate_hz == t_s inside despite float rounding.
+        return math.floor(t_s * self.rate_hz + 1e-9)
+
     def frames_until(self, t_s: float) -> bytes:
         """Bytes of every sample not yet taken whose instant is ≤ ``t_s`` (device time, s),
         after faults."""
-        # The epsilon keeps k / rate_hz == t_s inside despite float rounding.
-        last = math.floor(t_s * self.rate_hz + 1e-9)
+        last = self.last_index_until(t_s)
         if last < self.frames_made:
             return b""
-        out = []
-        # Two samples per control cycle on the bench: the loop works on plain ints (an
-        # IntFlag ``|`` builds a new member each time) and local names.
-        rate, force_fn, counts, apply = self.rate_hz, self.force_fn, self.counts, self.faults.apply
+        rate, force_fn = self.rate_hz, self.force_fn
+        if force_fn is None:
+            forces = [self._force_n] * (last + 1 - self.frames_made)
+        else:
+            forces = [force_fn(k / rate) for k in range(self.frames_made, last + 1)]
+        return self.frames_of(forces)
+
+    def frames_of(self, forces_n: Sequence[float]) -> bytes:
+        """Bytes of the next ``len(forces_n)`` samples, taken with these forces (N), after faults.
+
+        The frame source of :meth:`frames_until` when the forces are already at hand (the
+        bench's plant gives them at the sample instants)."""
+        k = self.frames_made
+        # Two samples per control cycle on the bench: plain ints (an IntFlag ``|`` builds a
+        # new member each time), local names, and counts() inline.
+        rate, offset, gain = self.rate_hz, self.offset_n, self.gain_n_per_count
+        seq0, clock0 = self.start_seq, self.clock_offset_us
         status = int(self.status)
-        for k in range(self.frames_made, last + 1):
-            t_k = k / rate
-            force = force_fn(t_k) if force_fn is not None else self._force_n
-            raw, overload = counts(force)
-            frame = encode_frame(
-                (self.start_seq + k) % SEQ_MODULO,
-                (self.clock_offset_us + round(k * 1e6 / rate)) % TIMESTAMP_MODULO,
-                raw,
-                status | int(overload),
-            )
-            out.append(apply(k, t_k, frame))
-        self.frames_made = last + 1
-        return b"".join(out)
+        pack = _pack_frame if 0 <= status <= 0xFF else encode_frame  # encode_frame says what is wrong
+        faults = self.faults
+        clean = faults.inactive
+        out = []
+        for force in forces_n:
+            raw = round((force - offset) / gain)
+            bits = status
+            if raw > RAW_MAX or raw < RAW_MIN:
+                raw, bits = (RAW_MAX if raw > 0 else RAW_MIN), status | _OVERLOAD
+            frame = pack((seq0 + k) % SEQ_MODULO, (clock0 + round(k * 1e6 / rate)) % TIMESTAMP_MODULO, raw, bits)
+            out.append(frame if clean else faults.apply(k, k / rate, frame))
+            k += 1
+        self.frames_made = k
+        data = b"".join(out)
+        if clean:
+            faults._emitted += len(data)  # what apply() counts for the frames it passes
+        return data
 
 
 # ----------------------------------------------------------------------- transports
