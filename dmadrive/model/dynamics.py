@@ -698,6 +698,25 @@ class DmaDynamics:
                     self._recorder.append((tb + j * h, states[j].copy(), self._key))
             self._w = states[k].copy()
             return k
+        if self._all_armed and _min_of(g, None) > 0.0:
+            # Every function armed and safe at every boundary, only interior minima to check
+            # (a stuck motor under a steady torque has derivatives at rounding level around zero,
+            # so this is every period of a hold): the general path below reduced to its graze
+            # search, with the same result.
+            cand = (d[:-1] < 0.0) & (d[1:] > 0.0)
+            first = k
+            for j in np.nonzero(cand.any(axis=1))[0].tolist():
+                if self._grazes(data, r[j, :_NW], g[j], d[j], g[j + 1], d[j + 1], cand[j], h):
+                    first = int(j)
+                    break
+            if first > 0:
+                states = r[: first + 1, :_NW]
+                self._take_samples(data, states, tb, h)
+                if self._recorder is not None:
+                    for j in range(1, first + 1):
+                        self._recorder.append((tb + j * h, states[j].copy(), self._key))
+                self._w = states[first].copy()
+            return first
         armed = np.logical_or.accumulate(np.vstack([self._armed, g > data.tol]), axis=0)[1:]
         # An unarmed function (≈ 0 when its mode began) that goes clearly negative is an event
         # too: e.g. a motor that stuck right at its Coulomb limit while the load keeps rising.
@@ -892,12 +911,20 @@ class _Flow:
 
     def __init__(self, data: _ModeData, w0: np.ndarray, span: float) -> None:
         self.data, self.w0 = data, w0
-        powers, event_powers = data.series()
+        _, event_powers = data.series()
         self.series = data._norm * span <= _SERIES_REACH
+        self._v: np.ndarray | None = None
         if self.series:
-            y0 = w0 / data._scale
-            self.v = (powers @ y0).reshape(_SERIES_ORDER + 1, _NW)
-            self.gv = (event_powers @ y0).reshape(_SERIES_ORDER + 1, -1)  # event functions
+            self._y0 = w0 / data._scale
+            self.gv = (event_powers @ self._y0).reshape(_SERIES_ORDER + 1, -1)  # event functions
+
+    @property
+    def v(self) -> np.ndarray:
+        """The state's Krylov vectors, made on first use: a graze check reads only the event
+        functions' (a product of 27 x 15 rows less; the same values whenever made)."""
+        if self._v is None:
+            self._v = (self.data.series()[0] @ self._y0).reshape(_SERIES_ORDER + 1, _NW)
+        return self._v
 
     def state(self, tau: float) -> np.ndarray:
         if self.series:
