@@ -32,6 +32,10 @@ from dmadrive.errors import UserError
 from dmadrive.protocol import ControllerState, Fault, FeedbackStatus, Param, StateRequestKind
 
 _ENABLED, _FAULT = int(FeedbackStatus.ENABLED), int(FeedbackStatus.FAULT)
+# The states as module names: an enum member read from its class costs ~0.2 µs (a metaclass
+# lookup), a global ~15 ns, and the firmware compares its state a dozen times every SYNC.
+_BOOT, _IDLE = ControllerState.BOOT, ControllerState.IDLE
+_ENABLED_STATE, _FAULT_STATE = ControllerState.ENABLED, ControllerState.FAULT
 _CURRENT_LIMITED, _COMMAND_MISSED = int(FeedbackStatus.CURRENT_LIMITED), int(FeedbackStatus.COMMAND_MISSED)
 #: every FEEDBACK status, indexed by its bits
 _FEEDBACK_STATUS = tuple(FeedbackStatus(i) for i in range(16))
@@ -295,7 +299,7 @@ class SimController:
     def poll(self, now_s: float) -> list[can.Message]:
         """Heartbeat when due, BOOT -> IDLE after boot, SYNC_LOST when the cycle stopped."""
         out = self._wake(now_s)
-        if self.state is ControllerState.ENABLED:
+        if self.state is _ENABLED_STATE:
             last_sync_s = -math.inf if self._last_sync_s is None else self._last_sync_s
             reference = max(last_sync_s, self._enabled_s)
             period = self._sync_period_s or FALLBACK_SYNC_PERIOD_S
@@ -313,7 +317,7 @@ class SimController:
     # -- internals -----------------------------------------------------------------
     def _power_off(self) -> None:
         self.params = replace(self._factory_params)
-        self.state = ControllerState.BOOT
+        self.state = _BOOT
         self.faults = Fault(0)
         #: torque applied at the motor shaft, N·m (after the current limit)
         self.torque_nm = 0.0
@@ -349,8 +353,8 @@ class SimController:
         if self._powered_on_s is None:
             self._powered_on_s = now_s
             out.append(self._heartbeat(now_s))  # the boot-up heartbeat
-        if self.state is ControllerState.BOOT and now_s - self._powered_on_s >= self.params.boot_time_s:
-            out += self._set_state(ControllerState.FAULT if self.faults else ControllerState.IDLE)
+        if self.state is _BOOT and now_s - self._powered_on_s >= self.params.boot_time_s:
+            out += self._set_state(_FAULT_STATE if self.faults else _IDLE)
         return out
 
     def _emit(self, frames: list[can.Message]) -> list[can.Message]:
@@ -369,7 +373,7 @@ class SimController:
         if state is self.state:
             return []
         self.state = state
-        if state is not ControllerState.ENABLED:
+        if state is not _ENABLED_STATE:
             self._apply_current(0.0)
         # entering or leaving ENABLED: no lease held, no arm (an ENABLE starts unarmed)
         self._lease_syncs = 0
@@ -393,10 +397,10 @@ class SimController:
             self.stats.watchdog_trips += 1
         new_bits = fault & ~self.faults
         self.faults |= fault
-        if self.state is ControllerState.BOOT:
+        if self.state is _BOOT:
             return [self._heartbeat(self._now_s)] if new_bits else []  # FAULT once booted
-        if self.state is not ControllerState.FAULT:
-            return self._set_state(ControllerState.FAULT)
+        if self.state is not _FAULT_STATE:
+            return self._set_state(_FAULT_STATE)
         return [self._heartbeat(self._now_s)] if new_bits else []
 
     def _apply_current(self, current_a: float) -> None:
@@ -435,7 +439,7 @@ class SimController:
         if missed:
             self.stats.cycles_without_command += 1
         self._count_cycle(cycle)
-        enabled = self.state is ControllerState.ENABLED
+        enabled = self.state is _ENABLED_STATE
         envelope = enabled and self.params.envelope
         if envelope:
             self._envelope_on_sync(cycle)
@@ -443,11 +447,11 @@ class SimController:
             self._silent_cycles = self._silent_cycles + 1 if missed else 0
             if self._silent_cycles >= self.params.watchdog_cycles:
                 out += self._fault(Fault.WATCHDOG)
-        if self.state is not ControllerState.BOOT:
+        if self.state is not _BOOT:
             # the speed limit guards what the drive does; an idle shaft may be spun from outside.
             # The trial's envelope only while the torque is live: after the armed cut-off the
             # passive impact may spin a motor past its planned share.
-            enabled = self.state is ControllerState.ENABLED
+            enabled = self.state is _ENABLED_STATE
             causes = self._causes(sample, check_velocity=enabled, check_envelope=envelope and enabled and not self._cut)
             if causes and causes & ~self.faults:  # usually no cause: skip the Flag arithmetic
                 if causes & Fault.SPEED_ENVELOPE and not self.faults & Fault.SPEED_ENVELOPE:
@@ -490,7 +494,7 @@ class SimController:
     def _on_arm(self, msg: proto.Arm) -> can.Message:
         self.stats.arms += 1
         age = None if self._cycle is None else proto.cycle_delta(self._cycle, msg.cycle)
-        if self.state is not ControllerState.ENABLED or age is None or not 0 <= age <= ARM_MAX_AGE_CYCLES:
+        if self.state is not _ENABLED_STATE or age is None or not 0 <= age <= ARM_MAX_AGE_CYCLES:
             self.stats.arms_refused += 1
             return proto.encode(
                 proto.ArmReply(self.node_id, msg.cycle, msg.cutoff_after, False, self._arm_at is not None)
@@ -520,9 +524,9 @@ class SimController:
         # Bits as plain ints, then one member from a table: an IntFlag ``|`` builds a new
         # member each time, and this runs for every FEEDBACK.
         bits = 0
-        if self.state is ControllerState.ENABLED:
+        if self.state is _ENABLED_STATE:
             bits = _ENABLED
-        elif self.state is ControllerState.FAULT:
+        elif self.state is _FAULT_STATE:
             bits = _FAULT
         if self.current_limited:
             bits |= _CURRENT_LIMITED
@@ -550,9 +554,9 @@ class SimController:
                 proto.check_range(cmd)  # decimal range edges: defer to the codec's exact rule
             except proto.EncodeError:
                 self.stats.commands_invalid += 1
-                return self._fault(Fault.COMMAND_INVALID) if self.state is not ControllerState.BOOT else []
+                return self._fault(Fault.COMMAND_INVALID) if self.state is not _BOOT else []
         self._command_this_cycle = True
-        if self.state is not ControllerState.ENABLED:
+        if self.state is not _ENABLED_STATE:
             self.stats.commands_ignored += 1
             return []
         self.stats.commands_applied += 1
@@ -570,27 +574,27 @@ class SimController:
         self.stats.state_requests += 1
         state = self.state
         out: list[can.Message] = []
-        if state is ControllerState.BOOT:
+        if state is _BOOT:
             self.stats.requests_refused += 1
         elif request is StateRequestKind.ENABLE:
-            if state is ControllerState.IDLE:
+            if state is _IDLE:
                 self._silent_cycles = 0
                 self._enabled_s = now_s
-                out = self._set_state(ControllerState.ENABLED)
-            elif state is ControllerState.FAULT:
+                out = self._set_state(_ENABLED_STATE)
+            elif state is _FAULT_STATE:
                 self.stats.requests_refused += 1
         elif request is StateRequestKind.DISABLE:
-            if state is ControllerState.ENABLED:
-                out = self._set_state(ControllerState.IDLE)
+            if state is _ENABLED_STATE:
+                out = self._set_state(_IDLE)
         elif request is StateRequestKind.CLEAR_FAULTS:  # noqa: SIM102 (one branch per request, as above)
-            if state is ControllerState.FAULT:
+            if state is _FAULT_STATE:
                 causes = self._causes(self.axis.measure(), check_velocity=True, check_envelope=True)
                 remaining = self.faults & causes & ~EVENT_FAULTS
                 self.faults = remaining
                 if remaining:
                     self.stats.requests_refused += 1
                 else:
-                    out = self._set_state(ControllerState.IDLE)
+                    out = self._set_state(_IDLE)
         return out or [self._heartbeat(now_s)]
 
     def _on_param_set(self, msg: proto.ParamSet, now_s: float) -> list[can.Message]:

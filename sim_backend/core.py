@@ -47,7 +47,7 @@ class ForceSink(Protocol):
     def push(self, times_s: Sequence[float], forces_n: Sequence[float]) -> None: ...
 
 
-@dataclass
+@dataclass(slots=True)  # one per tick: a slots instance builds in a third of the time
 class CommandTiming:
     """When the COMMAND answering one cycle's SYNC reached the controllers."""
 
