@@ -1,0 +1,188 @@
+"""What one control period costs the simulated bench (plant, controllers, PRMS frames), in CPU.
+
+Three figures, each the median over ``--repeats`` runs of the per-cycle thread CPU time:
+
+- ``idle``: the bench ticked alone (what ``lockstep.py`` calls the bench alone: the plant at
+  rest, the controllers not enabled), 1000 ticks of the DMA bench;
+- ``driven``: the bench with a scripted host in the same thread: both controllers enabled,
+  one COMMAND a cycle that drives the link into the target at ~0.4 m/s and then lets it
+  hit passively (the SDA-sun bench, 1.3 s), no driver code;
+- ``in trial``: CPU spent inside the bench's entry points (tick, deliver, ...) during a
+  whole lockstep trial (sda-sun, T = 1 ms), per cycle; the host's code runs in between,
+  so caches are colder than in the two loops above.
+
+With ``--against DIR`` (a source tree, e.g. ``git archive main | tar -x -C DIR``) the same
+measurement runs in a subprocess on that tree, interleaved with this one round by round,
+and the ratios (this / that) are printed: compare versions in one run, on the same load.
+
+    python scripts/benchmarks/bench_cost.py [--repeats 5] [--rounds 3] [--against /tmp/main_src]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+FIGURES = ("idle_us", "driven_us", "in_trial_us")
+
+
+def idle_us(cycles: int = 1000) -> float:
+    from dmadrive.config import Config
+    from dmadrive.model import Mode
+    from sim_backend.bench import SimBench
+
+    core = SimBench(Config(), Mode.DMA).core
+    t0 = time.thread_time()
+    for k in range(1, cycles + 1):
+        core.tick(k * 0.001, k * 0.001)
+    return (time.thread_time() - t0) / cycles * 1e6
+
+
+def driven_us() -> float:
+    """Per-cycle CPU of the bench under a scripted host (no driver): boot, ENABLE, then a
+    COMMAND every cycle (see the module docstring)."""
+    from dmadrive import protocol as proto
+    from dmadrive.config import Config
+    from dmadrive.model import Mode
+    from sim_backend.bench import SimBench
+
+    bench = SimBench(Config(), Mode.SDA_SUN)
+    core, plant = bench.core, bench.plant
+    bench.prms_sink.on_bytes = lambda data: None
+    period = 0.001
+    core.poll(0.0)
+    for k in range(1, 80):
+        core.tick(k * period, k * period)
+    core.deliver(proto.encode(proto.StateRequest(0, proto.StateRequestKind.ENABLE)), 79 * period + 1e-4)
+    cycles = 1300
+    cpu = 0.0
+    for k in range(80, 80 + cycles):
+        t = k * period
+        # the host's share (reading the truth, building the COMMAND) is left out of the figure
+        c0 = time.thread_time()
+        core.tick(t, t)
+        cpu += time.thread_time() - c0
+        if plant.first_contact_t_s is None and plant.link_angle_rad < -0.01:
+            # a steady torque, smooth as the host's trajectory is (a torque that keeps the
+            # shaft near zero acceleration has the stick/slip search run every cycle, which
+            # is not a trial's load)
+            tau = 0.05
+        elif k - 80 < 1000:
+            tau = 0.0
+        else:
+            tau = -0.004
+        frame = proto.encode(proto.Command((core.cycle - 1) % proto.CYCLE_MODULUS, tau, 0.0))
+        c0 = time.thread_time()
+        core.deliver(frame, t + 0.3 * period)
+        core.due_late_frames(t + 0.5 * period)
+        cpu += time.thread_time() - c0
+    if plant.first_contact_t_s is None:
+        raise SystemExit("error: the driven bench never reached the target (the script is out of date)")
+    return cpu / cycles * 1e6
+
+
+def in_trial_us() -> float:
+    from dmadrive.config import Config
+    from dmadrive.experiments import TrialSpec, run_trial
+    from dmadrive.model import Mode
+    from sim_backend.core import BenchCore
+
+    names = ("tick", "deliver", "due_late_frames", "poll")
+    originals = {n: getattr(BenchCore, n) for n in names}
+    inside = [0.0, 0.0, 0]  # total, entered at, depth
+
+    def wrap(fn: Any) -> Any:
+        def wrapped(self: BenchCore, *args: Any, **kwargs: Any) -> Any:
+            if inside[2] == 0:
+                inside[1] = time.thread_time()
+            inside[2] += 1
+            try:
+                return fn(self, *args, **kwargs)
+            finally:
+                inside[2] -= 1
+                if inside[2] == 0:
+                    inside[0] += time.thread_time() - inside[1]
+
+        return wrapped
+
+    with tempfile.TemporaryDirectory() as tmp:
+        for n, fn in originals.items():
+            setattr(BenchCore, n, wrap(fn))
+        try:
+            res = asyncio.run(run_trial(Config(), TrialSpec(Mode.SDA_SUN, None, 0.001), Path(tmp)))
+        finally:
+            for n, fn in originals.items():
+                setattr(BenchCore, n, fn)
+    if res.status != "completed":
+        raise SystemExit(f"error: the trial did not complete: {res.reason}")
+    return inside[0] / res.cycles * 1e6
+
+
+def measure(repeats: int) -> dict[str, float]:
+    """One round: the median of ``repeats`` runs of each figure (after one warm-up each)."""
+    out: dict[str, float] = {}
+    for name, fn in (("idle_us", idle_us), ("driven_us", driven_us), ("in_trial_us", in_trial_us)):
+        fn()
+        out[name] = statistics.median(fn() for _ in range(repeats))
+    return out
+
+
+def _other(src: Path, repeats: int) -> dict[str, float]:
+    env = dict(os.environ, PYTHONPATH=str(src))
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--repeats", str(repeats), "--json-round"]
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False, cwd=tempfile.gettempdir())
+    if done.returncode != 0:
+        raise SystemExit(f"error: the measurement on {src} failed: {done.stderr.strip().splitlines()[-1:]}")
+    result: dict[str, float] = json.loads(done.stdout.strip().splitlines()[-1])
+    return result
+
+
+def _geo(values: list[float]) -> float:
+    return math.exp(statistics.fmean(math.log(v) for v in values))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=5, help="runs of each figure per round (median)")
+    ap.add_argument("--rounds", type=int, default=3, help="with --against: interleaved rounds")
+    ap.add_argument("--against", type=Path, default=None, metavar="DIR", help="a source tree to compare with")
+    ap.add_argument("--json-round", action="store_true", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.repeats < 1 or args.rounds < 1:
+        raise SystemExit("error: --repeats and --rounds must be >= 1")
+    if args.json_round:
+        print(json.dumps(measure(args.repeats)))
+        return
+    if args.against is not None and not (args.against / "sim_backend").is_dir():
+        raise SystemExit(f"error: --against {args.against}: not a source tree (no sim_backend/ in it)")
+    here = str(Path(__import__("sim_backend").__file__).resolve().parent.parent)
+    print(f"bench CPU per cycle, µs (median of {args.repeats}); this tree: {here}")
+    ours: list[dict[str, float]] = []
+    theirs: list[dict[str, float]] = []
+    for r in range(args.rounds if args.against else 1):
+        if args.against is not None:
+            theirs.append(_other(args.against, args.repeats))
+        ours.append(measure(args.repeats))
+        line = "  ".join(f"{k[:-3]} {ours[-1][k]:6.1f}" for k in FIGURES)
+        if theirs:
+            line += "   against: " + "  ".join(f"{k[:-3]} {theirs[-1][k]:6.1f}" for k in FIGURES)
+        print(f"round {r + 1}: {line}   load {os.getloadavg()[0]:.1f}", flush=True)
+    if theirs:
+        print(f"this / {args.against} (geometric mean of the rounds' ratios):")
+        for k in FIGURES:
+            ratios = [a[k] / b[k] for a, b in zip(ours, theirs, strict=True)]
+            print(f"  {k[:-3]:9s} {_geo(ratios):5.2f}   (rounds: {', '.join(f'{x:.2f}' for x in ratios)})")
+
+
+if __name__ == "__main__":
+    main()
