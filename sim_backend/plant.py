@@ -42,6 +42,7 @@ when unset; all on the driving motor in the SDA modes). Units: rad, rad/s, A, NÂ
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from typing import Any, Literal
@@ -68,6 +69,10 @@ class PlantAxis:
     def __init__(self, plant: DmaPlant, index: int) -> None:
         self._plant = plant
         self._i = index
+        # The controller calls these every SYNC and COMMAND: bound to the plant's own methods
+        # (a partial is C), instead of one more Python frame each time. Same calls, same docs.
+        self.measure = functools.partial(plant._measure, index)  # type: ignore[method-assign]
+        self.command_current = functools.partial(plant._command, index)  # type: ignore[method-assign]
 
     def measure(self) -> tuple[float, float, float]:
         """(position_rad, velocity_rad_s, current_a) at the motor shaft: encoder-quantised
@@ -167,10 +172,14 @@ class DmaPlant:
             out = []
             rest = force_sample_times_s
             if w < dt_s:
-                split = self._dyn.t_s + (dt_s - w)
+                dyn = self._dyn
+                split = dyn.t_s + (dt_s - w)
                 first = [s for s in force_sample_times_s if s <= split]
-                out = self._advance(dt_s - w, tau_s, tau_r, first)
-                rest = force_sample_times_s[len(first) :]
+                if not first and dyn.only_moves_clock(dt_s - w):
+                    dyn.advance_clock(dt_s - w)  # what step() would do, without its set-up
+                else:
+                    out = self._advance(dt_s - w, tau_s, tau_r, first)
+                    rest = force_sample_times_s[len(first) :]
             shaft = self._dyn.shaft_state()
             self._window_start = (self._quantise(shaft[0]), self._quantise(shaft[1]))
             self._window_len_s = w

@@ -660,6 +660,14 @@ class DmaDynamics:
         need not prepare inputs for it."""
         return dt_s <= _ROUNDING_SUBSTEPS * self.substep_s
 
+    def advance_clock(self, dt_s: float) -> None:
+        """Move the clock by ``dt_s`` and nothing else: what :meth:`step` does over a span
+        :meth:`only_moves_clock` calls rounding with no sample inside it (the same t_s),
+        without its set-up. Raises ValueError for any other span."""
+        if not (dt_s > 0.0 and self.only_moves_clock(dt_s)):
+            raise ValueError(f"advance_clock is for rounding of a period only, got dt_s = {dt_s}")
+        self.t_s = self.t_s + dt_s
+
     def _stack(self, data: _ModeData, h: float, k: int) -> np.ndarray:
         """Rows [Φ_j; G Φ_j; G A Φ_j] for Φ_j = E(h)^j, j = 0..k, as one matrix, so that one
         product with w gives every sub-step boundary state and event value of a bulk advance."""
