@@ -115,6 +115,8 @@ class _ModeData:
     kinds: list[tuple]  # per event: (kind, motor index or None, direction of a breakaway or 0)
     tol: np.ndarray
     stacks: dict[float, tuple[int, np.ndarray]] = field(default_factory=dict)
+    #: per (h, k): the stack's slice, an output buffer for its product with w and views of it
+    bulk: dict[tuple[float, int], tuple[np.ndarray, ...]] = field(default_factory=dict)
     xh_rows: dict[float, np.ndarray] = field(default_factory=dict)
     _scale: np.ndarray | None = None
     _balanced: np.ndarray | None = None
@@ -166,7 +168,8 @@ _PS_DIAG = np.array([1.0 / math.factorial(4 * j) for j in range(3)])
 _PS_LAST = 1.0 / math.factorial(12)
 _DIAG = np.arange(_NW)
 # The ufuncs themselves, for the per-period checks (ndarray.min goes through a Python wrapper).
-_min_of, _max_of, _minimum = np.minimum.reduce, np.maximum.reduce, np.minimum
+_min_of, _max_of = np.minimum.reduce, np.maximum.reduce
+_minimum, _negative, _matmul = np.minimum, np.negative, np.matmul
 
 
 def _expm_taylor(b: np.ndarray, b_norm: float, tau: float) -> np.ndarray:
@@ -683,42 +686,59 @@ class DmaDynamics:
                 data.stacks.clear()
             built = (k_max, np.vstack(blocks))
             data.stacks[h] = built
+            data.bulk.clear()  # its views are of the stacks replaced here
         return built[1][: (k + 1) * (_NW + 2 * len(data.kinds))]
+
+    def _bulk_views(self, data: _ModeData, h: float, k: int) -> tuple[np.ndarray, ...]:
+        """The stack of ``k`` sub-steps, a buffer for its product with w, and the views of
+        that buffer _bulk reads, made once per (h, k): no array is built per period. A
+        matmul into a buffer gives the bits of ``stack @ w`` (the same BLAS call)."""
+        stack = self._stack(data, h, k)
+        ne = len(data.kinds)
+        flat = np.empty(stack.shape[0])
+        r = flat.reshape(k + 1, _NW + 2 * ne)
+        g, d = r[:, _NW : _NW + ne], r[:, _NW + ne :]
+        views = (stack, flat, r, g, d, d[1:], d[:-1], np.empty((k, ne)), r[:, :_NW], r[k, :_NW])
+        if len(data.bulk) > 64:
+            data.bulk.clear()
+        data.bulk[(h, k)] = views
+        return views
 
     def _bulk(self, k: int, h: float, tb: float) -> int:
         """Advance over up to k whole sub-steps in the current mode; stop before one that holds
         an event. Returns the number of sub-steps completed."""
         data = self._mode(self._key)
-        ne = len(data.kinds)
-        r = (self._stack(data, h, k) @ self._w).reshape(k + 1, _NW + 2 * ne)
-        g, d = r[:, _NW : _NW + ne], r[:, _NW + ne :]
-        if self._all_armed and _min_of(g, None) > 0.0 and _max_of(_minimum(d[1:], -d[:-1]), None) <= 0.0:
-            # The common case, one product and four numpy calls: every event function stays
-            # safe at every boundary and none has an interior minimum that could dip below zero
-            # (no d[j] < 0 < d[j + 1]: then min(d[j + 1], -d[j]) <= 0 everywhere). The test is
-            # never looser than the general path below, which a NaN or a tie falls through to
-            # and which then finds no event either: both paths give the same state.
-            states = r[:, :_NW]
-            if self._samples:
-                self._take_samples(data, states, tb, h)
-            if self._recorder is not None:
-                for j in range(1, k + 1):
-                    self._recorder.append((tb + j * h, states[j].copy(), self._key))
-            self._w = states[k].copy()
-            return k
+        views = data.bulk.get((h, k)) or self._bulk_views(data, h, k)
+        stack, flat, r, g, d, d_next, d_prev, low, states, final = views
+        _matmul(stack, self._w, out=flat)  # r (and g, d, states) now hold this advance's rows
         if self._all_armed and _min_of(g, None) > 0.0:
+            _negative(d_prev, out=low)
+            _minimum(d_next, low, out=low)
+            if _max_of(low, None) <= 0.0:
+                # The common case, one product and five numpy calls: every event function
+                # stays safe at every boundary and none has an interior minimum that could dip
+                # below zero (no d[j] < 0 < d[j + 1]: then min(d[j + 1], -d[j]) <= 0
+                # everywhere). Never looser than the general path below, which a NaN or a tie
+                # falls through to and which then finds no event either: the same state.
+                if self._samples:
+                    self._take_samples(data, states, tb, h)
+                if self._recorder is not None:
+                    for j in range(1, k + 1):
+                        self._recorder.append((tb + j * h, states[j].copy(), self._key))
+                self._w = final.copy()
+                return k
             # Every function armed and safe at every boundary, only interior minima to check
             # (a stuck motor under a steady torque has derivatives at rounding level around zero,
             # so this is every period of a hold): the general path below reduced to its graze
             # search, with the same result.
-            cand = (d[:-1] < 0.0) & (d[1:] > 0.0)
+            cand = (d_prev < 0.0) & (d_next > 0.0)
             first = k
             for j in np.nonzero(cand.any(axis=1))[0].tolist():
                 if self._grazes(data, r[j, :_NW], g[j], d[j], g[j + 1], d[j + 1], cand[j], h):
                     first = int(j)
                     break
             if first > 0:
-                states = r[: first + 1, :_NW]
+                states = states[: first + 1]
                 self._take_samples(data, states, tb, h)
                 if self._recorder is not None:
                     for j in range(1, first + 1):
@@ -858,15 +878,22 @@ class DmaDynamics:
     ) -> None:
         """F_s at requested times inside (tb, tb + (len(states)-1) h], from the interval states
         (whole sub-steps: cached rows of E(offset); a single partial interval: its flow)."""
-        samples, out = self._samples, self._out
+        samples, si = self._samples, self._si
+        end = len(samples)
         n = len(states) - 1
-        t_last = tb + n * h
-        si, end, k_h = self._si, len(samples), self.target.k_h
-        while si < end and samples[si] <= t_last + _TIME_EPS_S:
+        t_lim = tb + n * h + _TIME_EPS_S
+        if si >= end or samples[si] > t_lim:
+            return
+        out, k_h, h_lim = self._out, self.target.k_h, h - _TIME_EPS_S
+        while True:
             ts = samples[si]
-            j = min(int((ts - tb) / h), n - 1) if n > 0 else 0
+            j = 0
+            if n > 0:
+                j = int((ts - tb) / h)
+                if j > n - 1:
+                    j = n - 1
             off = ts - (tb + j * h)
-            if off > h - _TIME_EPS_S:
+            if off > h_lim:
                 j, off = j + 1, 0.0
             if off <= _TIME_EPS_S:
                 x = states.item(j, _XH)  # the same float as float(states[j][_XH])
@@ -876,6 +903,8 @@ class DmaDynamics:
                 x = self._xh_at(data, states[j], off)
             out.append(k_h * x)
             si += 1
+            if si >= end or samples[si] > t_lim:
+                break
         self._si = si
 
     def _flush_samples(self, t: float) -> None:
