@@ -153,7 +153,9 @@ class BenchCore:
     def deliver(self, frame: can.Message, now_s: float) -> list[can.Message]:
         """A frame from the host reached the controllers at ``now_s``; returns their replies."""
         self.stats.frames_from_host += 1
-        self._account([frame])
+        self.stats.frames_on_wire += 1  # _account for one frame, without its list
+        if self.wire_tap is not None:
+            self.wire_tap(frame)
         if not self.faults.from_host(frame, now_s):
             return []
         msg = self._decoder.decode(frame)

@@ -55,11 +55,15 @@ _NO_STATUS = PrmsStatus(0)
 _OVERLOAD = int(PrmsStatus.OVERLOAD)
 
 
-def _frame_packer() -> Callable[[int, int, int, int], bytes]:
+_PackBody = Callable[[bytes, int, int, int, int], bytes]
+
+
+def _frame_packer() -> tuple[Callable[[int, int, int, int], bytes], tuple[_PackBody, Callable[[int], bytes]] | None]:
     """encode_frame without its range checks, for fields in range by construction (the
     source wraps seq and timestamp, clips raw, checks status once per batch): the body with
-    one precompiled struct and the CRC with one more. It is used only if it gives
-    encode_frame's bytes for a set of edge values; otherwise encode_frame itself."""
+    one precompiled struct and the CRC with one more. Returns that packer and its two
+    structs' pack functions (for frames_of's loop), used only if it gives encode_frame's
+    bytes for a set of edge values; otherwise encode_frame and None."""
     body = struct.Struct(FRAME_STRUCT.format[:-1])  # the frame's fields without the CRC
     crc = struct.Struct("<H")
     pack_body, pack_crc, crc_hqx = body.pack, crc.pack, binascii.crc_hqx
@@ -70,11 +74,11 @@ def _frame_packer() -> Callable[[int, int, int, int], bytes]:
 
     probes = [(0, 0, 0, 0), (SEQ_MODULO - 1, TIMESTAMP_MODULO - 1, RAW_MAX, 0xFF), (12345, 987654321, RAW_MIN, 7)]
     if body.size + CRC_LEN == FRAME_LEN and all(pack(*p) == encode_frame(*p) for p in probes):
-        return pack
-    return encode_frame
+        return pack, (pack_body, pack_crc)
+    return encode_frame, None
 
 
-_pack_frame = _frame_packer()
+_pack_frame, _FAST_PACK = _frame_packer()
 
 
 def demo_force_n(t_s: float) -> float:
@@ -290,18 +294,35 @@ class PrmsFrameSource:
         rate, offset, gain = self.rate_hz, self.offset_n, self.gain_n_per_count
         seq0, clock0 = self.start_seq, self.clock_offset_us
         status = int(self.status)
-        pack = _pack_frame if 0 <= status <= 0xFF else encode_frame  # encode_frame says what is wrong
         faults = self.faults
         clean = faults.inactive
         out = []
-        for force in forces_n:
-            raw = round((force - offset) / gain)
-            bits = status
-            if raw > RAW_MAX or raw < RAW_MIN:
-                raw, bits = (RAW_MAX if raw > 0 else RAW_MIN), status | _OVERLOAD
-            frame = pack((seq0 + k) % SEQ_MODULO, (clock0 + round(k * 1e6 / rate)) % TIMESTAMP_MODULO, raw, bits)
-            out.append(frame if clean else faults.apply(k, k / rate, frame))
-            k += 1
+        if _FAST_PACK is not None and 0 <= status <= 0xFF:
+            # _pack_frame inline (two frames a period): the body, then its CRC appended
+            pack_body, pack_crc = _FAST_PACK
+            crc_hqx = binascii.crc_hqx
+            for force in forces_n:
+                raw = round((force - offset) / gain)
+                bits = status
+                if raw > RAW_MAX or raw < RAW_MIN:
+                    raw, bits = (RAW_MAX if raw > 0 else RAW_MIN), status | _OVERLOAD
+                body = pack_body(
+                    SYNC, (seq0 + k) % SEQ_MODULO, (clock0 + round(k * 1e6 / rate)) % TIMESTAMP_MODULO, raw, bits
+                )
+                frame = body + pack_crc(crc_hqx(body, CRC_INIT))
+                out.append(frame if clean else faults.apply(k, k / rate, frame))
+                k += 1
+        else:
+            for force in forces_n:  # encode_frame, which says what is wrong with a bad status
+                raw = round((force - offset) / gain)
+                bits = status
+                if raw > RAW_MAX or raw < RAW_MIN:
+                    raw, bits = (RAW_MAX if raw > 0 else RAW_MIN), status | _OVERLOAD
+                frame = encode_frame(
+                    (seq0 + k) % SEQ_MODULO, (clock0 + round(k * 1e6 / rate)) % TIMESTAMP_MODULO, raw, bits
+                )
+                out.append(frame if clean else faults.apply(k, k / rate, frame))
+                k += 1
         self.frames_made = k
         data = b"".join(out)
         if clean:

@@ -98,3 +98,24 @@ def test_bad_status_still_raises_a_clear_error() -> None:
     src.status = 0x100  # type: ignore[assignment]  (not a PrmsStatus: what encode_frame rejects)
     with pytest.raises(ValueError, match="status must be in"):
         src.frames_of([1.0])
+
+
+def test_frames_of_is_encode_frame_per_sample() -> None:
+    """frames_of's inline packing is the documented frame of each sample: seq and timestamp
+    from the index (across both wraps), counts() of the force, the status bits."""
+    rng = random.Random(5)
+    src = PrmsFrameSource(
+        2000.0, gain_n_per_count=0.02, offset_n=-1.0, start_seq=SEQ_MODULO - 40, clock_offset_us=TIMESTAMP_MODULO - 9000
+    )
+    src.status = PrmsStatus.TARE_DONE | PrmsStatus.SENSOR_FAULT
+    src.frames_made = 11
+    forces = _forces(rng, 300)
+    expected = []
+    for i, force in enumerate(forces):
+        k = 11 + i
+        raw, overload = src.counts(force)
+        seq = (src.start_seq + k) % SEQ_MODULO
+        ts = (src.clock_offset_us + round(k * 1e6 / 2000.0)) % TIMESTAMP_MODULO
+        expected.append(encode_frame(seq, ts, raw, int(src.status) | int(overload)))
+    assert src.frames_of(forces) == b"".join(expected)
+    assert src.frames_made == 311
