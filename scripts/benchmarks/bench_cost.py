@@ -15,7 +15,12 @@ With ``--against DIR`` (a source tree, e.g. ``git archive main | tar -x -C DIR``
 measurement runs in a subprocess on that tree, interleaved with this one round by round,
 and the ratios (this / that) are printed: compare versions in one run, on the same load.
 
+``--instructions`` counts machine instructions per driven cycle under valgrind instead
+(cachegrind's I refs, start-up subtracted): a count that the machine's load does not move,
+for comparing two trees when the CPU-time figures are too noisy.
+
     python scripts/benchmarks/bench_cost.py [--repeats 5] [--rounds 3] [--against /tmp/main_src]
+    python scripts/benchmarks/bench_cost.py --instructions [--against /tmp/main_src]
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ import asyncio
 import json
 import math
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -48,9 +54,9 @@ def idle_us(cycles: int = 1000) -> float:
     return (time.thread_time() - t0) / cycles * 1e6
 
 
-def driven_us() -> float:
+def driven_us(cycles: int = 1300) -> float:
     """Per-cycle CPU of the bench under a scripted host (no driver): boot, ENABLE, then a
-    COMMAND every cycle (see the module docstring)."""
+    COMMAND every cycle (see the module docstring). ``cycles`` 0 builds and boots only."""
     from dmadrive import protocol as proto
     from dmadrive.config import Config
     from dmadrive.model import Mode
@@ -64,7 +70,6 @@ def driven_us() -> float:
     for k in range(1, 80):
         core.tick(k * period, k * period)
     core.deliver(proto.encode(proto.StateRequest(0, proto.StateRequestKind.ENABLE)), 79 * period + 1e-4)
-    cycles = 1300
     cpu = 0.0
     for k in range(80, 80 + cycles):
         t = k * period
@@ -86,9 +91,30 @@ def driven_us() -> float:
         core.deliver(frame, t + 0.3 * period)
         core.due_late_frames(t + 0.5 * period)
         cpu += time.thread_time() - c0
-    if plant.first_contact_t_s is None:
+    if cycles >= 1300 and plant.first_contact_t_s is None:
         raise SystemExit("error: the driven bench never reached the target (the script is out of date)")
-    return cpu / cycles * 1e6
+    return cpu / max(cycles, 1) * 1e6
+
+
+def instructions_per_cycle(src: Path | None, cycles: int = 1300) -> float:
+    """Machine instructions per driven cycle, counted by valgrind (cachegrind's I refs) over
+    ``cycles`` driven cycles minus the same run with none (start-up, imports, boot): a
+    count, not a time, so the load of a shared machine does not move it. ``src``: the tree
+    to run (None: this one). It includes the scripted host's few lines per cycle."""
+    env = dict(os.environ)
+    if src is not None:
+        env["PYTHONPATH"] = str(src)
+
+    def refs(n: int) -> int:
+        cmd = ["valgrind", "--tool=cachegrind", "--cache-sim=no", "--cachegrind-out-file=/dev/null"]
+        cmd += [sys.executable, str(Path(__file__).resolve()), "--driven-cycles", str(n)]
+        done = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False, cwd=tempfile.gettempdir())
+        for line in done.stderr.splitlines():
+            if "I" in line and "refs:" in line:
+                return int(line.split("refs:")[1].strip().replace(",", ""))
+        raise SystemExit(f"error: valgrind gave no instruction count: {done.stderr.strip().splitlines()[-1:]}")
+
+    return (refs(cycles) - refs(0)) / cycles
 
 
 def in_trial_us() -> float:
@@ -156,15 +182,33 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5, help="runs of each figure per round (median)")
     ap.add_argument("--rounds", type=int, default=3, help="with --against: interleaved rounds")
     ap.add_argument("--against", type=Path, default=None, metavar="DIR", help="a source tree to compare with")
+    ap.add_argument(
+        "--instructions",
+        action="store_true",
+        help="instead: machine instructions per driven cycle under valgrind (load-independent; minutes)",
+    )
     ap.add_argument("--json-round", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--driven-cycles", type=int, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.repeats < 1 or args.rounds < 1:
         raise SystemExit("error: --repeats and --rounds must be >= 1")
+    if args.driven_cycles is not None:
+        driven_us(args.driven_cycles)
+        return
     if args.json_round:
         print(json.dumps(measure(args.repeats)))
         return
     if args.against is not None and not (args.against / "sim_backend").is_dir():
         raise SystemExit(f"error: --against {args.against}: not a source tree (no sim_backend/ in it)")
+    if args.instructions:
+        if shutil.which("valgrind") is None:
+            raise SystemExit("error: --instructions needs valgrind on the PATH")
+        ours_i = instructions_per_cycle(None)
+        print(f"driven bench, machine instructions per cycle (valgrind): this tree {ours_i:,.0f}")
+        if args.against is not None:
+            theirs_i = instructions_per_cycle(args.against)
+            print(f"  {args.against}: {theirs_i:,.0f}; this / that = {ours_i / theirs_i:.3f}")
+        return
     here = str(Path(__import__("sim_backend").__file__).resolve().parent.parent)
     print(f"bench CPU per cycle, µs (median of {args.repeats}); this tree: {here}")
     ours: list[dict[str, float]] = []
