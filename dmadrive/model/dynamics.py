@@ -299,7 +299,7 @@ class DmaDynamics:
             for ms in options[0]:
                 for mr in options[1]:
                     data = self._mode((contact, ms, mr))
-                    self._stack(data, self.substep_s, substeps)
+                    self._bulk_views(data, self.substep_s, substeps)  # builds the stack too
                     data.xh_series()
 
     def _mode(self, key: tuple[bool, int, int]) -> _ModeData:
