@@ -66,7 +66,12 @@ def test_push_fast_path_gives_the_general_bytes(faults: str, status: PrmsStatus)
             sink.source.force_fn = lambda t_s: sink._force_at(t_s)  # not the sink's own: general path
         general_calls: list[float] = []
         frames_until = src.frames_until
-        src.frames_until = lambda t_s: general_calls.append(t_s) or frames_until(t_s)  # type: ignore[method-assign]
+
+        def counted(t_s: float) -> bytes:
+            general_calls.append(t_s)
+            return frames_until(t_s)
+
+        src.frames_until = counted  # type: ignore[method-assign]
         for times, forces in pushes:
             sink.push(times, forces)
         pushed = sum(1 for times, _ in pushes if times)
@@ -95,7 +100,8 @@ def test_frames_of_matches_frames_until_with_a_held_force() -> None:
 
 def test_bad_status_still_raises_a_clear_error() -> None:
     src = PrmsFrameSource(2000.0)
-    src.status = 0x100  # type: ignore[assignment]  (not a PrmsStatus: what encode_frame rejects)
+    # not a PrmsStatus: a value encode_frame rejects
+    src.status = 0x100  # type: ignore[assignment]
     with pytest.raises(ValueError, match="status must be in"):
         src.frames_of([1.0])
 

@@ -209,7 +209,9 @@ def main() -> None:
             theirs_i = instructions_per_cycle(args.against)
             print(f"  {args.against}: {theirs_i:,.0f}; this / that = {ours_i / theirs_i:.3f}")
         return
-    here = str(Path(__import__("sim_backend").__file__).resolve().parent.parent)
+    import sim_backend
+
+    here = str(Path(sim_backend.__file__ or ".").resolve().parent.parent)
     print(f"bench CPU per cycle, µs (median of {args.repeats}); this tree: {here}")
     ours: list[dict[str, float]] = []
     theirs: list[dict[str, float]] = []
