@@ -15,11 +15,14 @@ With ``--against DIR`` (a source tree, e.g. ``git archive main | tar -x -C DIR``
 measurement runs in a subprocess on that tree, interleaved with this one round by round,
 and the ratios (this / that) are printed: compare versions in one run, on the same load.
 
-``--instructions`` counts machine instructions per driven cycle under valgrind instead
+``--bytecodes N`` counts the bytecodes and Python calls per driven cycle instead (the first
+400 cycles, sys.settrace opcode events) and lists the N largest functions; ``--instructions``
+counts machine instructions per driven cycle under valgrind
 (cachegrind's I refs, start-up subtracted): a count that the machine's load does not move,
 for comparing two trees when the CPU-time figures are too noisy.
 
     python scripts/benchmarks/bench_cost.py [--repeats 5] [--rounds 3] [--against /tmp/main_src]
+    python scripts/benchmarks/bench_cost.py --bytecodes 25 [--against /tmp/main_src]
     python scripts/benchmarks/bench_cost.py --instructions [--against /tmp/main_src]
 """
 
@@ -54,9 +57,10 @@ def idle_us(cycles: int = 1000) -> float:
     return (time.thread_time() - t0) / cycles * 1e6
 
 
-def driven_us(cycles: int = 1300) -> float:
+def driven_us(cycles: int = 1300, trace: Any = None) -> float:
     """Per-cycle CPU of the bench under a scripted host (no driver): boot, ENABLE, then a
-    COMMAND every cycle (see the module docstring). ``cycles`` 0 builds and boots only."""
+    COMMAND every cycle (see the module docstring). ``cycles`` 0 builds and boots only;
+    ``trace``: a sys.settrace function active inside the bench's calls only."""
     from dmadrive import protocol as proto
     from dmadrive.config import Config
     from dmadrive.model import Mode
@@ -75,7 +79,9 @@ def driven_us(cycles: int = 1300) -> float:
         t = k * period
         # the host's share (reading the truth, building the COMMAND) is left out of the figure
         c0 = time.thread_time()
+        sys.settrace(trace)
         core.tick(t, t)
+        sys.settrace(None)
         cpu += time.thread_time() - c0
         if plant.first_contact_t_s is None and plant.link_angle_rad < -0.01:
             # a steady torque, smooth as the host's trajectory is (a torque that keeps the
@@ -88,12 +94,39 @@ def driven_us(cycles: int = 1300) -> float:
             tau = -0.004
         frame = proto.encode(proto.Command((core.cycle - 1) % proto.CYCLE_MODULUS, tau, 0.0))
         c0 = time.thread_time()
+        sys.settrace(trace)
         core.deliver(frame, t + 0.3 * period)
         core.due_late_frames(t + 0.5 * period)
+        sys.settrace(None)
         cpu += time.thread_time() - c0
     if cycles >= 1300 and plant.first_contact_t_s is None:
         raise SystemExit("error: the driven bench never reached the target (the script is out of date)")
     return cpu / max(cycles, 1) * 1e6
+
+
+def bytecodes_per_cycle(cycles: int = 400) -> tuple[float, float, list[tuple[str, float, float]]]:
+    """(bytecodes, Python calls) per driven cycle inside the bench, counted with sys.settrace's
+    opcode events (a count: the load does not move it), and (function, bytecodes, calls) per
+    cycle of each function, most first. Only the first ``cycles`` cycles: the approach."""
+    ops: dict[str, int] = {}
+    calls: dict[str, int] = {}
+
+    def tracer(frame: Any, event: str, arg: Any) -> Any:
+        frame.f_trace_opcodes = True
+        co = frame.f_code
+        key = f"{co.co_name} ({'/'.join(Path(co.co_filename).parts[-2:])}:{co.co_firstlineno})"
+        calls[key] = calls.get(key, 0) + 1
+
+        def local(frame: Any, event: str, arg: Any) -> Any:
+            if event == "opcode":
+                ops[key] = ops.get(key, 0) + 1
+            return local
+
+        return local
+
+    driven_us(cycles, trace=tracer)
+    rows = sorted(((k, v / cycles, calls[k] / cycles) for k, v in ops.items()), key=lambda r: -r[1])
+    return sum(ops.values()) / cycles, sum(calls.values()) / cycles, rows
 
 
 def instructions_per_cycle(src: Path | None, cycles: int = 1300) -> float:
@@ -187,7 +220,15 @@ def main() -> None:
         action="store_true",
         help="instead: machine instructions per driven cycle under valgrind (load-independent; minutes)",
     )
+    ap.add_argument(
+        "--bytecodes",
+        type=int,
+        default=0,
+        metavar="N",
+        help="instead: bytecodes and Python calls per driven cycle, and the N largest functions",
+    )
     ap.add_argument("--json-round", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--json-bytecodes", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--driven-cycles", type=int, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.repeats < 1 or args.rounds < 1:
@@ -198,8 +239,27 @@ def main() -> None:
     if args.json_round:
         print(json.dumps(measure(args.repeats)))
         return
+    if args.json_bytecodes:
+        print(json.dumps(bytecodes_per_cycle()[:2]))
+        return
     if args.against is not None and not (args.against / "sim_backend").is_dir():
         raise SystemExit(f"error: --against {args.against}: not a source tree (no sim_backend/ in it)")
+    if args.bytecodes:
+        ops, n_calls, rows = bytecodes_per_cycle()
+        print(f"driven bench, per cycle: {ops:.0f} bytecodes, {n_calls:.0f} Python calls (this tree)")
+        if args.against is not None:
+            env = dict(os.environ, PYTHONPATH=str(args.against))
+            cmd = [sys.executable, str(Path(__file__).resolve()), "--json-bytecodes"]
+            done = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True, cwd=tempfile.gettempdir())
+            their_ops, their_calls = json.loads(done.stdout.strip().splitlines()[-1])
+            print(
+                f"  {args.against}: {their_ops:.0f} bytecodes, {their_calls:.0f} calls; "
+                f"this / that = {ops / their_ops:.3f} bytecodes, {n_calls / their_calls:.3f} calls"
+            )
+        print("bytecodes  calls  function")
+        for key, n_ops, n in rows[: args.bytecodes]:
+            print(f"{n_ops:9.1f} {n:6.2f}  {key}")
+        return
     if args.instructions:
         if shutil.which("valgrind") is None:
             raise SystemExit("error: --instructions needs valgrind on the PATH")
