@@ -33,7 +33,6 @@ resolved rather than smeared and Coulomb friction never chatters.
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -80,6 +79,9 @@ _ROOT_TOL_S = 1e-14
 # Samples closer than this to a sub-step boundary are taken at the boundary (s).
 _TIME_EPS_S = 1e-12
 
+# A step's part below this many sub-steps is rounding of its length, not motion.
+_ROUNDING_SUBSTEPS = 1e-9
+
 
 @dataclass(frozen=True)
 class DmaState:
@@ -113,6 +115,8 @@ class _ModeData:
     kinds: list[tuple]  # per event: (kind, motor index or None, direction of a breakaway or 0)
     tol: np.ndarray
     stacks: dict[float, tuple[int, np.ndarray]] = field(default_factory=dict)
+    #: per (h, k): the stack's slice, an output buffer for its product with w and views of it
+    bulk: dict[tuple[float, int], tuple[np.ndarray, ...]] = field(default_factory=dict)
     xh_rows: dict[float, np.ndarray] = field(default_factory=dict)
     _scale: np.ndarray | None = None
     _balanced: np.ndarray | None = None
@@ -163,6 +167,9 @@ _PS_COEF = np.array([[1.0 / math.factorial(4 * j + i) for i in (1, 2, 3)] for j 
 _PS_DIAG = np.array([1.0 / math.factorial(4 * j) for j in range(3)])
 _PS_LAST = 1.0 / math.factorial(12)
 _DIAG = np.arange(_NW)
+# The ufuncs themselves, for the per-period checks (ndarray.min goes through a Python wrapper).
+_min_of, _max_of = np.minimum.reduce, np.maximum.reduce
+_minimum, _negative, _matmul = np.minimum, np.negative, np.matmul
 
 
 def _expm_taylor(b: np.ndarray, b_norm: float, tau: float) -> np.ndarray:
@@ -242,6 +249,8 @@ class DmaDynamics:
             self._gravity_fn = None
             self._gravity_const = float(gravity_torque_fn)
         self.shaft_torque_inputs = bool(shaft_torque_inputs)
+        # where each motor's actual torque lives in w: the lag's state, or the command itself
+        self._torque_idx = _TQ if self.torque_lag_s > 0.0 else _U
         # Held inputs that change with the state: re-evaluated at every sub-step boundary.
         self._varying_inputs = self._gravity_fn is not None
 
@@ -290,7 +299,7 @@ class DmaDynamics:
             for ms in options[0]:
                 for mr in options[1]:
                     data = self._mode((contact, ms, mr))
-                    self._stack(data, self.substep_s, substeps)
+                    self._bulk_views(data, self.substep_s, substeps)  # builds the stack too
                     data.xh_series()
 
     def _mode(self, key: tuple[bool, int, int]) -> _ModeData:
@@ -535,8 +544,15 @@ class DmaDynamics:
 
     def motor_state(self, i: int) -> tuple[float, float, float]:
         """(angle rad, speed rad/s, actual torque N·m) of motor ``i`` (0 = sun, 1 = ring)."""
-        w = self._w
-        return float(w[_TH[i]]), float(w[_W[i]]), float(w[(_TQ if self.torque_lag_s > 0.0 else _U)[i]])
+        # item() gives the same Python float as float(w[k]) without a numpy scalar in between
+        # (the simulated bench reads this for each motor several times per period).
+        item = self._w.item
+        return item(_TH[i]), item(_W[i]), item(self._torque_idx[i])
+
+    def shaft_state(self) -> tuple[float, float, float, float]:
+        """(θ_S, θ_R, θ̇_S, θ̇_R) in rad and rad/s, in one read."""
+        th_s, th_r, w_s, w_r = self._w[:4].tolist()
+        return th_s, th_r, w_s, w_r
 
     @property
     def torques_nm(self) -> tuple[float, float]:
@@ -581,26 +597,36 @@ class DmaDynamics:
             n, h, rem = int(substeps), dt_s / substeps, 0.0
         else:
             h = self.substep_s
-            n = math.floor(dt_s / h + 1e-9)
+            n = math.floor(dt_s / h + _ROUNDING_SUBSTEPS)
             # A remainder below 1e-9 sub-steps is rounding of dt (e.g. 1e-3 / 1e-4): dropping it
             # moves the state by less than 1e-13 s of motion, and the clock still advances by dt.
             rem = dt_s - n * h if n > 0 else dt_s
-            if rem <= 1e-9 * h:
+            if rem <= _ROUNDING_SUBSTEPS * h:
                 rem = 0.0
         t0, t_end = self.t_s, self.t_s + dt_s
         samples = [float(s) for s in sample_times_s]
-        for s in samples:
-            if not (t0 - _TIME_EPS_S < s <= t_end + _TIME_EPS_S):
-                raise ValueError(f"sample time {s} is outside the step ({t0}, {t_end}]")
-        if any(b < a for a, b in itertools.pairwise(samples)):
-            raise ValueError("sample_times_s must be ascending")
-        self._w[_U[0]], self._w[_U[1]] = tau_sun_nm, tau_ring_nm
+        if samples:
+            # one pass for both checks (the bench asks for two samples every period); a sample
+            # outside the step is reported before an order error, as two passes would
+            lo, hi = t0 - _TIME_EPS_S, t_end + _TIME_EPS_S
+            prev, ascending = -math.inf, True
+            for s in samples:
+                if not (lo < s <= hi):
+                    raise ValueError(f"sample time {s} is outside the step ({t0}, {t_end}]")
+                if s < prev:
+                    ascending = False
+                prev = s
+            if not ascending:
+                raise ValueError("sample_times_s must be ascending")
+        w = self._w
+        w[_U[0]] = tau_sun_nm
+        w[_U[1]] = tau_ring_nm
         if shaft_torques_nm is not None:
             if not self.shaft_torque_inputs:
                 raise ValueError("shaft_torques_nm needs DmaDynamics(shaft_torque_inputs=True)")
             if not (math.isfinite(shaft_torques_nm[0]) and math.isfinite(shaft_torques_nm[1])):
                 raise ValueError(f"shaft torques must be finite, got {shaft_torques_nm}")
-            self._w[_UX[0]], self._w[_UX[1]] = shaft_torques_nm
+            w[_UX[0]], w[_UX[1]] = shaft_torques_nm
         self._out: list[float] = []
         self._samples, self._si = samples, 0
         j = 0
@@ -631,6 +657,20 @@ class DmaDynamics:
         self._flush_samples(t_end)
         return self._out
 
+    def only_moves_clock(self, dt_s: float) -> bool:
+        """Whether :meth:`step` by ``dt_s`` (default sub-steps) is rounding of a period that
+        advances the clock and leaves the state as it is (below 1e-9 sub-steps), so a caller
+        need not prepare inputs for it."""
+        return dt_s <= _ROUNDING_SUBSTEPS * self.substep_s
+
+    def advance_clock(self, dt_s: float) -> None:
+        """Move the clock by ``dt_s`` and nothing else: what :meth:`step` does over a span
+        :meth:`only_moves_clock` calls rounding with no sample inside it (the same t_s),
+        without its set-up. Raises ValueError for any other span."""
+        if not (dt_s > 0.0 and self.only_moves_clock(dt_s)):
+            raise ValueError(f"advance_clock is for rounding of a period only, got dt_s = {dt_s}")
+        self.t_s = self.t_s + dt_s
+
     def _stack(self, data: _ModeData, h: float, k: int) -> np.ndarray:
         """Rows [Φ_j; G Φ_j; G A Φ_j] for Φ_j = E(h)^j, j = 0..k, as one matrix, so that one
         product with w gives every sub-step boundary state and event value of a bulk advance."""
@@ -646,26 +686,65 @@ class DmaDynamics:
                 data.stacks.clear()
             built = (k_max, np.vstack(blocks))
             data.stacks[h] = built
+            data.bulk.clear()  # its views are of the stacks replaced here
         return built[1][: (k + 1) * (_NW + 2 * len(data.kinds))]
+
+    def _bulk_views(self, data: _ModeData, h: float, k: int) -> tuple[np.ndarray, ...]:
+        """The stack of ``k`` sub-steps, a buffer for its product with w, and the views of
+        that buffer _bulk reads, made once per (h, k): no array is built per period. A
+        matmul into a buffer gives the bits of ``stack @ w`` (the same BLAS call)."""
+        stack = self._stack(data, h, k)
+        ne = len(data.kinds)
+        flat = np.empty(stack.shape[0])
+        r = flat.reshape(k + 1, _NW + 2 * ne)
+        g, d = r[:, _NW : _NW + ne], r[:, _NW + ne :]
+        views = (stack, flat, r, g, d, d[1:], d[:-1], np.empty((k, ne)), r[:, :_NW], r[k, :_NW])
+        if len(data.bulk) > 64:
+            data.bulk.clear()
+        data.bulk[(h, k)] = views
+        return views
 
     def _bulk(self, k: int, h: float, tb: float) -> int:
         """Advance over up to k whole sub-steps in the current mode; stop before one that holds
         an event. Returns the number of sub-steps completed."""
         data = self._mode(self._key)
-        ne = len(data.kinds)
-        r = (self._stack(data, h, k) @ self._w).reshape(k + 1, _NW + 2 * ne)
-        g, d = r[:, _NW : _NW + ne], r[:, _NW + ne :]
-        if self._all_armed and g.min() > 0.0 and not ((d[:-1] < 0.0) & (d[1:] > 0.0)).any():
-            # The common case, one product and three reductions: every event function stays
-            # safe at every boundary and none has an interior minimum that could dip below zero.
-            states = r[:, :_NW]
-            if self._samples:
+        views = data.bulk.get((h, k)) or self._bulk_views(data, h, k)
+        stack, flat, r, g, d, d_next, d_prev, low, states, final = views
+        _matmul(stack, self._w, out=flat)  # r (and g, d, states) now hold this advance's rows
+        if self._all_armed and _min_of(g, None) > 0.0:
+            _negative(d_prev, out=low)
+            _minimum(d_next, low, out=low)
+            if _max_of(low, None) <= 0.0:
+                # The common case, one product and five numpy calls: every event function
+                # stays safe at every boundary and none has an interior minimum that could dip
+                # below zero (no d[j] < 0 < d[j + 1]: then min(d[j + 1], -d[j]) <= 0
+                # everywhere). Never looser than the general path below, which a NaN or a tie
+                # falls through to and which then finds no event either: the same state.
+                if self._samples:
+                    self._take_samples(data, states, tb, h)
+                if self._recorder is not None:
+                    for j in range(1, k + 1):
+                        self._recorder.append((tb + j * h, states[j].copy(), self._key))
+                self._w = final.copy()
+                return k
+            # Every function armed and safe at every boundary, only interior minima to check
+            # (a stuck motor under a steady torque has derivatives at rounding level around zero,
+            # so this is every period of a hold): the general path below reduced to its graze
+            # search, with the same result.
+            cand = (d_prev < 0.0) & (d_next > 0.0)
+            first = k
+            for j in np.nonzero(cand.any(axis=1))[0].tolist():
+                if self._grazes(data, r[j, :_NW], g[j], d[j], g[j + 1], d[j + 1], cand[j], h):
+                    first = int(j)
+                    break
+            if first > 0:
+                states = states[: first + 1]
                 self._take_samples(data, states, tb, h)
-            if self._recorder is not None:
-                for j in range(1, k + 1):
-                    self._recorder.append((tb + j * h, states[j].copy(), self._key))
-            self._w = states[k].copy()
-            return k
+                if self._recorder is not None:
+                    for j in range(1, first + 1):
+                        self._recorder.append((tb + j * h, states[j].copy(), self._key))
+                self._w = states[first].copy()
+            return first
         armed = np.logical_or.accumulate(np.vstack([self._armed, g > data.tol]), axis=0)[1:]
         # An unarmed function (≈ 0 when its mode began) that goes clearly negative is an event
         # too: e.g. a motor that stuck right at its Coulomb limit while the load keeps rising.
@@ -799,23 +878,34 @@ class DmaDynamics:
     ) -> None:
         """F_s at requested times inside (tb, tb + (len(states)-1) h], from the interval states
         (whole sub-steps: cached rows of E(offset); a single partial interval: its flow)."""
-        samples, out = self._samples, self._out
+        samples, si = self._samples, self._si
+        end = len(samples)
         n = len(states) - 1
-        t_last = tb + n * h
-        while self._si < len(samples) and samples[self._si] <= t_last + _TIME_EPS_S:
-            ts = samples[self._si]
-            j = min(int((ts - tb) / h), n - 1) if n > 0 else 0
+        t_lim = tb + n * h + _TIME_EPS_S
+        if si >= end or samples[si] > t_lim:
+            return
+        out, k_h, h_lim = self._out, self.target.k_h, h - _TIME_EPS_S
+        while True:
+            ts = samples[si]
+            j = 0
+            if n > 0:
+                j = int((ts - tb) / h)
+                if j > n - 1:
+                    j = n - 1
             off = ts - (tb + j * h)
-            if off > h - _TIME_EPS_S:
+            if off > h_lim:
                 j, off = j + 1, 0.0
             if off <= _TIME_EPS_S:
-                x = states[j][_XH]
+                x = states.item(j, _XH)  # the same float as float(states[j][_XH])
             elif flow is not None:
-                x = flow.state(off)[_XH]
+                x = float(flow.state(off)[_XH])
             else:
                 x = self._xh_at(data, states[j], off)
-            out.append(self.target.k_h * float(x))
-            self._si += 1
+            out.append(k_h * x)
+            si += 1
+            if si >= end or samples[si] > t_lim:
+                break
+        self._si = si
 
     def _flush_samples(self, t: float) -> None:
         while self._si < len(self._samples) and self._samples[self._si] <= t + _TIME_EPS_S:
@@ -858,12 +948,20 @@ class _Flow:
 
     def __init__(self, data: _ModeData, w0: np.ndarray, span: float) -> None:
         self.data, self.w0 = data, w0
-        powers, event_powers = data.series()
+        _, event_powers = data.series()
         self.series = data._norm * span <= _SERIES_REACH
+        self._v: np.ndarray | None = None
         if self.series:
-            y0 = w0 / data._scale
-            self.v = (powers @ y0).reshape(_SERIES_ORDER + 1, _NW)
-            self.gv = (event_powers @ y0).reshape(_SERIES_ORDER + 1, -1)  # event functions
+            self._y0 = w0 / data._scale
+            self.gv = (event_powers @ self._y0).reshape(_SERIES_ORDER + 1, -1)  # event functions
+
+    @property
+    def v(self) -> np.ndarray:
+        """The state's Krylov vectors, made on first use: a graze check reads only the event
+        functions' (a product of 27 x 15 rows less; the same values whenever made)."""
+        if self._v is None:
+            self._v = (self.data.series()[0] @ self._y0).reshape(_SERIES_ORDER + 1, _NW)
+        return self._v
 
     def state(self, tau: float) -> np.ndarray:
         if self.series:
