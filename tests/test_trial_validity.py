@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from dmadrive.config import Config
+from dmadrive.control import Controller
 from dmadrive.experiments import TrialSpec, run_trial
 from dmadrive.experiments import trial as trial_module
 from dmadrive.experiments.analysis import ForceGap, ForceTrace, TrialFigures, force_gaps, validity_flags
@@ -219,3 +220,21 @@ def test_a_false_detection_on_the_stack_is_reported_as_such(tmp_path: Path, monk
     assert res.flags["detection_delay_s"].startswith("false detection: the observer fired")
     kinds = [e["kind"] for e in load_run(res.run_dir)["events"]]
     assert "false_detection" in kinds and "detection" not in kinds
+
+
+def test_a_host_stall_over_the_contact_leaves_no_contact_speed_and_an_invalid_trial(tmp_path: Path) -> None:
+    """The host is stalled (8 ms at 1 ms: past three periods, within the watchdog) over the
+    planned contact: the impact is passive and measured, but no complete cycle gives the
+    speed it came at. Without the contact speed there is no model figure to compare with,
+    so the trial is no data point: invalid, saying why, never completed."""
+    cfg: Config = fast_config()
+    t_contact_s = Controller(cfg, SPEC.mode, SPEC.gamma, SPEC.period_s).trajectory.t_contact_s
+    cfg.sim.faults.host_stall_ms = 8.0
+    cfg.sim.faults.host_stall_at_s = t_contact_s - 0.004
+    res = asyncio.run(run_trial(cfg, SPEC, tmp_path))
+    assert res.status == "invalid", (res.status, res.reason)
+    assert "contact speed not measured" in (res.reason or "")
+    assert math.isnan(res.contact_speed_m_s) and "contact_speed_m_s" in res.flags
+    assert res.peak_force_n > 50.0  # the impact itself was measured
+    status = json.loads((Path(res.run_dir) / "status.json").read_text())
+    assert status["status"] == "invalid"

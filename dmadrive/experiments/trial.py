@@ -449,8 +449,8 @@ def _analyse(
 
     ``cycle_t``/``link_speed`` hold the complete control cycles only. A figure that a gap in
     the force stream (or a false detection, or missing cycles) leaves unsupported is NaN and
-    named in ``flags`` with the reason; a trial whose contact or peak was not measured is
-    ``invalid``, never ``completed``.
+    named in ``flags`` with the reason; a trial whose contact, peak or contact speed was not
+    measured is ``invalid``, never ``completed``.
     """
     t, f = trace.arrays()
     nan = math.nan
@@ -506,8 +506,11 @@ def _analyse(
             run.event("false_detection", t_s=det, before_contact_s=t_c - det)
         elif det is not None:
             run.event("detection", t_s=det, delay_s=delay, force_n=f_det)
-        if status == "completed" and ("contact" in flags or "peak_force_n" in flags):
-            status, reason = "invalid", flags.get("contact", flags.get("peak_force_n"))
+        # The contact speed is the trial's input to the model (and to the study's comparison):
+        # a trial without it is no data point either.
+        decisive = [name for name in ("contact", "peak_force_n", "contact_speed_m_s") if name in flags]
+        if status == "completed" and decisive:
+            status, reason = "invalid", flags[decisive[0]]
         for name, why in flags.items():
             run.event("figure_flagged", figure=name, reason=why)
     elif status == "completed":
