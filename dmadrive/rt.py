@@ -54,7 +54,12 @@ interrupt handlers (50 on PREEMPT_RT), which must keep delivering the CAN frames
 
 def new_event_loop() -> asyncio.AbstractEventLoop:
     """An asyncio event loop whose timers keep microseconds (``select``, not ``epoll``),
-    where the platform has ``select`` for sockets; else the platform's default loop."""
+    where the platform has ``select`` for sockets; else the platform's default loop.
+
+    ``select`` watches descriptors below FD_SETSIZE (1024) only: right for a control
+    process (a trial holds about ten, and closes them), not for a server of thousands of
+    connections; such a program keeps its own loop and runs the cycle in a process of its
+    own."""
     if sys.platform == "win32":
         return asyncio.new_event_loop()
     return asyncio.SelectorEventLoop(selectors.SelectSelector())
