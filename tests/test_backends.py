@@ -11,10 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import json
 import math
-import subprocess
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -30,6 +27,7 @@ from dmadrive.experiments.analysis import model_peak_force_n
 from dmadrive.experiments.fault_matrix import motors_safe_at_the_end
 from dmadrive.experiments.stall_check import CONTACT_SPEED_RATIO, PEAK_FORCE_RATIO
 from dmadrive.model import Mode
+from sim_backend.serve_process import ServeProcess
 
 from .stall_probe import StallProbe
 from .test_canbus_benches import vcan0_unavailable
@@ -49,43 +47,12 @@ def sim_serve(tmp_path: Path) -> Iterator[dict[str, object]]:
     tmp_path.mkdir(parents=True, exist_ok=True)
     bench_toml = tmp_path / "bench.toml"
     bench_toml.write_text(f"[bench]\nstart_angle_rad = {trial_config().bench.start_angle_rad}\n")
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "dmadrive",
-            "sim",
-            "serve",
-            "--can-port",
-            "0",
-            "--prms-port",
-            "0",
-            "--json",
-            "--mode",
-            "sda-sun",
-            "--period-ms",
-            "5",
-            "--config",
-            str(bench_toml),
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    server = ServeProcess(tmp_path / "serve.out", period_ms=5, mode="sda-sun", config=bench_toml)
     try:
-        line = proc.stdout.readline() if proc.stdout else ""
-        if not line:
-            err = proc.stderr.read() if proc.stderr else ""
-            pytest.fail(f"sim serve did not start: {err}")
-        yield json.loads(line)
+        yield server.info
     finally:
-        proc.terminate()
-        try:
-            rc = proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            raise
-        assert rc == 0, proc.stderr.read() if proc.stderr else rc  # a clean shutdown on SIGTERM
+        rc = server.stop()
+        assert rc == 0, server.stderr() or rc  # a clean shutdown on SIGTERM
 
 
 @pytest.mark.parametrize("how", ["lockstep", "realtime", "sim-serve", "vcan0"])

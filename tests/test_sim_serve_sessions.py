@@ -24,6 +24,7 @@ from dmadrive import protocol
 from dmadrive.config import Config
 from dmadrive.model import Mode
 from sim_backend.serve import bench_mismatch
+from sim_backend.serve_process import ServeProcess
 from sim_backend.socketcand import BenchQuery, Malformed, Reply, SocketcandSession
 
 START_ANGLE_RAD = -0.3  # a shorter approach than the default, as in test_backends
@@ -91,38 +92,11 @@ def start_server(d: Path, period_ms: float) -> Iterator[dict[str, object]]:
     """``dmadrive sim serve`` at ``period_ms`` in its own process, its stdout in a file (the
     ready line, then one latency line per session) and the host's config beside it."""
     (d / "bench.toml").write_text(f"[bench]\nstart_angle_rad = {START_ANGLE_RAD}\n")
-    out_path = d / "serve.out"
-    with open(out_path, "w") as out:
-        proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "dmadrive",
-                "sim",
-                "serve",
-                "--can-port",
-                "0",
-                "--prms-port",
-                "0",
-                "--json",
-                "--mode",
-                "sda-sun",
-                "--period-ms",
-                str(period_ms),
-                "--config",
-                str(d / "bench.toml"),
-            ],
-            stdout=out,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-    deadline = time.monotonic() + 60
-    while not out_path.read_text().endswith("\n"):
-        if proc.poll() is not None or time.monotonic() > deadline:
-            proc.kill()
-            pytest.fail(f"sim serve did not start: {proc.stderr.read() if proc.stderr else ''}")
-        time.sleep(0.05)
-    info = json.loads(out_path.read_text().splitlines()[0])
+    try:
+        server = ServeProcess(d / "serve.out", period_ms=period_ms, mode="sda-sun", config=d / "bench.toml")
+    except RuntimeError as exc:
+        pytest.fail(str(exc))
+    info = server.info
     # The host's config, as the README writes it: the served bus and PRMS port, hardware.
     (d / "host.toml").write_text(
         f'[bench]\nstart_angle_rad = {START_ANGLE_RAD}\n[backend]\nkind = "hardware"\n'
@@ -130,20 +104,20 @@ def start_server(d: Path, period_ms: float) -> Iterator[dict[str, object]]:
         f'options = {{host = "127.0.0.1", port = {info["can_port"]}}}\n'
         f'[prms]\nurl = "{info["prms_url"]}"\n'
     )
-    listener = Listener(int(info["can_port"]))
+    listener = Listener(server.can_port)
     try:
-        yield {**info, "host_toml": d / "host.toml", "dir": d, "listener": listener, "serve_out": out_path}
+        yield {**info, "host_toml": d / "host.toml", "dir": d, "listener": listener, "server": server}
     finally:
         listener.close()
-        proc.send_signal(signal.SIGTERM)
-        rc = proc.wait(15)
-        assert rc == 0, proc.stderr.read() if proc.stderr else rc
+        rc = server.stop()
+        assert rc == 0, server.stderr() or rc
 
 
 def sessions(served: dict[str, object]) -> list[dict[str, object]]:
     """The server's latency line of each session so far (see sim_backend/serve_latency.py)."""
-    lines = Path(str(served["serve_out"])).read_text().splitlines()
-    return [json.loads(x)["latency"] for x in lines if '"session"' in x]
+    server = served["server"]
+    assert isinstance(server, ServeProcess)
+    return server.sessions()
 
 
 @pytest.fixture(scope="module")

@@ -27,13 +27,13 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import json
 import logging
 import statistics
-import subprocess
 import sys
+import tempfile
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 import can
@@ -43,6 +43,7 @@ from dmadrive.backend import open_bus as open_config_bus
 from dmadrive.canbus import CanLink
 from dmadrive.config import CanConfig
 from dmadrive.rt import fifo_scheduling
+from sim_backend.serve_process import ServeProcess
 
 logging.getLogger("can.interfaces.socketcand").setLevel(logging.ERROR)
 
@@ -119,44 +120,28 @@ def loop_host(port: int, duration_s: float, fd: bool, busy: bool, switch_s: floa
 
 
 class Server:
-    def __init__(self, period_ms: float) -> None:
-        self.proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "dmadrive",
-                "sim",
-                "serve",
-                "--can-port",
-                "0",
-                "--prms-port",
-                "0",
-                "--json",
-                "--period-ms",
-                str(period_ms),
-            ],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.DEVNULL,
-            text=True,
-        )
-        assert self.proc.stdout is not None
-        info = json.loads(self.proc.stdout.readline())
-        self.port = int(info["can_port"])
-        self.scheduling = str(info.get("scheduling"))
+    """``dmadrive sim serve`` in its own process (sim_backend/serve_process.py)."""
 
-    def next_session(self) -> dict[str, Any]:
-        assert self.proc.stdout is not None
-        while True:
-            line = self.proc.stdout.readline()
-            if not line:
-                raise RuntimeError("sim serve ended")
-            data = json.loads(line)
-            if "session" in data:
-                return dict(data["latency"])
+    def __init__(self, period_ms: float) -> None:
+        self._dir = tempfile.TemporaryDirectory()
+        self._proc = ServeProcess(Path(self._dir.name) / "serve.out", period_ms=period_ms)
+        self.port = self._proc.can_port
+        self.scheduling = str(self._proc.info.get("scheduling"))
+        self._taken = 0  # sessions returned so far
+
+    def next_session(self, timeout_s: float = 30.0) -> dict[str, Any]:
+        """The latency summary of the next session not yet returned (waits for it to end)."""
+        deadline = time.monotonic() + timeout_s
+        while len(found := self._proc.sessions()) <= self._taken:
+            if self._proc.proc.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError("sim serve ended, or reported no session")
+            time.sleep(0.02)
+        self._taken += 1
+        return dict(found[self._taken - 1])
 
     def stop(self) -> None:
-        self.proc.terminate()
-        self.proc.wait(10)
+        self._proc.stop()
+        self._dir.cleanup()
 
 
 def main() -> None:
