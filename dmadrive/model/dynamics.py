@@ -798,6 +798,15 @@ class DmaDynamics:
                 if not self._armed[k] and not g1[k] < -_UNARMED_FACTOR * data.tol[k]:
                     continue  # not yet clearly safe since the mode began (it may arm at the end)
                 if g0[k] <= 0.0:
+                    if not self._armed[k] and d0[k] > 0.0:
+                        # The mode has just begun on this event's boundary (a motor at rest
+                        # that slips) and the flow leaves it: the event is the later return,
+                        # not now. Taken now, the switch resolved to the same mode at the
+                        # same state, again and again (seen: a motor pressed into the
+                        # target by a steady torque and cogging, at 5 ms).
+                        later = _return_root(flow, k, remaining)
+                        roots.append((0.0 if later is None else later, k))
+                        continue
                     roots.append((0.0, k))
                 elif g1[k] <= 0.0:
                     roots.append((_root(flow, k, remaining, g0[k], d0[k], g1[k], d1[k]), k))
@@ -1005,6 +1014,29 @@ def _root(flow: _Flow, k: int, b: float, ga: float, da: float, gb: float, db: fl
         if not (a < nxt < b):
             nxt = 0.5 * (a + b)
         tau = nxt
+    return b
+
+
+def _return_root(flow: _Flow, k: int, b: float) -> float | None:
+    """For an event function that starts on zero heading positive (g(0) <= 0 < g'(0)) and
+    ends negative (g(b) < 0): the τ in (0, b] where it comes back to zero, to within
+    _ROOT_TOL_S, by bisection from a point where it is positive; None if none is found
+    (it never rose above zero on the exact solution)."""
+    a = b
+    for _ in range(60):
+        a *= 0.5
+        if flow.event(k, a)[0] > 0.0:
+            break
+    else:
+        return None
+    for _ in range(100):
+        if b - a <= _ROOT_TOL_S:
+            break
+        m = 0.5 * (a + b)
+        if flow.event(k, m)[0] > 0.0:
+            a = m
+        else:
+            b = m
     return b
 
 
