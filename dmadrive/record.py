@@ -171,7 +171,7 @@ class RunFolder:
         self._events.write(json.dumps(_jsonable({"kind": kind, **data})) + "\n")
         self._events.flush()
 
-    def _write_status(self, status: str, reason: str | None = None, **extra: Any) -> None:
+    def _write_status(self, status: str, reason: str | None = None) -> None:
         write_json(
             self.path / "status.json",
             {
@@ -180,7 +180,6 @@ class RunFolder:
                 "started_at": self.started_at.isoformat(),
                 "updated_at": datetime.now(UTC).isoformat(),
                 **({"recording": self.recording} if self.recording is not None else {}),
-                **extra,
             },
         )
 

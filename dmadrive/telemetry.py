@@ -85,7 +85,6 @@ class Telemetry:
             )
         except Exception as exc:
             raise UserError(f"telemetry: cannot listen on {host}:{port}: {exc}") from None
-        self.published = 0
 
     @property
     def port(self) -> int:
@@ -106,7 +105,6 @@ class Telemetry:
                 return
             self._next_ns[topic] = log_time_ns + self._interval_ns
         channel.log(data, log_time=log_time_ns)
-        self.published += 1
 
     def close(self) -> None:
         """Stop the server (clients are disconnected)."""

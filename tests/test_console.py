@@ -173,3 +173,11 @@ async def test_an_aborted_trial_without_figures_is_shown_not_crashed_on() -> Non
         assert "aborted" in trial and "peak      -" in trial
         assert "FAULT" in _text(app.query_one("#controllers", Static))
         assert len(app.query_one("#events", RichLog).lines) == 2
+
+
+def test_the_console_names_the_feedback_status_bits_of_the_protocol() -> None:
+    from dmadrive.console.state import FeedbackStatusBits
+    from dmadrive.protocol import FeedbackStatus
+
+    assert set(FeedbackStatusBits) == {int(b) for b in FeedbackStatus}
+    assert FeedbackStatusBits[int(FeedbackStatus.FAULT)] == "FAULT"

@@ -53,8 +53,13 @@ class ReplaySource:
         self._i = 0
         self._t0_wall: float | None = None
         self.description = f"replay of {run.name} ×{speed:g}"
-        summary = run / "summary.json"
-        self.summary: dict[str, Any] = json.loads(summary.read_text()) if summary.exists() else {}
+        # A killed run's summary may be missing or half written: replay it all the same (not
+        # through runs._read_json: the console imports nothing that could reach a bus).
+        try:
+            summary = json.loads((run / "summary.json").read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            summary = {}
+        self.summary: dict[str, Any] = summary if isinstance(summary, dict) else {}
 
     @property
     def done(self) -> bool:

@@ -15,7 +15,9 @@ from typing import Any
 
 __all__ = ["ConsoleState", "FeedbackStatusBits"]
 
-#: FEEDBACK status bits (firmware_proto/PROTOCOL.md), as the console names them
+#: FEEDBACK status bits, as the console names them. Written out rather than taken from
+#: protocol.FeedbackStatus: the console loads nothing that could reach a bus, and protocol
+#: imports python-can (tests/test_console.py checks these against protocol.FeedbackStatus).
 FeedbackStatusBits = {1: "enabled", 2: "FAULT", 4: "current-limited", 8: "command-missed"}
 
 #: cycle events that mean a cycle was missed or late
@@ -65,7 +67,6 @@ class ConsoleState:
         self.result: dict[str, Any] = {}
         self.trial: str | None = None
         self.messages = 0
-        self.last_time_s = math.nan
 
     # ------------------------------------------------------------------ input
 
@@ -73,7 +74,6 @@ class ConsoleState:
         """One message of a trial channel."""
         self.messages += 1
         t = log_time_ns * 1e-9
-        self.last_time_s = t
         if topic == "/prms/force":
             f = body.get("force_n")
             self.force.add(f)
