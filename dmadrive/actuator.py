@@ -238,7 +238,7 @@ class Actuator:
             sun,
             ring,
             limits,
-            cfg.experiment.period_s if period_s is None else period_s,
+            period,
             watchdog_cycles=watchdog,
             hold_cycles=c.hold_cycles,
             heartbeat_period_ms=round(c.heartbeat_period_s * 1e3),

@@ -58,6 +58,7 @@ class Backend(abc.ABC):
         self.force: PrmsReader | None = None
         self.clock: Clock = MonotonicClock()
         self._opened = False
+        self._rt = contextlib.ExitStack()  # the cycle thread's scheduling, undone on exit
 
     @abc.abstractmethod
     async def open(self) -> None:
@@ -103,7 +104,6 @@ class Backend(abc.ABC):
 
     #: what :meth:`__aenter__` got for the cycle's thread (one line)
     scheduling: str = "normal scheduler (not a real-time backend)"
-    _rt: contextlib.ExitStack = contextlib.ExitStack()
 
     def push_force(self, consumer: Callable[[list[PrmsSample]], None]) -> bool:
         """Hand the force samples to ``consumer`` as they arrive, synchronously, where this

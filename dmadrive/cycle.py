@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import statistics
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -162,10 +163,6 @@ class CycleAssembler:
         self.expected_sync_s = t_s
         self._wait = _Wait(cycle % _M, None, _NAN, sync_s=t_s, started_s=t_s)
         self.deadline_s = t_s + self.feedback_timeout_s
-
-    @property
-    def waiting(self) -> bool:
-        return self._wait is not None
 
     @property
     def complete(self) -> bool:
@@ -378,8 +375,5 @@ def median_interval_period_s(syncs: Sequence[tuple[float, int]], nominal_s: floa
     bursts give near-zero intervals, but as long as most intervals are not bursts the
     median is the period. SYNCs read in one burst count by its last only."""
     pts = _burst_ends(_unwrapped(syncs, nominal_s), nominal_s)
-    per = sorted((b[0] - a[0]) / (b[1] - a[1]) for a, b in itertools.pairwise(pts))
-    if not per:
-        return _NAN
-    n = len(per)
-    return per[n // 2] if n % 2 else 0.5 * (per[n // 2 - 1] + per[n // 2])
+    per = [(b[0] - a[0]) / (b[1] - a[1]) for a, b in itertools.pairwise(pts)]
+    return statistics.median(per) if per else _NAN

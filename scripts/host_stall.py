@@ -21,8 +21,9 @@ import tempfile
 from pathlib import Path
 
 from dmadrive import rt
-from dmadrive.config import Config
+from dmadrive.config import Config, load_config
 from dmadrive.control import Controller
+from dmadrive.errors import UserError
 from dmadrive.experiments.stall_check import StallOutcome, run_stall_trial
 from dmadrive.model.params import Mode
 
@@ -53,7 +54,10 @@ async def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     cfg = Config()
     if args.watchdog_cycles is not None:
-        cfg.controller.watchdog_cycles = args.watchdog_cycles
+        try:
+            cfg = load_config(None, {"controller": {"watchdog_cycles": args.watchdog_cycles}})
+        except UserError as exc:
+            parser.error(str(exc))  # one line, exit 2
     out = Path(tempfile.mkdtemp(prefix="host-stall-"))
     rows: list[tuple[str, StallOutcome]] = []
     for mode, gamma, period_s in SETTINGS:

@@ -14,7 +14,13 @@ $PY -m dmadrive sim serve --can-port 0 --prms-port 0 --json --mode sda-sun --per
     --config "$D/bench.toml" > "$D/serve.out" 2> "$D/serve.err" &
 SERVE=$!
 trap 'kill -TERM $SERVE 2>/dev/null || true' EXIT
-while [ ! -s "$D/serve.out" ]; do sleep 0.2; done
+# ready when its first line is out; a server that dies or never gets there is one line, exit 2
+for _ in $(seq 1 300); do
+  [ -s "$D/serve.out" ] && break
+  if ! kill -0 "$SERVE" 2>/dev/null; then echo "error: sim serve did not start: $(tail -n 1 "$D/serve.err")" >&2; exit 2; fi
+  sleep 0.2
+done
+[ -s "$D/serve.out" ] || { echo "error: sim serve not ready within 60 s" >&2; exit 2; }
 $PY - "$D" <<'PYEOF'
 import json, sys
 d = sys.argv[1]
@@ -57,3 +63,4 @@ else:
 PYEOF
 done
 echo "T = $P ms ($CLOCK): $completed of $N trials completed (load average: $(cut -d' ' -f1-3 /proc/loadavg))"
+[ "$completed" = "$N" ] || exit 1  # a failed trial is not exit 0

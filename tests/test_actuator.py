@@ -528,10 +528,11 @@ async def test_an_unconfirmed_disable_is_retried_then_reported_plainly(caplog: p
                 await act.cycle(0.05, 0.05)
                 # the ring stops hearing state requests: its DISABLE can never be confirmed
                 bench.core.faults.drop_ids.add(ring_requests)
+                sent_before_stop = len(bench.sent_messages())  # start-up's DISABLE is not a retry
                 raise asyncio.CancelledError
         disables = [
             m
-            for m in bench.sent_messages()
+            for m in bench.sent_messages()[sent_before_stop:]
             if isinstance(m, protocol.StateRequest)
             and m.request is StateRequestKind.DISABLE
             and m.node_id == bench.ring.node_id
@@ -539,7 +540,7 @@ async def test_an_unconfirmed_disable_is_retried_then_reported_plainly(caplog: p
     from dmadrive.actuator import STOP_ATTEMPTS
 
     # make_safe's, then one more per attempt after the first
-    assert len(disables) >= 1 + (STOP_ATTEMPTS - 1)
+    assert len(disables) == 1 + (STOP_ATTEMPTS - 1), len(disables)
     assert len(act.stop_unconfirmed) == 1 and "node 2 (ring): DISABLE not confirmed" in act.stop_unconfirmed[0]
     assert "watchdog zeroes the torque" in act.stop_unconfirmed[0]
     assert "DISABLE not confirmed" in caplog.text

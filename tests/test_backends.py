@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 
+from dmadrive import rt
 from dmadrive.backend import open_backend
 from dmadrive.config import Config
 from dmadrive.control import Controller, mode_gamma
@@ -86,9 +87,7 @@ def test_same_trial_on_every_path_to_the_bench(how: str, tmp_path: Path) -> None
             cfg.can.options = {"host": "127.0.0.1", "port": info["can_port"]}
             cfg.prms.url = str(info["prms_url"])
         with StallProbe() as probe:
-            res = asyncio.run(
-                run_trial(cfg, TrialSpec(Mode.SDA_SUN, None, period_s), tmp_path / "run", backend_kind=kind)
-            )
+            res = rt.run(run_trial(cfg, TrialSpec(Mode.SDA_SUN, None, period_s), tmp_path / "run", backend_kind=kind))
     planned = Controller(cfg, Mode.SDA_SUN, None, period_s).trajectory.speed_m_s
     model_at_plan = model_peak_force_n(cfg, Mode.SDA_SUN, mode_gamma(cfg, Mode.SDA_SUN, None), planned)[0]
     seen = (
@@ -114,7 +113,9 @@ def test_same_trial_on_every_path_to_the_bench(how: str, tmp_path: Path) -> None
         assert 0.3 < res.contact_speed_m_s <= (0.41 if how == "lockstep" else 0.43), seen
         assert res.model_peak_force_n > 0
     else:
-        # A stall on this loaded machine may end the trial: then safely, and saying why.
+        # A stall on this loaded machine may end the trial: then safely, and saying why. Only
+        # a stall: with no machine stall seen and no cycle missed, the path must complete.
+        assert probe.worst_stall_s > 4 * period_s or res.missed_cycles > 0, seen
         assert res.status in ("aborted", "invalid"), seen
         assert res.reason and "\n" not in res.reason and len(res.reason.split()) >= 3, seen
     unsafe = motors_safe_at_the_end(Path(res.run_dir) / "can.log")

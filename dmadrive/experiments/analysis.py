@@ -16,6 +16,7 @@ import numpy as np
 from ..config import Config
 from ..model.dynamics import simulate_passive_collision
 from ..model.params import Mode
+from ..prms import PrmsStatus
 
 
 class ForceTrace:
@@ -140,8 +141,8 @@ def _predict(
 # ------------------------------------------------------------------- validity of the figures
 
 #: PRMS status bits that make a sample's force untrustworthy (OVERLOAD: clipped at the ADC's
-#: range; SENSOR_FAULT: bridge or wiring fault). Values of firmware_proto.prms_format.PrmsStatus.
-UNTRUSTED_STATUS = 0x01 | 0x02
+#: range; SENSOR_FAULT: bridge or wiring fault).
+UNTRUSTED_STATUS = int(PrmsStatus.OVERLOAD | PrmsStatus.SENSOR_FAULT)
 
 #: a sample with a (device) time step this many nominal periods past the previous one is a gap
 #: even when the counter says nothing was lost (a stalled or restarted device)

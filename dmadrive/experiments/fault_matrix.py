@@ -44,11 +44,12 @@ import can
 
 from .. import protocol
 from ..backend import SimBackend
-from ..config import Config
+from ..config import Config, ControllerConfig
 from ..control import Controller, mode_gamma
 from ..model.params import Mode
 from ..prms import PrmsParser
 from ..record import read_csv
+from ..recording import FLUSH_PERIOD_S
 from .analysis import model_peak_force_n
 from .stall_check import CONTACT_SPEED_RATIO, PEAK_FORCE_RATIO
 from .trial import TrialResult, TrialSpec, run_trial
@@ -58,9 +59,9 @@ __all__ = ["ROWS", "Row", "RowSpec", "run_row", "run_rows"]
 #: issue 10: zero torque within this many cycles of a fault the host can detect ...
 HOST_CYCLES = 3
 #: ... and within the lease when the host is gone (the firmware's hold_cycles default)
-LEASE_CYCLES = 2
-#: the run folder's streams flush at least this often (record.FLUSH_PERIOD_S), s
-FLUSH_S = 0.1
+LEASE_CYCLES = ControllerConfig().hold_cycles
+#: the run folder's streams flush at least this often (the trial recorder's period), s
+FLUSH_S = FLUSH_PERIOD_S
 #: bench time (s from power-on) at which mid-approach faults start: the approach runs from
 #: about 0.11 s to the cut-off at about 0.99 s (SDA-sun, 1 ms, defaults), contact about 1.0 s
 MID_APPROACH_S = 0.5
@@ -167,13 +168,6 @@ class RecordingBackend(SimBackend):
             return None
         live = [i for i, k in enumerate(after) if k.sun_a != 0.0 or k.ring_a != 0.0]
         return live[-1] + 1 if live else 0
-
-    def last_commanded_s(self) -> float | None:
-        """Bench time of the last tick whose closed cycle had a COMMAND (the host's last word)."""
-        for k in reversed(self.ticks):
-            if k.commanded:
-                return k.t_s
-        return None
 
 
 @dataclass

@@ -232,7 +232,7 @@ def main() -> None:
     ap.add_argument("--driven-cycles", type=int, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.repeats < 1 or args.rounds < 1:
-        raise SystemExit("error: --repeats and --rounds must be >= 1")
+        ap.error("--repeats and --rounds must be >= 1")
     if args.driven_cycles is not None:
         driven_us(args.driven_cycles)
         return
@@ -243,7 +243,7 @@ def main() -> None:
         print(json.dumps(bytecodes_per_cycle()[:2]))
         return
     if args.against is not None and not (args.against / "sim_backend").is_dir():
-        raise SystemExit(f"error: --against {args.against}: not a source tree (no sim_backend/ in it)")
+        ap.error(f"--against {args.against}: not a source tree (no sim_backend/ in it)")
     if args.bytecodes:
         ops, n_calls, rows = bytecodes_per_cycle()
         print(f"driven bench, per cycle: {ops:.0f} bytecodes, {n_calls:.0f} Python calls (this tree)")
@@ -262,7 +262,7 @@ def main() -> None:
         return
     if args.instructions:
         if shutil.which("valgrind") is None:
-            raise SystemExit("error: --instructions needs valgrind on the PATH")
+            ap.error("--instructions needs valgrind on the PATH")
         ours_i = instructions_per_cycle(None)
         print(f"driven bench, machine instructions per cycle (valgrind): this tree {ours_i:,.0f}")
         if args.against is not None:

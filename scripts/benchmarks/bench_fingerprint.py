@@ -102,7 +102,8 @@ def main() -> None:
     only = sys.argv[1:]
     unknown = [name for name in only if name not in CASES]
     if unknown:
-        raise SystemExit(f"error: unknown case {unknown[0]!r}; the cases: {', '.join(CASES)}")
+        print(f"error: unknown case {unknown[0]!r}; the cases: {', '.join(CASES)}", file=sys.stderr)
+        raise SystemExit(2)
     for name, (mode, over) in CASES.items():
         if only and name not in only:
             continue

@@ -45,7 +45,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=7)
     args = ap.parse_args()
     if args.repeats < 1:
-        raise SystemExit("error: --repeats: must be >= 1")
+        ap.error("--repeats: must be >= 1")
     for mode, gamma in ((Mode.SDA_SUN, None), (Mode.DMA, 0.2)):
         r = cpu_per_cycle_s(args.repeats, mode, gamma)
         med = statistics.median(r)
