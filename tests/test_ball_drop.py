@@ -14,24 +14,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dmadrive.cli import main
 from dmadrive.config import load_config
 from dmadrive.experiments.ball_drop import DropSpec, run_ball_drop
 from dmadrive.model.identify import DropSetup, FitOptions, identify_drop
 from dmadrive.record import load_run
 
+from .test_cli_bus import run_cli
+
 BENCH_TARGET = {"k_h_n_per_m": 10_000.0, "k_d_n_per_m": 260_000.0, "c_d_n_s_per_m": 48.0, "m_h_kg": 0.43}
 QUICK = ["--popsize", "6", "--maxiter", "30"]
-
-
-def run_cli(capsys, *argv: str) -> tuple[int, str, str]:
-    try:
-        main(list(argv))
-        code = 0
-    except SystemExit as exc:
-        code = int(exc.code or 0)
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 async def test_a_simulated_drop_fitted_by_identify_gives_back_the_bench_target(tmp_path: Path) -> None:

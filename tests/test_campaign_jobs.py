@@ -9,12 +9,13 @@ from pathlib import Path
 
 import pytest
 
-from dmadrive.cli import main
 from dmadrive.config import Config
 from dmadrive.errors import UserError
 from dmadrive.experiments import ExperimentResult, TrialSpec
 from dmadrive.experiments.campaign import run_campaign, serial_reason
 from dmadrive.model import Mode
+
+from .test_cli_bus import run_cli
 
 SPECS = [
     TrialSpec(Mode.SDA_SUN, None, 0.001),
@@ -127,16 +128,6 @@ def test_realtime_clock_and_hardware_run_one_trial_at_a_time(tmp_path: Path) -> 
         asyncio.run(run_campaign(cfg, tmp_path, specs=SPECS, jobs=2))
     assert not any(tmp_path.iterdir())  # refused before anything was written
     assert "hardware" in (serial_reason(Config(), "hardware") or "")
-
-
-def run_cli(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
-    try:
-        main(list(argv))
-        code = 0
-    except SystemExit as exc:
-        code = int(exc.code or 0)
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 @pytest.mark.parametrize(

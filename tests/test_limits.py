@@ -6,6 +6,7 @@ import math
 
 import pytest
 
+from dmadrive import control
 from dmadrive.config import Config
 from dmadrive.events import LimitClipped, MotorFeedback, VelocityLimitExceeded
 from dmadrive.limits import (
@@ -42,6 +43,8 @@ def test_the_torque_limit_is_defined_once_for_control_and_actuator() -> None:
     assert sun == min(s.torque_limit_nm, s.current_limit_a * s.torque_constant_nm_per_a)
     assert ring == pytest.approx(1.0 * cfg.actuator.ring.torque_constant_nm_per_a)
     assert ActuatorLimits.from_config(cfg).ring.max_torque_nm == ring
+    # and the control law limits its output with the same figures (two formulas, one limit)
+    assert control.torque_limit_nm(cfg) == (sun, ring)
 
 
 def _fb(node: int, velocity: float) -> MotorFeedback:
