@@ -262,7 +262,11 @@ class SimController:
         ``msg``: ``frame`` already decoded (the bench decodes a host frame once for all
         its controllers); ``None`` decodes it here.
         """
-        out = self._wake(now_s)
+        if self._outbox or self.state is _BOOT or self._powered_on_s is None:
+            out = self._wake(now_s)
+        else:
+            self._now_s = now_s  # all _wake does once on and booted with nothing queued
+            out = []
         self.stats.frames_in += 1
         if msg is None:
             try:
@@ -292,14 +296,28 @@ class SimController:
 
     def on_sync(self, cycle: int, now_s: float) -> list[can.Message]:
         """A SYNC of ``cycle`` is on the bus: sample, count the watchdog, return FEEDBACK."""
-        out = self._wake(now_s)
-        out += self._sync(cycle, now_s)
-        return self._emit(out)
+        if self._outbox or self.state is _BOOT or self._powered_on_s is None or self._silent:
+            out = self._wake(now_s)
+            out += self._sync(cycle, now_s)
+            return self._emit(out)
+        # On, booted, nothing queued, not silent (every SYNC of a run): _wake would only note
+        # the time and give an empty list, _emit only count; the same, without the two calls.
+        self._now_s = now_s
+        out = self._sync(cycle, now_s)
+        self.stats.frames_out += len(out)
+        return out
 
     def poll(self, now_s: float) -> list[can.Message]:
         """Heartbeat when due, BOOT -> IDLE after boot, SYNC_LOST when the cycle stopped."""
-        out = self._wake(now_s)
-        if self.state is _ENABLED_STATE:
+        if self._outbox or self.state is _BOOT or self._powered_on_s is None:
+            out = self._wake(now_s)
+        else:
+            self._now_s = now_s  # all _wake does once on and booted with nothing queued
+            out = []
+        # Right after a SYNC at this very instant (the bench polls in the tick that sent it)
+        # no time has passed since it: neither timeout below can fire (0 > a limit >= 0 is
+        # false), so the arithmetic is skipped with the same result.
+        if self.state is _ENABLED_STATE and now_s != self._last_sync_s:
             last_sync_s = -math.inf if self._last_sync_s is None else self._last_sync_s
             reference = max(last_sync_s, self._enabled_s)
             period = self._sync_period_s or FALLBACK_SYNC_PERIOD_S
@@ -406,7 +424,11 @@ class SimController:
     def _apply_current(self, current_a: float) -> None:
         limit = self.params.current_limit_a
         self.current_limited = abs(current_a) > limit
-        current_a = max(-limit, min(limit, current_a))
+        # max(-limit, min(limit, current_a)) as the comparisons those builtins make (min keeps
+        # its first argument unless the second is smaller, max unless it is larger): the same
+        # float for every input, NaN (-> limit) and signed zeros included, without two calls.
+        current_a = current_a if current_a < limit else limit
+        current_a = current_a if current_a > -limit else -limit
         self.current_a = current_a
         self.torque_nm = current_a * self.params.torque_constant_nm_per_a
         self.axis.command_current(current_a)
@@ -533,13 +555,19 @@ class SimController:
         if missed:
             bits |= _COMMAND_MISSED
         status = _FEEDBACK_STATUS[bits]
+        # Saturate at the signals' ranges: max(lo, min(hi, v)) spelt as in _apply_current.
+        vel_lo, vel_hi, cur_lo, cur_hi = self._vel_lo, self._vel_hi, self._cur_lo, self._cur_hi
+        velocity = velocity if velocity < vel_hi else vel_hi
+        velocity = velocity if velocity > vel_lo else vel_lo
+        current = current if current < cur_hi else cur_hi
+        current = current if current > cur_lo else cur_lo
         return proto.encode(
             proto.Feedback(
                 self.node_id,
                 cycle,
                 position,  # the encoder wraps it
-                max(self._vel_lo, min(self._vel_hi, velocity)),  # saturates at the signal's range
-                max(self._cur_lo, min(self._cur_hi, current)),
+                velocity,
+                current,
                 status,
             )
         )
