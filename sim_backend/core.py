@@ -107,23 +107,27 @@ class BenchCore:
         if self.plant is None:
             self._t_s = max(self._t_s, now_s)
             return
-        t0 = self.plant.t_s
+        plant, sink = self.plant, self.force_sink
+        t0 = plant.t_s
         dt = (plant_t_s - t0) if plant_t_s is not None else (now_s - self._t_s)
-        self._t_s = max(self._t_s, now_s)
+        if now_s > self._t_s:  # max(self._t_s, now_s), as max decides it (NaN included)
+            self._t_s = now_s
         if dt <= 1e-12:
             return
         # Force samples are placed in plant time (which starts at 0), the device's clock.
-        times = self.force_sink.sample_times_in(t0, t0 + dt) if self.force_sink else ()
-        forces = self.plant.step(dt, times)
-        if self.force_sink is not None and len(times):
-            self.force_sink.push(times, forces)
+        times = sink.sample_times_in(t0, t0 + dt) if sink else ()
+        forces = plant.step(dt, times)
+        if sink is not None and len(times):
+            sink.push(times, forces)
 
     def tick(self, now_s: float, plant_t_s: float | None = None) -> list[can.Message]:
         """The sun's timer fires: SYNC, both FEEDBACKs, due heartbeats. Returns the wire frames."""
         self.advance(now_s, plant_t_s)
-        t_plant = self.plant.t_s if self.plant is not None else now_s
-        while self._schedule and self._schedule[0][0] <= t_plant + 1e-12:
-            heapq.heappop(self._schedule)[2]()
+        schedule = self._schedule
+        if schedule:  # timed faults (the plant's clock is read only when one is pending)
+            t_plant = self.plant.t_s if self.plant is not None else now_s
+            while schedule and schedule[0][0] <= t_plant + 1e-12:
+                heapq.heappop(schedule)[2]()
         self._close_cycle()
         sun = self.controllers[0]
         # The sun's timer makes SYNC: a silent sun controller puts none on the wire.
@@ -132,13 +136,17 @@ class BenchCore:
             frames.extend(c.on_sync(self.cycle, now_s))
         for c in self.controllers:
             frames.extend(c.poll(now_s))
-        self._current = CommandTiming(self.cycle, now_s)
-        self.timing_log.append(self._current)
+        self._current = current = CommandTiming(self.cycle, now_s)
+        self.timing_log.append(current)
         self.cycle = (self.cycle + 1) % protocol.CYCLE_MODULUS
-        self.stats.ticks += 1
         out = self.faults.to_host(frames, now_s, tick=True)
-        self._account(out)
-        self.stats.frames_to_host += len(out)
+        stats = self.stats
+        stats.ticks += 1
+        stats.frames_on_wire += len(out)  # _account, inline: this runs every period
+        if self.wire_tap is not None:
+            for f in out:
+                self.wire_tap(f)
+        stats.frames_to_host += len(out)
         return out
 
     def poll(self, now_s: float) -> list[can.Message]:
