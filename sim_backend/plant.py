@@ -135,7 +135,7 @@ class DmaPlant:
         substep_s = cfg.experiment.period_s / sim.substeps
         self._substeps = sim.substeps
         self._cogs = truth.cogs
-        self._mean_cog_s, self._mean_cog_r = truth.sun.mean_cogging_torque_nm, truth.ring.mean_cogging_torque_nm
+        self._mean_cog_s, self._mean_cog_r = truth.sun.mean_cogging_fn(), truth.ring.mean_cogging_fn()
         self._dyn = DmaDynamics(
             truth.actuator(act),
             link,
@@ -168,7 +168,7 @@ class DmaPlant:
             # Stop where the drive's velocity window starts and note the encoder there. With
             # the window as long as the period (the default) the part before it is empty, or
             # the rounding of the tick's time (about one step in two in lockstep).
-            w = min(self._window_s, dt_s)
+            w = self._window_s if not dt_s < self._window_s else dt_s  # min(window, dt), as min picks
             out = []
             rest = force_sample_times_s
             if w < dt_s:
@@ -181,9 +181,14 @@ class DmaPlant:
                     out = self._advance(dt_s - w, tau_s, tau_r, first)
                     rest = force_sample_times_s[len(first) :]
             shaft = self._dyn.shaft_state()
-            self._window_start = (self._quantise(shaft[0]), self._quantise(shaft[1]))
+            q = self._q
+            if q > 0.0:  # _quantise, inline: every period
+                self._window_start = (round(shaft[0] / q) * q, round(shaft[1] / q) * q)
+            else:
+                self._window_start = (shaft[0], shaft[1])
             self._window_len_s = w
-            out = out + self._advance(w, tau_s, tau_r, rest, shaft)
+            last = self._advance(w, tau_s, tau_r, rest, shaft)
+            out = out + last if out else last
         self._draw_noise()
         return out
 
@@ -214,8 +219,9 @@ class DmaPlant:
             # a block as Python floats (the same values): two are read every period
             self._noise = (self._rng.standard_normal(2 * _NOISE_BLOCK) * self._noise_a).tolist()
             self._ni = 0
-        self._n0, self._n1 = self._noise[self._ni], self._noise[self._ni + 1]
-        self._ni += 2
+        i = self._ni
+        self._noise_now = (self._noise[i], self._noise[i + 1])
+        self._ni = i + 2
 
     def _command(self, i: int, current_a: float) -> None:
         if not math.isfinite(current_a):
@@ -224,13 +230,14 @@ class DmaPlant:
 
     def _measure(self, i: int) -> tuple[float, float, float]:
         angle, speed, torque = self._dyn.motor_state(i)
-        if self._q > 0.0:
-            angle = round(angle / self._q) * self._q  # _quantise, inline: twice every period
+        q = self._q
+        if q > 0.0:
+            angle = round(angle / q) * q  # _quantise, inline: twice every period
         if self._window_s > 0.0:
             # The drive's estimate; at rest before the first period.
             start = self._window_start
             speed = 0.0 if start is None else (angle - start[i]) / self._window_len_s
-        return angle, speed, torque / self._kt[i] + self._offset_a[i] + (self._n0 if i == 0 else self._n1)
+        return angle, speed, torque / self._kt[i] + self._offset_a[i] + self._noise_now[i]
 
     # ------------------------------------------------------------------ observables
     @property

@@ -41,6 +41,7 @@ Units: SI (kg·m², N·m, N·m·s/rad, N·m/A, A, rad).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -80,13 +81,24 @@ class MotorTruth:
         """The mean of τ_cog over a sweep from θ0 to θ1 at constant speed, N·m: held over the
         sweep's time it gives the shaft the same angular impulse as the ripple itself,
         A (cos(nθ0 + φ) − cos(nθ1 + φ)) / (n (θ1 − θ0)); at rest, τ_cog(θ0)."""
+        return self.mean_cogging_fn()(angle0_rad, angle1_rad)
+
+    def mean_cogging_fn(self) -> Callable[[float, float], float]:
+        """:meth:`mean_cogging_torque_nm` as a function of (θ0, θ1) with this motor's
+        constants bound (the plant calls it for both motors every period: the three fields
+        are read once, not per call; the same arithmetic, so the same floats)."""
         a, n, phi = self.cogging_nm, self.cogging_periods, self.cogging_phase_rad
-        if a == 0.0:
-            return 0.0
-        sweep = n * (angle1_rad - angle0_rad)
-        if abs(sweep) < 1e-6:
-            return a * math.sin(n * 0.5 * (angle0_rad + angle1_rad) + phi)
-        return a * (math.cos(n * angle0_rad + phi) - math.cos(n * angle1_rad + phi)) / sweep
+        sin, cos = math.sin, math.cos
+
+        def mean(angle0_rad: float, angle1_rad: float) -> float:
+            if a == 0.0:
+                return 0.0
+            sweep = n * (angle1_rad - angle0_rad)
+            if abs(sweep) < 1e-6:
+                return a * sin(n * 0.5 * (angle0_rad + angle1_rad) + phi)
+            return a * (cos(n * angle0_rad + phi) - cos(n * angle1_rad + phi)) / sweep
+
+        return mean
 
 
 @dataclass(frozen=True)
