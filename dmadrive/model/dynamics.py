@@ -604,7 +604,7 @@ class DmaDynamics:
             if rem <= _ROUNDING_SUBSTEPS * h:
                 rem = 0.0
         t0, t_end = self.t_s, self.t_s + dt_s
-        samples = [float(s) for s in sample_times_s]
+        samples = list(map(float, sample_times_s))  # [float(s) for s in ...], without its frame
         if samples:
             # one pass for both checks (the bench asks for two samples every period); a sample
             # outside the step is reported before an order error, as two passes would
@@ -654,7 +654,8 @@ class DmaDynamics:
                 self._set_gravity()
             self._interval(rem)
         self.t_s = t_end
-        self._flush_samples(t_end)
+        if self._si < len(samples):  # (the usual step has taken every sample by now)
+            self._flush_samples(t_end)
         return self._out
 
     def only_moves_clock(self, dt_s: float) -> bool:
