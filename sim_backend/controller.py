@@ -292,6 +292,8 @@ class SimController:
         elif kind is proto.Arm and msg.node_id == self.node_id:  # type: ignore[union-attr]
             out.append(self._on_arm(msg))  # type: ignore[arg-type]
         # FEEDBACK, HEARTBEAT, PARAM_REPLY of other controllers and frames for other nodes: not ours.
+        if not out and not self._silent:
+            return out  # _emit of nothing to a live transmitter: nothing to count
         return self._emit(out)
 
     def on_sync(self, cycle: int, now_s: float) -> list[can.Message]:
@@ -330,6 +332,8 @@ class SimController:
                 self._end_lease()
         if now_s >= self._next_heartbeat_s:
             out.append(self._heartbeat(now_s))
+        if not out and not self._silent:
+            return out  # _emit of nothing to a live transmitter: nothing to count
         return self._emit(out)
 
     # -- internals -----------------------------------------------------------------
@@ -452,37 +456,42 @@ class SimController:
 
     def _sync(self, cycle: int, now_s: float) -> list[can.Message]:
         out: list[can.Message] = []
-        self.stats.syncs += 1
+        stats = self.stats
+        stats.syncs += 1
         sample = self.axis.measure()
-        if self._last_sync_s is not None and now_s > self._last_sync_s:
-            self._sync_period_s = now_s - self._last_sync_s
+        last_sync_s = self._last_sync_s
+        if last_sync_s is not None and now_s > last_sync_s:
+            self._sync_period_s = now_s - last_sync_s
         self._last_sync_s = now_s
         missed = not self._command_this_cycle
         if missed:
-            self.stats.cycles_without_command += 1
+            stats.cycles_without_command += 1
         self._count_cycle(cycle)
         enabled = self.state is _ENABLED_STATE
         envelope = enabled and self.params.envelope
         if envelope:
             self._envelope_on_sync(cycle)
         if enabled:
-            self._silent_cycles = self._silent_cycles + 1 if missed else 0
-            if self._silent_cycles >= self.params.watchdog_cycles:
+            self._silent_cycles = silent = self._silent_cycles + 1 if missed else 0
+            if silent >= self.params.watchdog_cycles:
                 out += self._fault(Fault.WATCHDOG)
         if self.state is not _BOOT:
             # the speed limit guards what the drive does; an idle shaft may be spun from outside.
             # The trial's envelope only while the torque is live: after the armed cut-off the
             # passive impact may spin a motor past its planned share.
             enabled = self.state is _ENABLED_STATE
-            causes = self._causes(sample, check_velocity=enabled, check_envelope=envelope and enabled and not self._cut)
+            causes = self._causes(sample, enabled, envelope and enabled and not self._cut)
             if causes and causes & ~self.faults:  # usually no cause: skip the Flag arithmetic
                 if causes & Fault.SPEED_ENVELOPE and not self.faults & Fault.SPEED_ENVELOPE:
-                    self.stats.speed_envelope_trips += 1
+                    stats.speed_envelope_trips += 1
                 out += self._fault(causes)
         self._cycle = cycle
         self._command_this_cycle = False
-        out.insert(0, self._feedback(cycle, sample, missed))
-        return out
+        feedback = self._feedback(cycle, sample, missed)
+        if out:
+            out.insert(0, feedback)
+            return out
+        return [feedback]
 
     def _count_cycle(self, cycle: int) -> None:
         """Advance the unwrapped counter by the step from the previous SYNC's counter.

@@ -175,14 +175,16 @@ class BenchCore:
         for c in self.controllers:
             replies.extend(c.handle(frame, now_s, msg))  # decoded once for all (None: they say why)
         out = self.faults.to_host(replies, now_s)
-        self._account(out)
-        self.stats.frames_to_host += len(out)
+        if out:  # (a COMMAND has no reply: nothing to count or tap)
+            self._account(out)
+            self.stats.frames_to_host += len(out)
         return out
 
     def due_late_frames(self, now_s: float) -> list[can.Message]:
         """Frames a late-frame fault held back whose delay has passed."""
         out = self.faults.release(now_s)
-        self._account(out)
+        if out:  # (none held, every period without a delay fault: nothing to count or tap)
+            self._account(out)
         return out
 
     # -- bookkeeping -------------------------------------------------------------------
