@@ -129,7 +129,8 @@ class PrmsForceSink:
         rate = self.source.rate_hz
         k0 = math.floor(t0_s * rate + 1e-9) + 1
         k1 = math.floor(t1_s * rate + 1e-9)
-        return [k / rate for k in range(max(k0, 0), k1 + 1)]
+        # [k / rate for k in ...] without the comprehension's frame: rate.__rtruediv__(k) is k / rate
+        return list(map(rate.__rtruediv__, range(max(k0, 0), k1 + 1)))
 
     def push(self, times_s: Sequence[float], forces_n: Sequence[float]) -> None:
         source = self.source

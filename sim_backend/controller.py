@@ -39,6 +39,11 @@ _ENABLED_STATE, _FAULT_STATE = ControllerState.ENABLED, ControllerState.FAULT
 _CURRENT_LIMITED, _COMMAND_MISSED = int(FeedbackStatus.CURRENT_LIMITED), int(FeedbackStatus.COMMAND_MISSED)
 #: every FEEDBACK status, indexed by its bits
 _FEEDBACK_STATUS = tuple(FeedbackStatus(i) for i in range(16))
+_CYCLE_MODULUS = proto.CYCLE_MODULUS
+#: proto.cycle_delta(newer, older) indexed by (newer - older) mod the counter's period, from
+#: cycle_delta itself: the same int for integer counters, a tuple index instead of a call
+#: every SYNC ((n - o + M/2) % M == ((n - o) % M + M/2) % M).
+_CYCLE_DELTA = tuple(proto.cycle_delta(d, 0) for d in range(_CYCLE_MODULUS))
 
 #: OVER_CURRENT when the measured current exceeds this multiple of the current limit: the
 #: current loop may overshoot a little, a short or a runaway loop overshoots a lot.
@@ -502,7 +507,7 @@ class SimController:
         if self._unwrapped is None or last is None:
             self._unwrapped = cycle
             return
-        step = proto.cycle_delta(cycle, last)
+        step = _CYCLE_DELTA[(cycle - last) % _CYCLE_MODULUS]
         if step > 0:
             self._unwrapped += step
 

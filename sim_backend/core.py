@@ -128,7 +128,13 @@ class BenchCore:
             t_plant = self.plant.t_s if self.plant is not None else now_s
             while schedule and schedule[0][0] <= t_plant + 1e-12:
                 heapq.heappop(schedule)[2]()
-        self._close_cycle()
+        # the cycle just ended: answered in time, late, or not at all
+        stats, cur = self.stats, self._current
+        if cur is not None:
+            if cur.on_time:
+                stats.commands_on_time += 1
+            elif cur.received_s is None:
+                stats.cycles_without_command += 1
         sun = self.controllers[0]
         # The sun's timer makes SYNC: a silent sun controller puts none on the wire.
         frames: list[can.Message] = [] if sun.silent else [sun.make_sync(self.cycle)]
@@ -140,7 +146,6 @@ class BenchCore:
         self.timing_log.append(current)
         self.cycle = (self.cycle + 1) % protocol.CYCLE_MODULUS
         out = self.faults.to_host(frames, now_s, tick=True)
-        stats = self.stats
         stats.ticks += 1
         stats.frames_on_wire += len(out)  # _account, inline: this runs every period
         if self.wire_tap is not None:
@@ -201,15 +206,6 @@ class BenchCore:
                     rec.received_s = now_s
                     break
             self.stats.commands_late += 1
-
-    def _close_cycle(self) -> None:
-        cur = self._current
-        if cur is None:
-            return
-        if cur.on_time:
-            self.stats.commands_on_time += 1
-        elif cur.received_s is None:
-            self.stats.cycles_without_command += 1
 
     def _account(self, frames: Sequence[can.Message]) -> None:
         # Bus load is the link's to measure (it counts stuffed bits lazily); here only the

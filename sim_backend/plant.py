@@ -189,7 +189,12 @@ class DmaPlant:
             self._window_len_s = w
             last = self._advance(w, tau_s, tau_r, rest, shaft)
             out = out + last if out else last
-        self._draw_noise()
+        i = self._ni
+        if i + 2 <= len(self._noise):  # _draw_noise without its call, until the block is used up
+            self._noise_now = (self._noise[i], self._noise[i + 1])
+            self._ni = i + 2
+        else:
+            self._draw_noise()
         return out
 
     def _advance(

@@ -708,7 +708,8 @@ class DmaDynamics:
     def _bulk(self, k: int, h: float, tb: float) -> int:
         """Advance over up to k whole sub-steps in the current mode; stop before one that holds
         an event. Returns the number of sub-steps completed."""
-        data = self._mode(self._key)
+        key = self._key
+        data = self._modes.get(key) or self._mode(key)  # _mode, without its call once built
         views = data.bulk.get((h, k)) or self._bulk_views(data, h, k)
         stack, flat, r, g, d, d_next, d_prev, low, states, final = views
         _matmul(stack, self._w, out=flat)  # r (and g, d, states) now hold this advance's rows
