@@ -174,7 +174,12 @@ class DmaPlant:
             if w < dt_s:
                 dyn = self._dyn
                 split = dyn.t_s + (dt_s - w)
-                first = [s for s in force_sample_times_s if s <= split]
+                if force_sample_times_s and force_sample_times_s[0] <= split:
+                    first = [s for s in force_sample_times_s if s <= split]
+                else:
+                    # none at or before the split (the tick's rounding, every period): the instants
+                    # ascend (step() raises if not), so the first one says it without the scan
+                    first = []
                 if not first and dyn.only_moves_clock(dt_s - w):
                     dyn.advance_clock(dt_s - w)  # what step() would do, without its set-up
                 else:
