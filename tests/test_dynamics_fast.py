@@ -109,3 +109,18 @@ def test_step_sample_checks_keep_their_errors() -> None:
         d.step(0.001, 0.0, 0.0, sample_times_s=[t + 0.0008, t + 0.0005])
     with pytest.raises(ValueError, match="outside the step"):
         d.step(0.001, 0.0, 0.0, sample_times_s=[math.nan])
+
+
+def test_the_bulk_product_has_the_bits_of_stack_at_w() -> None:
+    """The bulk advance multiplies into a buffer with np.dot: for every mode's stack the same
+    bits as ``stack @ w`` (the BLAS gemv both make), for states of every scale."""
+    cfg = load_config(None, {})
+    dyn = SimBench(cfg, Mode.DMA).plant.dynamics  # warm_up has built every reachable mode
+    rng = np.random.default_rng(7)
+    for data in dyn._modes.values():
+        for (h, k), views in data.bulk.items():
+            stack, flat = views[0], views[1]
+            for scale in (1e-9, 1.0, 1e6):
+                w = rng.standard_normal(stack.shape[1]) * scale
+                dynamics._matvec(stack, w, out=flat)
+                assert flat.tobytes() == (stack @ w).tobytes(), (data.key, h, k)

@@ -169,7 +169,11 @@ _PS_LAST = 1.0 / math.factorial(12)
 _DIAG = np.arange(_NW)
 # The ufuncs themselves, for the per-period checks (ndarray.min goes through a Python wrapper).
 _min_of, _max_of = np.minimum.reduce, np.maximum.reduce
-_minimum, _negative, _matmul = np.minimum, np.negative, np.matmul
+_minimum, _negative = np.minimum, np.negative
+#: the product of a bulk advance: np.dot of a C-contiguous matrix and vector into a buffer is the
+#: same BLAS gemv call as ``stack @ w`` (the same bits; tests/test_dynamics_fast.py checks it), with
+#: a third less overhead than the np.matmul gufunc's
+_matvec = np.dot
 
 
 def _expm_taylor(b: np.ndarray, b_norm: float, tau: float) -> np.ndarray:
@@ -668,7 +672,7 @@ class DmaDynamics:
         """Move the clock by ``dt_s`` and nothing else: what :meth:`step` does over a span
         :meth:`only_moves_clock` calls rounding with no sample inside it (the same t_s),
         without its set-up. Raises ValueError for any other span."""
-        if not (dt_s > 0.0 and self.only_moves_clock(dt_s)):
+        if not (dt_s > 0.0 and dt_s <= _ROUNDING_SUBSTEPS * self.substep_s):  # only_moves_clock's rule
             raise ValueError(f"advance_clock is for rounding of a period only, got dt_s = {dt_s}")
         self.t_s = self.t_s + dt_s
 
@@ -693,7 +697,7 @@ class DmaDynamics:
     def _bulk_views(self, data: _ModeData, h: float, k: int) -> tuple[np.ndarray, ...]:
         """The stack of ``k`` sub-steps, a buffer for its product with w, and the views of
         that buffer _bulk reads, made once per (h, k): no array is built per period. A
-        matmul into a buffer gives the bits of ``stack @ w`` (the same BLAS call)."""
+        product into a buffer gives the bits of ``stack @ w`` (the same BLAS call)."""
         stack = self._stack(data, h, k)
         ne = len(data.kinds)
         flat = np.empty(stack.shape[0])
@@ -712,7 +716,7 @@ class DmaDynamics:
         data = self._modes.get(key) or self._mode(key)  # _mode, without its call once built
         views = data.bulk.get((h, k)) or self._bulk_views(data, h, k)
         stack, flat, r, g, d, d_next, d_prev, low, states, final = views
-        _matmul(stack, self._w, out=flat)  # r (and g, d, states) now hold this advance's rows
+        _matvec(stack, self._w, out=flat)  # r (and g, d, states) now hold this advance's rows
         if self._all_armed and _min_of(g, None) > 0.0:
             _negative(d_prev, out=low)
             _minimum(d_next, low, out=low)
