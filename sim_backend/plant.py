@@ -57,6 +57,11 @@ from .truth import BenchTruth, draw_truth
 
 _NOISE_BLOCK = 4096
 
+#: round() of a float: the same int (half to even), called as the method round() looks up
+#: on the float's type, without the per-call special-method lookup and bound method (about
+#: half the cost). Only for arguments that are floats (a true division's result).
+_round = float.__round__
+
 
 def _from_dynamics(name: str, doc: str) -> property:
     """A read-only attribute of the plant that is the physics core's own."""
@@ -188,7 +193,7 @@ class DmaPlant:
             shaft = self._dyn.shaft_state()
             q = self._q
             if q > 0.0:  # _quantise, inline: every period
-                self._window_start = (round(shaft[0] / q) * q, round(shaft[1] / q) * q)
+                self._window_start = (_round(shaft[0] / q) * q, _round(shaft[1] / q) * q)
             else:
                 self._window_start = (shaft[0], shaft[1])
             self._window_len_s = w
@@ -222,7 +227,7 @@ class DmaPlant:
 
     def _quantise(self, angle_rad: float) -> float:
         """The encoder's reading of ``angle_rad`` (nearest count)."""
-        return round(angle_rad / self._q) * self._q if self._q > 0.0 else angle_rad
+        return _round(angle_rad / self._q) * self._q if self._q > 0.0 else angle_rad
 
     def _draw_noise(self) -> None:
         if self._ni + 2 > len(self._noise):
@@ -242,7 +247,7 @@ class DmaPlant:
         angle, speed, torque = self._dyn.motor_state(i)
         q = self._q
         if q > 0.0:
-            angle = round(angle / q) * q  # _quantise, inline: twice every period
+            angle = _round(angle / q) * q  # _quantise, inline: twice every period
         if self._window_s > 0.0:
             # The drive's estimate; at rest before the first period.
             start = self._window_start

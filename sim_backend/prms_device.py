@@ -53,6 +53,9 @@ LOOPBACK = "127.0.0.1"
 #: no status bit: one member, so that a reading in range does not build a Flag each time
 _NO_STATUS = PrmsStatus(0)
 _OVERLOAD = int(PrmsStatus.OVERLOAD)
+#: round() of a float: the same int (half to even), as round() would call it on a float,
+#: without its per-call special-method lookup (frames_of's arguments are true divisions)
+_round = float.__round__
 
 
 _PackBody = Callable[[bytes, int, int, int, int], bytes]
@@ -302,24 +305,24 @@ class PrmsFrameSource:
             pack_body, pack_crc = _FAST_PACK
             crc_hqx = binascii.crc_hqx
             for force in forces_n:
-                raw = round((force - offset) / gain)
+                raw = _round((force - offset) / gain)
                 bits = status
                 if raw > RAW_MAX or raw < RAW_MIN:
                     raw, bits = (RAW_MAX if raw > 0 else RAW_MIN), status | _OVERLOAD
                 body = pack_body(
-                    SYNC, (seq0 + k) % SEQ_MODULO, (clock0 + round(k * 1e6 / rate)) % TIMESTAMP_MODULO, raw, bits
+                    SYNC, (seq0 + k) % SEQ_MODULO, (clock0 + _round(k * 1e6 / rate)) % TIMESTAMP_MODULO, raw, bits
                 )
                 frame = body + pack_crc(crc_hqx(body, CRC_INIT))
                 out.append(frame if clean else faults.apply(k, k / rate, frame))
                 k += 1
         else:
             for force in forces_n:  # encode_frame, which says what is wrong with a bad status
-                raw = round((force - offset) / gain)
+                raw = _round((force - offset) / gain)
                 bits = status
                 if raw > RAW_MAX or raw < RAW_MIN:
                     raw, bits = (RAW_MAX if raw > 0 else RAW_MIN), status | _OVERLOAD
                 frame = encode_frame(
-                    (seq0 + k) % SEQ_MODULO, (clock0 + round(k * 1e6 / rate)) % TIMESTAMP_MODULO, raw, bits
+                    (seq0 + k) % SEQ_MODULO, (clock0 + _round(k * 1e6 / rate)) % TIMESTAMP_MODULO, raw, bits
                 )
                 out.append(frame if clean else faults.apply(k, k / rate, frame))
                 k += 1
