@@ -123,7 +123,8 @@ class PrmsForceSink:
         # A ring buffer rather than a dict: the paced device reads from another thread.
         self._k = [-1] * self.RING
         self._f = [0.0] * self.RING
-        source.force_fn = self._force_at
+        # the bound method kept, so that push() recognises it by identity (== builds one)
+        self._own_force_fn = source.force_fn = self._force_at
 
     def sample_times_in(self, t0_s: float, t1_s: float) -> Sequence[float]:
         rate = self.source.rate_hz
@@ -136,11 +137,12 @@ class PrmsForceSink:
         source = self.source
         rate, ring, ring_k, ring_f = source.rate_hz, self.RING, self._k, self._f
         n = len(times_s)
-        k0 = expected = round(times_s[0] * rate) if n else 0
+        # x.__round__() is round(x) (the method round() calls), without its lookup each sample
+        k0 = expected = (times_s[0] * rate).__round__() if n else 0
         consecutive = True
         k, f = -1, 0.0
         for t, f in zip(times_s, forces_n, strict=True):
-            k = round(t * rate)
+            k = (t * rate).__round__()
             i = k % ring
             ring_f[i] = f
             ring_k[i] = k
@@ -157,7 +159,7 @@ class PrmsForceSink:
             and n <= ring
             and k0 == source.frames_made
             and source.last_index_until(times_s[-1]) == k
-            and source.force_fn == self._force_at
+            and (source.force_fn is self._own_force_fn or source.force_fn == self._force_at)
         ):
             # The frames due are exactly the samples just pushed (the bench's case, every
             # period): encode them from these forces rather than read each back via force_fn.

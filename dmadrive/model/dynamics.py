@@ -555,8 +555,8 @@ class DmaDynamics:
 
     def shaft_state(self) -> tuple[float, float, float, float]:
         """(θ_S, θ_R, θ̇_S, θ̇_R) in rad and rad/s, in one read."""
-        th_s, th_r, w_s, w_r = self._w[:4].tolist()
-        return th_s, th_r, w_s, w_r
+        item = self._w.item  # four item() calls: the same floats as tolist() of a slice, without the view
+        return item(0), item(1), item(2), item(3)
 
     @property
     def torques_nm(self) -> tuple[float, float]:
