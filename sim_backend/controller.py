@@ -197,6 +197,8 @@ class SimController:
         self._torque_lo, self._torque_hi, _ = proto.signal_range("COMMAND", "TauSun" if role == "sun" else "TauRing")
         self._vel_lo, self._vel_hi, _ = proto.signal_range("FEEDBACK", "Velocity")
         self._cur_lo, self._cur_hi, _ = proto.signal_range("FEEDBACK", "Current")
+        #: the FEEDBACK signals' ranges, in the order _feedback saturates them
+        self._feedback_bounds = (self._vel_lo, self._vel_hi, self._cur_lo, self._cur_hi)
         self._silent = False
         self._power_off()
 
@@ -559,18 +561,15 @@ class SimController:
             position = velocity = current = 0.0  # no valid reading; StatusFault says why
         # Bits as plain ints, then one member from a table: an IntFlag ``|`` builds a new
         # member each time, and this runs for every FEEDBACK.
-        bits = 0
-        if self.state is _ENABLED_STATE:
-            bits = _ENABLED
-        elif self.state is _FAULT_STATE:
-            bits = _FAULT
+        state = self.state
+        bits = _ENABLED if state is _ENABLED_STATE else _FAULT if state is _FAULT_STATE else 0
         if self.current_limited:
             bits |= _CURRENT_LIMITED
         if missed:
             bits |= _COMMAND_MISSED
         status = _FEEDBACK_STATUS[bits]
         # Saturate at the signals' ranges: max(lo, min(hi, v)) spelt as in _apply_current.
-        vel_lo, vel_hi, cur_lo, cur_hi = self._vel_lo, self._vel_hi, self._cur_lo, self._cur_hi
+        vel_lo, vel_hi, cur_lo, cur_hi = self._feedback_bounds
         velocity = velocity if velocity < vel_hi else vel_hi
         velocity = velocity if velocity > vel_lo else vel_lo
         current = current if current < cur_hi else cur_hi

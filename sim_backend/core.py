@@ -137,15 +137,16 @@ class BenchCore:
                 stats.cycles_without_command += 1
         sun = self.controllers[0]
         # The sun's timer makes SYNC: a silent sun controller puts none on the wire.
-        frames: list[can.Message] = [] if sun.silent else [sun.make_sync(self.cycle)]
+        cycle = self.cycle
+        frames: list[can.Message] = [] if sun.silent else [sun.make_sync(cycle)]
         for c in self.controllers:
-            frames.extend(c.on_sync(self.cycle, now_s))
+            frames.extend(c.on_sync(cycle, now_s))
         for c in self.controllers:
             frames.extend(c.poll(now_s))
-        self._current = current = CommandTiming(self.cycle, now_s)
+        self._current = current = CommandTiming(cycle, now_s)
         self.timing_log.append(current)
-        self.cycle = (self.cycle + 1) % protocol.CYCLE_MODULUS
-        out = self.faults.to_host(frames, now_s, tick=True)
+        self.cycle = (cycle + 1) % protocol.CYCLE_MODULUS
+        out = self.faults.to_host(frames, now_s, True)  # tick=True, positionally
         stats.ticks += 1
         stats.frames_on_wire += len(out)  # _account, inline: this runs every period
         if self.wire_tap is not None:
