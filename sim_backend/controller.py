@@ -39,6 +39,11 @@ _ENABLED_STATE, _FAULT_STATE = ControllerState.ENABLED, ControllerState.FAULT
 _CURRENT_LIMITED, _COMMAND_MISSED = int(FeedbackStatus.CURRENT_LIMITED), int(FeedbackStatus.COMMAND_MISSED)
 #: every FEEDBACK status, indexed by its bits
 _FEEDBACK_STATUS = tuple(FeedbackStatus(i) for i in range(16))
+_CYCLE_MODULUS = proto.CYCLE_MODULUS
+#: proto.cycle_delta(newer, older) indexed by (newer - older) mod the counter's period, from
+#: cycle_delta itself: the same int for integer counters, a tuple index instead of a call
+#: every SYNC ((n - o + M/2) % M == ((n - o) % M + M/2) % M).
+_CYCLE_DELTA = tuple(proto.cycle_delta(d, 0) for d in range(_CYCLE_MODULUS))
 
 #: OVER_CURRENT when the measured current exceeds this multiple of the current limit: the
 #: current loop may overshoot a little, a short or a runaway loop overshoots a lot.
@@ -192,6 +197,8 @@ class SimController:
         self._torque_lo, self._torque_hi, _ = proto.signal_range("COMMAND", "TauSun" if role == "sun" else "TauRing")
         self._vel_lo, self._vel_hi, _ = proto.signal_range("FEEDBACK", "Velocity")
         self._cur_lo, self._cur_hi, _ = proto.signal_range("FEEDBACK", "Current")
+        #: the FEEDBACK signals' ranges, in the order _feedback saturates them
+        self._feedback_bounds = (self._vel_lo, self._vel_hi, self._cur_lo, self._cur_hi)
         self._silent = False
         self._power_off()
 
@@ -262,7 +269,11 @@ class SimController:
         ``msg``: ``frame`` already decoded (the bench decodes a host frame once for all
         its controllers); ``None`` decodes it here.
         """
-        out = self._wake(now_s)
+        if self._outbox or self.state is _BOOT or self._powered_on_s is None:
+            out = self._wake(now_s)
+        else:
+            self._now_s = now_s  # all _wake does once on and booted with nothing queued
+            out = []
         self.stats.frames_in += 1
         if msg is None:
             try:
@@ -288,18 +299,34 @@ class SimController:
         elif kind is proto.Arm and msg.node_id == self.node_id:  # type: ignore[union-attr]
             out.append(self._on_arm(msg))  # type: ignore[arg-type]
         # FEEDBACK, HEARTBEAT, PARAM_REPLY of other controllers and frames for other nodes: not ours.
+        if not out and not self._silent:
+            return out  # _emit of nothing to a live transmitter: nothing to count
         return self._emit(out)
 
     def on_sync(self, cycle: int, now_s: float) -> list[can.Message]:
         """A SYNC of ``cycle`` is on the bus: sample, count the watchdog, return FEEDBACK."""
-        out = self._wake(now_s)
-        out += self._sync(cycle, now_s)
-        return self._emit(out)
+        if self._outbox or self.state is _BOOT or self._powered_on_s is None or self._silent:
+            out = self._wake(now_s)
+            out += self._sync(cycle, now_s)
+            return self._emit(out)
+        # On, booted, nothing queued, not silent (every SYNC of a run): _wake would only note
+        # the time and give an empty list, _emit only count; the same, without the two calls.
+        self._now_s = now_s
+        out = self._sync(cycle, now_s)
+        self.stats.frames_out += len(out)
+        return out
 
     def poll(self, now_s: float) -> list[can.Message]:
         """Heartbeat when due, BOOT -> IDLE after boot, SYNC_LOST when the cycle stopped."""
-        out = self._wake(now_s)
-        if self.state is _ENABLED_STATE:
+        if self._outbox or self.state is _BOOT or self._powered_on_s is None:
+            out = self._wake(now_s)
+        else:
+            self._now_s = now_s  # all _wake does once on and booted with nothing queued
+            out = []
+        # Right after a SYNC at this very instant (the bench polls in the tick that sent it)
+        # no time has passed since it: neither timeout below can fire (0 > a limit >= 0 is
+        # false), so the arithmetic is skipped with the same result.
+        if self.state is _ENABLED_STATE and now_s != self._last_sync_s:
             last_sync_s = -math.inf if self._last_sync_s is None else self._last_sync_s
             reference = max(last_sync_s, self._enabled_s)
             period = self._sync_period_s or FALLBACK_SYNC_PERIOD_S
@@ -312,6 +339,8 @@ class SimController:
                 self._end_lease()
         if now_s >= self._next_heartbeat_s:
             out.append(self._heartbeat(now_s))
+        if not out and not self._silent:
+            return out  # _emit of nothing to a live transmitter: nothing to count
         return self._emit(out)
 
     # -- internals -----------------------------------------------------------------
@@ -406,7 +435,11 @@ class SimController:
     def _apply_current(self, current_a: float) -> None:
         limit = self.params.current_limit_a
         self.current_limited = abs(current_a) > limit
-        current_a = max(-limit, min(limit, current_a))
+        # max(-limit, min(limit, current_a)) as the comparisons those builtins make (min keeps
+        # its first argument unless the second is smaller, max unless it is larger): the same
+        # float for every input, NaN (-> limit) and signed zeros included, without two calls.
+        current_a = current_a if current_a < limit else limit
+        current_a = current_a if current_a > -limit else -limit
         self.current_a = current_a
         self.torque_nm = current_a * self.params.torque_constant_nm_per_a
         self.axis.command_current(current_a)
@@ -430,37 +463,42 @@ class SimController:
 
     def _sync(self, cycle: int, now_s: float) -> list[can.Message]:
         out: list[can.Message] = []
-        self.stats.syncs += 1
+        stats = self.stats
+        stats.syncs += 1
         sample = self.axis.measure()
-        if self._last_sync_s is not None and now_s > self._last_sync_s:
-            self._sync_period_s = now_s - self._last_sync_s
+        last_sync_s = self._last_sync_s
+        if last_sync_s is not None and now_s > last_sync_s:
+            self._sync_period_s = now_s - last_sync_s
         self._last_sync_s = now_s
         missed = not self._command_this_cycle
         if missed:
-            self.stats.cycles_without_command += 1
+            stats.cycles_without_command += 1
         self._count_cycle(cycle)
         enabled = self.state is _ENABLED_STATE
         envelope = enabled and self.params.envelope
         if envelope:
             self._envelope_on_sync(cycle)
         if enabled:
-            self._silent_cycles = self._silent_cycles + 1 if missed else 0
-            if self._silent_cycles >= self.params.watchdog_cycles:
+            self._silent_cycles = silent = self._silent_cycles + 1 if missed else 0
+            if silent >= self.params.watchdog_cycles:
                 out += self._fault(Fault.WATCHDOG)
         if self.state is not _BOOT:
             # the speed limit guards what the drive does; an idle shaft may be spun from outside.
             # The trial's envelope only while the torque is live: after the armed cut-off the
             # passive impact may spin a motor past its planned share.
             enabled = self.state is _ENABLED_STATE
-            causes = self._causes(sample, check_velocity=enabled, check_envelope=envelope and enabled and not self._cut)
+            causes = self._causes(sample, enabled, envelope and enabled and not self._cut)
             if causes and causes & ~self.faults:  # usually no cause: skip the Flag arithmetic
                 if causes & Fault.SPEED_ENVELOPE and not self.faults & Fault.SPEED_ENVELOPE:
-                    self.stats.speed_envelope_trips += 1
+                    stats.speed_envelope_trips += 1
                 out += self._fault(causes)
         self._cycle = cycle
         self._command_this_cycle = False
-        out.insert(0, self._feedback(cycle, sample, missed))
-        return out
+        feedback = self._feedback(cycle, sample, missed)
+        if out:
+            out.insert(0, feedback)
+            return out
+        return [feedback]
 
     def _count_cycle(self, cycle: int) -> None:
         """Advance the unwrapped counter by the step from the previous SYNC's counter.
@@ -471,7 +509,7 @@ class SimController:
         if self._unwrapped is None or last is None:
             self._unwrapped = cycle
             return
-        step = proto.cycle_delta(cycle, last)
+        step = _CYCLE_DELTA[(cycle - last) % _CYCLE_MODULUS]
         if step > 0:
             self._unwrapped += step
 
@@ -523,23 +561,26 @@ class SimController:
             position = velocity = current = 0.0  # no valid reading; StatusFault says why
         # Bits as plain ints, then one member from a table: an IntFlag ``|`` builds a new
         # member each time, and this runs for every FEEDBACK.
-        bits = 0
-        if self.state is _ENABLED_STATE:
-            bits = _ENABLED
-        elif self.state is _FAULT_STATE:
-            bits = _FAULT
+        state = self.state
+        bits = _ENABLED if state is _ENABLED_STATE else _FAULT if state is _FAULT_STATE else 0
         if self.current_limited:
             bits |= _CURRENT_LIMITED
         if missed:
             bits |= _COMMAND_MISSED
         status = _FEEDBACK_STATUS[bits]
+        # Saturate at the signals' ranges: max(lo, min(hi, v)) spelt as in _apply_current.
+        vel_lo, vel_hi, cur_lo, cur_hi = self._feedback_bounds
+        velocity = velocity if velocity < vel_hi else vel_hi
+        velocity = velocity if velocity > vel_lo else vel_lo
+        current = current if current < cur_hi else cur_hi
+        current = current if current > cur_lo else cur_lo
         return proto.encode(
             proto.Feedback(
                 self.node_id,
                 cycle,
                 position,  # the encoder wraps it
-                max(self._vel_lo, min(self._vel_hi, velocity)),  # saturates at the signal's range
-                max(self._cur_lo, min(self._cur_hi, current)),
+                velocity,
+                current,
                 status,
             )
         )

@@ -107,38 +107,52 @@ class BenchCore:
         if self.plant is None:
             self._t_s = max(self._t_s, now_s)
             return
-        t0 = self.plant.t_s
+        plant, sink = self.plant, self.force_sink
+        t0 = plant.t_s
         dt = (plant_t_s - t0) if plant_t_s is not None else (now_s - self._t_s)
-        self._t_s = max(self._t_s, now_s)
+        if now_s > self._t_s:  # max(self._t_s, now_s), as max decides it (NaN included)
+            self._t_s = now_s
         if dt <= 1e-12:
             return
         # Force samples are placed in plant time (which starts at 0), the device's clock.
-        times = self.force_sink.sample_times_in(t0, t0 + dt) if self.force_sink else ()
-        forces = self.plant.step(dt, times)
-        if self.force_sink is not None and len(times):
-            self.force_sink.push(times, forces)
+        times = sink.sample_times_in(t0, t0 + dt) if sink else ()
+        forces = plant.step(dt, times)
+        if sink is not None and len(times):
+            sink.push(times, forces)
 
     def tick(self, now_s: float, plant_t_s: float | None = None) -> list[can.Message]:
         """The sun's timer fires: SYNC, both FEEDBACKs, due heartbeats. Returns the wire frames."""
         self.advance(now_s, plant_t_s)
-        t_plant = self.plant.t_s if self.plant is not None else now_s
-        while self._schedule and self._schedule[0][0] <= t_plant + 1e-12:
-            heapq.heappop(self._schedule)[2]()
-        self._close_cycle()
+        schedule = self._schedule
+        if schedule:  # timed faults (the plant's clock is read only when one is pending)
+            t_plant = self.plant.t_s if self.plant is not None else now_s
+            while schedule and schedule[0][0] <= t_plant + 1e-12:
+                heapq.heappop(schedule)[2]()
+        # the cycle just ended: answered in time, late, or not at all
+        stats, cur = self.stats, self._current
+        if cur is not None:
+            if cur.on_time:
+                stats.commands_on_time += 1
+            elif cur.received_s is None:
+                stats.cycles_without_command += 1
         sun = self.controllers[0]
         # The sun's timer makes SYNC: a silent sun controller puts none on the wire.
-        frames: list[can.Message] = [] if sun.silent else [sun.make_sync(self.cycle)]
+        cycle = self.cycle
+        frames: list[can.Message] = [] if sun.silent else [sun.make_sync(cycle)]
         for c in self.controllers:
-            frames.extend(c.on_sync(self.cycle, now_s))
+            frames.extend(c.on_sync(cycle, now_s))
         for c in self.controllers:
             frames.extend(c.poll(now_s))
-        self._current = CommandTiming(self.cycle, now_s)
-        self.timing_log.append(self._current)
-        self.cycle = (self.cycle + 1) % protocol.CYCLE_MODULUS
-        self.stats.ticks += 1
-        out = self.faults.to_host(frames, now_s, tick=True)
-        self._account(out)
-        self.stats.frames_to_host += len(out)
+        self._current = current = CommandTiming(cycle, now_s)
+        self.timing_log.append(current)
+        self.cycle = (cycle + 1) % protocol.CYCLE_MODULUS
+        out = self.faults.to_host(frames, now_s, True)  # tick=True, positionally
+        stats.ticks += 1
+        stats.frames_on_wire += len(out)  # _account, inline: this runs every period
+        if self.wire_tap is not None:
+            for f in out:
+                self.wire_tap(f)
+        stats.frames_to_host += len(out)
         return out
 
     def poll(self, now_s: float) -> list[can.Message]:
@@ -167,14 +181,16 @@ class BenchCore:
         for c in self.controllers:
             replies.extend(c.handle(frame, now_s, msg))  # decoded once for all (None: they say why)
         out = self.faults.to_host(replies, now_s)
-        self._account(out)
-        self.stats.frames_to_host += len(out)
+        if out:  # (a COMMAND has no reply: nothing to count or tap)
+            self._account(out)
+            self.stats.frames_to_host += len(out)
         return out
 
     def due_late_frames(self, now_s: float) -> list[can.Message]:
         """Frames a late-frame fault held back whose delay has passed."""
         out = self.faults.release(now_s)
-        self._account(out)
+        if out:  # (none held, every period without a delay fault: nothing to count or tap)
+            self._account(out)
         return out
 
     # -- bookkeeping -------------------------------------------------------------------
@@ -191,15 +207,6 @@ class BenchCore:
                     rec.received_s = now_s
                     break
             self.stats.commands_late += 1
-
-    def _close_cycle(self) -> None:
-        cur = self._current
-        if cur is None:
-            return
-        if cur.on_time:
-            self.stats.commands_on_time += 1
-        elif cur.received_s is None:
-            self.stats.cycles_without_command += 1
 
     def _account(self, frames: Sequence[can.Message]) -> None:
         # Bus load is the link's to measure (it counts stuffed bits lazily); here only the

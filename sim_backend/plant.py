@@ -57,6 +57,11 @@ from .truth import BenchTruth, draw_truth
 
 _NOISE_BLOCK = 4096
 
+#: round() of a float: the same int (half to even), called as the method round() looks up
+#: on the float's type, without the per-call special-method lookup and bound method (about
+#: half the cost). Only for arguments that are floats (a true division's result).
+_round = float.__round__
+
 
 def _from_dynamics(name: str, doc: str) -> property:
     """A read-only attribute of the plant that is the physics core's own."""
@@ -135,7 +140,7 @@ class DmaPlant:
         substep_s = cfg.experiment.period_s / sim.substeps
         self._substeps = sim.substeps
         self._cogs = truth.cogs
-        self._mean_cog_s, self._mean_cog_r = truth.sun.mean_cogging_torque_nm, truth.ring.mean_cogging_torque_nm
+        self._mean_cog_s, self._mean_cog_r = truth.sun.mean_cogging_fn(), truth.ring.mean_cogging_fn()
         self._dyn = DmaDynamics(
             truth.actuator(act),
             link,
@@ -168,23 +173,38 @@ class DmaPlant:
             # Stop where the drive's velocity window starts and note the encoder there. With
             # the window as long as the period (the default) the part before it is empty, or
             # the rounding of the tick's time (about one step in two in lockstep).
-            w = min(self._window_s, dt_s)
+            w = self._window_s if not dt_s < self._window_s else dt_s  # min(window, dt), as min picks
             out = []
             rest = force_sample_times_s
             if w < dt_s:
                 dyn = self._dyn
                 split = dyn.t_s + (dt_s - w)
-                first = [s for s in force_sample_times_s if s <= split]
+                if force_sample_times_s and force_sample_times_s[0] <= split:
+                    first = [s for s in force_sample_times_s if s <= split]
+                else:
+                    # none at or before the split (the tick's rounding, every period): the instants
+                    # ascend (step() raises if not), so the first one says it without the scan
+                    first = []
                 if not first and dyn.only_moves_clock(dt_s - w):
                     dyn.advance_clock(dt_s - w)  # what step() would do, without its set-up
                 else:
                     out = self._advance(dt_s - w, tau_s, tau_r, first)
                     rest = force_sample_times_s[len(first) :]
             shaft = self._dyn.shaft_state()
-            self._window_start = (self._quantise(shaft[0]), self._quantise(shaft[1]))
+            q = self._q
+            if q > 0.0:  # _quantise, inline: every period
+                self._window_start = (_round(shaft[0] / q) * q, _round(shaft[1] / q) * q)
+            else:
+                self._window_start = (shaft[0], shaft[1])
             self._window_len_s = w
-            out = out + self._advance(w, tau_s, tau_r, rest, shaft)
-        self._draw_noise()
+            last = self._advance(w, tau_s, tau_r, rest, shaft)
+            out = out + last if out else last
+        i = self._ni
+        if i + 2 <= len(self._noise):  # _draw_noise without its call, until the block is used up
+            self._noise_now = (self._noise[i], self._noise[i + 1])
+            self._ni = i + 2
+        else:
+            self._draw_noise()
         return out
 
     def _advance(
@@ -207,15 +227,16 @@ class DmaPlant:
 
     def _quantise(self, angle_rad: float) -> float:
         """The encoder's reading of ``angle_rad`` (nearest count)."""
-        return round(angle_rad / self._q) * self._q if self._q > 0.0 else angle_rad
+        return _round(angle_rad / self._q) * self._q if self._q > 0.0 else angle_rad
 
     def _draw_noise(self) -> None:
         if self._ni + 2 > len(self._noise):
             # a block as Python floats (the same values): two are read every period
             self._noise = (self._rng.standard_normal(2 * _NOISE_BLOCK) * self._noise_a).tolist()
             self._ni = 0
-        self._n0, self._n1 = self._noise[self._ni], self._noise[self._ni + 1]
-        self._ni += 2
+        i = self._ni
+        self._noise_now = (self._noise[i], self._noise[i + 1])
+        self._ni = i + 2
 
     def _command(self, i: int, current_a: float) -> None:
         if not math.isfinite(current_a):
@@ -224,13 +245,14 @@ class DmaPlant:
 
     def _measure(self, i: int) -> tuple[float, float, float]:
         angle, speed, torque = self._dyn.motor_state(i)
-        if self._q > 0.0:
-            angle = round(angle / self._q) * self._q  # _quantise, inline: twice every period
+        q = self._q
+        if q > 0.0:
+            angle = _round(angle / q) * q  # _quantise, inline: twice every period
         if self._window_s > 0.0:
             # The drive's estimate; at rest before the first period.
             start = self._window_start
             speed = 0.0 if start is None else (angle - start[i]) / self._window_len_s
-        return angle, speed, torque / self._kt[i] + self._offset_a[i] + (self._n0 if i == 0 else self._n1)
+        return angle, speed, torque / self._kt[i] + self._offset_a[i] + self._noise_now[i]
 
     # ------------------------------------------------------------------ observables
     @property
