@@ -21,7 +21,6 @@ in A; positive is the motor's positive direction. The cycle counter wraps at
 
 from __future__ import annotations
 
-import inspect
 import struct
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -864,10 +863,9 @@ def _word_layout(layout: _Layout) -> struct.Struct | None:
     return struct.Struct("<" + code) if code else None
 
 
-def _positional_message() -> bool:
-    """can.Message's first parameters as the fast path passes them (positional: keywords cost ~0.3 µs)."""
-    params = list(inspect.signature(can.Message).parameters)[:8]
-    return params == [
+#: can.Message's slots, every one of which :func:`_new_frame` sets
+_FRAME_SLOTS: Final = frozenset(
+    {
         "timestamp",
         "arbitration_id",
         "is_extended_id",
@@ -876,10 +874,50 @@ def _positional_message() -> bool:
         "channel",
         "dlc",
         "data",
-    ]
+        "is_fd",
+        "is_rx",
+        "bitrate_switch",
+        "error_state_indicator",
+    }
+)
+
+
+def _new_frame(arbitration_id: int, dlc: int, data: bytearray) -> can.Message:
+    """The frame ``can.Message(arbitration_id=arbitration_id, is_extended_id=False, dlc=dlc,
+    data=data)`` builds, slot for slot, without python-can's ``__init__`` (its thirteen
+    parameters and checks cost more than the frame's encoding). The fast path uses it
+    only if :func:`_new_frame_matches` holds for the python-can at hand."""
+    m = _new_object(_Msg)
+    m.timestamp = 0.0
+    m.arbitration_id = arbitration_id
+    m.is_extended_id = False
+    m.is_remote_frame = False
+    m.is_error_frame = False
+    m.channel = None
+    m.dlc = dlc
+    m.data = data
+    m.is_fd = False
+    m.is_rx = True
+    m.bitrate_switch = False
+    m.error_state_indicator = False
+    return m
+
+
+def _new_frame_matches() -> bool:
+    """Whether :func:`_new_frame` gives what python-can's constructor gives: can.Message has
+    exactly the slots it sets (plus ``__weakref__``), and a frame built both ways agrees in
+    every one of them."""
+    slots = {s for cls in can.Message.__mro__ for s in getattr(cls, "__slots__", ())} - {"__weakref__"}
+    if slots != _FRAME_SLOTS:
+        return False
+    data = bytearray(b"\x01\x02\x03")
+    ours = _new_frame(0x123, 3, data)
+    theirs = can.Message(arbitration_id=0x123, is_extended_id=False, dlc=3, data=data)
+    return all(getattr(ours, s) == getattr(theirs, s) for s in slots)
 
 
 _Msg: Final = can.Message
+_new_object: Final = object.__new__
 _SYNC_S = _struct_layout(_SYNC)
 _COMMAND_S = _struct_layout(_COMMAND)
 _FEEDBACK_W = _word_layout(_FEEDBACK)
@@ -909,7 +947,7 @@ def _fast_enc_sync(m: Sync) -> can.Message:
     cycle = m.cycle
     if type(cycle) is not int or not _SY_CMIN <= cycle <= _SY_CMAX:
         return _enc_sync(m)
-    return _Msg(0.0, _SY_ID, False, False, False, None, _SY_LEN, bytearray(_SY_PACK(cycle)))
+    return _new_frame(_SY_ID, _SY_LEN, bytearray(_SY_PACK(cycle)))
 
 
 def _fast_dec_sync(frame: can.Message, node_id: int) -> Sync:
@@ -933,7 +971,7 @@ def _fast_enc_command(m: Command) -> can.Message:
         or not _CM_R_MIN <= ring <= _CM_R_MAX
     ):
         return _enc_command(m)  # raises OutOfRange / EncodeError, or takes what it accepts
-    return _Msg(0.0, _CM_ID, False, False, False, None, _CM_LEN, bytearray(_CM_PACK(cycle, sun, ring)))
+    return _new_frame(_CM_ID, _CM_LEN, bytearray(_CM_PACK(cycle, sun, ring)))
 
 
 def _fast_dec_command(frame: can.Message, node_id: int) -> Command:
@@ -969,7 +1007,7 @@ def _fast_enc_feedback(m: Feedback) -> can.Message:
         | (vel & _FB_V_MASK) << _FB_V_START
         | (cur & _FB_I_MASK) << _FB_I_START
     )
-    return _Msg(0.0, _FB_ID | node, False, False, False, None, _FB_LEN, bytearray(_FB_PACK(word)))
+    return _new_frame(_FB_ID | node, _FB_LEN, bytearray(_FB_PACK(word)))
 
 
 def _fast_dec_feedback(frame: can.Message, node_id: int) -> Feedback:
@@ -994,7 +1032,7 @@ def _fast_dec_feedback(frame: can.Message, node_id: int) -> Feedback:
 def _install_fast_path() -> frozenset[str]:
     """Put the fast codec in the encode/decode tables for the messages whose DBC layout it
     matches; returns their names."""
-    if not _positional_message():
+    if not _new_frame_matches():
         return frozenset()
     fast: dict[str, tuple[type, Callable[..., can.Message], Callable[..., Message]]] = {}
     if _SYNC_S is not None and _SYNC_S[1] == ("Cycle",):
