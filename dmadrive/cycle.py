@@ -57,6 +57,7 @@ from .events import (
 )
 
 _M = protocol.CYCLE_MODULUS
+_HALF = _M // 2  # protocol.cycle_delta's, which sync and feedback inline
 _NAN = math.nan
 
 __all__ = ["Assembled", "CycleAssembler", "estimate_period_s", "median_interval_period_s"]
@@ -184,7 +185,7 @@ class CycleAssembler:
         w = self._wait
         assert w is not None, "begin() first"
         self.latest_sync_cycle = cycle
-        d = protocol.cycle_delta(cycle, w.target)
+        d = (cycle - w.target + _HALF) % _M - _HALF  # protocol.cycle_delta, inline (every cycle)
         if d == 0:
             if w.sync_s == w.sync_s:
                 self.stats.duplicate_frames += 1  # the first arrival is the cycle's time
@@ -202,7 +203,7 @@ class CycleAssembler:
         """A FEEDBACK arrived at ``t_s`` from the ``"sun"`` or ``"ring"`` controller."""
         w = self._wait
         assert w is not None, "begin() first"
-        d = protocol.cycle_delta(fb.cycle, w.target)
+        d = (fb.cycle - w.target + _HALF) % _M - _HALF  # protocol.cycle_delta, inline (twice a cycle)
         if d > 0:
             # A FEEDBACK of a newer cycle without its SYNC (lost, or not yet seen): the
             # host is behind. Unless it is further ahead than time allows (a broken

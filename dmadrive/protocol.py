@@ -665,10 +665,12 @@ def wrap_position_rad(position_rad: float) -> float:
     return (position_rad + half) % POSITION_PERIOD_RAD - half
 
 
+_HALF_CYCLE: Final = CYCLE_MODULUS // 2
+
+
 def cycle_delta(newer: int, older: int) -> int:
     """Cycles from ``older`` to ``newer`` on the wrapping counter, in [-M/2, M/2)."""
-    half = CYCLE_MODULUS // 2
-    return (newer - older + half) % CYCLE_MODULUS - half
+    return (newer - older + _HALF_CYCLE) % CYCLE_MODULUS - _HALF_CYCLE
 
 
 class PositionUnwrapper:
