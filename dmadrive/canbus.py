@@ -699,9 +699,15 @@ class CanLink:
         now = self.clock.now
         bus_recv = self.bus.recv
         t = now()
-        deadline = None if timeout_s is None else t + max(0.0, timeout_s)
+        # ``x if x > 0.0 else 0.0`` is ``max(0.0, x)`` without the call (twice per frame):
+        # the same float for every x, NaN and -0.0 included (both give 0.0).
+        deadline = None if timeout_s is None else t + (timeout_s if timeout_s > 0.0 else 0.0)
         while True:
-            remaining = None if deadline is None else max(0.0, deadline - t)
+            if deadline is None:
+                remaining = None
+            else:
+                left = deadline - t
+                remaining = left if left > 0.0 else 0.0
             frame = bus_recv(remaining)
             if frame is not None:
                 self._stalls = 0
