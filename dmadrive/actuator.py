@@ -294,7 +294,8 @@ class Actuator:
         sent = self.link.send(frame)
         t_cmd = frame.timestamp
         command = CommandRecord(prev.cycle, tau_sun, tau_ring, t_cmd, sent)
-        self._settle_stats()
+        if not self.link.stepped:  # (a stepped link's stats need no settling: see _settle_stats)
+            self._settle_stats()
         asm = self.assembler
         asm.begin(prev.cycle + 1, command_cycle=prev.cycle, command_s=t_cmd, now_s=self.link.clock.now())
         done = await self._collect(events)
@@ -430,7 +431,11 @@ class Actuator:
         sun = self._feedback(self.sun, done.sun, done.sun_s, self.limits.sun, events)
         ring = self._feedback(self.ring, done.ring, done.ring_s, self.limits.ring, events)
         for motor in (self.sun, self.ring):
-            motor.check_heartbeat(now)
+            # check_heartbeat acts only on a silence over the timeout: its test, inline (the
+            # same expression, so NaN acts too), spares the call in a cycle after a heartbeat.
+            last = motor.last_heartbeat_s
+            if last is None or not now - last <= motor.heartbeat_timeout_s:
+                motor.check_heartbeat(now)
             if motor._events:
                 events.extend(motor.take_events())
         if self.link._events:
