@@ -39,6 +39,7 @@ import errno
 import logging
 import math
 import select
+import sys
 import types
 from collections import deque
 from collections.abc import Callable, Generator, Iterable
@@ -602,7 +603,8 @@ class CanLink:
         """
         queue = self._queue
         # _poll_state's test inline: this runs for every frame the cycle reads
-        poll = self._state_readable and self.clock.now() >= self._next_state_poll
+        now_s = self.clock.now() if self._state_readable else None
+        poll = now_s is not None and now_s >= self._next_state_poll
         if queue:
             if poll:
                 self._poll_state()
@@ -639,7 +641,7 @@ class CanLink:
                 and ready is not None
                 and len(ready) == 1
                 and ready[0] is soon
-                and not _cancel_pending(asyncio.current_task(self._loop))
+                and not self._cancel_pending()
             ):
                 # The loop's next pass would run just this callback (see call_soon): run
                 # it here, as the pass would, and go on as after the pass.
@@ -648,12 +650,7 @@ class CanLink:
                 if not soon.cancelled():
                     soon._run()
                 self._idle_receives = 0
-            elif (
-                ready is None
-                or ready
-                or self._idle_receives >= _YIELD_IDLE_EVERY
-                or _cancel_pending(asyncio.current_task(self._loop))
-            ):
+            elif ready is None or ready or self._idle_receives >= _YIELD_IDLE_EVERY or self._cancel_pending():
                 self._idle_receives = 0
                 self._receivers += 1
                 try:
@@ -661,7 +658,10 @@ class CanLink:
                 finally:
                     self._receivers -= 1
             else:
+                # No yield, nothing run: the clock is where it was read above (a stepped
+                # bus's time moves only inside bus.recv), so the receive reuses the reading.
                 self._idle_receives += 1
+                return self._recv_stepped(timeout_s, now_s)
             return self._recv_stepped(timeout_s)
         if timeout_s is None:
             if self._failure is not None:
@@ -685,9 +685,16 @@ class CanLink:
             raise LinkClosed("the link is closed")
         return None
 
-    def _recv_stepped(self, timeout_s: float | None) -> can.Message | None:
+    def _cancel_pending(self) -> bool:
+        """Whether the running task has a cancellation requested that its next yield raises
+        (``asyncio.current_task(loop).cancelling()``)."""
+        task = _running_task(self._loop)
+        return task is not None and task.cancelling() > 0
+
+    def _recv_stepped(self, timeout_s: float | None, now_s: float | None = None) -> can.Message | None:
         """Stepped bus, after recv's yield: the next frame, pulling from the bus (which
-        advances virtual time) until one is queued or ``timeout_s`` has passed.
+        advances virtual time) until one is queued or ``timeout_s`` has passed. ``now_s``:
+        the clock's reading, if the caller has one since the bus last moved.
 
         What `_pull` does, in the loop: the clock is read once per step and reused, since
         it moves only inside ``bus.recv`` (each figure is the one a fresh read gives)."""
@@ -698,7 +705,7 @@ class CanLink:
             raise LinkClosed("the link is closed")
         now = self.clock.now
         bus_recv = self.bus.recv
-        t = now()
+        t = now() if now_s is None else now_s
         # ``x if x > 0.0 else 0.0`` is ``max(0.0, x)`` without the call (twice per frame):
         # the same float for every x, NaN and -0.0 included (both give 0.0).
         deadline = None if timeout_s is None else t + (timeout_s if timeout_s > 0.0 else 0.0)
@@ -962,9 +969,15 @@ def _yield_now() -> Generator[None, None, None]:
     yield
 
 
-def _cancel_pending(task: asyncio.Task[Any] | None) -> bool:
-    """Whether ``task`` has a cancellation requested that its next yield will raise."""
-    return task is not None and task.cancelling() > 0
+if sys.version_info < (3, 12):
+    # asyncio.current_task(loop) is Python code on 3.11 (a frame on every stepped receive)
+    # whose whole work is this lookup in the running tasks by loop, a dict _asyncio's C
+    # tasks keep; 3.12 made current_task C, as cheap as the lookup.
+    _running_task: Callable[[asyncio.AbstractEventLoop | None], asyncio.Task[Any] | None] = (
+        asyncio.tasks._current_tasks.get  # type: ignore[attr-defined]
+    )
+else:
+    _running_task = asyncio.current_task
 
 
 def _resolve(fut: asyncio.Future[None]) -> None:
