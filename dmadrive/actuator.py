@@ -276,11 +276,10 @@ class Actuator:
     async def cycle(self, tau_sun_nm: float, tau_ring_nm: float) -> CycleResult:
         """Send the torques for the cycle of :attr:`last`, wait for the next cycle and
         return it. See the module docstring; never raises for a bus problem."""
+        # One coroutine, not a check awaiting the cycle's own: each level is ~0.7 k machine
+        # instructions per cycle. Start-up runs its zero-torque cycles through here too.
         if not self._open:
             raise ActuatorError("cycle() outside `async with actuator:` (not started, or already stopped)")
-        return await self._cycle(tau_sun_nm, tau_ring_nm)
-
-    async def _cycle(self, tau_sun_nm: float, tau_ring_nm: float) -> CycleResult:
         prev = self._last
         assert prev is not None
         events: list[CycleEvent] = []
@@ -344,7 +343,7 @@ class Actuator:
                 # Complete; but if the host is behind, newer cycles wait in the queue (or
                 # still in the interface): take what is there so that we answer the
                 # newest SYNC, not a stale one.
-                if not link.pending and (stepped or late or not link.take_ready()):
+                if not link._queue and (stepped or late or not link.take_ready()):  # link.pending, inline
                     break
                 frame = await link.recv(0)
             else:
@@ -567,7 +566,7 @@ class Actuator:
         syncs: list[tuple[float, int]] = [(self.last.timing.sync_s, self.last.cycle)]
         try:
             while not setup.done():
-                res = await self._cycle(0.0, 0.0)
+                res = await self.cycle(0.0, 0.0)  # (open since __aenter__ began)
                 self._check_startup(res, deadline)
                 if res.timing.sync_s == res.timing.sync_s:
                     syncs.append((res.timing.sync_s, res.cycle))
