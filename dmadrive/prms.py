@@ -23,6 +23,7 @@ from __future__ import annotations
 import asyncio
 import binascii
 import collections
+import operator
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable, Iterable
 from dataclasses import asdict, dataclass, replace
@@ -436,6 +437,8 @@ ConnectFactory = Callable[[], Awaitable[asyncio.StreamReader | StreamPair]]
 
 _RECENT_FOR_TARE = 20  # 10 ms at 2 kHz: averages the load-cell noise for tare()
 
+_RAW_OF = operator.attrgetter("raw")  # a PrmsSample's load-cell counts
+
 # what PrmsReader._iterate yields: every event, the samples, or the samples chunk by chunk
 _EVENTS, _SAMPLES, _BATCHES = 0, 1, 2
 
@@ -566,10 +569,18 @@ class PrmsReader:
         a source that pushes its bytes instead of being read: the lockstep bench hands them
         over as its virtual time passes (see :meth:`dmadrive.backend.Backend.push_force`).
         Exactly what :meth:`sample_batches` yields for that chunk; not while iterating."""
-        batch = [e for e in self.parser.feed(data) if type(e) is PrmsSample]
+        parser = self.parser
+        samples_before = parser.stats.samples
+        events = parser.feed(data)
+        # The usual chunk holds samples only (stats.samples counts each one the parser
+        # emits): then the events are the batch, without a pass that keeps them all.
+        if parser.stats.samples - samples_before == len(events):
+            batch = events
+        else:
+            batch = [e for e in events if type(e) is PrmsSample]
         if batch:
-            self._recent_raw.extend([s.raw for s in batch])
-        return batch
+            self._recent_raw.extend(map(_RAW_OF, batch))  # (C-level, no comprehension frame)
+        return batch  # type: ignore[return-value]
 
     async def _iterate(self, what: int) -> AsyncIterator[PrmsEvent | list[PrmsSample]]:
         # One loop for the three views (events, samples, batches), so that each is a
