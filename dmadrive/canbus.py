@@ -636,13 +636,10 @@ class CanLink:
             # `_ready` (not CPython's asyncio) yields every time, as before.
             ready = self._loop_ready
             soon = self._soon
-            if (
-                soon is not None
-                and ready is not None
-                and len(ready) == 1
-                and ready[0] is soon
-                and not self._cancel_pending()
-            ):
+            # asyncio.current_task(loop).cancelling(), read once (it decides both branches)
+            task = _running_task(self._loop)
+            cancelling = task is not None and task.cancelling() > 0
+            if not cancelling and soon is not None and ready is not None and len(ready) == 1 and ready[0] is soon:
                 # The loop's next pass would run just this callback (see call_soon): run
                 # it here, as the pass would, and go on as after the pass.
                 self._soon = None
@@ -650,7 +647,7 @@ class CanLink:
                 if not soon.cancelled():
                     soon._run()
                 self._idle_receives = 0
-            elif ready is None or ready or self._idle_receives >= _YIELD_IDLE_EVERY or self._cancel_pending():
+            elif cancelling or ready is None or ready or self._idle_receives >= _YIELD_IDLE_EVERY:
                 self._idle_receives = 0
                 self._receivers += 1
                 try:
@@ -684,12 +681,6 @@ class CanLink:
         if self._closed:
             raise LinkClosed("the link is closed")
         return None
-
-    def _cancel_pending(self) -> bool:
-        """Whether the running task has a cancellation requested that its next yield raises
-        (``asyncio.current_task(loop).cancelling()``)."""
-        task = _running_task(self._loop)
-        return task is not None and task.cancelling() > 0
 
     def _recv_stepped(self, timeout_s: float | None, now_s: float | None = None) -> can.Message | None:
         """Stepped bus, after recv's yield: the next frame, pulling from the bus (which
