@@ -141,6 +141,12 @@ class CycleAssembler:
         self.deadline_s = _NAN
         self._cycle: int | None = None  # the last finished cycle's number
         self._wait: _Wait | None = None
+        #: SYNC or a FEEDBACK of the target cycle in, and both FEEDBACKs: nothing more to
+        #: wait for (the caller still feeds what is already queued, to catch a backlog).
+        #: An attribute, not a property, since the cycle reads it after every frame: each
+        #: call that changes the wait sets it (False for a new or finished wait; after a
+        #: SYNC or FEEDBACK: both FEEDBACKs in and ``started_s`` not NaN).
+        self.complete = False
         self._reported_missing: dict[str, int] = {}  # role -> last cycle reported missing
 
     # ---------------------------------------------------------------- a wait
@@ -153,6 +159,7 @@ class CycleAssembler:
         :class:`LateCommand`). ``now_s`` is used for the deadline only before the first
         cycle (when no SYNC is due yet)."""
         self._wait = _Wait(target % _M, command_cycle, command_s)
+        self.complete = False
         expected = self.expected_sync_s
         due = expected if expected == expected else now_s + self.period_s
         self.deadline_s = due + self.sync_timeout_s
@@ -163,14 +170,8 @@ class CycleAssembler:
         self.latest_sync_cycle = cycle
         self.expected_sync_s = t_s
         self._wait = _Wait(cycle % _M, None, _NAN, sync_s=t_s, started_s=t_s)
+        self.complete = False
         self.deadline_s = t_s + self.feedback_timeout_s
-
-    @property
-    def complete(self) -> bool:
-        """SYNC or a FEEDBACK of the target cycle in, and both FEEDBACKs: nothing more to
-        wait for (the caller still feeds what is already queued, to catch a backlog)."""
-        w = self._wait
-        return w is not None and w.sun is not None and w.ring is not None and w.started_s == w.started_s
 
     @property
     def target(self) -> int:
@@ -198,6 +199,8 @@ class CycleAssembler:
             w.sync_s = t_s
         else:
             self.stats.stale_frames += 1
+            return
+        self.complete = w.sun is not None and w.ring is not None and w.started_s == w.started_s  # (see complete)
 
     def feedback(self, role: str, fb: protocol.Feedback, t_s: float) -> None:
         """A FEEDBACK arrived at ``t_s`` from the ``"sun"`` or ``"ring"`` controller."""
@@ -225,13 +228,14 @@ class CycleAssembler:
         if role == "sun":
             if w.sun is not None:
                 self.stats.duplicate_frames += 1
-                return
-            w.sun, w.sun_s = fb, t_s
+            else:
+                w.sun, w.sun_s = fb, t_s
+        elif w.ring is not None:
+            self.stats.duplicate_frames += 1
         else:
-            if w.ring is not None:
-                self.stats.duplicate_frames += 1
-                return
             w.ring, w.ring_s = fb, t_s
+        # (a duplicate too: the wait may have started with it)
+        self.complete = w.sun is not None and w.ring is not None and w.started_s == w.started_s  # (see complete)
 
     # ---------------------------------------------------------------- the end of a wait
 
@@ -241,6 +245,7 @@ class CycleAssembler:
         w = self._wait
         assert w is not None, "begin() first"
         self._wait = None
+        self.complete = False
         events = w.events
         stats = self.stats
         started = w.started_s == w.started_s

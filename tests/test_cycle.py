@@ -8,6 +8,8 @@ from __future__ import annotations
 import math
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from dmadrive import protocol
 from dmadrive.cycle import CycleAssembler, estimate_period_s
@@ -230,3 +232,40 @@ def test_the_median_interval_is_the_period_while_bursts_are_a_minority() -> None
     assert median_interval_period_s(syncs_with_burst(T, 30, burst=8), T) == pytest.approx(T, rel=0.01)
     assert median_interval_period_s([(k * 0.002, k) for k in range(20)], 0.001) == pytest.approx(0.002)
     assert math.isnan(median_interval_period_s([(0.0, 1)], T))
+
+
+# The attribute `complete` is kept up to date by every call that changes the wait; it must
+# always say what the wait's state says: SYNC or a FEEDBACK of the target in, both FEEDBACKs.
+_FEEDS = st.lists(
+    st.tuples(
+        st.sampled_from(["sync", "sun", "ring", "finish", "begin"]),
+        st.integers(-3, 3),  # cycle offset from the target
+        st.sampled_from([0.0, 0.0002, 0.0015, 0.01, math.nan]),  # time offset, s (NaN: SYNCs only)
+    ),
+    max_size=25,
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(_FEEDS)
+def test_complete_is_what_the_wait_holds_after_any_sequence_of_frames(feeds: list[tuple[str, int, float]]) -> None:
+    asm = assembler()
+    asm.begin(11, command_cycle=10, command_s=0.0105)
+    t0 = 0.011
+    for kind, offset, dt in feeds:
+        w = asm._wait
+        if w is None:
+            asm.begin((asm.latest_sync_cycle or 0) + 1)
+            continue
+        cycle = (w.target + offset) % protocol.CYCLE_MODULUS
+        if kind == "sync":
+            asm.sync(cycle, t0 + dt)
+        elif kind in ("sun", "ring"):
+            asm.feedback(kind, fb(SUN if kind == "sun" else RING, cycle), t0 + (0.0 if math.isnan(dt) else dt))
+        elif kind == "finish":
+            asm.finish()
+        else:
+            asm.begin(cycle, now_s=t0)
+        w = asm._wait
+        expected = w is not None and w.sun is not None and w.ring is not None and w.started_s == w.started_s
+        assert asm.complete == expected
