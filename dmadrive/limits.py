@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 from .events import CycleEvent, LimitClipped, MotorFeedback, VelocityLimitExceeded
@@ -51,18 +51,17 @@ class MotorLimits:
     current_a: float
     velocity_rad_s: float
     torque_constant_nm_per_a: float
+    #: The torque this motor may get, N·m: the torque limit or what the current limit gives
+    #: through the torque constant, whichever is lower. Computed once from the fields above
+    #: (not an argument, not compared, not shown): the limit step reads it every cycle.
+    max_torque_nm: float = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         for name in ("torque_nm", "current_a", "velocity_rad_s", "torque_constant_nm_per_a"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name}: must be a finite number > 0, got {v!r}")
-
-    @property
-    def max_torque_nm(self) -> float:
-        """The torque this motor may get, N·m: the torque limit or what the current limit
-        gives through the torque constant, whichever is lower."""
-        return min(self.torque_nm, self.current_a * self.torque_constant_nm_per_a)
+        object.__setattr__(self, "max_torque_nm", min(self.torque_nm, self.current_a * self.torque_constant_nm_per_a))
 
     @classmethod
     def from_config(cls, m: MotorConfig) -> MotorLimits:
