@@ -296,7 +296,11 @@ class Actuator:
         if not self.link.stepped:  # (a stepped link's stats need no settling: see _settle_stats)
             self._settle_stats()
         asm = self.assembler
-        asm.begin(prev.cycle + 1, command_cycle=prev.cycle, command_s=t_cmd, now_s=self.link.clock.now())
+        # begin() uses now_s only while no SYNC is due yet (expected_sync_s NaN): read the
+        # clock for it only then, not every cycle.
+        expected = asm.expected_sync_s
+        now_s = self.link.clock.now() if expected != expected else _NAN
+        asm.begin(prev.cycle + 1, command_cycle=prev.cycle, command_s=t_cmd, now_s=now_s)
         done = await self._collect(events)
         return self._finish(done, command, t_cmd - prev.timing.feedback_s)
 
