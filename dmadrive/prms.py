@@ -27,7 +27,7 @@ import operator
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable, Iterable
 from dataclasses import asdict, dataclass, replace
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING, NamedTuple, cast
 
 from firmware_proto.prms_format import (
     CRC_INIT,
@@ -574,13 +574,14 @@ class PrmsReader:
         events = parser.feed(data)
         # The usual chunk holds samples only (stats.samples counts each one the parser
         # emits): then the events are the batch, without a pass that keeps them all.
+        batch: list[PrmsSample]
         if parser.stats.samples - samples_before == len(events):
-            batch = events
+            batch = cast("list[PrmsSample]", events)
         else:
             batch = [e for e in events if type(e) is PrmsSample]
         if batch:
             self._recent_raw.extend(map(_RAW_OF, batch))  # (C-level, no comprehension frame)
-        return batch  # type: ignore[return-value]
+        return batch
 
     async def _iterate(self, what: int) -> AsyncIterator[PrmsEvent | list[PrmsSample]]:
         # One loop for the three views (events, samples, batches), so that each is a
