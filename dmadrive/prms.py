@@ -27,7 +27,7 @@ import operator
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable, Iterable
 from dataclasses import asdict, dataclass, replace
-from typing import TYPE_CHECKING, NamedTuple, cast
+from typing import TYPE_CHECKING, NamedTuple
 
 from firmware_proto.prms_format import (
     CRC_INIT,
@@ -574,14 +574,13 @@ class PrmsReader:
         events = parser.feed(data)
         # The usual chunk holds samples only (stats.samples counts each one the parser
         # emits): then the events are the batch, without a pass that keeps them all.
-        batch: list[PrmsSample]
         if parser.stats.samples - samples_before == len(events):
-            batch = cast("list[PrmsSample]", events)
+            batch = events
         else:
             batch = [e for e in events if type(e) is PrmsSample]
         if batch:
             self._recent_raw.extend(map(_RAW_OF, batch))  # (C-level, no comprehension frame)
-        return batch
+        return batch  # type: ignore[return-value]
 
     async def _iterate(self, what: int) -> AsyncIterator[PrmsEvent | list[PrmsSample]]:
         # One loop for the three views (events, samples, batches), so that each is a
