@@ -276,11 +276,10 @@ class Actuator:
     async def cycle(self, tau_sun_nm: float, tau_ring_nm: float) -> CycleResult:
         """Send the torques for the cycle of :attr:`last`, wait for the next cycle and
         return it. See the module docstring; never raises for a bus problem."""
+        # One coroutine, not a check awaiting the cycle's own: each level is ~0.7 k machine
+        # instructions per cycle. Start-up runs its zero-torque cycles through here too.
         if not self._open:
             raise ActuatorError("cycle() outside `async with actuator:` (not started, or already stopped)")
-        return await self._cycle(tau_sun_nm, tau_ring_nm)
-
-    async def _cycle(self, tau_sun_nm: float, tau_ring_nm: float) -> CycleResult:
         prev = self._last
         assert prev is not None
         events: list[CycleEvent] = []
@@ -294,9 +293,14 @@ class Actuator:
         sent = self.link.send(frame)
         t_cmd = frame.timestamp
         command = CommandRecord(prev.cycle, tau_sun, tau_ring, t_cmd, sent)
-        self._settle_stats()
+        if not self.link.stepped:  # (a stepped link's stats need no settling: see _settle_stats)
+            self._settle_stats()
         asm = self.assembler
-        asm.begin(prev.cycle + 1, command_cycle=prev.cycle, command_s=t_cmd, now_s=self.link.clock.now())
+        # begin() uses now_s only while no SYNC is due yet (expected_sync_s NaN): read the
+        # clock for it only then, not every cycle.
+        expected = asm.expected_sync_s
+        now_s = self.link.clock.now() if expected != expected else _NAN
+        asm.begin(prev.cycle + 1, command_cycle=prev.cycle, command_s=t_cmd, now_s=now_s)
         done = await self._collect(events)
         return self._finish(done, command, t_cmd - prev.timing.feedback_s)
 
@@ -343,7 +347,7 @@ class Actuator:
                 # Complete; but if the host is behind, newer cycles wait in the queue (or
                 # still in the interface): take what is there so that we answer the
                 # newest SYNC, not a stale one.
-                if not link.pending and (stepped or late or not link.take_ready()):
+                if not link._queue and (stepped or late or not link.take_ready()):  # link.pending, inline
                     break
                 frame = await link.recv(0)
             else:
@@ -430,7 +434,11 @@ class Actuator:
         sun = self._feedback(self.sun, done.sun, done.sun_s, self.limits.sun, events)
         ring = self._feedback(self.ring, done.ring, done.ring_s, self.limits.ring, events)
         for motor in (self.sun, self.ring):
-            motor.check_heartbeat(now)
+            # check_heartbeat acts only on a silence over the timeout: its test, inline (the
+            # same expression, so NaN acts too), spares the call in a cycle after a heartbeat.
+            last = motor.last_heartbeat_s
+            if last is None or not now - last <= motor.heartbeat_timeout_s:
+                motor.check_heartbeat(now)
             if motor._events:
                 events.extend(motor.take_events())
         if self.link._events:
@@ -562,7 +570,7 @@ class Actuator:
         syncs: list[tuple[float, int]] = [(self.last.timing.sync_s, self.last.cycle)]
         try:
             while not setup.done():
-                res = await self._cycle(0.0, 0.0)
+                res = await self.cycle(0.0, 0.0)  # (open since __aenter__ began)
                 self._check_startup(res, deadline)
                 if res.timing.sync_s == res.timing.sync_s:
                     syncs.append((res.timing.sync_s, res.cycle))
