@@ -37,6 +37,7 @@ record over: the MCAP ``publish_time``.
 
 from __future__ import annotations
 
+import io
 import pickle
 import struct
 from typing import Any
@@ -50,6 +51,24 @@ HEADER = struct.Struct("!i")
 
 
 def encode_batch(records: list[tuple[Any, ...]]) -> bytes:
-    """One frame: the length prefix and the pickled list of records."""
-    payload = pickle.dumps(records, protocol=pickle.HIGHEST_PROTOCOL)
-    return HEADER.pack(len(payload)) + payload
+    """One frame: the length prefix and the pickled list of records.
+
+    Pickled without the memo (``Pickler.fast``): a batch is about ten thousand small
+    tuples, floats and ints, each of which the memo would otherwise enter in a dict and
+    mark with a PUT, a quarter of the pickling's time. What the writer unpickles is equal
+    record for record: nothing in a batch needs its identity kept (an object met twice is
+    written twice). A batch that holds a reference cycle (some event's field), which fast
+    mode cannot write, is pickled the ordinary way."""
+    buf = io.BytesIO()
+    buf.write(b"\0" * HEADER.size)  # the length prefix, filled in below
+    pickler = pickle.Pickler(buf, protocol=pickle.HIGHEST_PROTOCOL)
+    pickler.fast = True
+    try:
+        pickler.dump(records)
+    except RecursionError:
+        payload = pickle.dumps(records, protocol=pickle.HIGHEST_PROTOCOL)
+        return HEADER.pack(len(payload)) + payload
+    frame = buf.getbuffer()
+    HEADER.pack_into(frame, 0, len(frame) - HEADER.size)
+    del frame  # the export, before the buffer is read out
+    return buf.getvalue()
