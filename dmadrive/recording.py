@@ -184,7 +184,10 @@ class TrialRecorder:
         self._limit = queue_limit
         self._q: deque[tuple[Any, ...]] = deque()
         self.dropped = 0
-        self.queued = 0
+        # records taken from the queue into batches, and of those (or of the queue) the ones
+        # close() adds that are no trial records (CLOSE, its "recording_queue_full"): see queued
+        self._taken = 0
+        self._not_records = 0
         self.batches = 0
         self.waits = 0  # lockstep: times the cycle waited for a full pipe
         self.error: str | None = None
@@ -213,6 +216,8 @@ class TrialRecorder:
         }
         self.writer_pid: int | None = None
         self._started = threading.Event()
+        # set once the writer's last report ("stats") is handled, or when the back channel ends
+        self._reported = threading.Event()
         self._thread = threading.Thread(
             target=self._run, args=(r_fd, back_w, config), name=f"recorder-{folder.name}", daemon=True
         )
@@ -256,10 +261,18 @@ class TrialRecorder:
 
     # ------------------------------------------------------------ producers (cycle thread)
 
+    @property
+    def queued(self) -> int:
+        """Records handed over by the producers so far (sent, dropped or still queued)."""
+        return self._taken + len(self._q) - self._not_records
+
+    # Each producer appends its record to the queue itself (no call to a helper, no counter
+    # per record: ``queued`` is counted from the batches), ten times a cycle; every one of
+    # them then sends when BATCH_RECORDS are queued, as _put does.
+
     def _put(self, item: tuple[Any, ...]) -> None:
         q = self._q
         q.append(item)
-        self.queued += 1
         if len(q) >= BATCH_RECORDS:
             self._try_send()
 
@@ -279,7 +292,8 @@ class TrialRecorder:
         estimate (N)."""
         timing = res.timing
         cmd = res.command
-        self._put(
+        q = self._q
+        q.append(
             (
                 CYCLE,
                 time.time_ns(),
@@ -303,16 +317,22 @@ class TrialRecorder:
                 estimate_n,
             )
         )
+        if len(q) >= BATCH_RECORDS:
+            self._try_send()
 
     def force(self, t_s: float, sample: Any) -> None:
         """One PRMS sample (``PrmsSample``) and its time on the cycle's clock, s."""
-        self._put((FORCE, time.time_ns(), t_s, sample.timestamp_us, sample.seq, sample.force_n))
+        q = self._q
+        q.append((FORCE, time.time_ns(), t_s, sample.timestamp_us, sample.seq, sample.force_n))
+        if len(q) >= BATCH_RECORDS:
+            self._try_send()
 
     def tap(self, frame: can.Message, outgoing: bool) -> None:
         """A frame on the wire (for :meth:`CanLink.add_tap`). Its fields are copied now: the
         sender may reuse the message object. The host's own frame (its COMMAND) ends its
         cycle's work: the moment to send a batch that is due."""
-        self._put(
+        q = self._q
+        q.append(
             (
                 FRAME,
                 time.time_ns(),
@@ -329,7 +349,9 @@ class TrialRecorder:
                 bytes(frame.data),
             )
         )
-        if outgoing and time.monotonic() - self._last_send_s >= BATCH_PERIOD_S:
+        # One send for both reasons (a full queue, a batch due): a second right after the
+        # first would find the queue empty and the batch no longer due.
+        if len(q) >= BATCH_RECORDS or (outgoing and time.monotonic() - self._last_send_s >= BATCH_PERIOD_S):
             self._try_send()
 
     def event(self, kind: str, data: dict[str, Any]) -> None:
@@ -358,6 +380,7 @@ class TrialRecorder:
         if n:
             popleft = q.popleft
             batch = [popleft() for _ in range(n)]
+            self._taken += n
             if self._writer_gone:
                 self.dropped += n - final  # (CLOSE is no record)
                 return
@@ -437,7 +460,15 @@ class TrialRecorder:
 
     def _run(self, data_fd: int, back_w: Any, config: dict[str, Any]) -> None:
         """Start the writer (off the trial's path), then read its reports; between them, send
-        a batch that is due when the cycle has not (a stalled or finished cycle)."""
+        a batch that is due when the cycle has not (a stalled or finished cycle). The back
+        channel is this thread's: it closes it when it ends."""
+        try:
+            self._serve(data_fd, back_w, config)
+        finally:
+            self._reported.set()
+            self._back.close()
+
+    def _serve(self, data_fd: int, back_w: Any, config: dict[str, Any]) -> None:
         try:
             self.writer_pid = start_writer(data_fd, back_w.fileno(), config)
         except Exception as exc:
@@ -481,10 +512,12 @@ class TrialRecorder:
             self.error = self.error or message[1]
             log.error("recording into %s failed: %s", self.folder, message[1])
         elif what == "stats":
-            self._final = dict(message[1])
-            self._writer_cpu_s = float(self._final.pop("writer_cpu_s", 0.0) or 0.0)
-            if self._final.get("error") and self.error is None:
-                self.error = self._final["error"]
+            final = dict(message[1])
+            self._writer_cpu_s = float(final.pop("writer_cpu_s", 0.0) or 0.0)
+            if final.get("error") and self.error is None:
+                self.error = final["error"]
+            self._final = final
+            self._reported.set()  # the writer's last word: every file is closed, it only exits now
 
     # ------------------------------------------------------------ closing
 
@@ -509,13 +542,17 @@ class TrialRecorder:
         with self._send_lock:
             if self.dropped and not self._writer_gone:
                 self._q.append((EVENT, time.time_ns(), "recording_queue_full", {"dropped": self.dropped}))
+                self._not_records += 1
             self._q.append((CLOSE,))
+            self._not_records += 1
             if self._w_fd >= 0:
                 self._send(max(1e-3, deadline - time.monotonic()), final=True)
         self._end_input()
-        # the back channel ends when the writer process does (after its report)
-        self._thread.join(max(0.0, deadline - time.monotonic()))
-        if self._thread.is_alive() and self.writer_pid is not None:
+        # The writer's last report comes once it has written and closed every file; its
+        # process then only exits (and the back channel ends with it, a few ms later, while
+        # the kernel frees its memory): nothing to wait for, the folder is complete.
+        self._reported.wait(max(0.0, deadline - time.monotonic()))
+        if not self._reported.is_set() and self.writer_pid is not None:
             try:
                 os.kill(self.writer_pid, signal.SIGKILL)
             except OSError:  # gone meanwhile
@@ -530,7 +567,6 @@ class TrialRecorder:
             self.error = "the recording writer process ended without its report"
         if self.dropped:  # data loss is said, not only counted in status.json
             log.warning("%s: the recording dropped %d of %d records", self.folder, self.dropped, self.queued)
-        self._back.close()
         return self.stats()
 
     def stats(self) -> dict[str, Any]:
