@@ -26,11 +26,11 @@ regulated at any γ, including 0 and 1.
 
 from __future__ import annotations
 
-import bisect
 import math
+from bisect import bisect_right as _bisect_right
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import NamedTuple, Protocol
 
 from .config import Config
 from .errors import UserError
@@ -40,6 +40,7 @@ from .model.params import STANDARD_GRAVITY_M_S2, Mode
 __all__ = [
     "ApproachTrajectory",
     "Controller",
+    "Measurement",
     "MotorMeasurement",
     "PdGains",
     "SoftLimits",
@@ -78,6 +79,21 @@ class MotorMeasurement(NamedTuple):
     current_a: float
 
 
+class Measurement(Protocol):
+    """What the control reads of one motor's sample: a :class:`MotorMeasurement`, or the
+    actuator's ``MotorFeedback`` itself (the trial hands that on as it is, rather than
+    copy its three numbers into a new tuple twice a cycle)."""
+
+    @property
+    def position_rad(self) -> float: ...
+
+    @property
+    def velocity_rad_s(self) -> float: ...
+
+    @property
+    def current_a(self) -> float: ...
+
+
 def clamp_or_zero(value: float, limit: float) -> float:
     """``value`` clamped to [-limit, limit]; 0.0 when it is not a finite number.
 
@@ -89,7 +105,7 @@ def clamp_or_zero(value: float, limit: float) -> float:
     return min(limit, max(-limit, value))
 
 
-def cycle_data_complete(t_s: float, sun_meas: MotorMeasurement | None, ring_meas: MotorMeasurement | None) -> bool:
+def cycle_data_complete(t_s: float, sun_meas: Measurement | None, ring_meas: Measurement | None) -> bool:
     """True when a cycle has everything the control needs: both measurements, and all
     seven numbers (the time and each motor's position, velocity, current) finite."""
     if sun_meas is None or ring_meas is None:
@@ -489,9 +505,7 @@ class Controller:
         """Planned contact time on the caller's clock (None before the first update)."""
         return None if self._t0_s is None else self._t0_s + self.trajectory.t_contact_s
 
-    def update(
-        self, t_s: float, sun_meas: MotorMeasurement | None, ring_meas: MotorMeasurement | None
-    ) -> tuple[float, float]:
+    def update(self, t_s: float, sun_meas: Measurement | None, ring_meas: Measurement | None) -> tuple[float, float]:
         """One cycle: measurements in, (τ_sun, τ_ring) N·m out.
 
         A cycle whose data is incomplete gets exactly (0.0, 0.0) and changes nothing else
@@ -661,7 +675,7 @@ class SoftLimits:
     def planned_speed_rad_s(self, theta_l_rad: float) -> float:
         """The plan's link speed at this angle (0 before the start, the cruise speed past it)."""
         angles = self._angles
-        i = bisect.bisect_right(angles, theta_l_rad)
+        i = _bisect_right(angles, theta_l_rad)
         if i == 0:
             return self._speeds[0]
         if i == len(angles):
@@ -687,7 +701,12 @@ class SoftLimits:
                 f"{self.max_angle_rad:.3f}] rad ({which})"
             )
         if theta_l_dot_rad_s >= 0.0:
-            limit = self.speed_limit_rad_s(theta_l_rad)
+            # speed_limit_rad_s(theta_l_rad) written out (a call less, every cycle): the same
+            # expression, so the same limit to the bit.
+            limit = min(
+                self.speed_factor * self.planned_speed_rad_s(theta_l_rad + self.lead_rad) + self.speed_margin_rad_s,
+                self.max_speed_rad_s,
+            )
             if theta_l_dot_rad_s <= limit:
                 return None
             planned = self.planned_speed_rad_s(theta_l_rad + self.lead_rad)

@@ -44,6 +44,7 @@ from typing import Literal
 
 from .config import Config
 from .control import (
+    Measurement,
     MotorMeasurement,
     friction_torque_nm,
     gravity_torque_fn,
@@ -168,8 +169,8 @@ class CollisionObserver:
     def update(
         self,
         t_s: float,
-        sun_meas: MotorMeasurement,
-        ring_meas: MotorMeasurement,
+        sun_meas: Measurement,
+        ring_meas: Measurement,
         tau_sun_nm: float = 0.0,
         tau_ring_nm: float = 0.0,
     ) -> float:

@@ -28,7 +28,7 @@ import numpy as np
 from .. import stop_signals
 from ..backend import Backend, open_backend
 from ..config import Config, Reaction, config_to_dict
-from ..control import Controller, MotorMeasurement, SoftLimits, cycle_data_complete, mode_gamma
+from ..control import Controller, SoftLimits, cycle_data_complete, mode_gamma
 from ..envelope import plan_envelope
 from ..model.params import Mode
 from ..observer import CollisionObserver, detection_report
@@ -133,15 +133,6 @@ class TrialResult:
         return asdict(self)
 
 
-def _meas(fb: Any) -> MotorMeasurement | None:
-    """A feedback as the controller's measurement; None when it is missing (the cycle
-    reports that as an event). Never the previous cycle's value: the controller commands
-    zero torque for a cycle without fresh data, and the observer skips it."""
-    if fb is None:
-        return None
-    return MotorMeasurement(fb.position_rad, fb.velocity_rad_s, fb.current_a)
-
-
 def _force_taker(backend: Backend, trace: ForceTrace, rec: TrialRecorder) -> Callable[[list[PrmsSample]], None]:
     """What to do with each chunk of force samples: into the trace and the record."""
     to_trial_s, append, record = backend.force_time_s, trace.append, rec.force
@@ -233,7 +224,7 @@ async def run_trial(
             async with backend.actuator() as act:
                 res = act.last
                 for _ in range(50):  # a real-time start may lose the first feedbacks
-                    if cycle_data_complete(res.timing.sync_s, _meas(res.sun), _meas(res.ring)):
+                    if cycle_data_complete(res.timing.sync_s, res.sun, res.ring):
                         break
                     res = await act.cycle(0.0, 0.0)
                 else:
@@ -250,7 +241,11 @@ async def run_trial(
                 tau = (0.0, 0.0)
                 missing_sun = missing_ring = 0  # cycles in a row without the controller's FEEDBACK
                 while True:
-                    sun, ring = _meas(res.sun), _meas(res.ring)
+                    # This cycle's feedbacks are the measurements (a MotorFeedback has the
+                    # three fields the control reads), None where one is missing (the cycle
+                    # reports that as an event). Never the previous cycle's: the controller
+                    # commands zero torque for a cycle without fresh data, the observer skips it.
+                    sun, ring = res.sun, res.ring
                     t = res.timing.sync_s
                     complete = cycle_data_complete(t, sun, ring)
                     # The trial's own clock goes on through a lost SYNC (NaN time), so the
@@ -264,7 +259,8 @@ async def run_trial(
                     prev_cycle = res.cycle
                     tau = controller.update(t, sun, ring)  # (0, 0) for an incomplete cycle
                     # On-detection: zero torque from the cycle the observer first crossed its band.
-                    if latch.update(t_clock, observer.detected, controller.t_contact_s):
+                    # (With the cut-off the latch never fires: the controller cuts by itself.)
+                    if on_detection and latch.update(t_clock, observer.detected, controller.t_contact_s):
                         tau = (0.0, 0.0)
                     n_cycles += 1
                     theta, omega = controller.link_angle_rad, controller.link_speed_rad_s
