@@ -78,7 +78,7 @@ from typing import Any
 import can
 
 from .recording_spawner import start_writer
-from .recording_wire import CLOSE, CYCLE, EVENT, FORCE, FRAME, encode_batch
+from .recording_wire import CLOSE, CYCLE, EVENT, FORCE, FRAME, BatchEncoder
 
 log = logging.getLogger(__name__)
 
@@ -197,6 +197,7 @@ class TrialRecorder:
         self._backlog_records = 0
         self._last_send_s = time.monotonic()
         self._send_lock = threading.Lock()  # one sender at a time: the cycle, or the back-channel thread
+        self._encoder = BatchEncoder()  # used under the send lock
         self._writer_gone = False
         self._closed = False
         self._final: dict[str, Any] | None = None  # the writer's last report
@@ -388,10 +389,10 @@ class TrialRecorder:
                 self.dropped += n  # the pipe is full and so is the backlog: drop, never wait
                 return
             try:
-                frame = encode_batch(batch)
+                frame = self._encoder.encode(batch)
             except Exception:  # an event field that does not pickle: as its text, like the writer's str()
                 try:
-                    frame = encode_batch([_picklable(item) for item in batch])
+                    frame = self._encoder.encode([_picklable(item) for item in batch])
                 except Exception as exc:
                     self.dropped += n - final
                     self.error = self.error or f"records that do not pickle: {type(exc).__name__}: {exc}"
@@ -482,10 +483,16 @@ class TrialRecorder:
         back = self._back
         # The backstop only for a cycle that has stopped sending (a stall, the end of a trial):
         # a thread that sent while the cycle runs would take its interpreter lock from it.
+        # Even a look at the clock takes that lock, and on a busy machine each wake-up costs
+        # the cycle a context switch or two (the GIL's hand-over) and often its core for a
+        # while: so it sleeps until the queue could be overdue, 2 idle_s after the cycle's
+        # last send (and at least idle_s). A batch the cycle leaves behind is sent by then at
+        # the latest, the bound of a wake-up every idle_s; a running cycle, which sends every
+        # BATCH_PERIOD_S, wakes the thread about half as often.
         idle_s = self.flush_period_s / 2
         try:
             while True:
-                if back.poll(idle_s):
+                if back.poll(max(idle_s, self._last_send_s + 2.0 * idle_s - time.monotonic())):
                     try:
                         message = pickle.loads(back.recv_bytes())
                     except (EOFError, OSError):

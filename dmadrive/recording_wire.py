@@ -42,7 +42,7 @@ import pickle
 import struct
 from typing import Any
 
-__all__ = ["CLOSE", "CYCLE", "EVENT", "FORCE", "FRAME", "HEADER", "encode_batch"]
+__all__ = ["CLOSE", "CYCLE", "EVENT", "FORCE", "FRAME", "HEADER", "BatchEncoder", "encode_batch"]
 
 CYCLE, FORCE, FRAME, EVENT, CLOSE = range(5)
 
@@ -50,25 +50,38 @@ CYCLE, FORCE, FRAME, EVENT, CLOSE = range(5)
 HEADER = struct.Struct("!i")
 
 
-def encode_batch(records: list[tuple[Any, ...]]) -> bytes:
-    """One frame: the length prefix and the pickled list of records.
+class BatchEncoder:
+    """Frames batches of records: a 4-byte length prefix, then the pickled list of records.
 
-    Pickled without the memo (``Pickler.fast``): a batch is about ten thousand small
-    tuples, floats and ints, each of which the memo would otherwise enter in a dict and
-    mark with a PUT, a quarter of the pickling's time. What the writer unpickles is equal
-    record for record: nothing in a batch needs its identity kept (an object met twice is
-    written twice). A batch that holds a reference cycle (some event's field), which fast
-    mode cannot write, is pickled the ordinary way."""
-    buf = io.BytesIO()
-    buf.write(b"\0" * HEADER.size)  # the length prefix, filled in below
-    pickler = pickle.Pickler(buf, protocol=pickle.HIGHEST_PROTOCOL)
-    pickler.fast = True
-    try:
-        pickler.dump(records)
-    except RecursionError:
-        payload = pickle.dumps(records, protocol=pickle.HIGHEST_PROTOCOL)
+    Pickled without the memo (``Pickler.fast``): a batch is hundreds of small tuples,
+    floats and ints, each of which the memo would otherwise enter in a dict and mark with
+    a PUT, a good part of the pickling's time. What the writer unpickles is equal record
+    for record: nothing in a batch needs its identity kept (an object met twice is written
+    twice). One pickler and buffer serve every batch (a batch at a time: the recorder's
+    send lock), so a small batch does not pay for setting them up; each ``dump`` is a whole
+    pickle of its own. A batch that holds a reference cycle (some event's field), which
+    fast mode cannot write, is pickled the ordinary way."""
+
+    def __init__(self) -> None:
+        self._buf = io.BytesIO()
+        self._pickler = pickle.Pickler(self._buf, protocol=pickle.HIGHEST_PROTOCOL)
+        self._pickler.fast = True
+
+    def encode(self, records: list[tuple[Any, ...]]) -> bytes:
+        """One frame for ``records``."""
+        buf = self._buf
+        buf.seek(0)
+        buf.truncate()
+        try:
+            self._pickler.dump(records)
+        except RecursionError:
+            return encode_batch(records)
+        payload = buf.getvalue()
         return HEADER.pack(len(payload)) + payload
-    frame = buf.getbuffer()
-    HEADER.pack_into(frame, 0, len(frame) - HEADER.size)
-    del frame  # the export, before the buffer is read out
-    return buf.getvalue()
+
+
+def encode_batch(records: list[tuple[Any, ...]]) -> bytes:
+    """One frame: the length prefix and the pickled list of records (the ordinary pickle,
+    with its memo: any records, reference cycles included)."""
+    payload = pickle.dumps(records, protocol=pickle.HIGHEST_PROTOCOL)
+    return HEADER.pack(len(payload)) + payload
