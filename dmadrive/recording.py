@@ -359,6 +359,12 @@ class TrialRecorder:
         """A trial event (``kind``, and its fields; ``t_s`` on the cycle's clock if known)."""
         self._put((EVENT, time.time_ns(), kind, dict(data)))
 
+    def send_now(self) -> None:
+        """Send what is queued now, without waiting for the next COMMAND (after a trial's last
+        cycle none comes): the writer formats it while the trial analyses its data, and
+        :meth:`close` then waits only for what comes after."""
+        self._try_send()
+
     # ------------------------------------------------------------ sending
 
     def _try_send(self) -> None:

@@ -327,6 +327,7 @@ async def run_trial(
         if remove_tap is not None:
             remove_tap()
 
+    rec.send_now()  # the cycles' records to the writer now: it writes them during the analysis
     try:
         result = _analyse(
             cfg,
