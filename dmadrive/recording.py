@@ -61,6 +61,7 @@ writer writes its header (as soon as it runs).
 from __future__ import annotations
 
 import csv
+import ctypes
 import logging
 import math
 import multiprocessing
@@ -72,6 +73,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
+from multiprocessing.connection import wait as wait_ready
 from pathlib import Path
 from typing import Any
 
@@ -147,6 +149,54 @@ def _picklable(item: tuple[Any, ...]) -> tuple[Any, ...]:
     return (*item[:3], data)
 
 
+class _Timespec(ctypes.Structure):
+    _fields_ = [("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long)]
+
+
+class _Itimerspec(ctypes.Structure):
+    _fields_ = [("it_interval", _Timespec), ("it_value", _Timespec)]
+
+
+class _Alarm:
+    """A one-shot kernel timer (Linux ``timerfd``, CLOCK_MONOTONIC) as a descriptor to wait
+    on: :meth:`arm` (one system call) sets it to go off ``after_s`` from now, replacing
+    the previous setting, and wakes nobody; the descriptor becomes readable when it goes
+    off. ``ok`` is False where there is none (not Linux, no C library), or once a call
+    failed: the caller then wakes by its own timeout."""
+
+    def __init__(self) -> None:
+        self.fd = -1
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            self._settime = libc.timerfd_settime
+            self.fd = int(libc.timerfd_create(time.CLOCK_MONOTONIC, os.O_NONBLOCK | os.O_CLOEXEC))
+        except (OSError, AttributeError):  # no such C function here
+            self.fd = -1
+        self.ok = self.fd >= 0
+
+    def arm(self, after_s: float) -> None:
+        """Go off ``after_s`` (> 0) from now, and not before. Either thread may call it (a
+        setting of its own each time: the kernel copies it in)."""
+        if not self.ok:
+            return
+        sec, ns = divmod(max(1, round(after_s * 1e9)), 1_000_000_000)
+        spec = _Itimerspec(_Timespec(0, 0), _Timespec(sec, ns))
+        if self._settime(self.fd, 0, ctypes.byref(spec), None) != 0:
+            self.ok = False  # (closed meanwhile, at the thread's end): the timeouts take over
+
+    def clear(self) -> None:
+        """Take the expiry, so the descriptor is no longer readable."""
+        try:
+            os.read(self.fd, 8)
+        except BlockingIOError:
+            pass
+
+    def close(self) -> None:
+        fd, self.fd, self.ok = self.fd, -1, False
+        if fd >= 0:
+            os.close(fd)
+
+
 class TrialRecorder:
     """Records one trial into its run folder. See the module docstring.
 
@@ -198,6 +248,8 @@ class TrialRecorder:
         self._last_send_s = time.monotonic()
         self._send_lock = threading.Lock()  # one sender at a time: the cycle, or the back-channel thread
         self._encoder = BatchEncoder()  # used under the send lock
+        self._idle_s = flush_period_s / 2  # the back-channel thread sends a batch overdue by this
+        self._alarm = _Alarm()  # set idle_s ahead at each send: goes off only when sending stops
         self._writer_gone = False
         self._closed = False
         self._final: dict[str, Any] | None = None  # the writer's last report
@@ -382,6 +434,7 @@ class TrialRecorder:
         holds the send lock). ``wait_s`` > 0: wait that long at most for the backlog to be
         all in the pipe (lockstep, close). ``final``: the last batch, never dropped."""
         self._last_send_s = time.monotonic()
+        self._alarm.arm(self._idle_s)
         q = self._q
         n = len(q)
         if n:
@@ -474,6 +527,7 @@ class TrialRecorder:
         finally:
             self._reported.set()
             self._back.close()
+            self._alarm.close()
 
     def _serve(self, data_fd: int, back_w: Any, config: dict[str, Any]) -> None:
         try:
@@ -486,26 +540,38 @@ class TrialRecorder:
             os.close(data_fd)  # the writer has its own copies now (or never will): EOF is its end
             back_w.close()
             self._started.set()
-        back = self._back
+        back, alarm = self._back, self._alarm
         # The backstop only for a cycle that has stopped sending (a stall, the end of a trial):
         # a thread that sent while the cycle runs would take its interpreter lock from it.
         # Even a look at the clock takes that lock, and on a busy machine each wake-up costs
         # the cycle a context switch or two (the GIL's hand-over) and often its core for a
-        # while: so it sleeps until the queue could be overdue, 2 idle_s after the cycle's
-        # last send (and at least idle_s). A batch the cycle leaves behind is sent by then at
-        # the latest, the bound of a wake-up every idle_s; a running cycle, which sends every
-        # BATCH_PERIOD_S, wakes the thread about half as often.
-        idle_s = self.flush_period_s / 2
+        # while. So the thread sleeps on the alarm, which each send sets idle_s ahead: a
+        # running cycle (a send every BATCH_PERIOD_S) never lets it go off, a batch left
+        # behind is sent idle_s after the last send. Without a working alarm (and as a net
+        # under it) the thread wakes by itself: until the queue could be overdue, 2 idle_s
+        # after the last send (the bound of a wake-up every idle_s), at least idle_s apart.
+        idle_s = self._idle_s
+        alarm.arm(idle_s)
         try:
             while True:
-                if back.poll(max(idle_s, self._last_send_s + 2.0 * idle_s - time.monotonic())):
+                timeout = max(idle_s, self._last_send_s + 2.0 * idle_s - time.monotonic())
+                ready = wait_ready([back, alarm.fd] if alarm.ok else [back], 10.0 * timeout if alarm.ok else timeout)
+                if back in ready:
                     try:
                         message = pickle.loads(back.recv_bytes())
                     except (EOFError, OSError):
                         break
                     self._on_report(message)
-                elif self._q and time.monotonic() - self._last_send_s >= idle_s and not self._closed:
-                    self._try_send()
+                    continue
+                if alarm.fd in ready:
+                    alarm.clear()
+                if self._closed:
+                    continue
+                overdue_in = self._last_send_s + idle_s - time.monotonic()
+                if overdue_in <= 0.0 and self._q:
+                    self._try_send()  # (sets the alarm again)
+                else:  # the cycle sent meanwhile (not due yet), or nothing is queued: look again then
+                    alarm.arm(overdue_in if overdue_in > 0.0 else idle_s)
         finally:
             if self._final is None and not self._closed:
                 with self._send_lock:
