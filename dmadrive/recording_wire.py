@@ -64,6 +64,9 @@ class BatchEncoder:
 
     def __init__(self) -> None:
         self._buf = io.BytesIO()
+        self._new_pickler()
+
+    def _new_pickler(self) -> None:
         self._pickler = pickle.Pickler(self._buf, protocol=pickle.HIGHEST_PROTOCOL)
         self._pickler.fast = True
 
@@ -74,8 +77,9 @@ class BatchEncoder:
         buf.truncate()
         try:
             self._pickler.dump(records)
-        except RecursionError:
-            return encode_batch(records)
+        except Exception:  # a reference cycle ("fast mode: can't pickle cyclic objects"), or worse
+            self._new_pickler()  # never one left in the middle of a failed dump
+            return encode_batch(records)  # the ordinary pickle, or its error for the caller
         payload = buf.getvalue()
         return HEADER.pack(len(payload)) + payload
 
