@@ -20,7 +20,11 @@ from ..prms import PrmsStatus
 
 
 class ForceTrace:
-    """The PRMS samples of a trial, appended as they arrive (time on the cycle's clock, N)."""
+    """The PRMS samples of a trial, appended as they arrive (time on the cycle's clock, N).
+
+    :meth:`arrays` and :meth:`device_times` are made once per length of the trace (the
+    trial's end asks for them several times) and are read-only: every caller gets the same
+    arrays, so none may change them."""
 
     def __init__(self) -> None:
         self._t: list[float] = []
@@ -28,6 +32,10 @@ class ForceTrace:
         self._device: list[float] = []
         self._seq: list[int] = []
         self._status: list[int] = []
+        # (samples, arrays) made for that many samples: appending only grows the lists, so a
+        # length that still matches means the same contents (remap() forgets them)
+        self._arrays: tuple[int, tuple[np.ndarray, np.ndarray]] | None = None
+        self._device_arr: tuple[int, np.ndarray] | None = None
 
     def append(
         self, t_s: float, force_n: float, device_s: float | None = None, seq: int | None = None, status: int = 0
@@ -41,8 +49,11 @@ class ForceTrace:
         self._status.append(status)
 
     def device_times(self) -> np.ndarray:
-        """The samples' own timestamps (device clock), s."""
-        return np.asarray(self._device, dtype=float)
+        """The samples' own timestamps (device clock), s (read-only)."""
+        n = len(self._device)
+        if self._device_arr is None or self._device_arr[0] != n:
+            self._device_arr = (n, _read_only(np.asarray(self._device, dtype=float)))
+        return self._device_arr[1]
 
     def seqs(self) -> np.ndarray:
         """The samples' 16-bit sequence counters."""
@@ -55,6 +66,7 @@ class ForceTrace:
     def remap(self, t_s: np.ndarray) -> None:
         """Replace the times (the backend's final clock mapping)."""
         self._t = list(map(float, t_s))
+        self._arrays = None
 
     def last_force_n(self) -> float:
         return self._f[-1] if self._f else 0.0
@@ -66,7 +78,17 @@ class ForceTrace:
         return len(self._t)
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
-        return np.asarray(self._t, dtype=float), np.asarray(self._f, dtype=float)
+        """(times s, forces N) as arrays (read-only)."""
+        n = len(self._t)
+        if self._arrays is None or self._arrays[0] != n:
+            t = _read_only(np.asarray(self._t, dtype=float))
+            self._arrays = (n, (t, _read_only(np.asarray(self._f, dtype=float))))
+        return self._arrays[1]
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
 
 
 def first_contact_s(t_s: np.ndarray, force_n: np.ndarray, threshold_n: float) -> float | None:

@@ -329,6 +329,8 @@ async def run_trial(
 
     rec.send_now()  # the cycles' records to the writer now: it writes them during the analysis
     try:
+        # the first contact once, for the figures and for the reaction's
+        t_contact = first_contact_s(*trace.arrays(), CONTACT_THRESHOLD_N)
         result = _analyse(
             cfg,
             spec,
@@ -343,10 +345,11 @@ async def run_trial(
             n_cycles,
             missed,
             event_counts,
+            t_contact,
         )
         if backend.force is not None:
             result.prms = backend.force.stats.as_dict()
-        _add_reaction(result, spec, latch, zero_watch, trace, run)
+        _add_reaction(result, spec, latch, zero_watch, trace, run, t_contact)
     except BaseException as exc:
         # The motors are safe by now; the folder must still end in a final status.
         _finish(run, "failed", f"analysis failed: {type(exc).__name__}: {exc}", None)
@@ -390,13 +393,13 @@ def _add_reaction(
     watch: ZeroCommandWatch,
     trace: ForceTrace,
     run: RunFolder,
+    t_contact_s: float | None,
 ) -> None:
-    """The reaction's figures into the result (and an event into the run folder)."""
+    """The reaction's figures into the result (and an event into the run folder);
+    ``t_contact_s`` is the trace's first contact (:func:`first_contact_s`), s."""
     t, f = trace.arrays()
     cause = latch.cause if spec.reaction == "on-detection" else ("cutoff" if watch.sent_at_s is not None else None)
-    rep = reaction_report(
-        spec.reaction, cause, watch.sent_at_s, first_contact_s(t, f, CONTACT_THRESHOLD_N), t, f, result.peak_force_n
-    )
+    rep = reaction_report(spec.reaction, cause, watch.sent_at_s, t_contact_s, t, f, result.peak_force_n)
     result.reaction, result.reaction_cause = rep.reaction, rep.cause
     result.reaction_delay_s = rep.delay_s
     result.force_at_reaction_n, result.share_of_peak_at_reaction = (
@@ -441,9 +444,11 @@ def _analyse(
     n_cycles: int,
     missed: int,
     event_counts: dict[str, int],
+    t_c: float | None,
 ) -> TrialResult:
     """The trial's figures, each only where the data supports it.
 
+    ``t_c`` is the trace's first contact (:func:`first_contact_s`, None: none), s.
     ``cycle_t``/``link_speed`` hold the complete control cycles only. A figure that a gap in
     the force stream (or a false detection, or missing cycles) leaves unsupported is NaN and
     named in ``flags`` with the reason; a trial whose contact, peak or contact speed was not
@@ -452,7 +457,6 @@ def _analyse(
     t, f = trace.arrays()
     nan = math.nan
     peak = ttp = delay = f_det = share = v_c = m_peak = m_ttp = nan
-    t_c = first_contact_s(t, f, CONTACT_THRESHOLD_N)
     gaps = force_gaps(t, trace.device_times(), trace.seqs(), until_s=float(cycle_t[-1]) if len(cycle_t) else None)
     flags: dict[str, str] = {}
     if t_c is not None:
