@@ -345,6 +345,16 @@ class TrialRecorder:
         estimate (N)."""
         timing = res.timing
         cmd = res.command
+        # The six measured values as names, not as star-unpacked tuples: a plain tuple
+        # display is built in one step, an unpacking one through a list.
+        if sun is None:
+            sun_pos = sun_vel = sun_cur = _NAN
+        else:
+            sun_pos, sun_vel, sun_cur = sun.position_rad, sun.velocity_rad_s, sun.current_a
+        if ring is None:
+            ring_pos = ring_vel = ring_cur = _NAN
+        else:
+            ring_pos, ring_vel, ring_cur = ring.position_rad, ring.velocity_rad_s, ring.current_a
         q = self._q
         q.append(
             (
@@ -361,8 +371,12 @@ class TrialRecorder:
                 timing.deadline_s,
                 timing.returned_s,
                 res.events,
-                *((_NAN, _NAN, _NAN) if sun is None else (sun.position_rad, sun.velocity_rad_s, sun.current_a)),
-                *((_NAN, _NAN, _NAN) if ring is None else (ring.position_rad, ring.velocity_rad_s, ring.current_a)),
+                sun_pos,
+                sun_vel,
+                sun_cur,
+                ring_pos,
+                ring_vel,
+                ring_cur,
                 tau[0],
                 tau[1],
                 link_angle_rad,
