@@ -170,7 +170,7 @@ class _Alarm:
             libc = ctypes.CDLL(None, use_errno=True)
             self._settime = libc.timerfd_settime
             self.fd = int(libc.timerfd_create(time.CLOCK_MONOTONIC, os.O_NONBLOCK | os.O_CLOEXEC))
-        except (OSError, AttributeError):  # no such C function here
+        except (OSError, AttributeError, TypeError):  # no such C library or function here
             self.fd = -1
         self.ok = self.fd >= 0
 
