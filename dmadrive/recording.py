@@ -61,6 +61,7 @@ writer writes its header (as soon as it runs).
 from __future__ import annotations
 
 import csv
+import ctypes
 import logging
 import math
 import multiprocessing
@@ -72,13 +73,14 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
+from multiprocessing.connection import wait as wait_ready
 from pathlib import Path
 from typing import Any
 
 import can
 
 from .recording_spawner import start_writer
-from .recording_wire import CLOSE, CYCLE, EVENT, FORCE, FRAME, encode_batch
+from .recording_wire import CLOSE, CYCLE, EVENT, FORCE, FRAME, BatchEncoder
 
 log = logging.getLogger(__name__)
 
@@ -147,6 +149,54 @@ def _picklable(item: tuple[Any, ...]) -> tuple[Any, ...]:
     return (*item[:3], data)
 
 
+class _Timespec(ctypes.Structure):
+    _fields_ = [("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long)]
+
+
+class _Itimerspec(ctypes.Structure):
+    _fields_ = [("it_interval", _Timespec), ("it_value", _Timespec)]
+
+
+class _Alarm:
+    """A one-shot kernel timer (Linux ``timerfd``, CLOCK_MONOTONIC) as a descriptor to wait
+    on: :meth:`arm` (one system call) sets it to go off ``after_s`` from now, replacing
+    the previous setting, and wakes nobody; the descriptor becomes readable when it goes
+    off. ``ok`` is False where there is none (not Linux, no C library), or once a call
+    failed: the caller then wakes by its own timeout."""
+
+    def __init__(self) -> None:
+        self.fd = -1
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            self._settime = libc.timerfd_settime
+            self.fd = int(libc.timerfd_create(time.CLOCK_MONOTONIC, os.O_NONBLOCK | os.O_CLOEXEC))
+        except (OSError, AttributeError, TypeError):  # no such C library or function here
+            self.fd = -1
+        self.ok = self.fd >= 0
+
+    def arm(self, after_s: float) -> None:
+        """Go off ``after_s`` (> 0) from now, and not before. Either thread may call it (a
+        setting of its own each time: the kernel copies it in)."""
+        if not self.ok:
+            return
+        sec, ns = divmod(max(1, round(after_s * 1e9)), 1_000_000_000)
+        spec = _Itimerspec(_Timespec(0, 0), _Timespec(sec, ns))
+        if self._settime(self.fd, 0, ctypes.byref(spec), None) != 0:
+            self.ok = False  # (closed meanwhile, at the thread's end): the timeouts take over
+
+    def clear(self) -> None:
+        """Take the expiry, so the descriptor is no longer readable."""
+        try:
+            os.read(self.fd, 8)
+        except BlockingIOError:
+            pass
+
+    def close(self) -> None:
+        fd, self.fd, self.ok = self.fd, -1, False
+        if fd >= 0:
+            os.close(fd)
+
+
 class TrialRecorder:
     """Records one trial into its run folder. See the module docstring.
 
@@ -184,7 +234,10 @@ class TrialRecorder:
         self._limit = queue_limit
         self._q: deque[tuple[Any, ...]] = deque()
         self.dropped = 0
-        self.queued = 0
+        # records taken from the queue into batches, and of those (or of the queue) the ones
+        # close() adds that are no trial records (CLOSE, its "recording_queue_full"): see queued
+        self._taken = 0
+        self._not_records = 0
         self.batches = 0
         self.waits = 0  # lockstep: times the cycle waited for a full pipe
         self.error: str | None = None
@@ -194,6 +247,9 @@ class TrialRecorder:
         self._backlog_records = 0
         self._last_send_s = time.monotonic()
         self._send_lock = threading.Lock()  # one sender at a time: the cycle, or the back-channel thread
+        self._encoder = BatchEncoder()  # used under the send lock
+        self._idle_s = flush_period_s / 2  # the back-channel thread sends a batch overdue by this
+        self._alarm = _Alarm()  # set idle_s ahead at each send: goes off only when sending stops
         self._writer_gone = False
         self._closed = False
         self._final: dict[str, Any] | None = None  # the writer's last report
@@ -213,6 +269,8 @@ class TrialRecorder:
         }
         self.writer_pid: int | None = None
         self._started = threading.Event()
+        # set once the writer's last report ("stats") is handled, or when the back channel ends
+        self._reported = threading.Event()
         self._thread = threading.Thread(
             target=self._run, args=(r_fd, back_w, config), name=f"recorder-{folder.name}", daemon=True
         )
@@ -256,10 +314,18 @@ class TrialRecorder:
 
     # ------------------------------------------------------------ producers (cycle thread)
 
+    @property
+    def queued(self) -> int:
+        """Records handed over by the producers so far (sent, dropped or still queued)."""
+        return self._taken + len(self._q) - self._not_records
+
+    # Each producer appends its record to the queue itself (no call to a helper, no counter
+    # per record: ``queued`` is counted from the batches), ten times a cycle; every one of
+    # them then sends when BATCH_RECORDS are queued, as _put does.
+
     def _put(self, item: tuple[Any, ...]) -> None:
         q = self._q
         q.append(item)
-        self.queued += 1
         if len(q) >= BATCH_RECORDS:
             self._try_send()
 
@@ -279,7 +345,18 @@ class TrialRecorder:
         estimate (N)."""
         timing = res.timing
         cmd = res.command
-        self._put(
+        # The six measured values as names, not as star-unpacked tuples: a plain tuple
+        # display is built in one step, an unpacking one through a list.
+        if sun is None:
+            sun_pos = sun_vel = sun_cur = _NAN
+        else:
+            sun_pos, sun_vel, sun_cur = sun.position_rad, sun.velocity_rad_s, sun.current_a
+        if ring is None:
+            ring_pos = ring_vel = ring_cur = _NAN
+        else:
+            ring_pos, ring_vel, ring_cur = ring.position_rad, ring.velocity_rad_s, ring.current_a
+        q = self._q
+        q.append(
             (
                 CYCLE,
                 time.time_ns(),
@@ -294,8 +371,12 @@ class TrialRecorder:
                 timing.deadline_s,
                 timing.returned_s,
                 res.events,
-                *((_NAN, _NAN, _NAN) if sun is None else (sun.position_rad, sun.velocity_rad_s, sun.current_a)),
-                *((_NAN, _NAN, _NAN) if ring is None else (ring.position_rad, ring.velocity_rad_s, ring.current_a)),
+                sun_pos,
+                sun_vel,
+                sun_cur,
+                ring_pos,
+                ring_vel,
+                ring_cur,
                 tau[0],
                 tau[1],
                 link_angle_rad,
@@ -303,16 +384,22 @@ class TrialRecorder:
                 estimate_n,
             )
         )
+        if len(q) >= BATCH_RECORDS:
+            self._try_send()
 
     def force(self, t_s: float, sample: Any) -> None:
         """One PRMS sample (``PrmsSample``) and its time on the cycle's clock, s."""
-        self._put((FORCE, time.time_ns(), t_s, sample.timestamp_us, sample.seq, sample.force_n))
+        q = self._q
+        q.append((FORCE, time.time_ns(), t_s, sample.timestamp_us, sample.seq, sample.force_n))
+        if len(q) >= BATCH_RECORDS:
+            self._try_send()
 
     def tap(self, frame: can.Message, outgoing: bool) -> None:
         """A frame on the wire (for :meth:`CanLink.add_tap`). Its fields are copied now: the
         sender may reuse the message object. The host's own frame (its COMMAND) ends its
         cycle's work: the moment to send a batch that is due."""
-        self._put(
+        q = self._q
+        q.append(
             (
                 FRAME,
                 time.time_ns(),
@@ -329,12 +416,20 @@ class TrialRecorder:
                 bytes(frame.data),
             )
         )
-        if outgoing and time.monotonic() - self._last_send_s >= BATCH_PERIOD_S:
+        # One send for both reasons (a full queue, a batch due): a second right after the
+        # first would find the queue empty and the batch no longer due.
+        if len(q) >= BATCH_RECORDS or (outgoing and time.monotonic() - self._last_send_s >= BATCH_PERIOD_S):
             self._try_send()
 
     def event(self, kind: str, data: dict[str, Any]) -> None:
         """A trial event (``kind``, and its fields; ``t_s`` on the cycle's clock if known)."""
         self._put((EVENT, time.time_ns(), kind, dict(data)))
+
+    def send_now(self) -> None:
+        """Send what is queued now, without waiting for the next COMMAND (after a trial's last
+        cycle none comes): the writer formats it while the trial analyses its data, and
+        :meth:`close` then waits only for what comes after."""
+        self._try_send()
 
     # ------------------------------------------------------------ sending
 
@@ -353,11 +448,13 @@ class TrialRecorder:
         holds the send lock). ``wait_s`` > 0: wait that long at most for the backlog to be
         all in the pipe (lockstep, close). ``final``: the last batch, never dropped."""
         self._last_send_s = time.monotonic()
+        self._alarm.arm(self._idle_s)
         q = self._q
         n = len(q)
         if n:
             popleft = q.popleft
             batch = [popleft() for _ in range(n)]
+            self._taken += n
             if self._writer_gone:
                 self.dropped += n - final  # (CLOSE is no record)
                 return
@@ -365,10 +462,10 @@ class TrialRecorder:
                 self.dropped += n  # the pipe is full and so is the backlog: drop, never wait
                 return
             try:
-                frame = encode_batch(batch)
+                frame = self._encoder.encode(batch)
             except Exception:  # an event field that does not pickle: as its text, like the writer's str()
                 try:
-                    frame = encode_batch([_picklable(item) for item in batch])
+                    frame = self._encoder.encode([_picklable(item) for item in batch])
                 except Exception as exc:
                     self.dropped += n - final
                     self.error = self.error or f"records that do not pickle: {type(exc).__name__}: {exc}"
@@ -437,7 +534,16 @@ class TrialRecorder:
 
     def _run(self, data_fd: int, back_w: Any, config: dict[str, Any]) -> None:
         """Start the writer (off the trial's path), then read its reports; between them, send
-        a batch that is due when the cycle has not (a stalled or finished cycle)."""
+        a batch that is due when the cycle has not (a stalled or finished cycle). The back
+        channel is this thread's: it closes it when it ends."""
+        try:
+            self._serve(data_fd, back_w, config)
+        finally:
+            self._reported.set()
+            self._back.close()
+            self._alarm.close()
+
+    def _serve(self, data_fd: int, back_w: Any, config: dict[str, Any]) -> None:
         try:
             self.writer_pid = start_writer(data_fd, back_w.fileno(), config)
         except Exception as exc:
@@ -448,20 +554,38 @@ class TrialRecorder:
             os.close(data_fd)  # the writer has its own copies now (or never will): EOF is its end
             back_w.close()
             self._started.set()
-        back = self._back
+        back, alarm = self._back, self._alarm
         # The backstop only for a cycle that has stopped sending (a stall, the end of a trial):
         # a thread that sent while the cycle runs would take its interpreter lock from it.
-        idle_s = self.flush_period_s / 2
+        # Even a look at the clock takes that lock, and on a busy machine each wake-up costs
+        # the cycle a context switch or two (the GIL's hand-over) and often its core for a
+        # while. So the thread sleeps on the alarm, which each send sets idle_s ahead: a
+        # running cycle (a send every BATCH_PERIOD_S) never lets it go off, a batch left
+        # behind is sent idle_s after the last send. Without a working alarm (and as a net
+        # under it) the thread wakes by itself: until the queue could be overdue, 2 idle_s
+        # after the last send (the bound of a wake-up every idle_s), at least idle_s apart.
+        idle_s = self._idle_s
+        alarm.arm(idle_s)
         try:
             while True:
-                if back.poll(idle_s):
+                timeout = max(idle_s, self._last_send_s + 2.0 * idle_s - time.monotonic())
+                ready = wait_ready([back, alarm.fd] if alarm.ok else [back], 10.0 * timeout if alarm.ok else timeout)
+                if back in ready:
                     try:
                         message = pickle.loads(back.recv_bytes())
                     except (EOFError, OSError):
                         break
                     self._on_report(message)
-                elif self._q and time.monotonic() - self._last_send_s >= idle_s and not self._closed:
-                    self._try_send()
+                    continue
+                if alarm.fd in ready:
+                    alarm.clear()
+                if self._closed:
+                    continue
+                overdue_in = self._last_send_s + idle_s - time.monotonic()
+                if overdue_in <= 0.0 and self._q:
+                    self._try_send()  # (sets the alarm again)
+                else:  # the cycle sent meanwhile (not due yet), or nothing is queued: look again then
+                    alarm.arm(overdue_in if overdue_in > 0.0 else idle_s)
         finally:
             if self._final is None and not self._closed:
                 with self._send_lock:
@@ -481,10 +605,12 @@ class TrialRecorder:
             self.error = self.error or message[1]
             log.error("recording into %s failed: %s", self.folder, message[1])
         elif what == "stats":
-            self._final = dict(message[1])
-            self._writer_cpu_s = float(self._final.pop("writer_cpu_s", 0.0) or 0.0)
-            if self._final.get("error") and self.error is None:
-                self.error = self._final["error"]
+            final = dict(message[1])
+            self._writer_cpu_s = float(final.pop("writer_cpu_s", 0.0) or 0.0)
+            if final.get("error") and self.error is None:
+                self.error = final["error"]
+            self._final = final
+            self._reported.set()  # the writer's last word: every file is closed, it only exits now
 
     # ------------------------------------------------------------ closing
 
@@ -509,13 +635,17 @@ class TrialRecorder:
         with self._send_lock:
             if self.dropped and not self._writer_gone:
                 self._q.append((EVENT, time.time_ns(), "recording_queue_full", {"dropped": self.dropped}))
+                self._not_records += 1
             self._q.append((CLOSE,))
+            self._not_records += 1
             if self._w_fd >= 0:
                 self._send(max(1e-3, deadline - time.monotonic()), final=True)
         self._end_input()
-        # the back channel ends when the writer process does (after its report)
-        self._thread.join(max(0.0, deadline - time.monotonic()))
-        if self._thread.is_alive() and self.writer_pid is not None:
+        # The writer's last report comes once it has written and closed every file; its
+        # process then only exits (and the back channel ends with it, a few ms later, while
+        # the kernel frees its memory): nothing to wait for, the folder is complete.
+        self._reported.wait(max(0.0, deadline - time.monotonic()))
+        if not self._reported.is_set() and self.writer_pid is not None:
             try:
                 os.kill(self.writer_pid, signal.SIGKILL)
             except OSError:  # gone meanwhile
@@ -530,7 +660,6 @@ class TrialRecorder:
             self.error = "the recording writer process ended without its report"
         if self.dropped:  # data loss is said, not only counted in status.json
             log.warning("%s: the recording dropped %d of %d records", self.folder, self.dropped, self.queued)
-        self._back.close()
         return self.stats()
 
     def stats(self) -> dict[str, Any]:

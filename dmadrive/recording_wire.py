@@ -37,11 +37,12 @@ record over: the MCAP ``publish_time``.
 
 from __future__ import annotations
 
+import io
 import pickle
 import struct
 from typing import Any
 
-__all__ = ["CLOSE", "CYCLE", "EVENT", "FORCE", "FRAME", "HEADER", "encode_batch"]
+__all__ = ["CLOSE", "CYCLE", "EVENT", "FORCE", "FRAME", "HEADER", "BatchEncoder", "encode_batch"]
 
 CYCLE, FORCE, FRAME, EVENT, CLOSE = range(5)
 
@@ -49,7 +50,42 @@ CYCLE, FORCE, FRAME, EVENT, CLOSE = range(5)
 HEADER = struct.Struct("!i")
 
 
+class BatchEncoder:
+    """Frames batches of records: a 4-byte length prefix, then the pickled list of records.
+
+    Pickled without the memo (``Pickler.fast``): a batch is hundreds of small tuples,
+    floats and ints, each of which the memo would otherwise enter in a dict and mark with
+    a PUT, a good part of the pickling's time. What the writer unpickles is equal record
+    for record: nothing in a batch needs its identity kept (an object met twice is written
+    twice). One pickler and buffer serve every batch (a batch at a time: the recorder's
+    send lock), so a small batch does not pay for setting them up; each ``dump`` is a whole
+    pickle of its own. A batch that holds a reference cycle (some event's field), which
+    fast mode cannot write, is pickled the ordinary way."""
+
+    def __init__(self) -> None:
+        self._buf = io.BytesIO()
+        self._new_pickler()
+
+    def _new_pickler(self) -> None:
+        self._pickler = pickle.Pickler(self._buf, protocol=pickle.HIGHEST_PROTOCOL)
+        self._pickler.fast = True
+
+    def encode(self, records: list[tuple[Any, ...]]) -> bytes:
+        """One frame for ``records``."""
+        buf = self._buf
+        buf.seek(0)
+        buf.truncate()
+        try:
+            self._pickler.dump(records)
+        except Exception:  # a reference cycle ("fast mode: can't pickle cyclic objects"), or worse
+            self._new_pickler()  # never one left in the middle of a failed dump
+            return encode_batch(records)  # the ordinary pickle, or its error for the caller
+        payload = buf.getvalue()
+        return HEADER.pack(len(payload)) + payload
+
+
 def encode_batch(records: list[tuple[Any, ...]]) -> bytes:
-    """One frame: the length prefix and the pickled list of records."""
+    """One frame: the length prefix and the pickled list of records (the ordinary pickle,
+    with its memo: any records, reference cycles included)."""
     payload = pickle.dumps(records, protocol=pickle.HIGHEST_PROTOCOL)
     return HEADER.pack(len(payload)) + payload

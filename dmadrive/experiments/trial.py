@@ -28,7 +28,7 @@ import numpy as np
 from .. import stop_signals
 from ..backend import Backend, open_backend
 from ..config import Config, Reaction, config_to_dict
-from ..control import Controller, MotorMeasurement, SoftLimits, cycle_data_complete, mode_gamma
+from ..control import Controller, SoftLimits, cycle_data_complete, mode_gamma
 from ..envelope import plan_envelope
 from ..model.params import Mode
 from ..observer import CollisionObserver, detection_report
@@ -133,15 +133,6 @@ class TrialResult:
         return asdict(self)
 
 
-def _meas(fb: Any) -> MotorMeasurement | None:
-    """A feedback as the controller's measurement; None when it is missing (the cycle
-    reports that as an event). Never the previous cycle's value: the controller commands
-    zero torque for a cycle without fresh data, and the observer skips it."""
-    if fb is None:
-        return None
-    return MotorMeasurement(fb.position_rad, fb.velocity_rad_s, fb.current_a)
-
-
 def _force_taker(backend: Backend, trace: ForceTrace, rec: TrialRecorder) -> Callable[[list[PrmsSample]], None]:
     """What to do with each chunk of force samples: into the trace and the record."""
     to_trial_s, append, record = backend.force_time_s, trace.append, rec.force
@@ -233,7 +224,7 @@ async def run_trial(
             async with backend.actuator() as act:
                 res = act.last
                 for _ in range(50):  # a real-time start may lose the first feedbacks
-                    if cycle_data_complete(res.timing.sync_s, _meas(res.sun), _meas(res.ring)):
+                    if cycle_data_complete(res.timing.sync_s, res.sun, res.ring):
                         break
                     res = await act.cycle(0.0, 0.0)
                 else:
@@ -250,7 +241,11 @@ async def run_trial(
                 tau = (0.0, 0.0)
                 missing_sun = missing_ring = 0  # cycles in a row without the controller's FEEDBACK
                 while True:
-                    sun, ring = _meas(res.sun), _meas(res.ring)
+                    # This cycle's feedbacks are the measurements (a MotorFeedback has the
+                    # three fields the control reads), None where one is missing (the cycle
+                    # reports that as an event). Never the previous cycle's: the controller
+                    # commands zero torque for a cycle without fresh data, the observer skips it.
+                    sun, ring = res.sun, res.ring
                     t = res.timing.sync_s
                     complete = cycle_data_complete(t, sun, ring)
                     # The trial's own clock goes on through a lost SYNC (NaN time), so the
@@ -264,7 +259,8 @@ async def run_trial(
                     prev_cycle = res.cycle
                     tau = controller.update(t, sun, ring)  # (0, 0) for an incomplete cycle
                     # On-detection: zero torque from the cycle the observer first crossed its band.
-                    if latch.update(t_clock, observer.detected, controller.t_contact_s):
+                    # (With the cut-off the latch never fires: the controller cuts by itself.)
+                    if on_detection and latch.update(t_clock, observer.detected, controller.t_contact_s):
                         tau = (0.0, 0.0)
                     n_cycles += 1
                     theta, omega = controller.link_angle_rad, controller.link_speed_rad_s
@@ -331,7 +327,10 @@ async def run_trial(
         if remove_tap is not None:
             remove_tap()
 
+    rec.send_now()  # the cycles' records to the writer now: it writes them during the analysis
     try:
+        # the first contact once, for the figures and for the reaction's
+        t_contact = first_contact_s(*trace.arrays(), CONTACT_THRESHOLD_N)
         result = _analyse(
             cfg,
             spec,
@@ -346,10 +345,11 @@ async def run_trial(
             n_cycles,
             missed,
             event_counts,
+            t_contact,
         )
         if backend.force is not None:
             result.prms = backend.force.stats.as_dict()
-        _add_reaction(result, spec, latch, zero_watch, trace, run)
+        _add_reaction(result, spec, latch, zero_watch, trace, run, t_contact)
     except BaseException as exc:
         # The motors are safe by now; the folder must still end in a final status.
         _finish(run, "failed", f"analysis failed: {type(exc).__name__}: {exc}", None)
@@ -393,13 +393,13 @@ def _add_reaction(
     watch: ZeroCommandWatch,
     trace: ForceTrace,
     run: RunFolder,
+    t_contact_s: float | None,
 ) -> None:
-    """The reaction's figures into the result (and an event into the run folder)."""
+    """The reaction's figures into the result (and an event into the run folder);
+    ``t_contact_s`` is the trace's first contact (:func:`first_contact_s`), s."""
     t, f = trace.arrays()
     cause = latch.cause if spec.reaction == "on-detection" else ("cutoff" if watch.sent_at_s is not None else None)
-    rep = reaction_report(
-        spec.reaction, cause, watch.sent_at_s, first_contact_s(t, f, CONTACT_THRESHOLD_N), t, f, result.peak_force_n
-    )
+    rep = reaction_report(spec.reaction, cause, watch.sent_at_s, t_contact_s, t, f, result.peak_force_n)
     result.reaction, result.reaction_cause = rep.reaction, rep.cause
     result.reaction_delay_s = rep.delay_s
     result.force_at_reaction_n, result.share_of_peak_at_reaction = (
@@ -444,9 +444,11 @@ def _analyse(
     n_cycles: int,
     missed: int,
     event_counts: dict[str, int],
+    t_c: float | None,
 ) -> TrialResult:
     """The trial's figures, each only where the data supports it.
 
+    ``t_c`` is the trace's first contact (:func:`first_contact_s`, None: none), s.
     ``cycle_t``/``link_speed`` hold the complete control cycles only. A figure that a gap in
     the force stream (or a false detection, or missing cycles) leaves unsupported is NaN and
     named in ``flags`` with the reason; a trial whose contact, peak or contact speed was not
@@ -455,7 +457,6 @@ def _analyse(
     t, f = trace.arrays()
     nan = math.nan
     peak = ttp = delay = f_det = share = v_c = m_peak = m_ttp = nan
-    t_c = first_contact_s(t, f, CONTACT_THRESHOLD_N)
     gaps = force_gaps(t, trace.device_times(), trace.seqs(), until_s=float(cycle_t[-1]) if len(cycle_t) else None)
     flags: dict[str, str] = {}
     if t_c is not None:
