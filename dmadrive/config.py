@@ -482,8 +482,3 @@ def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 def config_to_dict(cfg: Config) -> dict[str, Any]:
     """JSON-ready dict of the resolved configuration."""
     return cfg.model_dump(mode="json")
-
-
-def tip_speed_to_link_speed(cfg: Config, speed_m_s: float) -> float:
-    """Link angular speed (rad/s) for a tip speed (m/s)."""
-    return speed_m_s / cfg.bench.link_length_m

@@ -46,7 +46,6 @@ __all__ = [
     "SoftLimits",
     "TorqueAllocator",
     "TorqueCutoff",
-    "clamp_or_zero",
     "cycle_data_complete",
     "friction_torque_nm",
     "gains_for_period",
@@ -55,7 +54,6 @@ __all__ = [
     "loaded_output_inertia_kgm2",
     "mode_gamma",
     "parse_mode",
-    "smooth_sign",
     "torque_limit_nm",
 ]
 
@@ -94,17 +92,6 @@ class Measurement(Protocol):
     def current_a(self) -> float: ...
 
 
-def clamp_or_zero(value: float, limit: float) -> float:
-    """``value`` clamped to [-limit, limit]; 0.0 when it is not a finite number.
-
-    ``min(L, max(-L, nan))`` is −L: a NaN from upstream would command a full reverse torque.
-    A value that is not a number says nothing about which way to push, so it gets none.
-    """
-    if value * 0.0 != 0.0:  # NaN or ±inf (cheaper than a math.isfinite call in the cycle)
-        return 0.0
-    return min(limit, max(-limit, value))
-
-
 def cycle_data_complete(t_s: float, sun_meas: Measurement | None, ring_meas: Measurement | None) -> bool:
     """True when a cycle has everything the control needs: both measurements, and all
     seven numbers (the time and each motor's position, velocity, current) finite."""
@@ -121,11 +108,6 @@ def cycle_data_complete(t_s: float, sun_meas: Measurement | None, ring_meas: Mea
         + ring_meas.velocity_rad_s
         + ring_meas.current_a
     ) * 0.0 == 0.0
-
-
-def smooth_sign(v: float, eps: float = SIGN_SMOOTHING_RAD_S) -> float:
-    """tanh(v / eps): a sign function smoothed over ±eps (same unit as v)."""
-    return math.tanh(v / eps)
 
 
 def friction_torque_nm(
@@ -497,7 +479,6 @@ class Controller:
         self._start_angle_rad = b.start_angle_rad  # per cycle: no config reads
         self.link_angle_rad = b.start_angle_rad
         self.link_speed_rad_s = 0.0
-        self.internal_rad = 0.0
         self.tau_sun_nm = self.tau_ring_nm = 0.0
 
     @property
@@ -558,7 +539,6 @@ class Controller:
         if self.mode is Mode.DMA:
             phi = r_r * dr - g * (theta_l - self._start_angle_rad)
             phi_dot = r_r * ring_meas.velocity_rad_s - g * theta_l_dot
-            self.internal_rad = phi
             internal_accel = -kp * phi - kd * phi_dot
         tau = self.allocator.allocate(link_accel, internal_accel, speed_ff, theta_l)
         self.tau_sun_nm, self.tau_ring_nm = tau

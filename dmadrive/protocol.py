@@ -226,13 +226,6 @@ class _Field:
             raw -= self.mask + 1
         return raw * self.scale + self.offset
 
-    def in_range(self, value: float) -> bool:
-        try:
-            raw = round((value - self.offset) / self.scale)
-        except (ValueError, OverflowError, TypeError):
-            return False
-        return self.wraps or self.raw_min <= raw <= self.raw_max
-
     @property
     def period(self) -> float:
         """Span of the raw range in physical units (the wrap period of a wrapping signal)."""

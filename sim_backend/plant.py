@@ -192,7 +192,7 @@ class DmaPlant:
                     rest = force_sample_times_s[len(first) :]
             shaft = self._dyn.shaft_state()
             q = self._q
-            if q > 0.0:  # _quantise, inline: every period
+            if q > 0.0:  # the encoder reads the nearest count
                 self._window_start = (_round(shaft[0] / q) * q, _round(shaft[1] / q) * q)
             else:
                 self._window_start = (shaft[0], shaft[1])
@@ -225,10 +225,6 @@ class DmaPlant:
         cog = (self._mean_cog_s(a0, a0 + w0 * dt_s), self._mean_cog_r(b0, b0 + v0 * dt_s))
         return dyn.step(dt_s, tau_s, tau_r, sample_times_s=samples, shaft_torques_nm=cog)
 
-    def _quantise(self, angle_rad: float) -> float:
-        """The encoder's reading of ``angle_rad`` (nearest count)."""
-        return _round(angle_rad / self._q) * self._q if self._q > 0.0 else angle_rad
-
     def _draw_noise(self) -> None:
         if self._ni + 2 > len(self._noise):
             # a block as Python floats (the same values): two are read every period
@@ -247,7 +243,7 @@ class DmaPlant:
         angle, speed, torque = self._dyn.motor_state(i)
         q = self._q
         if q > 0.0:
-            angle = _round(angle / q) * q  # _quantise, inline: twice every period
+            angle = _round(angle / q) * q  # the encoder reads the nearest count
         if self._window_s > 0.0:
             # The drive's estimate; at rest before the first period.
             start = self._window_start

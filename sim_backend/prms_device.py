@@ -248,11 +248,6 @@ class PrmsFrameSource:
         self._force_n = 0.0
 
     @property
-    def next_index(self) -> int:
-        """Index of the next sample to be taken."""
-        return self.frames_made
-
-    @property
     def next_time_s(self) -> float:
         """Device time of the next sample, s."""
         return self.frames_made / self.rate_hz

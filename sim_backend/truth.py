@@ -121,10 +121,6 @@ class BenchTruth:
     def cogs(self) -> bool:
         return self.sun.cogging_nm > 0.0 or self.ring.cogging_nm > 0.0
 
-    def cogging_torques_nm(self, sun_angle_rad: float, ring_angle_rad: float) -> tuple[float, float]:
-        """(τ_cog,S, τ_cog,R) at the motor angles, N·m."""
-        return self.sun.cogging_torque_nm(sun_angle_rad), self.ring.cogging_torque_nm(ring_angle_rad)
-
     def as_dict(self) -> dict[str, dict[str, float]]:
         """For the bench's own records (never sent to the host)."""
         from dataclasses import asdict

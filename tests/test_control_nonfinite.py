@@ -15,7 +15,6 @@ from dmadrive.control import (
     Controller,
     MotorMeasurement,
     TorqueAllocator,
-    clamp_or_zero,
     cycle_data_complete,
 )
 
@@ -152,14 +151,6 @@ def test_property_allocator_output_is_finite_and_within_the_limits(values: list[
     tau_s, tau_r = alloc.allocate(*values)
     assert math.isfinite(tau_s) and math.isfinite(tau_r)
     assert abs(tau_s) <= alloc.limit_sun_nm and abs(tau_r) <= alloc.limit_ring_nm
-
-
-def test_clamp_or_zero() -> None:
-    assert clamp_or_zero(math.nan, 0.2) == 0.0
-    assert clamp_or_zero(math.inf, 0.2) == 0.0
-    assert clamp_or_zero(-math.inf, 0.2) == 0.0
-    assert clamp_or_zero(-5.0, 0.2) == -0.2
-    assert clamp_or_zero(0.1, 0.2) == 0.1
 
 
 def test_cycle_data_complete() -> None:
