@@ -72,6 +72,11 @@ class MotorAxis(Protocol):
         ...
 
 
+#: the largest per-trial speed envelope the wire can carry (the DBC's), rad/s: the firmware's
+#: default, which leaves the envelope off until the host writes the trial's own
+_TRIAL_SPEED_WIRE_MAX_RAD_S = proto.param_range(Param.TRIAL_SPEED_LIMIT_RAD_S)[1]
+
+
 @dataclass
 class ControllerParams:
     """The firmware's parameters (PARAM_SET / PARAM_GET); ranges from the DBC."""
@@ -84,7 +89,7 @@ class ControllerParams:
     #: the torque lease: SYNCs a COMMAND's torque holds for, below watchdog_cycles
     hold_cycles: int = 2
     #: per-trial speed envelope, rad/s; the default (the wire maximum) is off until the host writes it
-    trial_speed_limit_rad_s: float = 1300.0
+    trial_speed_limit_rad_s: float = _TRIAL_SPEED_WIRE_MAX_RAD_S
     #: time from power-on to IDLE, s (not a wire parameter)
     boot_time_s: float = 0.05
     #: build option, not a wire parameter: False = protocol-1 behaviour (no lease, no speed
@@ -524,10 +529,15 @@ class SimController:
             and self._unwrapped is not None
             and self._unwrapped >= self._arm_at
         ):
-            self._cut = True
-            self.stats.cutoffs += 1
-            self.last_cutoff_cycle = cycle
-            self._apply_current(0.0)
+            self._cut_off(cycle)
+
+    def _cut_off(self, cycle: int | None) -> None:
+        """The armed cut-off takes effect now, at the SYNC counter ``cycle``: zero current,
+        and every later COMMAND applied as zero until a new ARM."""
+        self._cut = True
+        self.stats.cutoffs += 1
+        self.last_cutoff_cycle = cycle
+        self._apply_current(0.0)
 
     def _on_arm(self, msg: proto.Arm) -> can.Message:
         self.stats.arms += 1
@@ -546,10 +556,7 @@ class SimController:
             # a re-arm replaces the previous arm, a cut-off already due applies at once
             self._cut = False
             if self.params.envelope and self._unwrapped >= self._arm_at:
-                self._cut = True
-                self.stats.cutoffs += 1
-                self.last_cutoff_cycle = self._cycle
-                self._apply_current(0.0)
+                self._cut_off(self._cycle)
         armed = self._arm_at is not None
         return proto.encode(proto.ArmReply(self.node_id, self._arm_ref, self._arm_after, True, armed))
 
