@@ -57,6 +57,7 @@ from .actuator import Actuator, CycleResult
 from .canbus import CanLink
 from .config import Config
 from .errors import UserError
+from .quantiles import percentile
 from .rt import fifo_scheduling, gc_paused
 
 __all__ = [
@@ -150,14 +151,6 @@ class LoopRun:
     cpu_per_cycle_s: list[float] = field(default_factory=list)
     bench_scheduling: str = ""
     tx_overflows: dict[str, int] = field(default_factory=dict)
-
-
-def percentile(values: Sequence[float], q: float) -> float:
-    """The ``q``-quantile (0..1) by nearest rank; NaN for no values."""
-    if not values:
-        return math.nan
-    s = sorted(values)
-    return s[min(len(s) - 1, max(0, math.ceil(q * len(s)) - 1))]
 
 
 # --------------------------------------------------------------------------- the loop

@@ -26,24 +26,15 @@ the GIL should the server run in another thread than the bench).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
+
+from dmadrive.quantiles import percentile
 
 __all__ = ["HISTOGRAM_BINS", "LatencyProbe", "LatencySummary", "percentile"]
 
 #: 0.1 ms bins of the histogram below its open last bin (so 0 .. 3 ms, then >= 3 ms)
 HISTOGRAM_BINS = 30
-
-
-def percentile(sorted_values: Sequence[float], q: float) -> float:
-    """The ``q`` quantile (0..1) of ascending ``sorted_values`` by the nearest-rank rule;
-    NaN for none. Nearest rank, not interpolation: the p99 of 10 000 cycles is a latency
-    that some cycle really had."""
-    if not sorted_values:
-        return math.nan
-    rank = max(1, math.ceil(q * len(sorted_values)))
-    return sorted_values[min(rank, len(sorted_values)) - 1]
 
 
 @dataclass(frozen=True, slots=True)

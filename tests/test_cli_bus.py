@@ -138,6 +138,15 @@ def test_echo_baseline_answers_on_either_kind_of_bus(bench: str) -> None:
     assert all(0 < r < 0.5 for r in rtts)
 
 
+def test_percentile_is_one_definition() -> None:
+    """The timing harness and the served bench's latency probe rank by the same rule."""
+    from dmadrive import quantiles
+    from sim_backend import serve_latency
+
+    assert percentile is quantiles.percentile is serve_latency.percentile
+    assert percentile([3.0, 1.0, 2.0], 0.5) == 2.0  # any order
+
+
 def test_percentile_is_nearest_rank() -> None:
     values = [float(v) for v in range(1, 101)]
     assert percentile(values, 0.5) == 50.0
