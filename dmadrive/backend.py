@@ -349,6 +349,11 @@ def _calibration(cfg: Config) -> Calibration:
     return Calibration.from_config(cfg.prms)
 
 
+#: the simulated bench's modules a lockstep trial imports: what a worker process may import
+#: ahead of its first trial (the campaign's fork server), named here with the bench's other door
+SIM_PRELOAD_MODULES: tuple[str, ...] = ("sim_backend.bench",)
+
+
 def open_backend(cfg: Config, kind: str | None = None, *, mode: Mode | str | None = None) -> Backend:
     """The backend ``kind`` ("sim" or "hardware"; default ``[backend] kind``)."""
     kind = kind or cfg.backend.kind

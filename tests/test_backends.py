@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
+import re
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -164,6 +165,7 @@ def test_the_driver_reaches_the_simulated_bench_only_through_the_backend_selecto
 
     root = Path(__file__).resolve().parent.parent / "dmadrive"
     allowed = {root / "backend.py", root / "cli" / "sim.py"}  # `sim serve` is the bench itself
+    module_name = re.compile(r"sim_backend(\.\w+)*")
     offenders = []
     for path in root.rglob("*.py"):
         if path in allowed:
@@ -174,6 +176,9 @@ def test_the_driver_reaches_the_simulated_bench_only_through_the_backend_selecto
                 names = [a.name for a in node.names]
             elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
                 names = [node.module]
+            # a module named in a string is an import too (a fork server's preload list)
+            if isinstance(node, ast.Constant) and isinstance(node.value, str) and module_name.fullmatch(node.value):
+                names = [node.value]
             if any(n == "sim_backend" or n.startswith("sim_backend.") for n in names):
                 offenders.append(f"{path.relative_to(root.parent)}:{node.lineno}")
     assert offenders == []

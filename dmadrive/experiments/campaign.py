@@ -28,6 +28,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from .. import rt
+from ..backend import SIM_PRELOAD_MODULES
 from ..config import Config, Reaction, config_to_dict
 from ..errors import UserError
 from ..model.params import Mode
@@ -134,7 +135,7 @@ async def run_campaign(
 
 
 #: what a worker needs, imported once by the fork server instead of once per worker (~1 s of CPU each)
-_PRELOAD = ["dmadrive.experiments.trial", "dmadrive.backend", "sim_backend.bench"]
+_PRELOAD = ["dmadrive.experiments.trial", "dmadrive.backend", *SIM_PRELOAD_MODULES]
 
 
 def _worker_context() -> multiprocessing.context.BaseContext:
