@@ -35,6 +35,7 @@ from typing import NamedTuple, Protocol
 from .config import Config
 from .errors import UserError
 from .model.inertia import gamma_opt, mass_matrix, output_inertia_kgm2, reflected_inertia_kgm2
+from .model.padding import series
 from .model.params import STANDARD_GRAVITY_M_S2, Mode
 
 __all__ = [
@@ -623,7 +624,7 @@ class SoftLimits:
         v_env_m_s = speed_factor * trajectory.speed_m_s + speed_margin_m_s
         j_ref = reflected_inertia_kgm2(cfg.actuator.params(), parse_mode(mode))
         m_r_kg = (loaded_output_inertia_kgm2(cfg) + j_ref) / length**2
-        k_eff = tg.k_d_n_per_m * tg.k_h_n_per_m / (tg.k_d_n_per_m + tg.k_h_n_per_m)
+        k_eff = series(tg.k_d_n_per_m, tg.k_h_n_per_m)  # the contact layer in series with k_h
         compression_m = compression_factor * v_env_m_s * math.sqrt(m_r_kg / k_eff) + compression_margin_m
         plan_max_rad = trajectory.contact_angle_rad + compression_m / length
         plan_min_rad = trajectory.start_angle_rad - start_margin_m / length

@@ -42,6 +42,7 @@ import numpy as np
 from scipy.linalg import matrix_balance
 
 from .inertia import gamma_opt, mass_matrix, output_inertia_kgm2, reflected_inertia_kgm2
+from .padding import series
 from .params import ActuatorParams, LinkParams, Mode, TargetParams
 
 # Layout of the augmented vector w = [x; u].
@@ -1222,7 +1223,7 @@ def simulate_passive_collision(
     l = link.length_m
     m_r = link.payload_kg + (link.inertia_kgm2 + reflected_inertia_kgm2(act, mode)) / l**2
     if duration_s is None:
-        k_eff = target.k_d * target.k_h / (target.k_d + target.k_h)
+        k_eff = series(target.k_d, target.k_h)
         duration_s = 2.0 * math.pi * math.sqrt((m_r + target.m_h) / k_eff)
     if not (duration_s > 0.0 and math.isfinite(duration_s)):
         raise ValueError(f"duration_s must be > 0, got {duration_s}")
