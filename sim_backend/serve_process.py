@@ -2,9 +2,10 @@
 
 One place that knows how to start the server on free ports, read its ready line and stop
 it: the tests of the served path and ``scripts/benchmarks/sim_serve_latency.py`` use it.
-The server's stdout goes to a file: its first line says where it listens (JSON, with
-``--json``), and after each host a ``{"session": N, "latency": {...}}`` line follows
-(``sim_backend/serve_latency.py``), which :meth:`ServeProcess.sessions` reads back.
+The server's stdout and stderr go to files (never a pipe nobody reads): stdout's first
+line says where it listens (JSON, with ``--json``), and after each host a
+``{"session": N, "latency": {...}}`` line follows (``sim_backend/serve_latency.py``),
+which :meth:`ServeProcess.sessions` reads back.
 """
 
 from __future__ import annotations
@@ -49,19 +50,23 @@ class ServeProcess:
         ready_timeout_s: float = 60.0,
     ) -> None:
         self.out_path = out_path
-        with open(out_path, "w") as out:
+        # stderr to a file beside stdout, not a pipe: nobody reads a pipe while the server
+        # runs, and a server that logs more than a pipe holds (64 KiB) would block in its
+        # next write, its bench thread with it.
+        self.err_path = out_path.with_name(out_path.name + ".stderr")
+        with open(out_path, "w") as out, open(self.err_path, "w") as err:
             self.proc = subprocess.Popen(
                 serve_command(period_ms=period_ms, mode=mode, config=config),
                 stdout=out,
-                stderr=subprocess.PIPE,
+                stderr=err,
                 text=True,
             )
         deadline = time.monotonic() + ready_timeout_s
         while not out_path.read_text().endswith("\n"):
             if self.proc.poll() is not None or time.monotonic() > deadline:
                 self.proc.kill()
-                err = self.proc.stderr.read() if self.proc.stderr else ""
-                raise RuntimeError(f"sim serve did not start: {err.strip() or 'no output'}")
+                self.proc.wait()
+                raise RuntimeError(f"sim serve did not start: {self.stderr().strip() or 'no output'}")
             time.sleep(0.05)
         self.info: dict[str, Any] = json.loads(out_path.read_text().splitlines()[0])
 
@@ -88,8 +93,11 @@ class ServeProcess:
         return self.proc.returncode
 
     def stderr(self) -> str:
-        """What the server wrote to stderr (once it has ended)."""
-        return self.proc.stderr.read() if self.proc.stderr and self.proc.poll() is not None else ""
+        """What the server has written to stderr so far (all of it once it has ended)."""
+        try:
+            return self.err_path.read_text(errors="replace")
+        except FileNotFoundError:
+            return ""
 
     def __enter__(self) -> ServeProcess:
         return self
