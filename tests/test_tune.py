@@ -133,3 +133,54 @@ def _column(path: Path, name: str) -> list[str]:
 
     with open(path, newline="") as fh:
         return [row[name] for row in csv.DictReader(fh)]
+
+
+def _with_cycles(run, t_s, sun, ring, tau, cycle):  # a copy of a FreeRun with other cycles
+    from dataclasses import replace
+
+    return replace(run, t_s=t_s, sun=sun, ring=ring, tau=tau, cycle=cycle)
+
+
+def test_a_lost_or_skipped_cycle_is_a_gap_to_the_replay_as_to_a_trial(sda_sun_1ms: list) -> None:
+    """A cycle with a missing FEEDBACK (NaN in cycles.csv) or a skipped counter is a gap to the
+    observer, as in a trial: the band stays what the clean run shows, not inf (every candidate
+    refused) nor a momentum step read as a force."""
+    import math
+
+    from dmadrive.control import MotorMeasurement
+
+    cfg = load_config(None)
+    (run,) = sda_sun_1ms
+    tc = pick_observer(cfg, sda_sun_1ms).time_constant_cycles
+    clean = free_motion_band_n(cfg, run, tc)
+    assert run.cycle and len(run.cycle) == len(run.t_s)
+    # the middle of the cruise, where the observer has settled
+    k = max(i for i, t in enumerate(run.t_s) if t <= run.window_end_s) - 80
+    nan = MotorMeasurement(math.nan, math.nan, math.nan)
+    lost = _with_cycles(run, run.t_s, [*run.sun[:k], nan, *run.sun[k + 1 :]], run.ring, run.tau, run.cycle)
+    assert lost.incomplete_in_window()[0] == 1
+    band_lost = free_motion_band_n(cfg, lost, tc)
+    assert math.isfinite(band_lost) and band_lost == pytest.approx(clean, abs=0.5)
+    cut = slice(k, k + 3)  # three cycles never recorded: the counter jumps
+    skipped = _with_cycles(
+        run,
+        run.t_s[: cut.start] + run.t_s[cut.stop :],
+        run.sun[: cut.start] + run.sun[cut.stop :],
+        run.ring[: cut.start] + run.ring[cut.stop :],
+        run.tau[: cut.start] + run.tau[cut.stop :],
+        run.cycle[: cut.start] + run.cycle[cut.stop :],
+    )
+    assert skipped.incomplete_in_window()[0] == 1  # the first cycle after the jump
+    band_skipped = free_motion_band_n(cfg, skipped, tc)
+    assert band_skipped == pytest.approx(clean, abs=0.5)
+
+
+def test_a_run_that_lost_many_cycles_is_not_tuned_on(tmp_path: Path) -> None:
+    from dmadrive.experiments.tune import MAX_INCOMPLETE_FRACTION, FreeMotionError
+
+    cfg = load_config(None)
+    cfg.sim.faults.can_drop_rate = 0.02  # about 6 % of the cycles lose a SYNC or a FEEDBACK
+    with pytest.raises(FreeMotionError, match=r"lost \d+ of its \d+ cycles") as info:
+        asyncio.run(free_motion_runs(cfg, 0.001, tmp_path, specs=[TrialSpec(Mode.SDA_SUN, None, 0.001)]))
+    lost, n = (int(x) for x in str(info.value).split("lost ")[1].split(" cycles")[0].split(" of its "))
+    assert lost > MAX_INCOMPLETE_FRACTION * n

@@ -28,10 +28,11 @@ from typing import Any
 
 from ..backend import Backend, open_backend
 from ..config import Config, TunedObserver
-from ..control import MotorMeasurement
+from ..control import MotorMeasurement, cycle_data_complete
 from ..errors import UserError
 from ..model.params import Mode
 from ..observer import CollisionObserver
+from ..protocol import CYCLE_MODULUS
 from .common import experiment_dir
 from .dma import CAMPAIGN_GAMMAS
 from .sampling_rate import DMA_GAMMA
@@ -65,6 +66,11 @@ WINDOW_AFTER_PLANNED_CONTACT_S = 0.05
 #: on the simulated bench the target moves this far past the upper soft limit, rad
 _TARGET_OUT_OF_REACH_RAD = 0.5
 
+#: a free-motion run whose window lost more than this share of its cycles (a missing SYNC or
+#: FEEDBACK, a skipped cycle) is no run to tune on: the observer would be judged on the
+#: cycles that came, and the peak of its free-motion band may lie in the ones that did not
+MAX_INCOMPLETE_FRACTION = 0.01
+
 
 class FreeMotionError(UserError):
     """A free-motion run that did not stay free (it touched something, or faulted)."""
@@ -83,10 +89,30 @@ class FreeRun:
     tau: list[tuple[float, float]]
     window_end_s: float
     run_dir: str
+    #: each cycle's counter (cycles.csv's ``cycle``): a gap in it is a skipped cycle
+    cycle: list[int] = field(default_factory=list)
 
     @property
     def label(self) -> str:
         return self.mode.value if self.gamma is None else f"{self.mode.value} γ={self.gamma:g}"
+
+    def usable(self) -> list[bool]:
+        """Per cycle, whether a trial's observer would take it (:func:`cycle_data_complete`
+        and the cycle right after the previous one), else it gets a gap, as in a trial."""
+        out = []
+        prev: int | None = None
+        for i, (t, s, r) in enumerate(zip(self.t_s, self.sun, self.ring, strict=True)):
+            c = self.cycle[i] if i < len(self.cycle) else None
+            follows = c is None or prev is None or c == (prev + 1) % CYCLE_MODULUS
+            out.append(cycle_data_complete(t, s, r) and follows)
+            prev = c
+        return out
+
+    def incomplete_in_window(self) -> tuple[int, int]:
+        """(cycles the observer could not take, cycles) from the first cycle to the window's end."""
+        usable = self.usable()
+        n = sum(1 for t in self.t_s if not t > self.window_end_s)  # (a NaN time counts as inside)
+        return usable[:n].count(False), n
 
 
 @dataclass
@@ -145,10 +171,11 @@ def _target_away(cfg: Config) -> Config:
 
 
 def _load_run(spec: TrialSpec, run_dir: str, window_end_s: float) -> FreeRun:
-    t, sun, ring, tau = [], [], [], []
+    t, sun, ring, tau, cycle = [], [], [], [], []
     with open(Path(run_dir) / "cycles.csv", newline="", encoding="utf-8") as fh:
         for row in csv.DictReader(fh):
             t.append(float(row["t_s"]))
+            cycle.append(int(row["cycle"]))
             sun.append(
                 MotorMeasurement(
                     float(row["sun_position_rad"]), float(row["sun_velocity_rad_s"]), float(row["sun_current_a"])
@@ -160,7 +187,7 @@ def _load_run(spec: TrialSpec, run_dir: str, window_end_s: float) -> FreeRun:
                 )
             )
             tau.append((float(row["tau_sun_nm"]), float(row["tau_ring_nm"])))
-    return FreeRun(spec.mode, spec.gamma, spec.period_s, t, sun, ring, tau, window_end_s, run_dir)
+    return FreeRun(spec.mode, spec.gamma, spec.period_s, t, sun, ring, tau, window_end_s, run_dir, cycle)
 
 
 async def free_motion_runs(
@@ -205,6 +232,13 @@ async def free_motion_runs(
             if not run.t_s:
                 raise RuntimeError(f"free-motion run {spec.name} recorded no cycles")
             run.window_end_s = run.t_s[0] + planned + WINDOW_AFTER_PLANNED_CONTACT_S
+            lost, n = run.incomplete_in_window()
+            if lost > MAX_INCOMPLETE_FRACTION * n:
+                raise FreeMotionError(
+                    f"free-motion run {spec.name} lost {lost} of its {n} cycles (a missing SYNC or FEEDBACK, "
+                    f"a skipped cycle; more than {MAX_INCOMPLETE_FRACTION:.0%}): no run to tune on, "
+                    f"see {result.run_dir}/events.jsonl"
+                )
             runs.append(run)
     return runs
 
@@ -215,9 +249,13 @@ def free_motion_band_n(cfg: Config, run: FreeRun, time_constant_cycles: float) -
         cfg, run.mode, run.period_s, band_n=cfg.observer.band_n, time_constant_cycles=time_constant_cycles
     )
     worst = 0.0
-    for t, s, r, tau in zip(run.t_s, run.sun, run.ring, run.tau, strict=True):
+    # The cycles a trial's observer takes; the others are gaps to it, as in the trial.
+    for t, s, r, tau, usable in zip(run.t_s, run.sun, run.ring, run.tau, run.usable(), strict=True):
         if t > run.window_end_s:
             break
+        if not usable:
+            obs.gap()
+            continue
         est = obs.update(t, s, r, *tau)
         if not math.isfinite(est):
             return math.inf
