@@ -20,21 +20,36 @@ when none arrived at all. Cycles before the host's first COMMAND and after its l
 not the host's (the bench ticks whether a host is there or not) and are not counted.
 
 Pure bookkeeping over numbers, no I/O, no clock of its own (dict stores, atomic under
-the GIL should the server run in another thread than the bench).
+the GIL should the server run in another thread than the bench). Its memory is bounded
+however long a session runs (a lab may leave a host on the served bench all day): a
+cycle's times are kept one by one only while a COMMAND could still match it (two counter
+wraps); then they become counts per whole microsecond, which the summary ranks by the same
+nearest-rank rule (to the microsecond it prints).
 """
 
 from __future__ import annotations
 
 import math
+from collections import Counter
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from dmadrive.quantiles import percentile
+from dmadrive.protocol import CYCLE_MODULUS
+from dmadrive.quantiles import percentile, percentile_of_counts
 
 __all__ = ["HISTOGRAM_BINS", "LatencyProbe", "LatencySummary", "percentile"]
 
 #: 0.1 ms bins of the histogram below its open last bin (so 0 .. 3 ms, then >= 3 ms)
 HISTOGRAM_BINS = 30
+
+#: a SYNC's times are held one by one for this many SYNCs after it (no COMMAND can match it
+#: once its counter is reused, one wrap later; the second wrap is a margin for a server
+#: thread that looked its counter up just before), then counted per microsecond
+_LIVE_SYNCS = 2 * CYCLE_MODULUS
+
+
+def _us(dt_s: float) -> int:
+    return round(dt_s * 1e6)
 
 
 @dataclass(frozen=True, slots=True)
@@ -102,9 +117,21 @@ class LatencyProbe:
         self._sync_index: dict[int, int] = {}  # counter -> that SYNC's ordinal in the session
         self._syncs = 0
         self._latest: int | None = None
+        # the live SYNCs (the latest _LIVE_SYNCS), by ordinal, in s
         self._arrived: dict[int, float] = {}  # ordinal -> first arrival off the socket
         self._written: dict[int, float] = {}  # ordinal -> when the SYNC's batch was written
         self._taken: dict[int, tuple[float, bool]] = {}  # ordinal -> (first at the bench, late)
+        self._first_taken: int | None = None  # ordinals of the host's first and last COMMAND
+        self._last_taken: int | None = None
+        # the older ones, as counts per whole µs: at the bench, and off the socket and
+        # written within the host's COMMANDs; the "tail" ones were after its last COMMAND
+        # when they were counted (they join the rest if another COMMAND comes)
+        self._done_bench: Counter[int] = Counter()
+        self._done_late = 0
+        self._done_socket: Counter[int] = Counter()
+        self._done_written: Counter[int] = Counter()
+        self._tail_socket: Counter[int] = Counter()
+        self._tail_written: Counter[int] = Counter()
 
     def sync(self, cycle: int, t_s: float) -> None:
         """The bench put the SYNC of ``cycle`` on the bus at ``t_s``."""
@@ -112,6 +139,27 @@ class LatencyProbe:
         self._sync_index[cycle] = self._syncs
         self._syncs += 1
         self._latest = cycle
+        if self._syncs > _LIVE_SYNCS:
+            self._count_done(self._syncs - 1 - _LIVE_SYNCS)
+
+    def _count_done(self, index: int) -> None:
+        """The SYNC of ordinal ``index`` can no longer be answered: its times become counts."""
+        taken = self._taken.pop(index, None)
+        arrived = self._arrived.pop(index, None)
+        written = self._written.pop(index, None)
+        if taken is not None:
+            self._done_bench[_us(taken[0])] += 1
+            self._done_late += taken[1]
+        first, last = self._first_taken, self._last_taken
+        if first is None or last is None or index < first:
+            return  # before the host's first COMMAND (none can come for it now): not the host's
+        socket, wrote = (
+            (self._done_socket, self._done_written) if index <= last else (self._tail_socket, self._tail_written)
+        )
+        if arrived is not None:
+            socket[_us(arrived)] += 1
+        if written is not None:
+            wrote[_us(written)] += 1
 
     def written(self, t_s: float) -> None:
         """The server's loop wrote a batch of frames to its clients at ``t_s``: the first
@@ -131,34 +179,54 @@ class LatencyProbe:
         index = self._sync_index.get(cycle)
         if index is not None and index not in self._taken:
             self._taken[index] = (t_s - self._sync_t[cycle], cycle != self._latest)
+            if self._first_taken is None or index < self._first_taken:
+                self._first_taken = index
+            if self._last_taken is None or index > self._last_taken:
+                self._last_taken = index
+                if self._tail_socket or self._tail_written:  # counted ones before it: the host's after all
+                    self._done_socket.update(self._tail_socket)
+                    self._done_written.update(self._tail_written)
+                    self._tail_socket.clear()
+                    self._tail_written.clear()
 
     def summary(self) -> LatencySummary:
         taken = dict(self._taken)
-        if not taken:
+        first, last = self._first_taken, self._last_taken
+        if first is None or last is None:
             nan = math.nan
             return LatencySummary(0, 0, 0, 0, nan, nan, nan, nan, nan, nan)
-        first, last = min(taken), max(taken)
-        at_bench = sorted(dt * 1e3 for dt, _ in taken.values())
-        late = sum(1 for _, is_late in taken.values() if is_late)
-        at_socket = sorted(dt * 1e3 for i, dt in list(self._arrived.items()) if first <= i <= last)
-        written = sorted(dt * 1e3 for i, dt in list(self._written.items()) if first <= i <= last)
+        at_bench = Counter(dict(self._done_bench))
+        at_bench.update(_us(dt) for dt, _ in taken.values())
+        late = self._done_late + sum(1 for _, is_late in taken.values() if is_late)
+        at_socket = Counter(dict(self._done_socket))
+        at_socket.update(_us(dt) for i, dt in list(self._arrived.items()) if first <= i <= last)
+        written = Counter(dict(self._done_written))
+        written.update(_us(dt) for i, dt in list(self._written.items()) if first <= i <= last)
         bins = [0] * (HISTOGRAM_BINS + 1)
-        for v in at_bench:
-            bins[min(int(v * 10), HISTOGRAM_BINS)] += 1
+        for us, n in at_bench.items():
+            bins[min(us // 100, HISTOGRAM_BINS) if us >= 0 else 0] += n
         cycles = last - first + 1
+        n_taken = at_bench.total()
+
+        def ms(counts: Counter[int], q: float) -> float:
+            return percentile_of_counts(counts, q) * 1e-3
+
+        def max_ms(counts: Counter[int]) -> float:
+            return max(counts) * 1e-3 if counts else math.nan
+
         return LatencySummary(
             cycles=cycles,
-            on_time=len(taken) - late,
+            on_time=n_taken - late,
             late=late,
-            unanswered=cycles - len(taken),
-            p50_ms=percentile(at_bench, 0.5),
-            p99_ms=percentile(at_bench, 0.99),
-            max_ms=at_bench[-1],
-            socket_p50_ms=percentile(at_socket, 0.5),
-            socket_p99_ms=percentile(at_socket, 0.99),
-            socket_max_ms=at_socket[-1] if at_socket else math.nan,
-            written_p50_ms=percentile(written, 0.5),
-            written_p99_ms=percentile(written, 0.99),
-            written_max_ms=written[-1] if written else math.nan,
+            unanswered=cycles - n_taken,
+            p50_ms=ms(at_bench, 0.5),
+            p99_ms=ms(at_bench, 0.99),
+            max_ms=max_ms(at_bench),
+            socket_p50_ms=ms(at_socket, 0.5),
+            socket_p99_ms=ms(at_socket, 0.99),
+            socket_max_ms=max_ms(at_socket),
+            written_p50_ms=ms(written, 0.5),
+            written_p99_ms=ms(written, 0.99),
+            written_max_ms=max_ms(written),
             histogram_0_1ms=tuple(bins),
         )

@@ -195,3 +195,121 @@ def test_the_probe_matches_a_wrapped_counter_to_its_latest_sync() -> None:
     # the second counter 0 is its own cycle, on time: not the first 0's, 256 ms late
     assert (s.cycles, s.on_time, s.late, s.unanswered) == (protocol.CYCLE_MODULUS + 1, protocol.CYCLE_MODULUS + 1, 0, 0)
     assert s.max_ms == pytest.approx(0.3)
+
+
+def test_percentile_of_counts_ranks_as_percentile_of_the_values() -> None:
+    import random
+
+    from dmadrive.quantiles import percentile_of_counts
+
+    rng = random.Random(7)
+    for _ in range(200):
+        values = [rng.randint(0, 30) for _ in range(rng.randint(1, 60))]
+        counts = {v: values.count(v) for v in set(values)}
+        for q in (0.0, 0.01, 0.5, 0.9, 0.99, 1.0):
+            assert percentile_of_counts(counts, q) == percentile(values, q)
+    assert math.isnan(percentile_of_counts({}, 0.5))
+
+
+class _KeepEverything:
+    """The probe as it was, holding every cycle's times for the whole session: the reference."""
+
+    def __init__(self) -> None:
+        self.sync_t: dict[int, float] = {}
+        self.sync_index: dict[int, int] = {}
+        self.syncs = 0
+        self.latest: int | None = None
+        self.arrived_at: dict[int, float] = {}
+        self.written_at: dict[int, float] = {}
+        self.taken_at: dict[int, tuple[float, bool]] = {}
+
+    def sync(self, cycle: int, t: float) -> None:
+        self.sync_t[cycle], self.sync_index[cycle], self.latest = t, self.syncs, cycle
+        self.syncs += 1
+
+    def written(self, t: float) -> None:
+        i = self.syncs - 1
+        if i >= 0 and i not in self.written_at and self.latest is not None:
+            self.written_at[i] = t - self.sync_t[self.latest]
+
+    def arrived(self, cycle: int, t: float) -> None:
+        i = self.sync_index.get(cycle)
+        if i is not None and i not in self.arrived_at:
+            self.arrived_at[i] = t - self.sync_t[cycle]
+
+    def taken(self, cycle: int, t: float) -> None:
+        i = self.sync_index.get(cycle)
+        if i is not None and i not in self.taken_at:
+            self.taken_at[i] = (t - self.sync_t[cycle], cycle != self.latest)
+
+    def figures(self) -> dict[str, float]:
+        def ms(values: list[float]) -> list[float]:
+            return [round(v * 1e6) / 1e3 for v in values]  # the probe counts whole µs
+
+        first, last = min(self.taken_at), max(self.taken_at)
+        bench = ms([dt for dt, _ in self.taken_at.values()])
+        socket = ms([dt for i, dt in self.arrived_at.items() if first <= i <= last])
+        wrote = ms([dt for i, dt in self.written_at.items() if first <= i <= last])
+        late = sum(1 for _, is_late in self.taken_at.values() if is_late)
+        return {
+            "cycles": last - first + 1,
+            "late": late,
+            "on_time": len(bench) - late,
+            "p50_ms": percentile(bench, 0.5),
+            "p99_ms": percentile(bench, 0.99),
+            "max_ms": max(bench),
+            "socket_p50_ms": percentile(socket, 0.5),
+            "socket_p99_ms": percentile(socket, 0.99),
+            "socket_max_ms": max(socket),
+            "written_p50_ms": percentile(wrote, 0.5),
+            "written_p99_ms": percentile(wrote, 0.99),
+            "written_max_ms": max(wrote),
+        }
+
+
+def test_a_long_session_keeps_bounded_memory_and_the_same_figures() -> None:
+    """Hours of a session must not grow the probe (a lab leaves a host on the served bench):
+    past two counter wraps a cycle's times become counts, and the summary is what keeping
+    every time gives (to the microsecond). The host joins late, falls silent for a while in
+    the middle (the SYNCs meanwhile are the host's: it comes back) and leaves well before
+    the end (those are not); some COMMANDs never reach the bench, some are late."""
+    import random
+
+    rng = random.Random(3)
+    probe, ref = LatencyProbe(), _KeepEverything()
+    stale: tuple[int, float] | None = None  # a COMMAND that reaches the bench after the next SYNC
+    held = 0
+    for k in range(20_000):
+        t, cycle = k * 0.001, k % protocol.CYCLE_MODULUS
+        host = 300 <= k < 19_000 and not 8_000 <= k < 9_500
+        # the server's write: its own figure before the host (not counted), in its silence
+        # (counted: it comes back) and after it left (not counted), so each rule shows
+        w = t + (0.0009 if k < 300 else 0.0007 if k >= 19_000 else 0.0005 if not host else rng.uniform(0.00002, 0.0002))
+        for p in (probe, ref):
+            p.sync(cycle, t)
+            p.written(w)
+            if stale is not None:
+                p.taken(*stale)
+        stale = None
+        if host:
+            a = t + rng.uniform(0.0001, 0.0008)
+            fate = rng.random()
+            for p in (probe, ref):
+                p.arrived(cycle, a)
+            if fate < 0.02:
+                pass  # lost on its way to the bench: unanswered
+            elif fate < 0.03:
+                stale = (cycle, t + 0.0012)
+            else:
+                b = a + rng.uniform(0.0, 0.0001)
+                for p in (probe, ref):
+                    p.taken(cycle, b)
+        held = max(held, len(probe._taken) + len(probe._arrived) + len(probe._written))
+    assert held <= 3 * (2 * protocol.CYCLE_MODULUS + 2)  # the live window, not the session
+    got = probe.summary().as_dict()
+    want = ref.figures()
+    for key, value in want.items():
+        assert got[key] == pytest.approx(value, abs=1e-9), key
+    assert got["unanswered"] == got["cycles"] - got["on_time"] - got["late"] > 0
+    assert got["written_max_ms"] == pytest.approx(0.5)  # the silence's writes: the host's span
+    assert sum(probe.summary().histogram_0_1ms) == got["on_time"] + got["late"]
