@@ -397,41 +397,46 @@ class SocketcandStats:
     connections: int = 0
 
 
-def _tune_for_latency(transport: asyncio.Transport) -> socket.socket | None:
-    """Set TCP_NODELAY on the connection's socket (asyncio sets it on TCP transports
-    already; said here so that it does not depend on that) and return the socket if it
-    takes TCP_QUICKACK, else None.
+def tune_for_latency(sock: socket.socket) -> bool:
+    """TCP_NODELAY and TCP_QUICKACK on a client's socket, where the system has them: whether
+    QUICKACK took (Linux clears it again by itself: call :func:`quickack` after each read).
+    The one definition for both servers (this module's and :mod:`.socketcand_bridge`).
 
     Why both: a frame is a 30-40 byte segment, and the cycle is a ping-pong (SYNC and two
     FEEDBACKs out, one COMMAND back). With Nagle's algorithm a small segment waits for the
     ACK of the previous one, and with delayed ACKs that ACK waits for data going the other
     way or for the delayed-ACK timer (tens of ms): a FEEDBACK written just after its SYNC
     could wait for the host's next COMMAND, which waits for that FEEDBACK. NODELAY sends
-    at once; QUICKACK (which Linux clears again by itself, hence after every read) ACKs a
-    stock client's COMMAND at once, so that a client without NODELAY is not held by Nagle
-    on its next frame either."""
-    sock = transport.get_extra_info("socket")
-    if sock is None or sock.family not in (socket.AF_INET, socket.AF_INET6):
-        return None
+    at once; QUICKACK ACKs a stock client's COMMAND at once, so that a client without
+    NODELAY is not held by Nagle on its next frame either."""
     try:
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     except OSError:  # not TCP after all; nothing to tune
-        return None
-    quickack = getattr(socket, "TCP_QUICKACK", None)
-    if quickack is None:
-        return None
+        return False
+    return quickack(sock)
+
+
+def quickack(sock: socket.socket) -> bool:
+    """Set TCP_QUICKACK again (after a read); False where the system has none or the
+    connection is closing (its end follows)."""
+    flag = getattr(socket, "TCP_QUICKACK", None)
+    if flag is None:
+        return False
     try:
-        sock.setsockopt(socket.IPPROTO_TCP, quickack, 1)
+        sock.setsockopt(socket.IPPROTO_TCP, flag, 1)
     except OSError:
+        return False
+    return True
+
+
+def _tune_for_latency(transport: asyncio.Transport) -> socket.socket | None:
+    """:func:`tune_for_latency` on a transport's TCP socket (asyncio sets NODELAY on TCP
+    transports already; set here so that it does not depend on that); the socket if it
+    takes TCP_QUICKACK, else None."""
+    sock = transport.get_extra_info("socket")
+    if sock is None or sock.family not in (socket.AF_INET, socket.AF_INET6):
         return None
-    return sock
-
-
-def _quickack(sock: socket.socket) -> None:
-    try:
-        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_QUICKACK, 1)
-    except OSError:  # the connection is closing; its connection_lost follows
-        pass
+    return sock if tune_for_latency(sock) else None
 
 
 class _Connection(asyncio.Protocol):
@@ -462,7 +467,7 @@ class _Connection(asyncio.Protocol):
     def data_received(self, data: bytes) -> None:
         assert self.transport is not None
         if self._sock is not None:
-            _quickack(self._sock)
+            quickack(self._sock)
         if self._armed:
             self._start_receiving()
         for event in self._session.receive(data, self._server._clock()):

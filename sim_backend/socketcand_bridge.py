@@ -56,6 +56,8 @@ from .socketcand import (
     SocketcandStats,
     _ascii,
     encode_frame,
+    quickack,
+    tune_for_latency,
 )
 
 __all__ = ["SocketcandBridge"]
@@ -76,25 +78,6 @@ class _Client:
     armed_until: float | None = None  # raw mode, waiting for proof it read "< ok >"
     drove: bool = False  # sent at least one frame: its end ends a session
     closing: bool = False  # close once ``out`` is written
-
-
-def _tune(sock: socket.socket) -> None:
-    """NODELAY (a frame is a small segment: never wait for the ACK of the last one) and
-    QUICKACK where the system has it (see :func:`sim_backend.socketcand._tune_for_latency`)."""
-    try:
-        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-    except OSError:
-        pass
-    _quickack(sock)
-
-
-def _quickack(sock: socket.socket) -> None:
-    quickack = getattr(socket, "TCP_QUICKACK", None)
-    if quickack is not None:
-        try:
-            sock.setsockopt(socket.IPPROTO_TCP, quickack, 1)
-        except OSError:
-            pass
 
 
 class SocketcandBridge(can.BusABC):
@@ -256,7 +239,7 @@ class SocketcandBridge(can.BusABC):
                 log.warning("socketcand: accept failed: %s", exc)
                 return
             sock.setblocking(False)
-            _tune(sock)
+            tune_for_latency(sock)
             c = _Client(sock, SocketcandSession(self.channel_name))
             self._clients.append(c)
             self.stats.connections += 1
@@ -272,7 +255,7 @@ class SocketcandBridge(can.BusABC):
         if not data:
             self._close(c, session_end=True)
             return
-        _quickack(c.sock)
+        quickack(c.sock)
         if c.armed_until is not None:
             self._start_receiving(c)  # it sent something after "< ok >": it has read it
         t = self._clock()
