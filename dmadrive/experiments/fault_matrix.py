@@ -43,7 +43,6 @@ from typing import Any
 import can
 
 from .. import protocol
-from ..backend import SimBackend
 from ..config import Config, ControllerConfig
 from ..control import Controller, mode_gamma
 from ..model.params import Mode
@@ -53,6 +52,7 @@ from ..recording import FLUSH_PERIOD_S
 from .analysis import model_peak_force_n
 from .stall_check import CONTACT_SPEED_RATIO, PEAK_FORCE_RATIO
 from .trial import TrialResult, TrialSpec, run_trial
+from .truth_backend import TruthBackend
 
 __all__ = ["ROWS", "Row", "RowSpec", "run_row", "run_rows"]
 
@@ -118,20 +118,18 @@ class Tick:
     commanded: bool
 
 
-class RecordingBackend(SimBackend):
-    """The lockstep simulated backend, recording every tick (:class:`Tick`) and the plant's
-    true PRMS force at every sample."""
+class RecordingBackend(TruthBackend):
+    """:class:`TruthBackend`, recording every tick (:class:`Tick`) as well."""
 
     def __init__(self, cfg: Config, mode: Mode | str) -> None:
         super().__init__(cfg, mode)
         self.ticks: list[Tick] = []
-        self.peak_force_n = 0.0
 
     async def open(self) -> None:
         await super().open()
         bench = self.bench
-        core, plant = bench.core, bench.plant
-        tick, step = core.tick, plant.step
+        core = bench.core
+        tick = core.tick
         sun, ring = bench.sun, bench.ring
 
         def recording_tick(now_s: float, plant_t_s: float | None = None) -> list[can.Message]:
@@ -140,25 +138,7 @@ class RecordingBackend(SimBackend):
             self.ticks.append(Tick(now_s, sun.current_a, ring.current_a, core.stats.cycles_without_command == before))
             return out
 
-        def recording_step(dt_s: float, times: Sequence[float] = ()) -> list[float]:
-            forces = step(dt_s, times)
-            if len(forces):
-                self.peak_force_n = max(self.peak_force_n, max(forces))
-            return forces
-
         core.tick = recording_tick
-        plant.step = recording_step
-
-    def coast(self, duration_s: float) -> None:
-        """The plant on after the trial with the currents the controllers left (zero once
-        disabled), sampling the force at the PRMS rate: a link still moving hits anyway."""
-        plant = self.bench.plant
-        rate = self.cfg.sim.prms_rate_hz
-        dt = self.cfg.experiment.period_s
-        for _ in range(round(duration_s / dt)):
-            t0 = plant.t_s
-            k0, k1 = math.floor(t0 * rate + 1e-9) + 1, math.floor((t0 + dt) * rate + 1e-9)
-            plant.step(dt, [k / rate for k in range(k0, k1 + 1)])
 
     def cycles_to_zero(self, from_s: float) -> int | None:
         """Ticks from the first at or after ``from_s`` that still applied a current, up to the

@@ -15,17 +15,16 @@ against the firmware without its envelope (protocol-1 behaviour), to show what i
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..backend import SimBackend
 from ..config import Config
 from ..control import Controller, mode_gamma
 from ..model.params import Mode
 from .analysis import model_peak_force_n
 from .trial import TrialSpec, run_trial
+from .truth_backend import TruthBackend
 
 __all__ = ["CONTACT_SPEED_RATIO", "PEAK_FORCE_RATIO", "StallOutcome", "run_stall_trial"]
 
@@ -33,42 +32,6 @@ __all__ = ["CONTACT_SPEED_RATIO", "PEAK_FORCE_RATIO", "StallOutcome", "run_stall
 CONTACT_SPEED_RATIO = 1.10
 #: ... nor the peak force more than 15 % above the passive model's at the planned speed
 PEAK_FORCE_RATIO = 1.15
-
-
-class _TruthBackend(SimBackend):
-    """The lockstep simulated backend, recording the plant's true PRMS force at every sample."""
-
-    def __init__(self, cfg: Config, mode: Mode | str, envelope: bool) -> None:
-        super().__init__(cfg, mode)
-        self.envelope = envelope
-        self.peak_force_n = 0.0
-
-    async def open(self) -> None:
-        await super().open()
-        if not self.envelope:
-            for c in (self.bench.sun, self.bench.ring):
-                c.params.envelope = False
-        plant = self.bench.plant
-        step = plant.step
-
-        def recording_step(dt_s: float, times: Sequence[float] = ()) -> list[float]:
-            forces = step(dt_s, times)
-            if len(forces):
-                self.peak_force_n = max(self.peak_force_n, max(forces))
-            return forces
-
-        plant.step = recording_step
-
-    def coast(self, duration_s: float) -> None:
-        """Run the plant on after the trial, with whatever current the controllers left
-        (zero once disabled or faulted), sampling the force at the PRMS rate."""
-        plant = self.bench.plant
-        rate = self.cfg.sim.prms_rate_hz
-        dt = self.cfg.experiment.period_s
-        for _ in range(round(duration_s / dt)):
-            t0 = plant.t_s
-            k0, k1 = math.floor(t0 * rate + 1e-9) + 1, math.floor((t0 + dt) * rate + 1e-9)
-            plant.step(dt, [k / rate for k in range(k0, k1 + 1)])
 
 
 @dataclass(frozen=True)
@@ -127,10 +90,10 @@ async def run_stall_trial(
     cfg.sim.clock = "lockstep"
     cfg.sim.faults.host_stall_ms = stall_ms
     cfg.sim.faults.host_stall_at_s = stall_at_s
-    backends: list[_TruthBackend] = []
+    backends: list[TruthBackend] = []
 
-    def factory(c: Config, m: Mode) -> _TruthBackend:
-        backends.append(_TruthBackend(c, m, envelope))
+    def factory(c: Config, m: Mode) -> TruthBackend:
+        backends.append(TruthBackend(c, m, envelope=envelope))
         return backends[-1]
 
     result = await run_trial(cfg, TrialSpec(mode, gamma, period_s), out_dir, backend_factory=factory)
