@@ -84,6 +84,13 @@ def _frame_packer() -> tuple[Callable[[int, int, int, int], bytes], tuple[_PackB
 _pack_frame, _FAST_PACK = _frame_packer()
 
 
+def _no_fast_pack(*_: object) -> bytes:
+    raise AssertionError("the fast packer is not in use")  # (frames_of checks before it calls)
+
+
+_NO_FAST_PACK: tuple[_PackBody, Callable[[int], bytes]] = (_no_fast_pack, _no_fast_pack)
+
+
 def demo_force_n(t_s: float) -> float:
     """A lab-like signal for demos: a 1 Hz train of 30 ms half-sine impacts of 120 N on a
     slow 2 N swell (compression positive, N)."""
@@ -295,32 +302,24 @@ class PrmsFrameSource:
         faults = self.faults
         clean = faults.inactive
         out = []
-        if _FAST_PACK is not None and 0 <= status <= 0xFF:
-            # _pack_frame inline (two frames a period): the body, then its CRC appended
-            pack_body, pack_crc = _FAST_PACK
-            crc_hqx = binascii.crc_hqx
-            for force in forces_n:
-                raw = _round((force - offset) / gain)
-                bits = status
-                if raw > RAW_MAX or raw < RAW_MIN:
-                    raw, bits = (RAW_MAX if raw > 0 else RAW_MIN), status | _OVERLOAD
-                body = pack_body(
-                    SYNC, (seq0 + k) % SEQ_MODULO, (clock0 + _round(k * 1e6 / rate)) % TIMESTAMP_MODULO, raw, bits
-                )
+        # _pack_frame inline (two frames a period): the body, then its CRC appended; a status
+        # that is no byte goes through encode_frame, which says what is wrong with it
+        fast = _FAST_PACK is not None and 0 <= status <= 0xFF
+        pack_body, pack_crc = _FAST_PACK if _FAST_PACK is not None else _NO_FAST_PACK
+        crc_hqx = binascii.crc_hqx
+        for force in forces_n:
+            raw = _round((force - offset) / gain)
+            bits = status
+            if raw > RAW_MAX or raw < RAW_MIN:
+                raw, bits = (RAW_MAX if raw > 0 else RAW_MIN), status | _OVERLOAD
+            seq, stamp = (seq0 + k) % SEQ_MODULO, (clock0 + _round(k * 1e6 / rate)) % TIMESTAMP_MODULO
+            if fast:
+                body = pack_body(SYNC, seq, stamp, raw, bits)
                 frame = body + pack_crc(crc_hqx(body, CRC_INIT))
-                out.append(frame if clean else faults.apply(k, k / rate, frame))
-                k += 1
-        else:
-            for force in forces_n:  # encode_frame, which says what is wrong with a bad status
-                raw = _round((force - offset) / gain)
-                bits = status
-                if raw > RAW_MAX or raw < RAW_MIN:
-                    raw, bits = (RAW_MAX if raw > 0 else RAW_MIN), status | _OVERLOAD
-                frame = encode_frame(
-                    (seq0 + k) % SEQ_MODULO, (clock0 + _round(k * 1e6 / rate)) % TIMESTAMP_MODULO, raw, bits
-                )
-                out.append(frame if clean else faults.apply(k, k / rate, frame))
-                k += 1
+            else:
+                frame = encode_frame(seq, stamp, raw, bits)
+            out.append(frame if clean else faults.apply(k, k / rate, frame))
+            k += 1
         self.frames_made = k
         data = b"".join(out)
         if clean:
