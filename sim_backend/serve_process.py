@@ -21,14 +21,20 @@ from typing import Any
 __all__ = ["ServeProcess", "serve_command"]
 
 
-def serve_command(*, period_ms: float, mode: str | None = None, config: Path | None = None) -> list[str]:
-    """The command line of a server on free ports (``0``) that reports in JSON."""
+def serve_command(
+    *, period_ms: float | None, mode: str | None = None, config: Path | None = None, clock: str | None = None
+) -> list[str]:
+    """The command line of a server on free ports (``0``) that reports in JSON (``None``:
+    the server's default for that option)."""
     cmd = [sys.executable, "-m", "dmadrive", "sim", "serve", "--can-port", "0", "--prms-port", "0", "--json"]
     if mode is not None:
         cmd += ["--mode", mode]
-    cmd += ["--period-ms", f"{period_ms:g}"]
+    if period_ms is not None:
+        cmd += ["--period-ms", f"{period_ms:g}"]
     if config is not None:
         cmd += ["--config", str(config)]
+    if clock is not None:
+        cmd += ["--clock", clock]
     return cmd
 
 
@@ -36,7 +42,9 @@ class ServeProcess:
     """A started ``dmadrive sim serve``; use ``with``. ``info`` is its ready line
     (``can_port``, ``prms_url``, ``scheduling``, ...).
 
-    :param out_path: where the server's stdout goes (its ready and session lines).
+    :param out_path: where the server's stdout goes (its ready and session lines); its
+        stderr goes beside it (``<name>.stderr``).
+    :param period_ms, mode, config, clock: the server's options (None: its default).
     :param ready_timeout_s: how long it may take to be ready (it imports the package).
     """
 
@@ -44,9 +52,10 @@ class ServeProcess:
         self,
         out_path: Path,
         *,
-        period_ms: float,
+        period_ms: float | None = None,
         mode: str | None = None,
         config: Path | None = None,
+        clock: str | None = None,
         ready_timeout_s: float = 60.0,
     ) -> None:
         self.out_path = out_path
@@ -56,7 +65,7 @@ class ServeProcess:
         self.err_path = out_path.with_name(out_path.name + ".stderr")
         with open(out_path, "w") as out, open(self.err_path, "w") as err:
             self.proc = subprocess.Popen(
-                serve_command(period_ms=period_ms, mode=mode, config=config),
+                serve_command(period_ms=period_ms, mode=mode, config=config, clock=clock),
                 stdout=out,
                 stderr=err,
                 text=True,

@@ -6,41 +6,24 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import can
 import pytest
 
 from dmadrive import protocol
-
-
-def start_serve(*extra: str) -> tuple[subprocess.Popen[str], dict[str, object]]:
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "dmadrive", "sim", "serve", "--can-port", "0", "--prms-port", "0", "--json", *extra],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    line = proc.stdout.readline() if proc.stdout else ""
-    if not line:
-        proc.kill()
-        pytest.fail(f"sim serve did not start: {proc.stderr.read() if proc.stderr else ''}")
-    return proc, json.loads(line)
+from sim_backend.serve_process import ServeProcess
 
 
 @pytest.fixture(params=["realtime", "lockstep"])
-def served(request: pytest.FixtureRequest) -> Iterator[dict[str, object]]:
-    proc, info = start_serve("--clock", request.param)
-    try:
-        yield info
-    finally:
-        proc.send_signal(signal.SIGTERM)
-        rc = proc.wait(10)
-        assert rc == 0, proc.stderr.read() if proc.stderr else rc
+def served(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[dict[str, object]]:
+    with ServeProcess(tmp_path / "serve.out", clock=request.param) as server:
+        yield server.info
+    assert server.proc.returncode == 0, server.stderr() or server.proc.returncode
 
 
 def dmadrive(*args: str, timeout_s: float = 60) -> dict:  # type: ignore[type-arg]
@@ -110,19 +93,16 @@ def test_serve_refuses_a_bad_clock() -> None:
 
 
 @pytest.mark.skipif(not hasattr(os, "sched_getscheduler"), reason="no scheduling policies on this platform")
-def test_a_real_time_server_runs_its_threads_under_the_scheduling_it_reports() -> None:
-    proc, info = start_serve("--clock", "realtime")
-    try:
+def test_a_real_time_server_runs_its_threads_under_the_scheduling_it_reports(tmp_path: Path) -> None:
+    with ServeProcess(tmp_path / "serve.out", clock="realtime") as server:
         policies = []
-        for tid in os.listdir(f"/proc/{proc.pid}/task"):
+        for tid in os.listdir(f"/proc/{server.proc.pid}/task"):
             try:
                 policies.append(os.sched_getscheduler(int(tid)))
             except OSError:  # a thread that ended meanwhile
                 pass
-    finally:
-        proc.send_signal(signal.SIGTERM)
-        assert proc.wait(10) == 0
-    scheduling = str(info["scheduling"])
+    assert server.proc.returncode == 0, server.stderr()
+    scheduling = str(server.info["scheduling"])
     print(scheduling, policies)
     if scheduling.startswith("running SCHED_FIFO"):
         # the loop (socketcand forwarding, PRMS bytes) and the bench's clock; threads that
