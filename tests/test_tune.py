@@ -148,31 +148,56 @@ def test_a_lost_or_skipped_cycle_is_a_gap_to_the_replay_as_to_a_trial(sda_sun_1m
     import math
 
     from dmadrive.control import MotorMeasurement
+    from dmadrive.observer import CollisionObserver
 
     cfg = load_config(None)
     (run,) = sda_sun_1ms
     tc = pick_observer(cfg, sda_sun_1ms).time_constant_cycles
     clean = free_motion_band_n(cfg, run, tc)
     assert run.cycle and len(run.cycle) == len(run.t_s)
-    # the middle of the cruise, where the observer has settled
-    k = max(i for i, t in enumerate(run.t_s) if t <= run.window_end_s) - 80
+    # in the acceleration, where the momentum changes every period
+    k = 250
+    assert run.t_s[k] < run.window_end_s
     nan = MotorMeasurement(math.nan, math.nan, math.nan)
     lost = _with_cycles(run, run.t_s, [*run.sun[:k], nan, *run.sun[k + 1 :]], run.ring, run.tau, run.cycle)
-    assert lost.incomplete_in_window()[0] == 1
+    assert lost.incomplete_in_window() == (1, run.window_rows())
     band_lost = free_motion_band_n(cfg, lost, tc)
     assert math.isfinite(band_lost) and band_lost == pytest.approx(clean, abs=0.5)
     cut = slice(k, k + 3)  # three cycles never recorded: the counter jumps
+
+    def without(xs: list) -> list:
+        return xs[: cut.start] + xs[cut.stop :]
+
     skipped = _with_cycles(
-        run,
-        run.t_s[: cut.start] + run.t_s[cut.stop :],
-        run.sun[: cut.start] + run.sun[cut.stop :],
-        run.ring[: cut.start] + run.ring[cut.stop :],
-        run.tau[: cut.start] + run.tau[cut.stop :],
-        run.cycle[: cut.start] + run.cycle[cut.stop :],
+        run, without(run.t_s), without(run.sun), without(run.ring), without(run.tau), without(run.cycle)
     )
-    assert skipped.incomplete_in_window()[0] == 1  # the first cycle after the jump
+    # the three skipped cycles and the one after them, which the observer does not take
+    assert skipped.incomplete_in_window() == (4, skipped.window_rows() + 3)
     band_skipped = free_motion_band_n(cfg, skipped, tc)
     assert band_skipped == pytest.approx(clean, abs=0.5)
+    # ... where an update across the jump reads four periods' momentum change as one's
+    obs = CollisionObserver(cfg, run.mode, run.period_s, band_n=cfg.observer.band_n, time_constant_cycles=tc)
+    rows = skipped.window_rows()
+    no_gap = max(
+        abs(obs.update(t, s, r, *tau))
+        for t, s, r, tau in zip(
+            skipped.t_s[:rows], skipped.sun[:rows], skipped.ring[:rows], skipped.tau[:rows], strict=True
+        )
+    )
+    assert no_gap > band_skipped + 1.0
+
+
+def test_a_lost_first_sync_does_not_move_the_window(sda_sun_1ms: list) -> None:
+    import math
+
+    from dmadrive.control import MotorMeasurement
+
+    (run,) = sda_sun_1ms
+    nan = MotorMeasurement(math.nan, math.nan, math.nan)
+    first_lost = _with_cycles(run, [math.nan, *run.t_s[1:]], [nan, *run.sun[1:]], run.ring, run.tau, run.cycle)
+    assert first_lost.start_s() == pytest.approx(run.t_s[0], abs=1e-9)
+    assert run.start_s() == run.t_s[0]
+    assert first_lost.window_rows() == run.window_rows() < len(run.t_s)
 
 
 def test_a_run_that_lost_many_cycles_is_not_tuned_on(tmp_path: Path) -> None:

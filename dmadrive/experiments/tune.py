@@ -108,11 +108,47 @@ class FreeRun:
             prev = c
         return out
 
+    def start_s(self) -> float | None:
+        """When the motion started (s): the first row's time, or (its SYNC lost) the first row
+        that has one, less the periods before it; None when no row has a time."""
+        i0 = next((i for i, t in enumerate(self.t_s) if math.isfinite(t)), None)
+        return None if i0 is None else self.t_s[i0] - i0 * self.period_s
+
+    def window_rows(self) -> int:
+        """How many rows from the first lie in the window: up to the first row whose time is
+        past :attr:`window_end_s` (a row with no time, a lost SYNC, is inside when a later
+        row is)."""
+        for i, t in enumerate(self.t_s):
+            if t > self.window_end_s:
+                return i
+        return len(self.t_s)
+
     def incomplete_in_window(self) -> tuple[int, int]:
-        """(cycles the observer could not take, cycles) from the first cycle to the window's end."""
+        """(cycles the observer could not take, cycles) in the window. A skipped stretch
+        counts every cycle it skipped, not just the row after it: by the counter, or for a
+        stretch of more than half its wrap, by the time between the rows around it."""
         usable = self.usable()
-        n = sum(1 for t in self.t_s if not t > self.window_end_s)  # (a NaN time counts as inside)
-        return usable[:n].count(False), n
+        rows = self.window_rows()
+        lost = usable[:rows].count(False)
+        cycles = rows
+        prev_c: int | None = None
+        prev_t = math.nan
+        for i in range(rows):
+            c = self.cycle[i] if i < len(self.cycle) else None
+            t = self.t_s[i]
+            if c is not None and prev_c is not None:
+                skipped = (c - prev_c - 1) % CYCLE_MODULUS
+                periods = (t - prev_t) / self.period_s  # NaN unless both rows have a time
+                if periods > CYCLE_MODULUS / 2:  # the counter is ambiguous there: the clock says
+                    skipped = round(periods) - 1
+                lost += skipped
+                cycles += skipped
+            prev_c = c
+            if math.isfinite(t):
+                prev_t = t
+            else:
+                prev_t = math.nan  # the time between two rows is known only for neighbours
+        return lost, cycles
 
 
 @dataclass
@@ -231,7 +267,10 @@ async def free_motion_runs(
             run = _load_run(spec, result.run_dir, 0.0)
             if not run.t_s:
                 raise RuntimeError(f"free-motion run {spec.name} recorded no cycles")
-            run.window_end_s = run.t_s[0] + planned + WINDOW_AFTER_PLANNED_CONTACT_S
+            start_s = run.start_s()
+            if start_s is None:
+                raise FreeMotionError(f"free-motion run {spec.name} has no cycle with a SYNC time")
+            run.window_end_s = start_s + planned + WINDOW_AFTER_PLANNED_CONTACT_S
             lost, n = run.incomplete_in_window()
             if lost > MAX_INCOMPLETE_FRACTION * n:
                 raise FreeMotionError(
@@ -250,9 +289,10 @@ def free_motion_band_n(cfg: Config, run: FreeRun, time_constant_cycles: float) -
     )
     worst = 0.0
     # The cycles a trial's observer takes; the others are gaps to it, as in the trial.
-    for t, s, r, tau, usable in zip(run.t_s, run.sun, run.ring, run.tau, run.usable(), strict=True):
-        if t > run.window_end_s:
-            break
+    rows = run.window_rows()
+    for t, s, r, tau, usable in zip(
+        run.t_s[:rows], run.sun[:rows], run.ring[:rows], run.tau[:rows], run.usable()[:rows], strict=True
+    ):
         if not usable:
             obs.gap()
             continue
