@@ -682,12 +682,7 @@ class SoftLimits:
                 f"{self.max_angle_rad:.3f}] rad ({which})"
             )
         if theta_l_dot_rad_s >= 0.0:
-            # speed_limit_rad_s(theta_l_rad) written out (a call less, every cycle): the same
-            # expression, so the same limit to the bit.
-            limit = min(
-                self.speed_factor * self.planned_speed_rad_s(theta_l_rad + self.lead_rad) + self.speed_margin_rad_s,
-                self.max_speed_rad_s,
-            )
+            limit = self.speed_limit_rad_s(theta_l_rad)
             if theta_l_dot_rad_s <= limit:
                 return None
             planned = self.planned_speed_rad_s(theta_l_rad + self.lead_rad)

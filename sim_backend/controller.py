@@ -274,11 +274,7 @@ class SimController:
         ``msg``: ``frame`` already decoded (the bench decodes a host frame once for all
         its controllers); ``None`` decodes it here.
         """
-        if self._outbox or self.state is _BOOT or self._powered_on_s is None:
-            out = self._wake(now_s)
-        else:
-            self._now_s = now_s  # all _wake does once on and booted with nothing queued
-            out = []
+        out = self._wake(now_s)
         self.stats.frames_in += 1
         if msg is None:
             try:
@@ -304,30 +300,17 @@ class SimController:
         elif kind is proto.Arm and msg.node_id == self.node_id:  # type: ignore[union-attr]
             out.append(self._on_arm(msg))  # type: ignore[arg-type]
         # FEEDBACK, HEARTBEAT, PARAM_REPLY of other controllers and frames for other nodes: not ours.
-        if not out and not self._silent:
-            return out  # _emit of nothing to a live transmitter: nothing to count
         return self._emit(out)
 
     def on_sync(self, cycle: int, now_s: float) -> list[can.Message]:
         """A SYNC of ``cycle`` is on the bus: sample, count the watchdog, return FEEDBACK."""
-        if self._outbox or self.state is _BOOT or self._powered_on_s is None or self._silent:
-            out = self._wake(now_s)
-            out += self._sync(cycle, now_s)
-            return self._emit(out)
-        # On, booted, nothing queued, not silent (every SYNC of a run): _wake would only note
-        # the time and give an empty list, _emit only count; the same, without the two calls.
-        self._now_s = now_s
-        out = self._sync(cycle, now_s)
-        self.stats.frames_out += len(out)
-        return out
+        out = self._wake(now_s)
+        out += self._sync(cycle, now_s)
+        return self._emit(out)
 
     def poll(self, now_s: float) -> list[can.Message]:
         """Heartbeat when due, BOOT -> IDLE after boot, SYNC_LOST when the cycle stopped."""
-        if self._outbox or self.state is _BOOT or self._powered_on_s is None:
-            out = self._wake(now_s)
-        else:
-            self._now_s = now_s  # all _wake does once on and booted with nothing queued
-            out = []
+        out = self._wake(now_s)
         # Right after a SYNC at this very instant (the bench polls in the tick that sent it)
         # no time has passed since it: neither timeout below can fire (0 > a limit >= 0 is
         # false), so the arithmetic is skipped with the same result.
@@ -344,8 +327,6 @@ class SimController:
                 self._end_lease()
         if now_s >= self._next_heartbeat_s:
             out.append(self._heartbeat(now_s))
-        if not out and not self._silent:
-            return out  # _emit of nothing to a live transmitter: nothing to count
         return self._emit(out)
 
     # -- internals -----------------------------------------------------------------
@@ -383,6 +364,8 @@ class SimController:
     def _wake(self, now_s: float) -> list[can.Message]:
         """Power on at the first call, finish booting when due; returns queued frames."""
         self._now_s = now_s
+        if not self._outbox and self.state is not _BOOT and self._powered_on_s is not None:
+            return []  # on, booted, nothing queued: every call of a run
         out, self._outbox = self._outbox, []
         if self._powered_on_s is None:
             self._powered_on_s = now_s

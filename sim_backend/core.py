@@ -148,10 +148,7 @@ class BenchCore:
         self.cycle = (cycle + 1) % protocol.CYCLE_MODULUS
         out = self.faults.to_host(frames, now_s, True)  # tick=True, positionally
         stats.ticks += 1
-        stats.frames_on_wire += len(out)  # _account, inline: this runs every period
-        if self.wire_tap is not None:
-            for f in out:
-                self.wire_tap(f)
+        self._account(out)
         stats.frames_to_host += len(out)
         return out
 

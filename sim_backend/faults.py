@@ -183,8 +183,6 @@ class WireFaults:
 
     def from_host(self, frame: can.Message, now_s: float) -> bool:
         """True when a host frame reaches the controllers."""
-        if not (self.bus_off or self.drop_ids or self.drop_next or self.drop_rate > 0.0):
-            return True  # what _lost answers with none of its faults set (no random draw either)
         if self._lost(frame):
             self.dropped += 1
             return False

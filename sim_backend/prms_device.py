@@ -58,15 +58,11 @@ _OVERLOAD = int(PrmsStatus.OVERLOAD)
 _round = float.__round__
 
 
-_PackBody = Callable[[bytes, int, int, int, int], bytes]
-
-
-def _frame_packer() -> tuple[Callable[[int, int, int, int], bytes], tuple[_PackBody, Callable[[int], bytes]] | None]:
+def _frame_packer() -> Callable[[int, int, int, int], bytes]:
     """encode_frame without its range checks, for fields in range by construction (the
     source wraps seq and timestamp, clips raw, checks status once per batch): the body with
-    one precompiled struct and the CRC with one more. Returns that packer and its two
-    structs' pack functions (for frames_of's loop), used only if it gives encode_frame's
-    bytes for a set of edge values; otherwise encode_frame and None."""
+    one precompiled struct and the CRC with one more. Returns that packer if it gives
+    encode_frame's bytes for a set of edge values, otherwise encode_frame itself."""
     body = struct.Struct(FRAME_STRUCT.format[:-1])  # the frame's fields without the CRC
     crc = struct.Struct("<H")
     pack_body, pack_crc, crc_hqx = body.pack, crc.pack, binascii.crc_hqx
@@ -77,18 +73,11 @@ def _frame_packer() -> tuple[Callable[[int, int, int, int], bytes], tuple[_PackB
 
     probes = [(0, 0, 0, 0), (SEQ_MODULO - 1, TIMESTAMP_MODULO - 1, RAW_MAX, 0xFF), (12345, 987654321, RAW_MIN, 7)]
     if body.size + CRC_LEN == FRAME_LEN and all(pack(*p) == encode_frame(*p) for p in probes):
-        return pack, (pack_body, pack_crc)
-    return encode_frame, None
+        return pack
+    return encode_frame
 
 
-_pack_frame, _FAST_PACK = _frame_packer()
-
-
-def _no_fast_pack(*_: object) -> bytes:
-    raise AssertionError("the fast packer is not in use")  # (frames_of checks before it calls)
-
-
-_NO_FAST_PACK: tuple[_PackBody, Callable[[int], bytes]] = (_no_fast_pack, _no_fast_pack)
+_pack_frame = _frame_packer()
 
 
 def demo_force_n(t_s: float) -> float:
@@ -302,22 +291,15 @@ class PrmsFrameSource:
         faults = self.faults
         clean = faults.inactive
         out = []
-        # _pack_frame inline (two frames a period): the body, then its CRC appended; a status
-        # that is no byte goes through encode_frame, which says what is wrong with it
-        fast = _FAST_PACK is not None and 0 <= status <= 0xFF
-        pack_body, pack_crc = _FAST_PACK if _FAST_PACK is not None else _NO_FAST_PACK
-        crc_hqx = binascii.crc_hqx
+        # a status that is no byte goes through encode_frame, which says what is wrong with it
+        pack = _pack_frame if 0 <= status <= 0xFF else encode_frame
         for force in forces_n:
             raw = _round((force - offset) / gain)
             bits = status
             if raw > RAW_MAX or raw < RAW_MIN:
                 raw, bits = (RAW_MAX if raw > 0 else RAW_MIN), status | _OVERLOAD
             seq, stamp = (seq0 + k) % SEQ_MODULO, (clock0 + _round(k * 1e6 / rate)) % TIMESTAMP_MODULO
-            if fast:
-                body = pack_body(SYNC, seq, stamp, raw, bits)
-                frame = body + pack_crc(crc_hqx(body, CRC_INIT))
-            else:
-                frame = encode_frame(seq, stamp, raw, bits)
+            frame = pack(seq, stamp, raw, bits)
             out.append(frame if clean else faults.apply(k, k / rate, frame))
             k += 1
         self.frames_made = k

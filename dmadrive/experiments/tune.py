@@ -266,7 +266,7 @@ async def free_motion_runs(
             planned = Controller(cfg, spec.mode, spec.gamma, period_s).trajectory.t_contact_s
             run = _load_run(spec, result.run_dir, 0.0)
             if not run.t_s:
-                raise RuntimeError(f"free-motion run {spec.name} recorded no cycles")
+                raise FreeMotionError(f"free-motion run {spec.name} recorded no cycles (see {result.run_dir})")
             start_s = run.start_s()
             if start_s is None:
                 raise FreeMotionError(f"free-motion run {spec.name} has no cycle with a SYNC time")
