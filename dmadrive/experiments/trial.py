@@ -58,6 +58,12 @@ LOST_CONTROLLER_CYCLES = 10
 #: the trial loop yields to other tasks (the force reader) this often, in cycles
 YIELD_EVERY_CYCLES = 4
 
+#: the record window ends at the first cycle at or after its end; a cycle within this of the
+#: end (s) is at it. The window is a whole number of periods, so its end falls on a SYNC,
+#: and which side of it rounding of the clock's sums puts that SYNC must not decide the
+#: record's length (it moved with the cycle the approach starts at).
+RECORD_END_TIE_S = 1e-9
+
 #: force above this (N) on the PRMS counts as contact; the contact instant is then walked
 #: back to where the force left its resting level.
 CONTACT_THRESHOLD_N = 2.0
@@ -288,7 +294,7 @@ async def run_trial(
                         raise TrialAborted(crossed)
                     if t_end is None and trace.last_force_n() > CONTACT_THRESHOLD_N:
                         t_end = t_clock + e.record_after_contact_s
-                    if t_end is not None and t_clock >= t_end:
+                    if t_end is not None and t_clock >= t_end - RECORD_END_TIE_S:
                         break
                     if t_end is None and t_clock > t_give_up:
                         raise TrialAborted(
