@@ -241,6 +241,12 @@ class SimConfig(_Section):
         description="real-time clock: run the bench in its own process (it then never competes "
         "with the host for the interpreter); False runs it in a thread of the host's process",
     )
+    cold_start: bool = Field(
+        False,
+        description="true: the controllers power on as the bench starts (a BOOT heartbeat, IDLE after the "
+        "firmware's 50 ms boot), as after switching the bench on; false: they were on and booted before, "
+        "as in a lab session, and are IDLE at the first SYNC",
+    )
     faults: SimFaultsConfig = Field(default_factory=SimFaultsConfig)
     # -- fidelity: the bench is not its own model (sim_backend/truth.py says where each default
     # comes from). Only the simulated bench reads these; the host keeps the nominal values.

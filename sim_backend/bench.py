@@ -206,6 +206,11 @@ class SimBench:
         self.ring = SimController(
             cfg.actuator.ring.node_id, "ring", self.plant.ring_axis, controller_params(cfg, "ring")
         )
+        if not cfg.sim.cold_start:
+            # A bench is switched on before its session, not for each trial: the host meets
+            # booted controllers (their boot is sim.cold_start's, and the tests').
+            self.sun.powered_before()
+            self.ring.powered_before()
         f = cfg.sim.faults
         prms_faults = PrmsFaults(
             seed=cfg.sim.seed, corrupt_probability=f.prms_corrupt_rate, drop_probability=f.prms_drop_rate

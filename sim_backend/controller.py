@@ -9,7 +9,8 @@ puts whatever comes back on the bus. The sun controller builds the SYNC frames
 controller, the sun included.
 
 The first call that passes a time powers the controller on at that time (a BOOT heartbeat,
-then IDLE after ``boot_time_s``). Behind the controller sits a :class:`MotorAxis`: the
+then IDLE after ``boot_time_s``), unless :meth:`SimController.powered_before` said it was on
+and booted already (then that first call enters IDLE). Behind the controller sits a :class:`MotorAxis`: the
 current loop and the plant.
 
 The safety envelope of protocol 2 (PROTOCOL.md, "Envelope") lives here too: the torque
@@ -190,6 +191,9 @@ class ControllerStats:
 class SimController:
     """One simulated controller (node ``node_id``) driving the ``role`` motor."""
 
+    #: when it was switched on, s (None: off; -inf: long before the first call)
+    _powered_on_s: float | None
+
     def __init__(self, node_id: int, role: Role, axis: MotorAxis, params: ControllerParams | None = None) -> None:
         if type(node_id) is not int or not 1 <= node_id <= proto.MAX_NODE_ID:
             raise UserError(f"node_id: must be an integer in [1, {proto.MAX_NODE_ID}], got {node_id!r}")
@@ -261,6 +265,14 @@ class SimController:
     def power_cycle(self) -> None:
         """Switch off: the next call powers on again (BOOT, factory parameters, no faults)."""
         self._power_off()
+
+    def powered_before(self) -> None:
+        """Powered on and booted long before the first call (a lab's bench is switched on
+        before its session): the boot-up heartbeat went out before anyone listened, and the
+        first call finds the boot over, entering IDLE (or FAULT) with its heartbeat. Factory
+        parameters, as after :meth:`power_cycle`."""
+        self._power_off()
+        self._powered_on_s = -math.inf
 
     # -- the runner's calls --------------------------------------------------------
     def make_sync(self, cycle: int) -> can.Message:
@@ -342,7 +354,7 @@ class SimController:
         self.stats = ControllerStats()
         self._held_causes = Fault(0)
         self._outbox: list[can.Message] = []
-        self._powered_on_s: float | None = None
+        self._powered_on_s = None
         self._now_s = 0.0
         self._next_heartbeat_s = math.inf
         self._cycle: int | None = None

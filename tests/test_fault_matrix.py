@@ -9,11 +9,22 @@ from __future__ import annotations
 
 import asyncio
 import math
+import tempfile
 from pathlib import Path
 
 import pytest
 
-from dmadrive.experiments.fault_matrix import HOST_CYCLES, LEASE_CYCLES, ROWS, Row, RowSpec, run_row
+from dmadrive.config import Config
+from dmadrive.experiments.fault_matrix import (
+    HOST_CYCLES,
+    LEASE_CYCLES,
+    PRMS_PEAK_TOLERANCE,
+    ROWS,
+    Row,
+    RowSpec,
+    run_faulted_trial,
+    run_row,
+)
 from dmadrive.experiments.stall_check import CONTACT_SPEED_RATIO, PEAK_FORCE_RATIO
 from sim_backend.faults import WireFaults
 
@@ -104,9 +115,34 @@ def test_prms_faults_are_counted_and_a_peak_over_a_gap_is_not_reported(spec: Row
         assert row.figures["status"] == "invalid"
         assert row.figures["host_peak_force_n"] != row.figures["host_peak_force_n"]  # NaN: not measured
         assert "peak_force_n" in row.figures["flags"]
+    elif "corrupted" in spec.name:
+        # random corruption: a gap over the peak is a matter of where it falls (see the next test)
+        assert row.figures["status"] in ("completed", "invalid")
+        if row.figures["status"] == "invalid":
+            assert "peak_force_n" in row.figures["flags"] and "gap" in (row.error or "")
     else:
         assert row.figures["status"] == "completed"
     assert row.passed, row.observed
+
+
+def test_random_prms_corruption_never_reports_a_wrong_peak() -> None:
+    # Over seeds, 2 % corrupted frames: each trial completes with the plant's own peak, or,
+    # where two samples in a row after contact were lost, says the peak was not measured.
+    # Both outcomes come up (today seed 0 loses two samples in a row after contact).
+    statuses = []
+    for seed in range(4):
+        cfg = Config()
+        cfg.sim.seed = seed
+        with tempfile.TemporaryDirectory() as tmp:
+            tr = asyncio.run(run_faulted_trial(Path(tmp), {"prms_corrupt_rate": 0.02}, cfg=cfg))
+        r = tr.result
+        assert r.prms["crc_errors"] > 0
+        statuses.append(r.status)
+        if r.status == "completed":
+            assert r.peak_force_n == pytest.approx(tr.backend.peak_force_n, rel=PRMS_PEAK_TOLERANCE)
+        else:
+            assert r.status == "invalid" and math.isnan(r.peak_force_n) and "gap" in (r.reason or "")
+    assert "completed" in statuses, statuses
 
 
 def test_a_soft_limit_aborts_with_zero_torque(tmp_path: Path) -> None:

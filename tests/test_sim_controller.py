@@ -95,6 +95,26 @@ def test_boot_heartbeat_then_idle_after_boot_time() -> None:
     assert b.heartbeats(msgs)[-1].state is S.IDLE  # immediately on the change
 
 
+def test_a_controller_powered_before_is_idle_at_the_first_call_with_its_heartbeat() -> None:
+    b = Bench(boot_time_s=0.05)
+    b.ctl.powered_before()
+    first = b.poll()
+    # no BOOT heartbeat (it went out before anyone listened): IDLE at once, and said so
+    assert b.heartbeats(first) == [P.Heartbeat(1, S.IDLE, Fault(0), P.PROTOCOL_VERSION)]
+    assert b.ctl.state is S.IDLE and b.now == 0.0
+    b.step()
+    b.send(P.StateRequest(1, StateRequestKind.ENABLE))
+    assert b.ctl.state is S.ENABLED  # requests are taken at once, not refused as in BOOT
+
+
+def test_a_fault_latched_before_the_first_call_ends_the_boot_in_fault() -> None:
+    b = Bench(boot_time_s=0.05)
+    b.ctl.powered_before()
+    b.ctl.inject_fault(Fault.ENCODER)
+    b.poll()
+    assert b.ctl.state is S.FAULT and b.heartbeats()[-1].faults & Fault.ENCODER
+
+
 def test_feedback_on_every_sync_from_boot_without_a_host() -> None:
     b = Bench()
     for _ in range(80):

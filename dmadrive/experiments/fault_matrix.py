@@ -358,14 +358,28 @@ def _loss_row(name: str, faults: dict[str, Any], what: str) -> RowSpec:
     return RowSpec(name, expected, run)
 
 
-def _prms_row(name: str, faults: dict[str, Any], expect_invalid: bool, counter: str) -> RowSpec:
+#: a completed trial's host peak, against the plant's true peak, with PRMS samples lost on
+#: the way (a lost sample at the peak leaves its neighbours, half a millisecond off)
+PRMS_PEAK_TOLERANCE = 0.05
+
+
+def _prms_row(name: str, faults: dict[str, Any], expect_invalid: bool | None, counter: str) -> RowSpec:
     """A PRMS fault: counted in the reader's stats (``counter``); over the peak the trial is
-    ``invalid`` and its peak NaN (not measured), never a wrong number."""
-    expected = (
-        "the trial says its peak was not measured (invalid, peak flagged)"
-        if expect_invalid
-        else "the trial completes, its figures from the samples that arrived"
-    ) + f"; {counter} counted"
+    ``invalid`` and its peak NaN (not measured), never a wrong number. ``expect_invalid``
+    None: random faults, where either may happen (corruption that takes two samples in a row
+    after contact is a gap over the peak; elsewhere the trial completes): the row then checks
+    that the outcome is one of the two and that a completed peak is the true one."""
+    if expect_invalid is None:
+        expected = (
+            "the trial completes, its figures from the samples that arrived (its peak the plant's, within "
+            f"{PRMS_PEAK_TOLERANCE:.0%}), or, where two samples in a row after contact were lost, it says its "
+            "peak was not measured (invalid, peak flagged)"
+        )
+    elif expect_invalid:
+        expected = "the trial says its peak was not measured (invalid, peak flagged)"
+    else:
+        expected = "the trial completes, its figures from the samples that arrived"
+    expected += f"; {counter} counted"
 
     async def run(out: Path) -> Row:
         tr = await run_faulted_trial(out, faults)
@@ -373,15 +387,19 @@ def _prms_row(name: str, faults: dict[str, Any], expect_invalid: bool, counter: 
         r = tr.result
         counted = r.prms.get(counter, 0)
         row.figures[counter] = counted
-        if expect_invalid:
-            ok = (
-                r.status == "invalid"
-                and not math.isfinite(r.peak_force_n)
-                and "peak_force_n" in r.flags
-                and _is_sentence(r.reason)
-            )
+        invalid_ok = (
+            r.status == "invalid"
+            and not math.isfinite(r.peak_force_n)
+            and "peak_force_n" in r.flags
+            and _is_sentence(r.reason)
+        )
+        completed_ok = r.status == "completed" and math.isfinite(r.peak_force_n)
+        if expect_invalid is None:
+            true_peak = tr.backend.peak_force_n
+            completed_ok = completed_ok and abs(r.peak_force_n - true_peak) <= PRMS_PEAK_TOLERANCE * true_peak
+            ok = completed_ok or (invalid_ok and _is_sentence(r.reason, "gap"))
         else:
-            ok = r.status == "completed" and math.isfinite(r.peak_force_n)
+            ok = invalid_ok if expect_invalid else completed_ok
         row.passed = ok and counted > 0 and tr.hit_ok and row.data_lost_ms == 0
         row.observed = f"{r.status}: {r.reason}; host peak {r.peak_force_n:.1f} N; {counter} {counted}"
         return row
@@ -927,7 +945,7 @@ def _rows() -> list[RowSpec]:
             t,
             ("over_current",),
         ),
-        _prms_row("PRMS corrupted bytes (2 %)", {"prms_corrupt_rate": 0.02}, False, "crc_errors"),
+        _prms_row("PRMS corrupted bytes (2 %)", {"prms_corrupt_rate": 0.02}, None, "crc_errors"),
         _prms_row("PRMS stall before contact", {"prms_stall_at_s": t, "prms_stall_s": 0.05}, False, "lost"),
         _prms_row("PRMS stall over the peak", {"prms_stall_at_s": contact_s, "prms_stall_s": 0.05}, True, "lost"),
         _prms_row(
