@@ -14,9 +14,10 @@ from dmadrive.config import Config
 from dmadrive.control import Controller, TorqueCutoff
 from dmadrive.envelope import plan_envelope
 from dmadrive.experiments.analysis import model_peak_force_n
-from dmadrive.experiments.arming import lead_cycles
+from dmadrive.experiments.arming import STEPPED_LEAD_CYCLES, lead_cycles
 from dmadrive.experiments.trial import TrialSpec, run_trial
 from dmadrive.model.params import Mode
+from dmadrive.protocol import FunctionCode, frame_id
 
 
 def capture(backends: list[SimBackend]):  # type: ignore[no-untyped-def]
@@ -61,6 +62,59 @@ async def test_the_armed_cut_off_falls_on_the_cycle_the_host_cuts_at(
 
 def test_the_arm_leads_the_approach_by_50_ms_and_at_least_10_cycles() -> None:
     assert lead_cycles(1e-3) == 50 and lead_cycles(5e-3) == 10 and lead_cycles(0.5e-3) == 100
+
+
+def _first_approach_cycle(res) -> int:  # type: ignore[no-untyped-def]
+    with open(Path(res.run_dir) / "cycles.csv") as f:
+        return int(next(csv.DictReader(f))["cycle"])
+
+
+@pytest.mark.parametrize("cold_start", [False, True])
+async def test_on_a_stepped_link_the_approach_starts_right_after_the_bring_up(tmp_path: Path, cold_start: bool) -> None:
+    # Booted controllers (the default): a few cycles of bring-up and the stepped lead; a cold
+    # start waits out the firmware's boot (50 ms) first. One arm each, no wrap of the counter.
+    cfg = Config()
+    cfg.sim.cold_start = cold_start
+    backends: list[SimBackend] = []
+    res = await run_trial(cfg, TrialSpec(Mode.SDA_SUN, None, 1e-3), tmp_path, backend_factory=capture(backends))
+    assert res.status == "completed"
+    first = _first_approach_cycle(res)
+    boot_cycles = 50 if cold_start else 0
+    assert boot_cycles + STEPPED_LEAD_CYCLES < first <= boot_cycles + STEPPED_LEAD_CYCLES + 8, first
+    for ctl in (backends[0].bench.sun, backends[0].bench.ring):
+        assert ctl.stats.arms == 1 and ctl.stats.cutoffs == 1
+
+
+async def test_an_arm_confirmed_after_the_stepped_lead_is_armed_again_with_the_full_lead(tmp_path: Path) -> None:
+    # ARM_REPLY 15 cycles late: the first attempt's 10-cycle lead has passed when it comes,
+    # so the host arms again, now 50 cycles ahead, and the cut-off still falls where planned.
+    class LateArmReplies(SimBackend):
+        async def open(self) -> None:
+            await super().open()
+            wire = self.bench.faults.wire
+            for node in (self.cfg.actuator.sun.node_id, self.cfg.actuator.ring.node_id):
+                wire.delay_s[frame_id(FunctionCode.ARM_REPLY, node)] = 0.015
+
+    backends: list[SimBackend] = []
+
+    def factory(cfg: Config, mode: Mode) -> SimBackend:
+        backends.append(LateArmReplies(cfg, mode))
+        return backends[-1]
+
+    res = await run_trial(Config(), TrialSpec(Mode.SDA_SUN, None, 1e-3), tmp_path, backend_factory=factory)
+    assert res.status == "completed"
+    bench = backends[0].bench
+    env = plan_envelope(
+        Controller(Config(), Mode.SDA_SUN, None, 1e-3).trajectory,
+        Controller(Config(), Mode.SDA_SUN, None, 1e-3).allocator,
+        1e-3,
+    )
+    first = _first_approach_cycle(res)
+    for ctl in (bench.sun, bench.ring):
+        assert ctl.stats.arms == 2 and ctl.stats.arms_refused == 0 and ctl.stats.cutoffs == 1
+        assert ctl.last_cutoff_cycle == (first + env.cutoff_after_cycles) % 256
+    # the second attempt began after the first one's late reply (15 cycles), and led by the full 50
+    assert first > 15 + lead_cycles(1e-3), first
 
 
 async def test_the_firmware_cut_off_makes_the_impact_passive_when_the_host_does_not_cut(

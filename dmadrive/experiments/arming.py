@@ -24,6 +24,9 @@ __all__ = ["ArmingFailed", "arm_envelope", "lead_cycles"]
 LEAD_S = 0.05
 #: an ARM's reference may be at most 127 cycles old at the controller; stay well inside that
 MAX_LEAD_CYCLES = 100
+#: a stepped (lockstep) link's first attempt: its clock waits for the host, so each reply
+#: comes the cycle after its request (two round trips here) and no wall-clock delay needs room
+STEPPED_LEAD_CYCLES = 10
 
 
 class ArmingFailed(DmadriveError):
@@ -55,13 +58,18 @@ async def arm_envelope(act: Actuator, env: TrialEnvelope, res: CycleResult, *, a
     the approach starts (cycle 0 of ``env.cutoff_after_cycles``), streaming zero torque
     meanwhile. ``res`` is the latest cycle. Raises :class:`ArmingFailed` naming the cause
     (a refused or unconfirmed arm, a fault or bus-off meanwhile)."""
-    lead = lead_cycles(act.period_s)
-    cutoff_after = lead + env.cutoff_after_cycles
+    full = lead_cycles(act.period_s)
     try:
-        check_range(Arm(act.sun.node_id, 0, cutoff_after))
+        check_range(Arm(act.sun.node_id, 0, full + env.cutoff_after_cycles))
     except OutOfRange as exc:
         raise ArmingFailed(f"the approach is too long to arm its cut-off: {exc}") from None
-    for _ in range(attempts):
+    # On a stepped link the first attempt needs only the round trips; a retry (a reply lost
+    # to an injected fault, whose wait is a timeout) gets the full lead.
+    leads = [full] * attempts
+    if act.link.stepped and attempts:
+        leads[0] = min(full, STEPPED_LEAD_CYCLES)
+    for lead in leads:
+        cutoff_after = lead + env.cutoff_after_cycles
         reference, elapsed = res.cycle, 0
         setup = asyncio.gather(*(_arm_one(m, env, reference, cutoff_after) for m in (act.sun, act.ring)))
         try:
@@ -82,4 +90,4 @@ async def arm_envelope(act: Actuator, env: TrialEnvelope, res: CycleResult, *, a
             elapsed += n
         if elapsed == lead:
             return res
-    raise ArmingFailed(f"the envelope was not confirmed within {lead} cycles in {attempts} attempts")
+    raise ArmingFailed(f"the envelope was not confirmed within {full} cycles in {attempts} attempts")
