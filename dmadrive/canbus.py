@@ -39,6 +39,7 @@ import errno
 import logging
 import math
 import select
+import struct
 import sys
 import types
 from collections import deque
@@ -50,7 +51,7 @@ import can
 
 from .clock import Clock, FunctionClock, MonotonicClock
 from .errors import DmadriveError
-from .protocol import frame_bits
+from .protocol import data_frame_bits, frame_bits
 
 log = logging.getLogger(__name__)
 
@@ -68,6 +69,10 @@ SETTLE_EVERY = 256
 #: the same on a stepped link: 16384 frames (~3.7 s of a 1 ms cycle, about 5 MB of frames
 #: held) bound the memory; a lockstep trial (~5 500 frames) then sizes none unless asked
 STEPPED_SETTLE_EVERY = 16384
+
+#: one frame noted but not yet sized, as LinkStats.release_frames packs it: time, outgoing,
+#: bits if already known (-1: to size), id, extended, remote, dlc, data length, data
+_RELEASED = struct.Struct("<d?iI??BB8s")
 
 
 class LinkError(DmadriveError):
@@ -193,6 +198,13 @@ def classify_error_frame(frame: can.Message, timestamp_s: float) -> ErrorFrameEv
 # --------------------------------------------------------------------------- stats
 
 
+def _frame_bits_or_0(frame: can.Message) -> int:
+    try:
+        return frame_bits(frame)
+    except ValueError:  # a frame python-can accepted but CAN cannot size (CAN FD)
+        return 0
+
+
 class LinkStats:
     """Counters of one link, and the bus load measured from the frames it saw.
 
@@ -216,6 +228,7 @@ class LinkStats:
         "_clock",
         "_history",
         "_history_s",
+        "_released",
         "_settle_every",
         "_t_start",
         "_unsized",
@@ -252,6 +265,7 @@ class LinkStats:
         self._clock = clock
         self._t_start = clock.now()
         self._unsized: list[tuple[float, can.Message, bool]] = []
+        self._released = bytearray()  # frames noted before release_frames, packed (_RELEASED)
         # (time, bits) of recent frames, oldest first, at most history_s old
         self._history: deque[tuple[float, int]] = deque()
         self._history_s = history_s
@@ -265,24 +279,60 @@ class LinkStats:
 
     def settle(self) -> None:
         """Size the frames noted since the last call (see the class docstring)."""
+        if self._released:
+            released, self._released = self._released, bytearray()
+            self._account(
+                (t, bits if bits >= 0 else data_frame_bits(aid, ext, rtr, dlc, data[:n]), outgoing)
+                for t, outgoing, bits, aid, ext, rtr, dlc, n, data in _RELEASED.iter_unpack(released)
+            )
         unsized = self._unsized
         if not unsized:
             return
+        self._account((t, _frame_bits_or_0(frame), outgoing) for t, frame, outgoing in unsized)
+        unsized.clear()
+
+    def _account(self, sized: Iterable[tuple[float, int, bool]]) -> None:
         h = self._history
-        for t, frame, outgoing in unsized:
-            try:
-                bits = frame_bits(frame)
-            except ValueError:  # a frame python-can accepted but CAN cannot size (CAN FD)
-                bits = 0
+        for t, bits, outgoing in sized:
             if outgoing:
                 self._bits_out += bits
             else:
                 self._bits_in += bits
             h.append((t, bits))
-        unsized.clear()
+        if not h:
+            return
         horizon = h[-1][0] - self._history_s
         while h and h[0][0] < horizon:
             h.popleft()
+
+    def release_frames(self) -> None:
+        """Let go of the frames noted and not yet sized, keeping what sizing them needs (packed
+        in one buffer): the figures stay the same whenever they are read. For a closing link:
+        a stepped one holds every frame of its run (nobody asked for its bus load), and as
+        thousands of live objects in the trial's reference cycles they cost the garbage
+        collector more than the trial's own work does."""
+        unsized = self._unsized
+        if not unsized:
+            return
+        pack = _RELEASED.pack
+        out = self._released
+        for t, frame, outgoing in unsized:
+            if frame.is_error_frame or frame.is_fd or not 0 <= frame.dlc <= 15:
+                out += pack(t, outgoing, _frame_bits_or_0(frame), 0, False, False, 0, 0, b"")
+            else:
+                data = bytes(frame.data[: min(frame.dlc, 8)])
+                out += pack(
+                    t,
+                    outgoing,
+                    -1,
+                    frame.arbitration_id,
+                    frame.is_extended_id,
+                    frame.is_remote_frame,
+                    frame.dlc,
+                    len(data),
+                    data,
+                )
+        unsized.clear()
 
     @property
     def bits_in(self) -> int:
@@ -470,6 +520,7 @@ class CanLink:
             self._notifier = None
         self._stop_reading()
         self._wake()
+        self.stats.release_frames()
         if self._own_bus:
             self.bus.shutdown()
 

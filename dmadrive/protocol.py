@@ -66,6 +66,7 @@ __all__ = [
     "UnknownId",
     "check_range",
     "cycle_delta",
+    "data_frame_bits",
     "database",
     "decode",
     "encode",
@@ -1208,19 +1209,35 @@ def frame_bits(frame: can.Message, intermission: bool = True) -> int:
     ``intermission``, the 3-bit intermission that separates it from the next frame. An
     8-byte standard frame takes 111 to 135 bits with intermission. An error frame counts
     ERROR_FRAME_BITS (+ intermission). CAN FD frames raise ValueError.
-
-    It runs for every frame the host sees (the bus load), so CRC and stuffing go a byte
-    at a time through tables; the header's share is cached per id.
     """
     if frame.is_error_frame:
         return ERROR_FRAME_BITS + (INTERMISSION_BITS if intermission else 0)
     if frame.is_fd:
         raise ValueError("frame_bits counts classical CAN frames only, got a CAN FD frame")
-    dlc = frame.dlc
+    return data_frame_bits(
+        frame.arbitration_id, frame.is_extended_id, frame.is_remote_frame, frame.dlc, frame.data, intermission
+    )
+
+
+def data_frame_bits(
+    arbitration_id: int,
+    is_extended_id: bool,
+    is_remote_frame: bool,
+    dlc: int,
+    data: bytes | bytearray,
+    intermission: bool = True,
+) -> int:
+    """:func:`frame_bits` of a classical data (or remote) frame given by its fields: what a
+    record of a frame needs to keep to be sized later. ``data`` beyond ``dlc`` (or 8 bytes)
+    is not sent.
+
+    It runs for every frame the host sees (the bus load), so CRC and stuffing go a byte
+    at a time through tables; the header's share is cached per id.
+    """
     if not 0 <= dlc <= 15:
         raise ValueError(f"dlc must be in [0, 15], got {dlc}")
-    rtr = 1 if frame.is_remote_frame else 0
-    key = (frame.arbitration_id, frame.is_extended_id, rtr, dlc)
+    rtr = 1 if is_remote_frame else 0
+    key = (arbitration_id, is_extended_id, rtr, dlc)
     cached = _HEADERS.get(key)
     if cached is None:
         if len(_HEADERS) >= _MAX_HEADERS:  # a bus full of foreign ids must not grow memory
@@ -1228,7 +1245,7 @@ def frame_bits(frame: can.Message, intermission: bool = True) -> int:
         cached = _HEADERS[key] = _header(*key)
     bits, stuffed, state, crc = cached
     if not rtr:
-        data = frame.data[: min(dlc, 8)]
+        data = data[: min(dlc, 8)]
         bits += 8 * len(data)
         crc_table, stuff8 = _CRC15_TABLE, _STUFF8
         for byte in data:

@@ -503,6 +503,67 @@ def test_bus_load_figures_do_not_depend_on_when_the_frames_are_sized() -> None:
         LinkStats(1_000_000, clock, settle_every=0)
 
 
+def test_released_frames_give_the_same_figures_and_are_no_longer_held() -> None:
+    # A closing link lets go of the frames it has not sized (release_frames packs what sizing
+    # needs): every figure read afterwards is the one of a link that kept them, for every kind
+    # of frame (standard, extended, remote, short data, data past the dlc, error, CAN FD,
+    # a dlc CAN cannot have), and the frames themselves are free.
+    import copy
+    import gc
+    import random
+    import weakref
+
+    from dmadrive.canbus import STEPPED_SETTLE_EVERY, LinkStats
+    from dmadrive.clock import FunctionClock
+
+    rng = random.Random(11)
+    now = [0.0]
+    clock = FunctionClock(lambda: now[0])
+    kept = LinkStats(500_000, clock, settle_every=STEPPED_SETTLE_EVERY)
+    released = LinkStats(500_000, clock, settle_every=STEPPED_SETTLE_EVERY)
+
+    def a_frame() -> can.Message:
+        kind = rng.randrange(7)
+        data = bytes(rng.randrange(256) for _ in range(rng.randrange(9)))
+        if kind == 0:
+            return can.Message(arbitration_id=rng.randrange(0x800), data=data, is_extended_id=False)
+        if kind == 1:
+            return can.Message(arbitration_id=rng.randrange(1 << 29), data=data, is_extended_id=True)
+        if kind == 2:
+            return can.Message(arbitration_id=0x123, is_remote_frame=True, dlc=rng.randrange(9), is_extended_id=False)
+        if kind == 3:
+            return can.Message(arbitration_id=0x55, data=data[:2], dlc=8, is_extended_id=False)  # dlc past the data
+        if kind == 4:
+            return can.Message(is_error_frame=True, arbitration_id=0x20000004, data=bytes(8))
+        if kind == 5:
+            return can.Message(arbitration_id=0x66, data=bytes(12), is_fd=True, is_extended_id=False)
+        frame = can.Message(arbitration_id=0x77, data=data, is_extended_id=False)
+        frame.dlc = rng.choice((9, 20))  # an FD length on a classical frame, and a dlc no frame can have
+        return frame
+
+    frames = []
+    for i in range(3000):
+        now[0] += rng.choice((1e-4, 1e-3, 0.01))
+        frame, outgoing = a_frame(), rng.random() < 0.4
+        twin = copy.copy(frame)
+        frames.append(weakref.ref(twin))
+        kept._note(now[0], frame, outgoing)
+        released._note(now[0], twin, outgoing)
+        if i == 1000:  # some sized before, the rest released
+            assert kept.bits_in == released.bits_in
+        del frame, twin
+    released.release_frames()
+    assert not released._unsized
+    gc.collect()
+    assert all(ref() is None for ref in frames)  # the released stats hold none of them
+    for window in (None, 0.001, 0.5, 2.0):
+        assert (released.bits_in, released.bits_out, released.bus_load(window)) == (
+            kept.bits_in,
+            kept.bits_out,
+            kept.bus_load(window),
+        )
+
+
 async def test_a_stepped_link_sizes_its_frames_only_when_asked() -> None:
     bus = SteppedFakeBus()
     link = CanLink(bus, own_bus=True)
