@@ -84,7 +84,7 @@ from .events import (
 from .limits import ActuatorLimits, MotorLimits, limit_torques
 from .motor import MotorController, MotorError
 from .protocol import ControllerState, FeedbackStatus, FunctionCode
-from .rt import gc_paused, timer_resolution_s
+from .rt import gc_disabled, gc_paused, timer_resolution_s
 
 _FB_FAULT = int(FeedbackStatus.FAULT)
 
@@ -143,9 +143,12 @@ class Actuator:
     :param startup_timeout_s: the whole start-up (first SYNC, parameters, enable), s.
     :param param_timeout_s: per parameter request during start-up, s.
     :param pause_gc: keep the cyclic garbage collector out of the cycles while the
-        actuator is open (:func:`dmadrive.rt.gc_paused`: one collection and a freeze at
-        the start, automatic collection back on at exit, so it runs between trials). Default:
-        on a real-time link only (a stepped link's cycles take no wall-clock deadline).
+        actuator is open, automatic collection back on at exit, so it runs between trials.
+        On a real-time link :func:`dmadrive.rt.gc_paused` (one collection and a freeze at
+        the start, so no collection falls in a cycle); on a stepped link, which has no
+        deadline, :func:`dmadrive.rt.gc_disabled` (no collection at the start: a full one
+        per trial would cost more than the trial's own collections, which it saves).
+        Default: on.
     """
 
     def __init__(
@@ -212,7 +215,7 @@ class Actuator:
         self.stop_unconfirmed: list[str] = []
         #: the SYNC period seen during start-up, s (NaN until then, or if too few cycles)
         self.measured_period_s = _NAN
-        self._pause_gc = (not link.stepped) if pause_gc is None else bool(pause_gc)
+        self._pause_gc = True if pause_gc is None else bool(pause_gc)
         self._gc: contextlib.ExitStack | None = None
 
     # ---------------------------------------------------------------- construction
@@ -528,9 +531,9 @@ class Actuator:
         self.link.flush()
         self._open = True
         if self._pause_gc:
-            # Before the first cycle: the one collection happens now, not mid-trial.
+            # Before the first cycle: in real time the one collection happens now, not mid-trial.
             self._gc = contextlib.ExitStack()
-            self._gc.enter_context(gc_paused())
+            self._gc.enter_context(gc_disabled() if self.link.stepped else gc_paused())
         try:
             await self._start()
         except BaseException:

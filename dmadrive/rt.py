@@ -25,7 +25,10 @@ cycles:
   once, freezes everything that survived (so later collections do not scan it) and
   disables automatic collection until the loop ends. The cycle code creates no reference
   cycles, so memory does not grow meanwhile; other code that runs in the same loop and
-  does create cycles keeps its garbage until the end of the block.
+  does create cycles keeps its garbage until the end of the block. :func:`gc_disabled`
+  only disables automatic collection, with no collection first: for a lockstep cycle, which
+  has no deadline to protect, but whose own collections (the young generations, and a full
+  one every few trials as the trial's objects age) cost about a tenth of its time.
 
 The scheduling policy applies to the calling thread and to the threads it starts
 afterwards (Linux threads inherit it): request it before opening the CAN link, so that
@@ -163,6 +166,19 @@ def gc_paused(*, enabled: bool = True) -> Iterator[None]:
         yield
     finally:
         gc.unfreeze()
+        if was_enabled:
+            gc.enable()
+
+
+@contextlib.contextmanager
+def gc_disabled() -> Iterator[None]:
+    """Automatic collection off for the block and restored after; nothing collected before
+    (see the module docstring). Reference counting still frees everything acyclic."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
         if was_enabled:
             gc.enable()
 

@@ -8,7 +8,7 @@ import os
 import pytest
 
 from dmadrive.clock import Clock, FunctionClock, MonotonicClock
-from dmadrive.rt import fifo_scheduling, gc_paused, realtime_section, request_fifo
+from dmadrive.rt import fifo_scheduling, gc_disabled, gc_paused, realtime_section, request_fifo
 
 
 def test_gc_paused_keeps_collection_out_and_restores_it() -> None:
@@ -30,6 +30,44 @@ def test_gc_paused_leaves_a_disabled_collector_disabled() -> None:
         assert not gc.isenabled()
     finally:
         gc.enable()
+
+
+def test_gc_disabled_collects_and_freezes_nothing_and_restores_on_every_exit() -> None:
+    assert gc.isenabled()
+    counts = gc.get_count()
+    with gc_disabled():
+        assert not gc.isenabled()
+        assert gc.get_freeze_count() == 0  # no freeze
+        assert gc.get_count()[0] >= counts[0]  # no collection (it would reset generation 0's count)
+    assert gc.isenabled()
+    with pytest.raises(RuntimeError), gc_disabled():
+        raise RuntimeError("boom")
+    assert gc.isenabled()
+    gc.disable()
+    try:
+        with gc_disabled():
+            pass
+        assert not gc.isenabled()
+    finally:
+        gc.enable()
+
+
+async def test_a_lockstep_actuator_keeps_the_collector_off_without_a_collection_and_restores_it() -> None:
+    from dmadrive.backend import SimBackend
+    from dmadrive.config import Config
+    from dmadrive.model import Mode
+
+    backend = SimBackend(Config(), Mode.SDA_SUN)
+    async with backend:
+        assert gc.isenabled()
+        with pytest.raises(RuntimeError, match="boom"):
+            async with backend.actuator() as act:
+                assert not gc.isenabled() and gc.get_freeze_count() == 0
+                await act.cycle(0.0, 0.0)
+                raise RuntimeError("boom")
+        assert gc.isenabled()
+        async with backend.actuator(pause_gc=False) as act:
+            assert gc.isenabled()
 
 
 @pytest.mark.skipif(not hasattr(os, "sched_setscheduler"), reason="no POSIX scheduling on this platform")
@@ -89,15 +127,4 @@ async def test_the_actuator_keeps_gc_out_of_a_real_time_trial_and_restores_it() 
                 raise RuntimeError("experiment bug")
         except RuntimeError:
             pass
-        assert gc.isenabled()
-
-
-async def test_a_lockstep_trial_leaves_gc_alone_unless_asked() -> None:
-    from .test_canbus_benches import open_bench
-
-    async with open_bench("lockstep") as bench, bench.actuator():
-        assert gc.isenabled()
-    async with open_bench("lockstep") as bench:
-        async with bench.actuator(pause_gc=True):
-            assert not gc.isenabled()
         assert gc.isenabled()
