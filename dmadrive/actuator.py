@@ -549,6 +549,9 @@ class Actuator:
 
     def _resume_gc(self) -> None:
         if self._gc is not None:
+            # The frames the link's stats hold unsized (a stepped link's whole run) let go
+            # first: the collector, back on, would otherwise walk them all at its next pass.
+            self.link.stats.release_frames()
             self._gc.close()
             self._gc = None
 

@@ -38,6 +38,7 @@ import asyncio
 import errno
 import logging
 import math
+import operator
 import select
 import struct
 import sys
@@ -73,6 +74,10 @@ STEPPED_SETTLE_EVERY = 16384
 #: one frame noted but not yet sized, as LinkStats.release_frames packs it: time, outgoing,
 #: bits if already known (-1: to size), id, extended, remote, dlc, data length, data
 _RELEASED = struct.Struct("<d?iI??BB8s")
+#: what release_frames reads of each frame, in one call
+_SIZING_FIELDS = operator.attrgetter(
+    "is_error_frame", "is_fd", "arbitration_id", "is_extended_id", "is_remote_frame", "dlc", "data"
+)
 
 
 class LinkError(DmadriveError):
@@ -314,24 +319,19 @@ class LinkStats:
         unsized = self._unsized
         if not unsized:
             return
-        pack = _RELEASED.pack
-        out = self._released
+        pack, fields = _RELEASED.pack, _SIZING_FIELDS
+        parts: list[bytes] = []  # joined once: cheaper than growing the buffer frame by frame
+        add = parts.append
         for t, frame, outgoing in unsized:
-            if frame.is_error_frame or frame.is_fd or not 0 <= frame.dlc <= 15:
-                out += pack(t, outgoing, _frame_bits_or_0(frame), 0, False, False, 0, 0, b"")
+            error, fd, aid, ext, rtr, dlc, data = fields(frame)
+            if error or fd or not 0 <= dlc <= 15:
+                add(pack(t, outgoing, _frame_bits_or_0(frame), 0, False, False, 0, 0, b""))
             else:
-                data = bytes(frame.data[: min(frame.dlc, 8)])
-                out += pack(
-                    t,
-                    outgoing,
-                    -1,
-                    frame.arbitration_id,
-                    frame.is_extended_id,
-                    frame.is_remote_frame,
-                    frame.dlc,
-                    len(data),
-                    data,
-                )
+                n = dlc if dlc < 8 else 8  # the bytes sent: min(dlc, 8, len(data))
+                if len(data) < n:
+                    n = len(data)
+                add(pack(t, outgoing, -1, aid, ext, rtr, dlc, n, data))  # ("8s" takes the first 8)
+        self._released += b"".join(parts)
         unsized.clear()
 
     @property
