@@ -112,6 +112,8 @@ def test_lost_or_spoilt_cycles_command_zero_torque(spec: RowSpec, tmp_path: Path
 def test_prms_faults_are_counted_and_a_peak_over_a_gap_is_not_reported(spec: RowSpec, tmp_path: Path) -> None:
     row = _run(spec, tmp_path)
     if "over the peak" in spec.name:
+        start, end = row.figures["gap_s"]  # placed from a clean run: it holds the true peak
+        assert start <= row.figures["true_peak_t_s"] <= end, (row.figures["gap_s"], row.figures["true_peak_t_s"])
         assert row.figures["status"] == "invalid"
         assert row.figures["host_peak_force_n"] != row.figures["host_peak_force_n"]  # NaN: not measured
         assert "peak_force_n" in row.figures["flags"]
@@ -127,8 +129,8 @@ def test_prms_faults_are_counted_and_a_peak_over_a_gap_is_not_reported(spec: Row
 
 def test_random_prms_corruption_never_reports_a_wrong_peak() -> None:
     # Over seeds, 2 % corrupted frames: each trial completes with the plant's own peak, or,
-    # where two samples in a row after contact were lost, says the peak was not measured.
-    # Both outcomes come up (today seed 0 loses two samples in a row after contact).
+    # where two samples in a row after contact were lost, says the peak was not measured
+    # (today seed 0 does). At least one completes.
     statuses = []
     for seed in range(4):
         cfg = Config()

@@ -62,9 +62,25 @@ HOST_CYCLES = 3
 LEASE_CYCLES = ControllerConfig().hold_cycles
 #: the run folder's streams flush at least this often (the trial recorder's period), s
 FLUSH_S = FLUSH_PERIOD_S
-#: bench time (s from power-on) at which mid-approach faults start: the approach runs from
-#: about 0.11 s to the cut-off at about 0.99 s (SDA-sun, 1 ms, defaults), contact about 1.0 s
+#: bench time (s from the bench's start) at which mid-approach faults start: the approach
+#: runs from about 0.015 s to the cut-off at about 0.90 s (SDA-sun, 1 ms, defaults), contact
+#: about 0.91 s and the peak about 57 ms later (:func:`clean_peak_s` measures it)
 MID_APPROACH_S = 0.5
+
+_clean_peak: list[float] = []  # clean_peak_s's one measurement per process
+
+
+async def clean_peak_s() -> float:
+    """Bench time of the plant's true peak force (s) in a clean lockstep trial (SDA-sun, 1 ms,
+    defaults): where the "over the peak" rows put their gaps, measured rather than written
+    down (it moves with the bring-up's length). Once per process."""
+    if not _clean_peak:
+        with tempfile.TemporaryDirectory() as tmp:
+            tr = await run_faulted_trial(Path(tmp), coast_s=0.0)
+        if not tr.backend.peak_force_n > 0.0:
+            raise RuntimeError(f"the clean trial made no contact ({tr.result.status}: {tr.result.reason})")
+        _clean_peak.append(float(tr.backend.peak_t_s))
+    return _clean_peak[0]
 
 
 @dataclass
@@ -363,12 +379,22 @@ def _loss_row(name: str, faults: dict[str, Any], what: str) -> RowSpec:
 PRMS_PEAK_TOLERANCE = 0.05
 
 
-def _prms_row(name: str, faults: dict[str, Any], expect_invalid: bool | None, counter: str) -> RowSpec:
+def _prms_row(
+    name: str,
+    faults: dict[str, Any] | Callable[[float], dict[str, Any]],
+    expect_invalid: bool | None,
+    counter: str,
+    gap: Callable[[float], tuple[float, float]] | None = None,
+) -> RowSpec:
     """A PRMS fault: counted in the reader's stats (``counter``); over the peak the trial is
     ``invalid`` and its peak NaN (not measured), never a wrong number. ``expect_invalid``
     None: random faults, where either may happen (corruption that takes two samples in a row
     after contact is a gap over the peak; elsewhere the trial completes): the row then checks
-    that the outcome is one of the two and that a completed peak is the true one."""
+    that the outcome is one of the two and that a completed peak is the true one.
+
+    ``faults`` may be a function of :func:`clean_peak_s`; ``gap`` (of the same) is the
+    injected gap's (start, end) in bench time, s: the row then also checks that it holds the
+    plant's true peak (figures ``gap_s``, ``true_peak_t_s``)."""
     if expect_invalid is None:
         expected = (
             "the trial completes, its figures from the samples that arrived (its peak the plant's, within "
@@ -382,11 +408,17 @@ def _prms_row(name: str, faults: dict[str, Any], expect_invalid: bool | None, co
     expected += f"; {counter} counted"
 
     async def run(out: Path) -> Row:
-        tr = await run_faulted_trial(out, faults)
+        peak_s = await clean_peak_s() if callable(faults) or gap is not None else math.nan
+        tr = await run_faulted_trial(out, faults(peak_s) if callable(faults) else faults)
         row = _fill(Row(name, expected), tr)
         r = tr.result
         counted = r.prms.get(counter, 0)
         row.figures[counter] = counted
+        covers_peak = True
+        if gap is not None:
+            start, end = row.figures["gap_s"] = gap(peak_s)
+            row.figures["true_peak_t_s"] = tr.backend.peak_t_s
+            covers_peak = start <= tr.backend.peak_t_s <= end
         invalid_ok = (
             r.status == "invalid"
             and not math.isfinite(r.peak_force_n)
@@ -400,7 +432,7 @@ def _prms_row(name: str, faults: dict[str, Any], expect_invalid: bool | None, co
             ok = completed_ok or (invalid_ok and _is_sentence(r.reason, "gap"))
         else:
             ok = invalid_ok if expect_invalid else completed_ok
-        row.passed = ok and counted > 0 and tr.hit_ok and row.data_lost_ms == 0
+        row.passed = ok and covers_peak and counted > 0 and tr.hit_ok and row.data_lost_ms == 0
         row.observed = f"{r.status}: {r.reason}; host peak {r.peak_force_n:.1f} N; {counter} {counted}"
         return row
 
@@ -895,7 +927,6 @@ def _realtime_stall_row(stall_ms: float, phase: float) -> RowSpec:
 
 def _rows() -> list[RowSpec]:
     t = MID_APPROACH_S
-    contact_s = 1.0  # bench time of contact, SDA-sun 1 ms at the defaults (the peak follows ~5 ms later)
     rows = [
         _abort_row(
             "sun silent",
@@ -947,12 +978,19 @@ def _rows() -> list[RowSpec]:
         ),
         _prms_row("PRMS corrupted bytes (2 %)", {"prms_corrupt_rate": 0.02}, None, "crc_errors"),
         _prms_row("PRMS stall before contact", {"prms_stall_at_s": t, "prms_stall_s": 0.05}, False, "lost"),
-        _prms_row("PRMS stall over the peak", {"prms_stall_at_s": contact_s, "prms_stall_s": 0.05}, True, "lost"),
         _prms_row(
-            "PRMS unplug and replug over the peak",
-            {"prms_disconnect_at_s": contact_s - 0.05, "prms_disconnect_s": 0.1},
+            "PRMS stall over the peak",
+            lambda p: {"prms_stall_at_s": p - 0.025, "prms_stall_s": 0.05},
             True,
             "lost",
+            gap=lambda p: (p - 0.025, p + 0.025),
+        ),
+        _prms_row(
+            "PRMS unplug and replug over the peak",
+            lambda p: {"prms_disconnect_at_s": p - 0.05, "prms_disconnect_s": 0.1},
+            True,
+            "lost",
+            gap=lambda p: (p - 0.05, p + 0.05),
         ),
         _soft_limit_row(),
         _torque_row(),

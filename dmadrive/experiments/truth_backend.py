@@ -19,14 +19,15 @@ __all__ = ["TruthBackend"]
 
 class TruthBackend(SimBackend):
     """:class:`SimBackend` (lockstep), recording the plant's true PRMS force at every sample
-    into :attr:`peak_force_n` (N). ``envelope=False`` builds the simulated controllers
-    without their envelope (protocol-1 behaviour: no lease, no speed envelope), to show
-    what it prevents."""
+    into :attr:`peak_force_n` (N), at :attr:`peak_t_s` (plant time, s). ``envelope=False``
+    builds the simulated controllers without their envelope (protocol-1 behaviour: no lease,
+    no speed envelope), to show what it prevents."""
 
     def __init__(self, cfg: Config, mode: Mode | str, *, envelope: bool = True) -> None:
         super().__init__(cfg, mode)
         self.envelope = envelope
         self.peak_force_n = 0.0
+        self.peak_t_s = math.nan
 
     async def open(self) -> None:
         await super().open()
@@ -40,7 +41,9 @@ class TruthBackend(SimBackend):
         def recording_step(dt_s: float, times: Sequence[float] = ()) -> list[float]:
             forces = step(dt_s, times)
             if len(forces):
-                self.peak_force_n = max(self.peak_force_n, max(forces))
+                top = max(forces)
+                if top > self.peak_force_n:
+                    self.peak_force_n, self.peak_t_s = top, times[list(forces).index(top)]
             return forces
 
         plant.step = recording_step
