@@ -551,9 +551,11 @@ class Actuator:
         if self._gc is not None:
             # The frames the link's stats hold unsized (a stepped link's whole run) let go
             # first: the collector, back on, would otherwise walk them all at its next pass.
-            self.link.stats.release_frames()
-            self._gc.close()
-            self._gc = None
+            try:
+                self.link.stats.release_frames()
+            finally:
+                self._gc.close()
+                self._gc = None
 
     async def _start(self) -> None:
         link = self.link

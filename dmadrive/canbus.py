@@ -68,7 +68,7 @@ _YIELD_IDLE_EVERY = 16
 #: LinkStats sizes its noted frames at the latest after this many (see LinkStats)
 SETTLE_EVERY = 256
 #: the same on a stepped link: 16384 frames (~3.7 s of a 1 ms cycle, about 5 MB of frames
-#: held) bound the memory; a lockstep trial (~5 500 frames) then sizes none unless asked
+#: held) bound the memory; a lockstep trial (~4 700 frames) then sizes none unless asked
 STEPPED_SETTLE_EVERY = 16384
 
 #: one frame noted but not yet sized, as LinkStats.release_frames packs it: time, outgoing,
@@ -324,7 +324,7 @@ class LinkStats:
         add = parts.append
         for t, frame, outgoing in unsized:
             error, fd, aid, ext, rtr, dlc, data = fields(frame)
-            if error or fd or not 0 <= dlc <= 15:
+            if error or fd or not 0 <= dlc <= 15 or not 0 <= aid <= 0xFFFFFFFF:  # (sized now, as settle would)
                 add(pack(t, outgoing, _frame_bits_or_0(frame), 0, False, False, 0, 0, b""))
             else:
                 n = dlc if dlc < 8 else 8  # the bytes sent: min(dlc, 8, len(data))
@@ -520,9 +520,11 @@ class CanLink:
             self._notifier = None
         self._stop_reading()
         self._wake()
-        self.stats.release_frames()
-        if self._own_bus:
-            self.bus.shutdown()
+        try:
+            self.stats.release_frames()
+        finally:
+            if self._own_bus:
+                self.bus.shutdown()
 
     @property
     def closed(self) -> bool:

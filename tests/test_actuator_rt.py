@@ -34,11 +34,17 @@ def test_gc_paused_leaves_a_disabled_collector_disabled() -> None:
 
 def test_gc_disabled_collects_and_freezes_nothing_and_restores_on_every_exit() -> None:
     assert gc.isenabled()
-    counts = gc.get_count()
+
+    def collections() -> list[int]:
+        return [g["collections"] for g in gc.get_stats()]
+
+    before = collections()
     with gc_disabled():
         assert not gc.isenabled()
         assert gc.get_freeze_count() == 0  # no freeze
-        assert gc.get_count()[0] >= counts[0]  # no collection (it would reset generation 0's count)
+        garbage = [[] for _ in range(50_000)]  # enough containers to start several collections if on
+        assert collections() == before  # none at the start, none meanwhile
+        del garbage
     assert gc.isenabled()
     with pytest.raises(RuntimeError), gc_disabled():
         raise RuntimeError("boom")
@@ -63,11 +69,24 @@ async def test_a_lockstep_actuator_keeps_the_collector_off_without_a_collection_
         with pytest.raises(RuntimeError, match="boom"):
             async with backend.actuator() as act:
                 assert not gc.isenabled() and gc.get_freeze_count() == 0
-                await act.cycle(0.0, 0.0)
+                before = [g["collections"] for g in gc.get_stats()]
+                for _ in range(200):
+                    await act.cycle(0.0, 0.0)
+                assert [g["collections"] for g in gc.get_stats()] == before  # not one in the cycles
                 raise RuntimeError("boom")
         assert gc.isenabled()
         async with backend.actuator(pause_gc=False) as act:
             assert gc.isenabled()
+    # and after a start-up that fails (no SYNC: the sun controller is silent)
+    from dmadrive.actuator import ActuatorError
+
+    cfg = Config()
+    cfg.sim.faults.silent = "sun"
+    async with SimBackend(cfg, Mode.SDA_SUN) as silent:
+        with pytest.raises(ActuatorError, match="no SYNC"):
+            async with silent.actuator():
+                pass
+    assert gc.isenabled()
 
 
 @pytest.mark.skipif(not hasattr(os, "sched_setscheduler"), reason="no POSIX scheduling on this platform")

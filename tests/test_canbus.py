@@ -523,7 +523,11 @@ def test_released_frames_give_the_same_figures_and_are_no_longer_held() -> None:
     released = LinkStats(500_000, clock, settle_every=STEPPED_SETTLE_EVERY)
 
     def a_frame() -> can.Message:
-        kind = rng.randrange(7)
+        kind = rng.randrange(9)
+        if kind == 7:  # ids python-can accepts unchecked and CAN has not: sized as a kept frame is
+            return can.Message(arbitration_id=-rng.randrange(1, 5), data=b"\x01")
+        if kind == 8:
+            return can.Message(arbitration_id=(1 << 32) + rng.randrange(9), data=b"\x02", is_extended_id=False)
         data = bytes(rng.randrange(256) for _ in range(rng.randrange(9)))
         if kind == 0:
             return can.Message(arbitration_id=rng.randrange(0x800), data=data, is_extended_id=False)
@@ -542,26 +546,40 @@ def test_released_frames_give_the_same_figures_and_are_no_longer_held() -> None:
         return frame
 
     frames = []
-    for i in range(3000):
-        now[0] += rng.choice((1e-4, 1e-3, 0.01))
-        frame, outgoing = a_frame(), rng.random() < 0.4
-        twin = copy.copy(frame)
-        frames.append(weakref.ref(twin))
-        kept._note(now[0], frame, outgoing)
-        released._note(now[0], twin, outgoing)
-        if i == 1000:  # some sized before, the rest released
-            assert kept.bits_in == released.bits_in
-        del frame, twin
+
+    def note(n: int) -> None:
+        for _ in range(n):
+            now[0] += rng.choice((1e-4, 1e-3, 0.01))
+            frame, outgoing = a_frame(), rng.random() < 0.4
+            twin = copy.copy(frame)
+            frames.append(weakref.ref(twin))
+            kept._note(now[0], frame, outgoing)
+            released._note(now[0], twin, outgoing)
+
+    note(1000)
+    assert kept.bits_in == released.bits_in  # some sized before, the rest released
+    note(1500)
+    released.release_frames()
+    note(400)
+    released.release_frames()  # a second release (the actuator's, then the link's close)
+
+    def same_figures() -> None:
+        for window in (None, 0.001, 0.5, 2.0):
+            assert (released.bits_in, released.bits_out, released.bus_load(window)) == (
+                kept.bits_in,
+                kept.bits_out,
+                kept.bus_load(window),
+            )
+
+    note(100)  # and some noted after it, still unsized: read now, sized after the released ones
+    assert len(released._unsized) == 100
+    same_figures()
+    note(50)
     released.release_frames()
     assert not released._unsized
     gc.collect()
     assert all(ref() is None for ref in frames)  # the released stats hold none of them
-    for window in (None, 0.001, 0.5, 2.0):
-        assert (released.bits_in, released.bits_out, released.bus_load(window)) == (
-            kept.bits_in,
-            kept.bits_out,
-            kept.bus_load(window),
-        )
+    same_figures()
 
 
 async def test_a_stepped_link_sizes_its_frames_only_when_asked() -> None:
