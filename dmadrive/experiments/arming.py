@@ -34,7 +34,8 @@ class ArmingFailed(DmadriveError):
 
 
 def lead_cycles(period_s: float) -> int:
-    """Cycles between the arm's reference cycle and the approach's cycle 0."""
+    """Cycles between the arm's reference cycle and the approach's cycle 0 (on a stepped
+    link the first attempt leads by :data:`STEPPED_LEAD_CYCLES` instead)."""
     return min(MAX_LEAD_CYCLES, max(10, math.ceil(LEAD_S / period_s)))
 
 
@@ -63,11 +64,10 @@ async def arm_envelope(act: Actuator, env: TrialEnvelope, res: CycleResult, *, a
         check_range(Arm(act.sun.node_id, 0, full + env.cutoff_after_cycles))
     except OutOfRange as exc:
         raise ArmingFailed(f"the approach is too long to arm its cut-off: {exc}") from None
-    # On a stepped link the first attempt needs only the round trips; a retry (a reply lost
-    # to an injected fault, whose wait is a timeout) gets the full lead.
-    leads = [full] * attempts
-    if act.link.stepped and attempts:
-        leads[0] = min(full, STEPPED_LEAD_CYCLES)
+    # On a stepped link a first, short attempt needs only the round trips; if it is late (a
+    # reply lost to an injected fault, whose wait is a timeout) the ``attempts`` with the
+    # full lead follow, as on any link.
+    leads = ([min(full, STEPPED_LEAD_CYCLES)] if act.link.stepped else []) + [full] * attempts
     for lead in leads:
         cutoff_after = lead + env.cutoff_after_cycles
         reference, elapsed = res.cycle, 0
@@ -90,4 +90,4 @@ async def arm_envelope(act: Actuator, env: TrialEnvelope, res: CycleResult, *, a
             elapsed += n
         if elapsed == lead:
             return res
-    raise ArmingFailed(f"the envelope was not confirmed within {full} cycles in {attempts} attempts")
+    raise ArmingFailed(f"the envelope was not confirmed within {full} cycles in {attempts} attempts of the full lead")
