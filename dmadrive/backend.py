@@ -233,7 +233,7 @@ class SimBackend(Backend):
             await asyncio.to_thread(self._process.wait_ready)
             self.link = CanLink(self._process.host_bus, bitrate_bit_s=cfg.can.bitrate, own_bus=True)
             # Receive from now on, so frames do not pile up in the socket while the bench
-            # boots (a backlog read in one gulp looks like a bus running too fast).
+            # starts (a backlog read in one gulp looks like a bus running too fast).
             self.link.start()
             self.clock = self.link.clock
             self.force = reader_from_config(cfg.prms, url=self._process.prms_url)
