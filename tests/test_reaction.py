@@ -60,6 +60,22 @@ def test_the_watch_ignores_start_up_zeros_and_unsent_frames() -> None:
     assert (w.cycle, w.sent_at_s) == (4, 0.0031)
 
 
+def test_the_watch_takes_the_zero_that_ended_the_drive_not_a_gap_in_it() -> None:
+    # A cycle without fresh data commands zero mid-approach (real time, a loaded machine);
+    # the drive goes on after it. The reaction is the zero that ended the drive.
+    from dmadrive.actuator import CommandRecord
+
+    w = ZeroCommandWatch()
+    w.observe(CommandRecord(1, 0.2, 0.0, 0.001, True))
+    w.observe(CommandRecord(2, 0.0, 0.0, 0.002, True))  # a gap in the drive
+    w.observe(CommandRecord(3, 0.2, 0.1, 0.003, True))
+    w.observe(CommandRecord(4, 0.0, 0.0, 0.004, True))  # the cut-off
+    w.observe(CommandRecord(5, 0.0, 0.0, 0.005, True))
+    w.observe(CommandRecord(6, 0.3, 0.0, 0.006, False))  # refused by python-can: never on the wire
+    w.observe(CommandRecord(7, 0.0, 0.0, 0.007, True))
+    assert (w.cycle, w.sent_at_s) == (4, 0.004)
+
+
 def test_reaction_report_share_and_sign() -> None:
     import numpy as np
 

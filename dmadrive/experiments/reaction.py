@@ -67,12 +67,15 @@ class ReactionLatch:
 
 
 class ZeroCommandWatch:
-    """Finds the first zero-torque COMMAND after the drive has pushed: the reaction on the wire.
+    """Finds the zero-torque COMMAND that ended the drive: the reaction on the wire.
 
     Feed it every cycle call's :class:`~dmadrive.actuator.CommandRecord` (the torques as
     applied after limits, when the frame left, whether python-can accepted it). The start-up
-    cycles' zeros do not count: only a zero that follows a non-zero command. ``cycle`` is the
-    SYNC counter that zero command answers, ``sent_at_s`` when it left (link clock, s).
+    cycles' zeros do not count: only a zero that follows a non-zero command. Nor does a zero
+    the drive pushes on after (a cycle without fresh data commands zero, in real time on a
+    loaded machine now and then mid-approach): the reaction is the first zero of the last
+    stretch of zeros. ``cycle`` is the SYNC counter that zero command answers, ``sent_at_s``
+    when it left (link clock, s).
     """
 
     def __init__(self) -> None:
@@ -81,11 +84,12 @@ class ZeroCommandWatch:
         self.sent_at_s: float | None = None
 
     def observe(self, command: Any) -> None:
-        if self.sent_at_s is not None or command is None or not command.sent:
+        if command is None or not command.sent:
             return
         if command.tau_sun_nm != 0.0 or command.tau_ring_nm != 0.0:
             self._pushed = True
-        elif self._pushed and math.isfinite(command.sent_s):
+            self.cycle = self.sent_at_s = None  # the drive went on: that zero was no reaction
+        elif self._pushed and self.sent_at_s is None and math.isfinite(command.sent_s):
             self.cycle, self.sent_at_s = int(command.cycle), float(command.sent_s)
 
 
