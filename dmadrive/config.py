@@ -243,9 +243,9 @@ class SimConfig(_Section):
     )
     cold_start: bool = Field(
         False,
-        description="true: the controllers power on as the bench starts (a BOOT heartbeat, IDLE after the "
-        "firmware's 50 ms boot), as after switching the bench on; false: they were on and booted before, "
-        "as in a lab session, and are IDLE at the first SYNC",
+        description="lockstep clock: true powers the controllers on as the bench starts (a BOOT heartbeat, "
+        "IDLE after the firmware's 50 ms boot), as after switching the bench on; false: they were on and "
+        "booted before, as in a lab session, and are IDLE at the first SYNC. A real-time bench always boots",
     )
     faults: SimFaultsConfig = Field(default_factory=SimFaultsConfig)
     # -- fidelity: the bench is not its own model (sim_backend/truth.py says where each default

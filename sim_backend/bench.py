@@ -206,9 +206,11 @@ class SimBench:
         self.ring = SimController(
             cfg.actuator.ring.node_id, "ring", self.plant.ring_axis, controller_params(cfg, "ring")
         )
-        if not cfg.sim.cold_start:
-            # A bench is switched on before its session, not for each trial: the host meets
-            # booted controllers (their boot is sim.cold_start's, and the tests').
+        if cfg.sim.clock == "lockstep" and not cfg.sim.cold_start:
+            # A lockstep trial builds its bench, but a lab's bench is switched on before its
+            # session: the host meets booted controllers. A real-time bench boots as a device
+            # switched on (50 ms of SYNCs before the host configures it: its clock settles,
+            # and the start-up's period check has them to judge).
             self.sun.powered_before()
             self.ring.powered_before()
         f = cfg.sim.faults

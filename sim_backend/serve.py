@@ -14,9 +14,9 @@ real rate.
 
 One host after another (socketcand only): when the connection that drove the bus closes
 (the end of a trial, or a crash), the bench is reset: a fresh plant with the link at its
-start angle, controllers IDLE with factory parameters (a watchdog fault the last host left
-behind is gone; with ``[sim] cold_start`` they boot again). Listeners that send nothing
-(``bus scan``) neither start nor end a session.
+start angle, controllers booting afresh (a watchdog fault the last host left behind is
+gone; on the lockstep clock they are on and booted already, see ``[sim] cold_start``).
+Listeners that send nothing (``bus scan``) neither start nor end a session.
 
 The bench a host expects: the served bench is one mode, one period and one start angle,
 and a host that assumes another would plan its approach for a bench that is not there.

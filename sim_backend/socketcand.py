@@ -29,7 +29,7 @@ without a bench check (``bench_check`` None) treats it as any unknown command.
 
 Sessions: a connection that has sent at least one frame *drove* the bus; when it closes,
 ``on_session_end`` is called (``dmadrive sim serve`` resets its bench there, so the next
-host finds the link at its start, its controllers IDLE with factory parameters). Listeners, which send
+host finds the link at its start, its controllers as after power-on). Listeners, which send
 nothing (``dmadrive bus scan``, a candump), end no session.
 
 Anything else is *malformed*: counted in :attr:`SocketcandStats.malformed`, answered with

@@ -779,3 +779,23 @@ def test_lease_ends_in_time_when_the_syncs_stop() -> None:
     b.now += 20 * PERIOD_S
     b.poll()
     assert b.ctl.state is S.FAULT and b.ctl.faults == Fault.SYNC_LOST
+
+
+@pytest.mark.parametrize(
+    ("clock", "cold_start", "first_state"),
+    [("lockstep", False, S.IDLE), ("lockstep", True, S.BOOT), ("realtime", False, S.BOOT)],
+)
+def test_a_lockstep_bench_meets_the_host_booted_and_a_real_time_one_boots(
+    clock: str, cold_start: bool, first_state: S
+) -> None:
+    from dmadrive.config import Config
+    from dmadrive.model import Mode
+    from sim_backend.bench import SimBench
+
+    cfg = Config()
+    cfg.sim.clock = clock  # type: ignore[assignment]
+    cfg.sim.cold_start = cold_start
+    bench = SimBench(cfg, Mode.SDA_SUN)
+    for ctl in (bench.sun, bench.ring):
+        beats = [m for m in map(P.decode, ctl.poll(0.0)) if isinstance(m, P.Heartbeat)]
+        assert [b.state for b in beats] == [first_state]
