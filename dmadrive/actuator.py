@@ -166,7 +166,7 @@ class Actuator:
         sync_timeout_s: float | None = None,
         startup_timeout_s: float = 1.0,
         param_timeout_s: float = 0.1,
-        pause_gc: bool | None = None,
+        pause_gc: bool = True,
     ) -> None:
         if not (math.isfinite(period_s) and period_s > 0):
             raise ValueError(f"period_s: must be > 0, got {period_s!r}")
@@ -215,7 +215,7 @@ class Actuator:
         self.stop_unconfirmed: list[str] = []
         #: the SYNC period seen during start-up, s (NaN until then, or if too few cycles)
         self.measured_period_s = _NAN
-        self._pause_gc = True if pause_gc is None else bool(pause_gc)
+        self._pause_gc = bool(pause_gc)
         self._gc: contextlib.ExitStack | None = None
 
     # ---------------------------------------------------------------- construction

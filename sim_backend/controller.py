@@ -9,9 +9,9 @@ puts whatever comes back on the bus. The sun controller builds the SYNC frames
 controller, the sun included.
 
 The first call that passes a time powers the controller on at that time (a BOOT heartbeat,
-then IDLE after ``boot_time_s``), unless :meth:`SimController.powered_before` said it was on
-and booted already (then that first call enters IDLE). Behind the controller sits a :class:`MotorAxis`: the
-current loop and the plant.
+then IDLE after ``boot_time_s``), unless :meth:`SimController.powered_before` said it was
+on and booted already (then that first call enters IDLE). Behind the controller sits a
+:class:`MotorAxis`: the current loop and the plant.
 
 The safety envelope of protocol 2 (PROTOCOL.md, "Envelope") lives here too: the torque
 lease (``hold_cycles``), the per-trial speed envelope and the armed cut-off. Each of them

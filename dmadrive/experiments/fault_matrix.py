@@ -379,12 +379,20 @@ def _loss_row(name: str, faults: dict[str, Any], what: str) -> RowSpec:
 PRMS_PEAK_TOLERANCE = 0.05
 
 
+def _prms_gap_s(faults: dict[str, Any]) -> tuple[float, float]:
+    """The force stream's gap a PRMS stall or unplug of ``faults`` makes: (start, end), bench s."""
+    for kind in ("prms_stall", "prms_disconnect"):
+        if f"{kind}_at_s" in faults:
+            start = faults[f"{kind}_at_s"]
+            return start, start + faults[f"{kind}_s"]
+    raise ValueError(f"no PRMS stall or unplug in {faults}")
+
+
 def _prms_row(
     name: str,
     faults: dict[str, Any] | Callable[[float], dict[str, Any]],
     expect_invalid: bool | None,
     counter: str,
-    gap: Callable[[float], tuple[float, float]] | None = None,
 ) -> RowSpec:
     """A PRMS fault: counted in the reader's stats (``counter``); over the peak the trial is
     ``invalid`` and its peak NaN (not measured), never a wrong number. ``expect_invalid``
@@ -392,9 +400,9 @@ def _prms_row(
     after contact is a gap over the peak; elsewhere the trial completes): the row then checks
     that the outcome is one of the two and that a completed peak is the true one.
 
-    ``faults`` may be a function of :func:`clean_peak_s`; ``gap`` (of the same) is the
-    injected gap's (start, end) in bench time, s: the row then also checks that it holds the
-    plant's true peak (figures ``gap_s``, ``true_peak_t_s``)."""
+    ``faults`` as a function of :func:`clean_peak_s` places a stall or unplug around the
+    peak: the row then also checks that its gap holds the plant's true peak (figures
+    ``gap_s``, ``true_peak_t_s``)."""
     if expect_invalid is None:
         expected = (
             "the trial completes, its figures from the samples that arrived (its peak the plant's, within "
@@ -408,15 +416,15 @@ def _prms_row(
     expected += f"; {counter} counted"
 
     async def run(out: Path) -> Row:
-        peak_s = await clean_peak_s() if callable(faults) or gap is not None else math.nan
-        tr = await run_faulted_trial(out, faults(peak_s) if callable(faults) else faults)
+        placed = faults(await clean_peak_s()) if callable(faults) else faults
+        tr = await run_faulted_trial(out, placed)
         row = _fill(Row(name, expected), tr)
         r = tr.result
         counted = r.prms.get(counter, 0)
         row.figures[counter] = counted
         covers_peak = True
-        if gap is not None:
-            start, end = row.figures["gap_s"] = gap(peak_s)
+        if callable(faults):
+            start, end = row.figures["gap_s"] = _prms_gap_s(placed)
             row.figures["true_peak_t_s"] = tr.backend.peak_t_s
             covers_peak = start <= tr.backend.peak_t_s <= end
         invalid_ok = (
@@ -978,19 +986,15 @@ def _rows() -> list[RowSpec]:
         ),
         _prms_row("PRMS corrupted bytes (2 %)", {"prms_corrupt_rate": 0.02}, None, "crc_errors"),
         _prms_row("PRMS stall before contact", {"prms_stall_at_s": t, "prms_stall_s": 0.05}, False, "lost"),
+        # (centred on the clean trial's peak)
         _prms_row(
-            "PRMS stall over the peak",
-            lambda p: {"prms_stall_at_s": p - 0.025, "prms_stall_s": 0.05},
-            True,
-            "lost",
-            gap=lambda p: (p - 0.025, p + 0.025),
+            "PRMS stall over the peak", lambda p: {"prms_stall_at_s": p - 0.025, "prms_stall_s": 0.05}, True, "lost"
         ),
         _prms_row(
             "PRMS unplug and replug over the peak",
             lambda p: {"prms_disconnect_at_s": p - 0.05, "prms_disconnect_s": 0.1},
             True,
             "lost",
-            gap=lambda p: (p - 0.05, p + 0.05),
         ),
         _soft_limit_row(),
         _torque_row(),

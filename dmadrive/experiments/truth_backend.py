@@ -43,7 +43,7 @@ class TruthBackend(SimBackend):
             if len(forces):
                 top = max(forces)
                 if top > self.peak_force_n:
-                    self.peak_force_n, self.peak_t_s = top, times[list(forces).index(top)]
+                    self.peak_force_n, self.peak_t_s = top, times[forces.index(top)]
             return forces
 
         plant.step = recording_step
